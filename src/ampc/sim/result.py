@@ -1,0 +1,142 @@
+"""Closed-loop result objects: trajectory log, audit and the constraints it is checked on.
+
+These are the contract between the engine (:func:`ampc.sim.simulate`), the metrics, the
+experiments and the result files.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+__all__ = ["Audit", "ConstraintSpec", "SimulationResult", "SupportsContains"]
+
+
+class SupportsContains(Protocol):
+    """Anything with ``contains(point, tol)`` (all :mod:`ampc.sets` classes)."""
+
+    def contains(self, x: np.ndarray, tol: float = ...) -> Any: ...
+
+
+@dataclass(frozen=True)
+class ConstraintSpec:
+    """The constraints the audit checks the closed loop against.
+
+    Attributes
+    ----------
+    state
+        Set that every state ``x_k`` must lie in (``None``: no state constraint).
+    input
+        Set that every applied input ``u_k`` must lie in.
+    mixed
+        ``(F, G)`` for the mixed constraint ``F x + G u <= 1`` of (3.2).
+    tol
+        Absolute tolerance of every check; a point is a violation only when it is
+        outside by more than ``tol`` (solver tolerances are ~1e-6).
+    """
+
+    state: SupportsContains | None = None
+    input: SupportsContains | None = None
+    mixed: tuple[np.ndarray, np.ndarray] | None = None
+    tol: float = 1e-6
+
+
+@dataclass(frozen=True)
+class Audit:
+    """Guarantee audit of one closed-loop run (counts of steps).
+
+    Attributes
+    ----------
+    constraint_violations
+        Steps ``k`` at which ``x_k``, ``u_k`` or ``(x_k, u_k)`` broke a constraint of the
+        :class:`ConstraintSpec` by more than its tolerance.
+    solver_failures
+        Decisions whose solve failed and a fallback was applied.
+    estimator_excluded_truth
+        Sampling instants at which the true parameter was outside the estimated set.
+    slack_steps
+        Decisions in which an exact-penalty slack was active (not failures).
+    tolerances
+        The tolerances used, by name.
+    """
+
+    constraint_violations: int = 0
+    solver_failures: int = 0
+    estimator_excluded_truth: int = 0
+    slack_steps: int = 0
+    tolerances: Mapping[str, float] = field(default_factory=dict)
+
+    def as_dict(self) -> dict[str, int]:
+        """The three counts that go into ``summary.json``."""
+        return {
+            "constraint_violations": int(self.constraint_violations),
+            "solver_failures": int(self.solver_failures),
+            "estimator_excluded_truth": int(self.estimator_excluded_truth),
+        }
+
+
+@dataclass(frozen=True)
+class SimulationResult:
+    """Per-step log of one closed-loop run.
+
+    ``K`` is the number of plant steps, ``S`` the number of sampling instants (decisions;
+    ``S == K`` for periodic controllers).
+
+    Attributes
+    ----------
+    controller
+        Controller name.
+    dt
+        Sampling period of the plant step (1.0 when the model is discrete by nature).
+    time
+        ``(K+1,)`` times ``k * dt``.
+    state
+        ``(K+1, n_x)`` states, ``state[0] = x0``.
+    input
+        ``(K, n_u)`` applied inputs.
+    sampled
+        ``(K,)`` bool, True at the steps where a measurement was taken and a decision made.
+    solve_time
+        ``(S,)`` seconds per decision.
+    solver_status
+        ``(S,)`` status strings (:class:`ampc.control.base.SolveStatus`).
+    cost
+        ``(S,)`` optimal cost of each decision.
+    theta_hat
+        ``(S+1, n_theta)`` point estimates (before the first decision and after each
+        update), or ``None`` without estimator.
+    set_size
+        ``(S+1,)`` the estimator's set-size measure, or ``None``.
+    true_parameter
+        ``(S+1, n_theta)`` true parameter at the same instants, or ``None``.
+    infos
+        The controllers' :class:`~ampc.control.base.SolveInfo` records, one per decision.
+    audit
+        The guarantee audit.
+    metrics
+        Scalar metrics of the run (see :mod:`ampc.sim.metrics`).
+    """
+
+    controller: str
+    dt: float
+    time: np.ndarray
+    state: np.ndarray
+    input: np.ndarray
+    sampled: np.ndarray
+    solve_time: np.ndarray
+    solver_status: np.ndarray
+    cost: np.ndarray
+    theta_hat: np.ndarray | None
+    set_size: np.ndarray | None
+    true_parameter: np.ndarray | None
+    infos: tuple[Any, ...]
+    audit: Audit
+    metrics: Mapping[str, float] = field(default_factory=dict)
+
+    @property
+    def steps(self) -> int:
+        """Number of plant steps ``K``."""
+        return int(self.input.shape[0])
