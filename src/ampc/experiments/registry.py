@@ -1,0 +1,167 @@
+"""Registry of named experiments: each thesis study is one :class:`Experiment`.
+
+An experiment module defines its run function and figures and registers itself::
+
+    EXPERIMENT = register(Experiment(name="ch6-agv", ...))
+
+:func:`load_all` imports the experiment modules listed in :data:`EXPERIMENT_MODULES` so
+that the registry is complete; the command line, ``ampc reproduce`` and campaigns use
+:func:`get` and :func:`names`.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ampc.sim.result import SimulationResult
+
+__all__ = [
+    "EXPERIMENT_MODULES",
+    "Experiment",
+    "ExperimentOutput",
+    "RunSpec",
+    "UnknownExperimentError",
+    "get",
+    "load_all",
+    "names",
+    "register",
+]
+
+#: Modules (under ``ampc.experiments``) that register an experiment when imported.
+EXPERIMENT_MODULES: tuple[str, ...] = ("nominal_linear", "ch6_agv")
+
+
+class UnknownExperimentError(KeyError):
+    """No experiment of that name is registered."""
+
+    def __str__(self) -> str:  # KeyError quotes its message; keep it one clean line
+        return str(self.args[0]) if self.args else "unknown experiment"
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """What one run of an experiment is asked to do.
+
+    Attributes
+    ----------
+    seed
+        Seed of every random generator of the run (disturbances, sampled parameters).
+    quick
+        Shorter horizon and fewer repeats, for tests.
+    parameters
+        Overrides of the experiment's defaults (e.g. ``{"r_star": 0.52}`` in a campaign).
+    progress
+        Show progress bars.
+    """
+
+    seed: int = 0
+    quick: bool = False
+    parameters: Mapping[str, float] = field(default_factory=dict)
+    progress: bool = False
+
+
+@dataclass(frozen=True)
+class ExperimentOutput:
+    """What a run returns.
+
+    Attributes
+    ----------
+    results
+        Closed-loop log per controller name.
+    metrics
+        ``{controller: {metric: value}}``, the metrics the thesis table reports (and ours).
+    audit
+        ``{controller: {constraint_violations, solver_failures, estimator_excluded_truth,
+        ...}}``.
+    extra
+        Anything else the figures or the report need (offline data, margins).
+    """
+
+    results: Mapping[str, SimulationResult]
+    metrics: Mapping[str, Mapping[str, float]]
+    audit: Mapping[str, Mapping[str, int]]
+    extra: Mapping[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """A named, reproducible numerical study.
+
+    Attributes
+    ----------
+    name
+        Command-line name, e.g. ``"ch6-agv"``.
+    title
+        One-line description.
+    thesis_reference
+        Where the study is in the thesis (``"Section 6.5, Table 6.1, Figs. 6.2-6.6"``).
+    thesis
+        The thesis's own table, ``{controller: {metric: value}}`` (empty if none).
+    controllers
+        Controller names in table order.
+    metrics
+        Metric names in table order.
+    run
+        ``run(spec) -> ExperimentOutput``.
+    figures
+        ``figures(output, out_dir) -> [file names]``: writes the PNG figures.
+    sample_parameters
+        For campaigns: ``sample_parameters(rng) -> parameters`` of one Monte Carlo run
+        (``None``: campaigns vary the seed only).
+    """
+
+    name: str
+    title: str
+    thesis_reference: str
+    thesis: Mapping[str, Mapping[str, float]]
+    controllers: tuple[str, ...]
+    metrics: tuple[str, ...]
+    run: Callable[[RunSpec], ExperimentOutput]
+    figures: Callable[[ExperimentOutput, Path], list[str]]
+    sample_parameters: Callable[[np.random.Generator], dict[str, float]] | None = None
+
+
+_REGISTRY: dict[str, Experiment] = {}
+
+
+def register(experiment: Experiment) -> Experiment:
+    """Add ``experiment`` to the registry (its name must be new) and return it."""
+    if experiment.name in _REGISTRY and _REGISTRY[experiment.name] is not experiment:
+        raise ValueError(f"an experiment named {experiment.name!r} is already registered")
+    _REGISTRY[experiment.name] = experiment
+    return experiment
+
+
+def load_all() -> None:
+    """Import every experiment module so that the registry is complete."""
+    for module in EXPERIMENT_MODULES:
+        try:
+            importlib.import_module(f"ampc.experiments.{module}")
+        except ModuleNotFoundError as exc:
+            # A module listed but not yet written is skipped; a broken import is not.
+            if exc.name != f"ampc.experiments.{module}":
+                raise
+
+
+def names() -> list[str]:
+    """Registered experiment names, sorted."""
+    load_all()
+    return sorted(_REGISTRY)
+
+
+def get(name: str) -> Experiment:
+    """The experiment called ``name``; :class:`UnknownExperimentError` lists the known ones."""
+    load_all()
+    try:
+        return _REGISTRY[name]
+    except KeyError:
+        known = ", ".join(sorted(_REGISTRY)) or "none"
+        raise UnknownExperimentError(
+            f"unknown experiment {name!r} (known: {known})"
+        ) from None
