@@ -1,1 +1,34 @@
-"""ampc.models"""
+"""ampc.models: system classes, discretisation and the thesis's example plants.
+
+* :mod:`ampc.models.linear` -- :class:`LinearParametricSystem` (eq. (3.1)) and
+  :class:`LinearParametricPlant`;
+* :mod:`ampc.models.nonlinear` -- :class:`AffineNonlinearSystem` (eq. (2.13)) and
+  :class:`NonlinearPlant`;
+* :mod:`ampc.models.discretisation` -- RK4 / Euler discretisation to CasADi Functions;
+* :mod:`ampc.models.examples` -- the examples of Sec. 3.5 and Sec. 4.4.
+"""
+
+from ampc.models.discretisation import as_casadi_function, discretise_euler, discretise_rk4
+from ampc.models.examples import (
+    Ch3LinearExample,
+    Ch4NonlinearExample,
+    ch3_linear_example,
+    ch4_nonlinear_example,
+)
+from ampc.models.linear import LazySequence, LinearParametricPlant, LinearParametricSystem
+from ampc.models.nonlinear import AffineNonlinearSystem, NonlinearPlant
+
+__all__ = [
+    "AffineNonlinearSystem",
+    "Ch3LinearExample",
+    "Ch4NonlinearExample",
+    "LazySequence",
+    "LinearParametricPlant",
+    "LinearParametricSystem",
+    "NonlinearPlant",
+    "as_casadi_function",
+    "ch3_linear_example",
+    "ch4_nonlinear_example",
+    "discretise_euler",
+    "discretise_rk4",
+]

@@ -1,0 +1,329 @@
+"""Linear systems with affine parametric uncertainty, eq. (3.1), and their plants.
+
+Inside:
+
+* :class:`LinearParametricSystem` -- ``x+ = A(theta) x + B(theta) u (+ w)`` with
+  ``A(theta) = A0 + sum_i A_i theta_i`` and ``B(theta) = B0 + sum_i B_i theta_i``
+  (Sec. 3.2);
+* :class:`LinearParametricPlant` -- a :class:`~ampc.control.base.Plant` holding the
+  true parameter (constant ``theta*``, a given sequence, or a seeded generator) and an
+  optional seeded additive disturbance;
+* :class:`LazySequence` -- the lazy, seeded parameter / disturbance sequences both
+  plant classes (linear and nonlinear) use.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ampc.control.base import Plant
+
+__all__ = ["LinearParametricPlant", "LinearParametricSystem", "LazySequence"]
+
+
+def _matrix(name: str, M: Any, shape: tuple[int, int] | None = None) -> np.ndarray:
+    a = np.array(M, dtype=float)
+    if a.ndim == 1 and shape is not None and shape[1] == 1 and a.size == shape[0]:
+        a = a[:, None]
+    if a.ndim != 2:
+        raise ValueError(f"{name} must be a 2-D matrix, got shape {a.shape}")
+    if shape is not None and a.shape != shape:
+        raise ValueError(f"{name} must have shape {shape}, got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} contains non-finite values")
+    return a
+
+
+def _vector(name: str, v: Any, n: int) -> np.ndarray:
+    a = np.asarray(v, dtype=float)
+    if a.ndim == 0 and n == 1:
+        a = a.reshape(1)
+    if a.shape != (n,):
+        raise ValueError(f"{name} must have shape ({n},), got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} contains non-finite values")
+    return a
+
+
+@dataclass(frozen=True)
+class LinearParametricSystem:
+    """``x+ = A(theta) x + B(theta) u + w``, affine in ``theta`` (eq. (3.1), Sec. 3.2).
+
+    Parameters
+    ----------
+    A0, B0
+        Nominal matrices, ``(n_x, n_x)`` and ``(n_x, n_u)``.
+    A_list, B_list
+        ``n_theta`` matrices each (equal lengths; empty for a certain system).
+    """
+
+    A0: np.ndarray
+    A_list: tuple[np.ndarray, ...]
+    B0: np.ndarray
+    B_list: tuple[np.ndarray, ...]
+
+    def __post_init__(self) -> None:
+        A0 = _matrix("A0", self.A0)
+        n_x = A0.shape[0]
+        if A0.shape != (n_x, n_x):
+            raise ValueError(f"A0 must be square, got shape {A0.shape}")
+        B0 = np.array(self.B0, dtype=float)
+        if B0.ndim == 1 and B0.size == n_x:
+            B0 = B0[:, None]
+        B0 = _matrix("B0", B0)
+        if B0.shape[0] != n_x:
+            raise ValueError(f"B0 must have {n_x} rows (as A0), got shape {B0.shape}")
+        n_u = B0.shape[1]
+        A_list = tuple(
+            _matrix(f"A_list[{i}]", A, (n_x, n_x)) for i, A in enumerate(self.A_list)
+        )
+        B_list = tuple(
+            _matrix(f"B_list[{i}]", B, (n_x, n_u)) for i, B in enumerate(self.B_list)
+        )
+        if len(A_list) != len(B_list):
+            raise ValueError(
+                f"A_list and B_list must have equal lengths (n_theta), "
+                f"got {len(A_list)} and {len(B_list)}"
+            )
+        object.__setattr__(self, "A0", A0)
+        object.__setattr__(self, "B0", B0)
+        object.__setattr__(self, "A_list", A_list)
+        object.__setattr__(self, "B_list", B_list)
+
+    @property
+    def n_x(self) -> int:
+        """State dimension."""
+        return int(self.A0.shape[0])
+
+    @property
+    def n_u(self) -> int:
+        """Input dimension."""
+        return int(self.B0.shape[1])
+
+    @property
+    def n_theta(self) -> int:
+        """Number of uncertain parameters."""
+        return len(self.A_list)
+
+    def _theta(self, theta: Any) -> np.ndarray:
+        if theta is None and self.n_theta == 0:
+            return np.zeros(0)
+        return _vector("theta", theta, self.n_theta)
+
+    def A(self, theta: Any) -> np.ndarray:
+        """``A(theta) = A0 + sum_i A_i theta_i``."""
+        t = self._theta(theta)
+        return self.A0 + sum((Ai * ti for Ai, ti in zip(self.A_list, t, strict=True)),
+                             np.zeros_like(self.A0))
+
+    def B(self, theta: Any) -> np.ndarray:
+        """``B(theta) = B0 + sum_i B_i theta_i``."""
+        t = self._theta(theta)
+        return self.B0 + sum((Bi * ti for Bi, ti in zip(self.B_list, t, strict=True)),
+                             np.zeros_like(self.B0))
+
+    def step(self, x: Any, u: Any, theta: Any, w: Any = None) -> np.ndarray:
+        """One step ``A(theta) x + B(theta) u + w`` (eq. (3.1) plus an additive ``w``)."""
+        xv = _vector("x", x, self.n_x)
+        uv = _vector("u", u, self.n_u)
+        out = self.A(theta) @ xv + self.B(theta) @ uv
+        if w is not None:
+            out = out + _vector("w", w, self.n_x)
+        return out
+
+    def regressor(self, x: Any, u: Any) -> np.ndarray:
+        """``D(x, u) = [A_1 x + B_1 u, ..., A_p x + B_p u]``, shape ``(n_x, n_theta)``.
+
+        With it ``x+ = A0 x + B0 u + D(x, u) theta`` (the linear-in-theta form the
+        estimators of Ch.3 use).
+        """
+        xv = _vector("x", x, self.n_x)
+        uv = _vector("u", u, self.n_u)
+        if self.n_theta == 0:
+            return np.zeros((self.n_x, 0))
+        return np.column_stack(
+            [Ai @ xv + Bi @ uv for Ai, Bi in zip(self.A_list, self.B_list, strict=True)]
+        )
+
+    def vertex_matrices(self, theta_vertices: Any) -> tuple[np.ndarray, np.ndarray]:
+        """``(A(theta_j), B(theta_j))`` stacked over the vertices ``theta_j``.
+
+        Shapes ``(n_v, n_x, n_x)`` and ``(n_v, n_x, n_u)``.
+
+        ``theta_vertices`` has shape ``(n_v, n_theta)``; for a polytopic parameter set
+        these are the vertices of the polytopic model set (affine dependence).
+        """
+        V = np.asarray(theta_vertices, dtype=float)
+        if V.ndim == 1 and self.n_theta == 1:
+            V = V[:, None]
+        if V.ndim != 2 or V.shape[1] != self.n_theta or V.shape[0] < 1:
+            raise ValueError(
+                f"theta_vertices must have shape (n_vertices, {self.n_theta}), got {V.shape}"
+            )
+        if not np.all(np.isfinite(V)):
+            raise ValueError("theta_vertices contains non-finite values")
+        return (np.stack([self.A(v) for v in V]), np.stack([self.B(v) for v in V]))
+
+
+class LazySequence:
+    """A seeded sequence ``s_0, s_1, ...`` generated on demand and cached.
+
+    ``source`` is one of
+
+    * ``None`` -- zeros of length ``dim``;
+    * a vector of length ``dim`` -- constant;
+    * an array ``(T, dim)`` -- given values (``IndexError`` beyond ``T``);
+    * an object with ``sample(k, rng)`` -- i.i.d. draws (:mod:`ampc.sim.uncertainty`);
+    * an object with ``sequence(steps, rng)`` only (e.g. a drifting parameter) --
+      generated in blocks; the block is regenerated from the same seed, so a generator
+      whose draws are sequential (all of :mod:`ampc.sim.uncertainty`) gives a
+      consistent prefix.
+
+    Values are drawn in index order with the sequence's own generator, so the same seed
+    gives the same sequence however it is queried.
+    """
+
+    def __init__(self, name: str, source: Any, dim: int) -> None:
+        self.name, self.dim = name, int(dim)
+        self._kind: str
+        self._values: list[np.ndarray] = []
+        self._rng = np.random.default_rng()
+        self._seed: Any = None
+        if source is None:
+            self._kind, self._const = "const", np.zeros(self.dim)
+        elif hasattr(source, "sample"):
+            self._kind = "iid"
+        elif hasattr(source, "sequence"):
+            self._kind = "block"
+        else:
+            arr = np.array(source, dtype=float)
+            if arr.ndim <= 1:
+                self._kind, self._const = "const", _vector(name, arr.ravel(), self.dim)
+            elif arr.ndim == 2 and arr.shape[1] == self.dim and arr.shape[0] >= 1:
+                if not np.all(np.isfinite(arr)):
+                    raise ValueError(f"{name} contains non-finite values")
+                self._kind, self._array = "array", arr
+            else:
+                raise ValueError(
+                    f"{name} must be ({self.dim},), (T, {self.dim}) or a generator, "
+                    f"got shape {arr.shape}"
+                )
+        self.source = source
+        if self._kind in ("iid", "block") and getattr(source, "dim", self.dim) != self.dim:
+            raise ValueError(f"{name} generator has dim {source.dim}, expected {self.dim}")
+
+    @property
+    def constant(self) -> bool:
+        """True when every value is the same."""
+        return self._kind == "const"
+
+    def reset(self, seed: Any) -> None:
+        """Forget the drawn values and re-seed."""
+        self._values = []
+        # a fixed SeedSequence, so that block regeneration repeats the same prefix
+        self._seed = seed if isinstance(seed, np.random.SeedSequence) else (
+            np.random.SeedSequence(seed)
+        )
+        self._rng = np.random.default_rng(self._seed)
+
+    def __getitem__(self, k: int) -> np.ndarray:
+        if k < 0:
+            raise IndexError(f"{self.name}: negative index {k}")
+        if self._kind == "const":
+            return self._const.copy()
+        if self._kind == "array":
+            if k >= self._array.shape[0]:
+                raise IndexError(f"{self.name} has {self._array.shape[0]} values, asked for {k}")
+            return self._array[k].copy()
+        if self._kind == "iid":
+            while len(self._values) <= k:
+                j = len(self._values)
+                self._values.append(
+                    _vector(self.name, np.ravel(self.source.sample(j, self._rng)), self.dim)
+                )
+        else:
+            if len(self._values) <= k:
+                n = max(2 * len(self._values), k + 1, 64)
+                block = np.asarray(
+                    self.source.sequence(n, np.random.default_rng(self._seed)), dtype=float
+                )
+                if block.shape != (n, self.dim) or not np.all(np.isfinite(block)):
+                    raise ValueError(f"{self.name} generator returned a bad block {block.shape}")
+                self._values = list(block)
+        return self._values[k].copy()
+
+
+class LinearParametricPlant(Plant):
+    """True linear plant ``x_{k+1} = A(theta_k) x_k + B(theta_k) u_k + w_k`` (eq. (3.1)).
+
+    Parameters
+    ----------
+    system
+        The :class:`LinearParametricSystem`.
+    theta_true
+        ``theta*`` (constant), a ``(T, n_theta)`` sequence, or a seeded generator
+        (``sample(k, rng)`` or ``sequence(steps, rng)``, e.g.
+        :class:`ampc.sim.uncertainty.DriftingParameter`).
+    disturbance
+        ``None`` (no disturbance), a ``(T, n_x)`` array or a generator of ``w_k``.
+    dt
+        Sampling period reported to the engine.
+
+    The parameter and the disturbance use independent streams spawned from the seed of
+    :meth:`reset`, so the same seed reproduces the same run.
+    """
+
+    def __init__(
+        self,
+        system: LinearParametricSystem,
+        theta_true: Any = None,
+        disturbance: Any = None,
+        dt: float = 1.0,
+    ) -> None:
+        if not isinstance(system, LinearParametricSystem):
+            raise TypeError("system must be a LinearParametricSystem")
+        if theta_true is None and system.n_theta > 0:
+            raise ValueError("theta_true is required for a system with uncertain parameters")
+        if not (np.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt must be positive and finite, got {dt}")
+        self.system = system
+        self.n_x, self.n_u, self.dt = system.n_x, system.n_u, float(dt)
+        self._theta = LazySequence("theta_true", theta_true, system.n_theta)
+        self._w = LazySequence("disturbance", disturbance, system.n_x)
+        self.reset(None)
+
+    def reset(self, seed: int | None = None) -> None:
+        """Re-seed the parameter and disturbance streams."""
+        ss = np.random.SeedSequence(seed)
+        s_theta, s_w = ss.spawn(2)
+        self._theta.reset(s_theta)
+        self._w.reset(s_w)
+
+    def true_parameter(self, k: int) -> np.ndarray | None:
+        """``theta_k`` (``None`` for a certain system)."""
+        if self.system.n_theta == 0:
+            return None
+        return self._theta[k]
+
+    def disturbance(self, k: int) -> np.ndarray:
+        """``w_k``."""
+        return self._w[k]
+
+    def step(self, x: np.ndarray, u: np.ndarray, k: int) -> np.ndarray:
+        """``A(theta_k) x + B(theta_k) u + w_k``."""
+        theta = self._theta[k] if self.system.n_theta else None
+        return self.system.step(x, u, theta, self._w[k])
+
+    def trajectory(self, x0: Sequence[float], inputs: np.ndarray) -> np.ndarray:
+        """Open-loop states under ``inputs`` ``(K, n_u)`` from ``x0`` (does not re-seed)."""
+        U = np.asarray(inputs, dtype=float)
+        if U.ndim != 2 or U.shape[1] != self.n_u:
+            raise ValueError(f"inputs must have shape (K, {self.n_u}), got {U.shape}")
+        X = [_vector("x0", x0, self.n_x)]
+        for k, u in enumerate(U):
+            X.append(self.step(X[-1], u, k))
+        return np.vstack(X)

@@ -1,0 +1,206 @@
+"""Nonlinear systems affine in the uncertainty, eq. (2.13), and their plants.
+
+Inside:
+
+* :class:`AffineNonlinearSystem` -- ``x+ = f(x, u) + g(x, u) v + d`` (eq. (2.13)), with
+  ``f`` and ``g`` given as CasADi Functions or Python callables of CasADi symbols;
+  numeric evaluation and the CasADi Functions ``f_fun``, ``g_fun``, ``F_fun``;
+* :class:`NonlinearPlant` -- a :class:`~ampc.control.base.Plant` with the true
+  parameter sequence ``v_k`` and a seeded disturbance ``d_k``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from ampc.control.base import Plant
+from ampc.models.discretisation import as_casadi_function
+from ampc.models.linear import LazySequence, _matrix, _vector
+
+__all__ = ["AffineNonlinearSystem", "NonlinearPlant"]
+
+
+def _check_fun(F: ca.Function, name: str, n_x: int, n_u: int, out: tuple[int, int]) -> None:
+    if F.n_in() != 2:
+        raise ValueError(f"{name} must take (x, u), got {F.n_in()} inputs")
+    if F.size_in(0) != (n_x, 1) or F.size_in(1) != (n_u, 1):
+        raise ValueError(
+            f"{name} inputs must be x ({n_x}x1) and u ({n_u}x1), "
+            f"got {F.size_in(0)} and {F.size_in(1)}"
+        )
+    if F.size_out(0) != out and not (out[1] == 0 and F.numel_out(0) == 0):
+        raise ValueError(f"{name} output must have shape {out}, got {F.size_out(0)}")
+
+
+@dataclass(frozen=True)
+class AffineNonlinearSystem:
+    """``x+ = f(x, u) + g(x, u) v + d``, eq. (2.13).
+
+    Parameters
+    ----------
+    f
+        ``f(x, u) -> (n_x,)``: a ``casadi.Function`` of ``(x, u)`` or a Python callable
+        of CasADi symbols.
+    g
+        ``g(x, u) -> (n_x, n_v)`` likewise, or ``None`` when ``n_v == 0``.
+    n_x, n_u, n_v
+        Dimensions of state, input and parametric uncertainty.
+
+    Attributes
+    ----------
+    f_fun, g_fun
+        The CasADi Functions of ``f`` and ``g`` (``g_fun`` returns ``n_x x n_v``).
+    F_fun
+        ``F(x, u, v, d) = f(x, u) + g(x, u) v + d`` as a CasADi Function.
+    """
+
+    f: Callable[..., Any] | ca.Function
+    g: Callable[..., Any] | ca.Function | None
+    n_x: int
+    n_u: int
+    n_v: int = 0
+    f_fun: ca.Function = field(init=False, repr=False, compare=False)
+    g_fun: ca.Function = field(init=False, repr=False, compare=False)
+    F_fun: ca.Function = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        for nm in ("n_x", "n_u", "n_v"):
+            val = getattr(self, nm)
+            if isinstance(val, bool) or not isinstance(val, int | np.integer) or val < 0:
+                raise ValueError(f"{nm} must be a non-negative integer, got {val!r}")
+        n_x, n_u, n_v = int(self.n_x), int(self.n_u), int(self.n_v)
+        if n_x < 1 or n_u < 1:
+            raise ValueError(f"n_x and n_u must be >= 1, got {n_x}, {n_u}")
+        f_fun = as_casadi_function(self.f, (n_x, n_u), "f", ("x", "u"))
+        _check_fun(f_fun, "f", n_x, n_u, (n_x, 1))
+        x, u = ca.SX.sym("x", n_x), ca.SX.sym("u", n_u)
+        if self.g is None:
+            if n_v != 0:
+                raise ValueError(f"g is required when n_v = {n_v} > 0")
+            g_fun = ca.Function("g", [x, u], [ca.SX(n_x, 0)], ["x", "u"], ["out"])
+        else:
+            g_fun = as_casadi_function(self.g, (n_x, n_u), "g", ("x", "u"))
+            _check_fun(g_fun, "g", n_x, n_u, (n_x, n_v))
+        xm, um = ca.MX.sym("x", n_x), ca.MX.sym("u", n_u)
+        vm, dm = ca.MX.sym("v", n_v), ca.MX.sym("d", n_x)
+        nxt = f_fun(xm, um) + dm
+        if n_v:
+            nxt = nxt + ca.mtimes(g_fun(xm, um), vm)
+        F_fun = ca.Function("F", [xm, um, vm, dm], [nxt], ["x", "u", "v", "d"], ["x_next"])
+        object.__setattr__(self, "n_x", n_x)
+        object.__setattr__(self, "n_u", n_u)
+        object.__setattr__(self, "n_v", n_v)
+        object.__setattr__(self, "f_fun", f_fun)
+        object.__setattr__(self, "g_fun", g_fun)
+        object.__setattr__(self, "F_fun", F_fun)
+
+    @classmethod
+    def from_linear(
+        cls, A: Any, B: Any, G: Any = None
+    ) -> AffineNonlinearSystem:
+        """The linear system ``x+ = A x + B u + G v + d`` in the form (2.13)."""
+        Am = _matrix("A", A)
+        n_x = Am.shape[0]
+        if Am.shape != (n_x, n_x):
+            raise ValueError(f"A must be square, got {Am.shape}")
+        Bm = np.array(B, dtype=float)
+        if Bm.ndim == 1:
+            Bm = Bm[:, None]
+        Bm = _matrix("B", Bm)
+        if Bm.shape[0] != n_x:
+            raise ValueError(f"B must have {n_x} rows, got {Bm.shape}")
+        Gm = None if G is None else _matrix("G", G)
+        if Gm is not None and Gm.shape[0] != n_x:
+            raise ValueError(f"G must have {n_x} rows, got {Gm.shape}")
+        n_v = 0 if Gm is None else Gm.shape[1]
+        Ad, Bd = ca.DM(Am), ca.DM(Bm)
+        g = None if Gm is None else (lambda x, u: ca.DM(Gm) + 0 * x[0])
+        return cls(lambda x, u: ca.mtimes(Ad, x) + ca.mtimes(Bd, u), g, n_x, Bm.shape[1], n_v)
+
+    def eval_f(self, x: Any, u: Any) -> np.ndarray:
+        """Numeric ``f(x, u)``, shape ``(n_x,)``."""
+        return np.asarray(
+            self.f_fun(_vector("x", x, self.n_x), _vector("u", u, self.n_u))
+        ).reshape(self.n_x)
+
+    def eval_g(self, x: Any, u: Any) -> np.ndarray:
+        """Numeric ``g(x, u)``, shape ``(n_x, n_v)``."""
+        if self.n_v == 0:
+            return np.zeros((self.n_x, 0))
+        return np.asarray(
+            self.g_fun(_vector("x", x, self.n_x), _vector("u", u, self.n_u))
+        ).reshape(self.n_x, self.n_v)
+
+    def step(self, x: Any, u: Any, v: Any = None, d: Any = None) -> np.ndarray:
+        """Numeric ``f(x, u) + g(x, u) v + d`` (``v``, ``d`` default to zero)."""
+        xv, uv = _vector("x", x, self.n_x), _vector("u", u, self.n_u)
+        out = self.eval_f(xv, uv)
+        if self.n_v:
+            vv = np.zeros(self.n_v) if v is None else _vector("v", v, self.n_v)
+            out = out + self.eval_g(xv, uv) @ vv
+        elif v is not None and np.size(v) != 0:
+            raise ValueError("v must be empty for a system with n_v = 0")
+        if d is not None:
+            out = out + _vector("d", d, self.n_x)
+        return out
+
+
+class NonlinearPlant(Plant):
+    """True plant ``x_{k+1} = f(x_k, u_k) + g(x_k, u_k) v_k + d_k`` (eq. (2.13)).
+
+    Parameters
+    ----------
+    system
+        The :class:`AffineNonlinearSystem`.
+    v_true
+        Constant ``v*``, a ``(T, n_v)`` sequence or a seeded generator
+        (``sample(k, rng)`` / ``sequence(steps, rng)``, e.g. a drifting parameter with
+        rate bound ``delta_bar``). Required when ``n_v > 0``.
+    disturbance
+        ``None``, a ``(T, n_x)`` array or a generator of ``d_k``.
+    dt
+        Sampling period reported to the engine.
+    """
+
+    def __init__(
+        self,
+        system: AffineNonlinearSystem,
+        v_true: Any = None,
+        disturbance: Any = None,
+        dt: float = 1.0,
+    ) -> None:
+        if not isinstance(system, AffineNonlinearSystem):
+            raise TypeError("system must be an AffineNonlinearSystem")
+        if v_true is None and system.n_v > 0:
+            raise ValueError("v_true is required for a system with n_v > 0")
+        if not (np.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt must be positive and finite, got {dt}")
+        self.system = system
+        self.n_x, self.n_u, self.dt = system.n_x, system.n_u, float(dt)
+        self._v = LazySequence("v_true", v_true, system.n_v)
+        self._d = LazySequence("disturbance", disturbance, system.n_x)
+        self.reset(None)
+
+    def reset(self, seed: int | None = None) -> None:
+        """Re-seed the parameter and disturbance streams."""
+        s_v, s_d = np.random.SeedSequence(seed).spawn(2)
+        self._v.reset(s_v)
+        self._d.reset(s_d)
+
+    def true_parameter(self, k: int) -> np.ndarray | None:
+        """``v_k`` (``None`` when ``n_v == 0``)."""
+        return self._v[k] if self.system.n_v else None
+
+    def disturbance(self, k: int) -> np.ndarray:
+        """``d_k``."""
+        return self._d[k]
+
+    def step(self, x: np.ndarray, u: np.ndarray, k: int) -> np.ndarray:
+        """``f(x, u) + g(x, u) v_k + d_k``."""
+        v = self._v[k] if self.system.n_v else None
+        return self.system.step(x, u, v, self._d[k])

@@ -1,0 +1,278 @@
+"""The closed-loop engine: :func:`simulate` wires plant, estimator and controller.
+
+It is the only place that knows about time (DESIGN.md, "Interfaces"). At each sampling
+instant ``k`` it
+
+1. updates the estimator with the previous sample, the inputs applied since and ``x_k``
+   (for ``k > 0``);
+2. asks the controller for a :class:`~ampc.control.base.ControlAction`;
+3. applies the action's input rows open loop, one plant step each (a self-triggered
+   controller returns ``m > 1`` rows; the steps in between are not sampled), truncating
+   at ``steps``;
+
+and logs every step into a :class:`~ampc.sim.result.SimulationResult` with the guarantee
+:class:`~ampc.sim.result.Audit` and the metrics of :mod:`ampc.sim.metrics`.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from ampc.control.base import ControlAction, Controller, Estimator, Plant, SolveStatus
+from ampc.sim import metrics as _metrics
+from ampc.sim.result import Audit, ConstraintSpec, SimulationResult
+
+__all__ = ["count_constraint_violations", "simulate"]
+
+log = logging.getLogger(__name__)
+
+
+def _contains(s: Any, p: np.ndarray, tol: float) -> bool:
+    return bool(np.all(s.contains(p, tol=tol)))
+
+
+def _violates(constraints: ConstraintSpec, x: np.ndarray, u: np.ndarray | None) -> bool:
+    tol = constraints.tol
+    if constraints.state is not None and not _contains(constraints.state, x, tol):
+        return True
+    if u is None:
+        return False
+    if constraints.input is not None and not _contains(constraints.input, u, tol):
+        return True
+    if constraints.mixed is not None:
+        F, G = constraints.mixed
+        if np.any(np.asarray(F) @ x + np.asarray(G) @ u > 1.0 + tol):
+            return True
+    return False
+
+
+def count_constraint_violations(
+    state: np.ndarray, inputs: np.ndarray, constraints: ConstraintSpec | None
+) -> int:
+    """Number of steps ``k`` at which ``x_k``, ``u_k`` or ``(x_k, u_k)`` break a constraint.
+
+    ``state`` has ``K + 1`` rows and ``inputs`` ``K`` rows; the final state ``x_K`` is
+    checked against the state constraint alone (it counts as one more step).
+    """
+    if constraints is None:
+        return 0
+    x = np.asarray(state, dtype=float)
+    u = np.asarray(inputs, dtype=float)
+    if x.ndim != 2 or u.ndim != 2 or x.shape[0] != u.shape[0] + 1:
+        raise ValueError(
+            f"state must have one more row than inputs, got {x.shape} and {u.shape}"
+        )
+    n = sum(_violates(constraints, x[k], u[k]) for k in range(u.shape[0]))
+    return int(n + _violates(constraints, x[-1], None))
+
+
+def _vector(name: str, v: Any, n: int | None = None) -> np.ndarray:
+    a = np.asarray(v, dtype=float)
+    if a.ndim != 1 or (n is not None and a.shape[0] != n):
+        want = f"({n},)" if n is not None else "a 1-D vector"
+        raise ValueError(f"{name} must have shape {want}, got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} contains non-finite values")
+    return a
+
+
+def simulate(
+    plant: Plant,
+    controller: Controller,
+    x0: Sequence[float] | np.ndarray,
+    steps: int,
+    estimator: Estimator | None = None,
+    constraints: ConstraintSpec | None = None,
+    seed: int | None = None,
+    progress: bool = False,
+    weights: tuple[np.ndarray, np.ndarray] | None = None,
+) -> SimulationResult:
+    """Run one closed loop for ``steps`` plant steps.
+
+    Parameters
+    ----------
+    plant
+        The true system; ``plant.reset(seed)`` is called first. Its ``dt`` attribute,
+        if any, is the sampling period (default 1.0).
+    controller
+        Reset with ``x0``, then asked for an action at each sampling instant.
+    x0
+        Initial state, shape ``(n_x,)``.
+    steps
+        Number of plant steps ``K >= 1``.
+    estimator
+        Optional; reset first, updated at every sampling instant ``k > 0`` and once more
+        at the final instant ``K`` (so the log holds ``S + 1`` estimates).
+    constraints
+        What the audit checks (``None``: no constraint audit).
+    seed
+        Seed of the plant's disturbance / parameter generators.
+    progress
+        Show a tqdm progress bar.
+    weights
+        ``(Q, R)``: when given, the metrics include the cumulative and the average
+        quadratic cost (Sec. 3.5) of the run.
+
+    Returns
+    -------
+    SimulationResult
+        Every field filled; ``metrics`` holds ``number_of_solves``,
+        ``average_sampling_interval``, ``solver_failures``, ``median_solve_ms``,
+        ``p95_solve_ms``, ``max_solve_ms`` (and the costs with ``weights``).
+
+    Notes
+    -----
+    The audit's containment check at sampling instant ``k`` asks whether the estimator's
+    set (after the update with ``x_k``) contains ``plant.true_parameter(k)``, the
+    parameter acting over the next step; for constant parameters this is ``theta*``.
+    An estimator's :class:`~ampc.errors.EmptySetError` propagates: it means an
+    assumption was violated and the run is not meaningful.
+    """
+    if not isinstance(plant, Plant):
+        raise TypeError(f"plant must be an ampc Plant, got {type(plant).__name__}")
+    if not isinstance(controller, Controller):
+        raise TypeError(f"controller must be an ampc Controller, got {type(controller).__name__}")
+    if estimator is not None and not isinstance(estimator, Estimator):
+        raise TypeError(f"estimator must be an ampc Estimator, got {type(estimator).__name__}")
+    if isinstance(steps, bool) or not isinstance(steps, int | np.integer) or steps < 1:
+        raise ValueError(f"steps must be an integer >= 1, got {steps!r}")
+    if constraints is not None and not isinstance(constraints, ConstraintSpec):
+        raise TypeError("constraints must be an ampc.sim.ConstraintSpec or None")
+    steps = int(steps)
+    n_x = int(getattr(plant, "n_x", np.asarray(x0).size))
+    n_u = int(plant.n_u)
+    x0a = _vector("x0", x0, n_x)
+    name = str(getattr(controller, "name", type(controller).__name__))
+    dt = float(getattr(plant, "dt", 1.0))
+    if not (np.isfinite(dt) and dt > 0):
+        raise ValueError(f"plant.dt must be positive and finite, got {dt}")
+
+    plant.reset(seed)
+    controller.reset(x0a.copy())
+    if estimator is not None:
+        estimator.reset()
+
+    X = np.empty((steps + 1, n_x))
+    U = np.empty((steps, n_u))
+    X[0] = x0a
+    sampled = np.zeros(steps, dtype=bool)
+    infos: list[Any] = []
+    theta_hat: list[np.ndarray] = []
+    set_size: list[float] = []
+    truths: list[np.ndarray | None] = []
+    excluded = 0
+
+    def observe(k: int) -> None:
+        nonlocal excluded
+        truth = plant.true_parameter(k)
+        truths.append(None if truth is None else np.asarray(truth, dtype=float).ravel())
+        if estimator is None:
+            return
+        est = estimator.estimate
+        theta_hat.append(np.asarray(est.theta_hat, dtype=float).ravel())
+        set_size.append(float(est.size))
+        if truth is not None and not estimator.contains(np.asarray(truth, dtype=float)):
+            excluded += 1
+
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=steps, desc=name, leave=False)
+
+    observe(0)
+    k = 0
+    k_prev = 0
+    try:
+        while k < steps:
+            if k > 0 and estimator is not None:
+                estimator.update(X[k_prev], U[k_prev:k], X[k])
+                observe(k)
+            elif k > 0:
+                observe(k)
+            action = controller.act(X[k].copy(), k, estimator.estimate if estimator else None)
+            if not isinstance(action, ControlAction):
+                raise TypeError(
+                    f"controller {name!r} returned {type(action).__name__}, not a ControlAction"
+                )
+            u = np.asarray(action.inputs, dtype=float)
+            if u.ndim != 2 or u.shape[1] != n_u:
+                raise ValueError(
+                    f"controller {name!r} returned inputs of shape {u.shape}; "
+                    f"expected (m, {n_u}) for a plant with n_u = {n_u}"
+                )
+            infos.append(action.info)
+            k_prev = k
+            sampled[k] = True
+            for row in u[: steps - k]:
+                U[k] = row
+                x_next = np.asarray(plant.step(X[k].copy(), row.copy(), k), dtype=float)
+                X[k + 1] = _vector(f"plant.step(x, u, {k})", x_next.ravel(), n_x)
+                k += 1
+                if bar is not None:
+                    bar.update(1)
+        if estimator is not None:
+            estimator.update(X[k_prev], U[k_prev:steps], X[steps])
+        observe(steps)
+    finally:
+        if bar is not None:
+            bar.close()
+
+    S = len(infos)
+    solve_time = np.array([float(getattr(i, "solve_time", np.nan)) for i in infos])
+    status = np.array([str(getattr(i, "status", "")) for i in infos])
+    cost = np.array([float(getattr(i, "cost", np.nan)) for i in infos])
+    failures = int(sum(bool(getattr(i, "failed", False)) for i in infos))
+    slack = int(sum(bool(getattr(i, "slack_active", False)) for i in infos))
+    for j, info in enumerate(infos):
+        if getattr(info, "status", None) == SolveStatus.FALLBACK:
+            log.debug("%s: decision %d used fallback %s", name, j, info.fallback)
+
+    true_par = None
+    if truths and all(t is not None for t in truths):
+        true_par = np.vstack(truths)
+    audit = Audit(
+        constraint_violations=count_constraint_violations(X, U, constraints),
+        solver_failures=failures,
+        estimator_excluded_truth=excluded,
+        slack_steps=slack,
+        tolerances={
+            "constraint": float(constraints.tol) if constraints is not None else float("nan"),
+            "estimator_contains": 1e-9,
+        },
+    )
+
+    met: dict[str, float] = {
+        "number_of_solves": float(S),
+        "average_sampling_interval": _metrics.average_sampling_interval(sampled, dt),
+        "solver_failures": float(failures),
+    }
+    if S and np.all(np.isfinite(solve_time)) and np.all(solve_time >= 0):
+        st = _metrics.solve_time_stats(solve_time)
+        met.update({f"{k_.replace('_ms', '')}_solve_ms": v for k_, v in st.items()})
+    if weights is not None:
+        Q, R = weights
+        met["cumulative_cost"] = _metrics.cumulative_quadratic_cost(X, U, Q, R)
+        met["average_cost"] = _metrics.average_quadratic_cost(X, U, Q, R)
+
+    return SimulationResult(
+        controller=name,
+        dt=dt,
+        time=dt * np.arange(steps + 1),
+        state=X,
+        input=U,
+        sampled=sampled,
+        solve_time=solve_time,
+        solver_status=status,
+        cost=cost,
+        theta_hat=np.vstack(theta_hat) if estimator is not None else None,
+        set_size=np.array(set_size) if estimator is not None else None,
+        true_parameter=true_par,
+        infos=tuple(infos),
+        audit=audit,
+        metrics=met,
+    )
