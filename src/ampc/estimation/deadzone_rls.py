@@ -1,0 +1,447 @@
+"""Dead-zone RLS set-membership estimator of Chapter 6, eqs. (6.11a)-(6.11f).
+
+Contents
+--------
+* :class:`DeadZoneRLSState` -- the estimator state ``(theta_hat, psi, sigma_hat^2)``
+  (frozen).
+* :func:`deadzone_rls_step` -- one update (6.11a)-(6.11f), a pure function.
+* :func:`initial_state` -- the prior ``theta_hat(0)``, ``psi(0) = psi0 I``,
+  ``sigma_hat(0)``.
+* :class:`DeadZoneRLS` -- the :class:`~ampc.control.base.Estimator` wrapping them.
+
+The thesis writes the estimator for the scalar head-point distance ``r`` of the AGV; it
+is written here for a parameter ``theta in R^n`` with a scalar measurement
+``h = g' theta + d``, ``|d| <= d_check``, which is (6.11) with ``g^2 -> g g'`` and
+``g^2 psi -> g' psi g``; ``n = 1`` is the thesis's case. The estimated set is
+
+    ``R(k) = {theta : (theta - theta_hat)' psi^{-1} (theta - theta_hat) <= sigma_hat^2}``,
+
+an ellipsoid; for ``n = 1`` it is the interval ``|theta - theta_hat| <= sigma`` with
+``sigma = sqrt(psi) sigma_hat`` (Sec. 6.3.2), and in general ``sqrt(psi_ii) sigma_hat``
+is the half-width along coordinate ``i``.
+
+Facts used below (derived from (6.11), checked by the tests)
+------------------------------------------------------------
+With ``theta_tilde = theta - theta_hat`` for any ``theta`` and ``d = h - g' theta``:
+
+* ``V+ = V + lambda_f d^2 - lambda_f h_tilde^2 / (1 + lambda_f G)`` for
+  ``V = theta_tilde' psi^{-1} theta_tilde`` (Sherman-Morrison), so
+  ``V+ - sigma_hat^2+ = V - sigma_hat^2 + lambda_f (d^2 - d_check^2)``: any ``theta``
+  consistent with ``R(k)`` and the measurement stays in ``R(k+1)`` (Lemma 6.1, 1)).
+* With ``lambda_f`` of (6.11e), ``1 + lambda_f G = |h_tilde| / d_check``, hence
+  ``sigma_hat^2+ = sigma_hat^2 - (|h_tilde| - d_check)^2 / G`` (non-increasing) and the
+  new residual ``h - g' theta_hat+`` equals ``d_check sign(h_tilde)``: the update moves
+  the estimate just onto the edge of the dead zone.
+* ``sigma_hat^2+ < 0`` means ``R(k+1)`` is empty, hence no parameter in ``R(k)`` explains
+  the measurement with ``|d| <= d_check``; ``G = 0`` with ``|h_tilde| > d_check`` means
+  ``|h| > d_check`` with a zero regressor. Both contradict Assumption 6.1 and raise
+  :class:`~ampc.errors.EmptySetError`.
+
+Floating point: ``|h_tilde| - d_check`` is known only to within the rounding of
+``h - g' theta_hat`` (:func:`residual_rounding`, a few ulps of the magnitudes involved).
+An excess below that is treated as inside the dead zone, and ``sigma_hat^2+ < 0`` is an
+empty set only when ``|h_tilde| - d_check`` exceeds ``sigma_hat sqrt(G)`` by more than
+that; otherwise ``R(k+1)`` has collapsed onto a point and ``sigma_hat^2+ = 0``. This
+matters only in worst-case data (``theta*`` on the edge of ``R(k)`` and ``|d| = d_check``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ampc.control.base import Estimator, ParameterEstimate
+from ampc.errors import EmptySetError
+
+__all__ = [
+    "DeadZoneRLS",
+    "DeadZoneRLSState",
+    "deadzone_rls_step",
+    "initial_state",
+    "residual_rounding",
+]
+
+#: Rounding allowance, in units of the machine epsilon times the magnitudes that enter
+#: ``h_tilde = h - g' theta_hat`` (see :func:`residual_rounding`).
+ROUNDING_ULPS = 64.0
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a = np.array(a, dtype=float)
+    a.setflags(write=False)
+    return a
+
+
+def _finite_scalar(x: Any, name: str) -> float:
+    try:
+        a = np.asarray(x, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise TypeError(f"{name} must be a real number, got {type(x).__name__}") from exc
+    if a.size != 1:
+        raise ValueError(f"{name} must be a scalar, got shape {a.shape}")
+    v = float(a.reshape(()))
+    if not np.isfinite(v):
+        raise ValueError(f"{name} must be finite, got {v}")
+    return v
+
+
+def _finite_vector(x: Any, name: str, n: int | None = None) -> np.ndarray:
+    try:
+        a = np.atleast_1d(np.asarray(x, dtype=float))
+    except (TypeError, ValueError) as exc:
+        raise TypeError(f"{name} must be numeric, got {type(x).__name__}") from exc
+    if a.ndim != 1:
+        raise ValueError(f"{name} must be 1-D, got shape {a.shape}")
+    if n is not None and a.shape != (n,):
+        raise ValueError(f"{name} must have shape ({n},), got {a.shape}")
+    if a.size == 0:
+        raise ValueError(f"{name} must not be empty")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} must be finite, got {a}")
+    return a
+
+
+def _noise_bound(x: Any) -> float:
+    v = _finite_scalar(x, "noise_bound")
+    if not v > 0:
+        # (6.11e) divides by d_check; Assumption 6.1 takes it positive
+        raise ValueError(f"noise_bound must be > 0 (Assumption 6.1), got {v}")
+    return v
+
+
+@dataclass(frozen=True)
+class DeadZoneRLSState:
+    """State of the dead-zone RLS estimator at instant ``k``.
+
+    Attributes
+    ----------
+    theta_hat
+        Estimate ``theta_hat(k)``, shape ``(n,)``.
+    psi_inv
+        Information matrix ``psi^{-1}(k)``, shape ``(n, n)``, updated additively by (6.11a).
+    psi
+        ``psi(k)`` (its inverse), shape ``(n, n)``.
+    sigma_hat_sq
+        ``sigma_hat^2(k) >= 0``.
+    lambda_f
+        Gain ``lambda_f(k)`` of the update that produced this state (0 for the prior and
+        inside the dead zone).
+    """
+
+    theta_hat: np.ndarray
+    psi_inv: np.ndarray
+    psi: np.ndarray
+    sigma_hat_sq: float
+    lambda_f: float = 0.0
+
+    def __post_init__(self) -> None:
+        th = _finite_vector(self.theta_hat, "theta_hat")
+        n = th.size
+        mats = {}
+        for name in ("psi_inv", "psi"):
+            m = np.asarray(getattr(self, name), dtype=float)
+            if m.shape != (n, n):
+                raise ValueError(f"{name} must have shape ({n}, {n}), got {m.shape}")
+            if not np.all(np.isfinite(m)):
+                raise ValueError(f"{name} must be finite")
+            mats[name] = m
+        s2 = _finite_scalar(self.sigma_hat_sq, "sigma_hat_sq")
+        if s2 < 0:
+            raise ValueError(f"sigma_hat_sq must be >= 0, got {s2}")
+        lam = _finite_scalar(self.lambda_f, "lambda_f")
+        if lam < 0:
+            raise ValueError(f"lambda_f must be >= 0, got {lam}")
+        object.__setattr__(self, "theta_hat", _frozen(th))
+        object.__setattr__(self, "psi_inv", _frozen(mats["psi_inv"]))
+        object.__setattr__(self, "psi", _frozen(mats["psi"]))
+        object.__setattr__(self, "sigma_hat_sq", s2)
+        object.__setattr__(self, "lambda_f", lam)
+
+    @property
+    def n(self) -> int:
+        """Number of parameters."""
+        return int(self.theta_hat.size)
+
+    @property
+    def sigma_hat(self) -> float:
+        """``sigma_hat(k)``."""
+        return float(np.sqrt(self.sigma_hat_sq))
+
+    @property
+    def half_widths(self) -> np.ndarray:
+        """``sqrt(psi_ii) sigma_hat``: half-width of ``R(k)`` along each coordinate.
+
+        For ``n = 1`` this is ``sigma(k) = sqrt(psi(k)) sigma_hat(k)`` of Sec. 6.3.2.
+        """
+        return np.sqrt(np.clip(np.diag(self.psi), 0.0, None)) * self.sigma_hat
+
+    def lyapunov(self, theta: Any) -> float:
+        """``V = (theta - theta_hat)' psi^{-1} (theta - theta_hat)`` (proof of Lemma 6.1)."""
+        e = _finite_vector(theta, "theta", self.n) - self.theta_hat
+        return float(e @ self.psi_inv @ e)
+
+
+def initial_state(theta0: Any, sigma0: float, psi0: Any = 1.0) -> DeadZoneRLSState:
+    """Prior of (6.11): ``theta_hat(0) = theta0``, ``psi(0) = psi0 I``, ``sigma_hat(0) = sigma0``.
+
+    ``psi0`` is a positive scalar (``psi(0) = psi0 I``; the thesis takes 1) or an
+    ``(n, n)`` symmetric positive definite matrix.
+    """
+    th = _finite_vector(theta0, "theta0")
+    n = th.size
+    s0 = _finite_scalar(sigma0, "sigma0")
+    if not s0 > 0:
+        raise ValueError(f"sigma0 must be > 0, got {s0}")
+    p = np.asarray(psi0, dtype=float)
+    if p.size == 1:
+        p0 = _finite_scalar(p, "psi0")
+        if not p0 > 0:
+            raise ValueError(f"psi0 must be > 0, got {p0}")
+        psi = p0 * np.eye(n)
+    else:
+        if p.shape != (n, n):
+            raise ValueError(f"psi0 must be a scalar or have shape ({n}, {n}), got {p.shape}")
+        if not np.all(np.isfinite(p)):
+            raise ValueError("psi0 must be finite")
+        if not np.allclose(p, p.T, rtol=1e-10, atol=0.0):
+            raise ValueError("psi0 must be symmetric")
+        psi = 0.5 * (p + p.T)
+        if np.linalg.eigvalsh(psi).min() <= 0:
+            raise ValueError("psi0 must be positive definite")
+    return DeadZoneRLSState(th, np.linalg.inv(psi), psi, s0 * s0, 0.0)
+
+
+def deadzone_rls_step(
+    state: DeadZoneRLSState, h: float, g: Any, noise_bound: float
+) -> DeadZoneRLSState:
+    """One dead-zone RLS update, eqs. (6.11a)-(6.11f).
+
+    Parameters
+    ----------
+    state
+        State at instant ``k``.
+    h
+        Measurement ``h(k+1)``.
+    g
+        Regressor ``g(k)``, shape ``(n,)`` (a scalar for ``n = 1``), with
+        ``h(k+1) = g(k)' theta* + d(k)``.
+    noise_bound
+        ``d_check > 0`` with ``|d(k)| <= d_check``.
+
+    Returns
+    -------
+    The state at ``k + 1``:
+
+    * ``h_tilde = h - g' theta_hat`` (6.11c), ``G = g' psi g`` (6.11d),
+    * ``lambda_f = 0`` if ``h_tilde^2 <= d_check^2``, else
+      ``(|h_tilde| - d_check) / (d_check G)`` (6.11e),
+    * ``psi^{-1}+ = psi^{-1} + lambda_f g g'`` (6.11a),
+    * ``theta_hat+ = theta_hat + lambda_f psi+ g h_tilde`` (6.11b),
+    * ``sigma_hat^2+ = sigma_hat^2 + lambda_f d_check^2
+      - lambda_f h_tilde^2 / (1 + lambda_f G)`` (6.11f).
+
+    Raises
+    ------
+    EmptySetError
+        When the measurement is inconsistent with ``R(k)`` and the noise bound
+        (``G = 0`` with ``|h_tilde| > d_check``, or ``sigma_hat^2+ < 0``): Assumption 6.1
+        is violated.
+    """
+    if not isinstance(state, DeadZoneRLSState):
+        raise TypeError(f"state must be a DeadZoneRLSState, got {type(state).__name__}")
+    h = _finite_scalar(h, "h")
+    g = _finite_vector(g, "g", state.n)
+    dbar = _noise_bound(noise_bound)
+
+    h_tilde = h - float(g @ state.theta_hat)
+    # |h_tilde| is only known to within the rounding of its evaluation: excesses over the
+    # dead zone below that carry no information and are treated as inside it
+    excess = abs(h_tilde) - dbar
+    rounding = residual_rounding(h, g, state.theta_hat, dbar)
+    if h_tilde * h_tilde <= dbar * dbar or excess <= rounding:
+        # dead zone: the measurement carries no information beyond R(k)
+        return DeadZoneRLSState(state.theta_hat, state.psi_inv, state.psi, state.sigma_hat_sq)
+    G = float(g @ state.psi @ g)
+    if not G > 0:
+        raise EmptySetError(
+            "dead-zone RLS: Assumption 6.1 violated (noise bound): the regressor is zero "
+            f"(G = g' psi g = {G:.3g}) but |h_tilde| = {abs(h_tilde):.6g} exceeds "
+            f"d_check = {dbar:.6g}, so |d| = |h - g' theta| > d_check for every theta"
+        )
+    lam = (abs(h_tilde) - dbar) / (dbar * G)
+    psi_inv = state.psi_inv + lam * np.outer(g, g)
+    psi_inv = 0.5 * (psi_inv + psi_inv.T)
+    psi = np.linalg.inv(psi_inv)
+    psi = 0.5 * (psi + psi.T)
+    theta_hat = state.theta_hat + lam * (psi @ g) * h_tilde
+    s2 = state.sigma_hat_sq + lam * dbar**2 - lam * h_tilde**2 / (1.0 + lam * G)
+    if s2 < 0:
+        # sigma_hat^2+ = sigma_hat^2 - excess^2 / G < 0 iff excess > sigma_hat sqrt(G): the
+        # set is empty unless that holds only within the rounding of h_tilde (then R(k+1)
+        # has collapsed onto a point, sigma_hat^2+ = 0)
+        if excess <= state.sigma_hat * np.sqrt(G) + rounding:
+            s2 = 0.0
+        else:
+            raise EmptySetError(
+                "dead-zone RLS: Assumption 6.1 violated: the estimated set R(k+1) is empty "
+                f"(sigma_hat^2 = {s2:.6g} < 0 after the update from "
+                f"sigma_hat^2 = {state.sigma_hat_sq:.6g}); no parameter in R(k) explains "
+                f"the measurement h = {h:.6g} with |d| <= d_check = {dbar:.6g} "
+                f"(|h_tilde| = {abs(h_tilde):.6g}, G = {G:.6g}): either the disturbance "
+                "bound or r* in R_0 does not hold"
+            )
+    return DeadZoneRLSState(theta_hat, psi_inv, psi, s2, lam)
+
+
+def residual_rounding(h: float, g: np.ndarray, theta_hat: np.ndarray, noise_bound: float) -> float:
+    """Bound on the floating-point error of ``|h - g' theta_hat| - d_check``.
+
+    ``ROUNDING_ULPS * eps * (|h| + sum_i |g_i theta_hat_i| + d_check)``: the usual error
+    bound of a dot product and two subtractions, with a safety factor for the rounding
+    already carried by ``theta_hat``.
+    """
+    scale = abs(h) + float(np.abs(g) @ np.abs(theta_hat)) + noise_bound
+    return ROUNDING_ULPS * float(np.finfo(float).eps) * scale
+
+
+class DeadZoneRLS(Estimator):
+    """Dead-zone RLS set-membership estimator (6.11a)-(6.11f) as an ``Estimator``.
+
+    Parameters
+    ----------
+    theta0
+        Prior estimate ``theta_hat(0)`` (``r_bar_0`` in Ch.6), scalar or shape ``(n,)``.
+    sigma0
+        ``sigma_hat(0) > 0`` (``sigma_check`` in Ch.6).
+    noise_bound
+        ``d_check > 0``, the bound on ``|d|`` in ``h = g' theta + d``.
+    regressor
+        ``regressor(x_prev, u_prev, x) -> (h, g)``; for the AGV
+        ``functools.partial(agv_regression, dt=delta)``.
+    psi0
+        ``psi(0) = psi0 I`` (scalar) or an SPD ``(n, n)`` matrix; the thesis takes 1.
+
+    Notes
+    -----
+    The estimator is periodic (Algorithm 6.1 updates at every sampling instant): an
+    :meth:`update` takes exactly one input. ``estimate.size`` is the largest half-width
+    ``max_i sqrt(psi_ii) sigma_hat``, which is ``sigma(k)`` of Sec. 6.3.2 for ``n = 1``.
+    """
+
+    def __init__(
+        self,
+        theta0: Any,
+        sigma0: float,
+        noise_bound: float,
+        regressor: Callable[[np.ndarray, np.ndarray, np.ndarray], tuple[Any, Any]],
+        psi0: Any = 1.0,
+    ) -> None:
+        if not callable(regressor):
+            raise TypeError("regressor must be callable: (x_prev, u_prev, x) -> (h, g)")
+        self.noise_bound = _noise_bound(noise_bound)
+        self.regressor = regressor
+        self._prior = initial_state(theta0, sigma0, psi0)
+        self.state = self._prior
+        self.n_updates = 0
+
+    def reset(self) -> None:
+        """Return to the prior ``R(0)``."""
+        self.state = self._prior
+        self.n_updates = 0
+
+    def update(self, x_prev: np.ndarray, inputs: np.ndarray, x: np.ndarray) -> None:
+        """Incorporate the measurement ``(x_prev, u, x)`` via (6.11a)-(6.11f).
+
+        ``inputs`` has shape ``(1, n_u)`` (a 1-D input is taken as one input).
+
+        Raises
+        ------
+        ValueError
+            For more than one input (this estimator is periodic).
+        EmptySetError
+            When the set becomes empty (Assumption 6.1 violated).
+        """
+        u = np.asarray(inputs, dtype=float)
+        if u.ndim == 1:
+            u = u[None, :]
+        if u.ndim != 2 or u.shape[0] < 1:
+            raise ValueError(f"inputs must have shape (m, n_u), got {u.shape}")
+        if u.shape[0] > 1:
+            raise ValueError(
+                f"DeadZoneRLS is a periodic estimator (Algorithm 6.1): inputs must hold one "
+                f"input per update, got m = {u.shape[0]}"
+            )
+        if not np.all(np.isfinite(u)):
+            raise ValueError("inputs must be finite")
+        h, g = self.regressor(x_prev, u[-1], x)
+        self.state = deadzone_rls_step(self.state, h, g, self.noise_bound)
+        self.n_updates += 1
+
+    @property
+    def theta_hat(self) -> np.ndarray:
+        """Current estimate ``theta_hat(k)``."""
+        return self.state.theta_hat.copy()
+
+    @property
+    def sigma(self) -> np.ndarray:
+        """Half-widths ``sqrt(psi_ii) sigma_hat`` (``sigma(k)`` of Sec. 6.3.2 for n = 1)."""
+        return self.state.half_widths
+
+    @property
+    def estimate(self) -> ParameterEstimate:
+        """Point estimate, set ``R(k)`` and ``size = max half-width`` (``sigma(k)``).
+
+        ``set`` is an :class:`ampc.sets.ellipsoid.Ellipsoid` with shape
+        ``sigma_hat^2 psi`` when that module is available and the set is not degenerate
+        (``sigma_hat > 0``), else ``None``. ``extra`` holds ``sigma`` (scalar for n = 1,
+        else the per-coordinate half-widths), ``sigma_hat``, ``psi``, ``lambda_f`` (of the
+        latest update) and ``bounds = (lo, hi)``, the bounding box of ``R(k)``.
+        """
+        st = self.state
+        hw = st.half_widths
+        sigma: float | np.ndarray = float(hw[0]) if st.n == 1 else hw.copy()
+        return ParameterEstimate(
+            theta_hat=st.theta_hat.copy(),
+            set=_ellipsoid(st),
+            size=float(hw.max()),
+            extra={
+                "sigma": sigma,
+                "sigma_hat": st.sigma_hat,
+                "psi": float(st.psi[0, 0]) if st.n == 1 else st.psi.copy(),
+                "lambda_f": st.lambda_f,
+                "bounds": (st.theta_hat - hw, st.theta_hat + hw),
+            },
+        )
+
+    def contains(self, theta: np.ndarray, tol: float = 1e-9) -> bool:
+        """True when ``theta`` lies in ``R(k)`` enlarged by ``tol``.
+
+        The test is ``||theta - theta_hat||_{psi^{-1}} <= sigma_hat + tol sqrt(lambda_max(
+        psi^{-1}))``, which holds for every point within Euclidean distance ``tol`` of
+        ``R(k)``; for ``n = 1`` it is exactly ``|theta - theta_hat| <= sigma + tol``.
+        """
+        tol = _finite_scalar(tol, "tol")
+        if tol < 0:
+            raise ValueError(f"tol must be >= 0, got {tol}")
+        st = self.state
+        v = st.lyapunov(theta)
+        slack = tol * np.sqrt(max(float(np.linalg.eigvalsh(st.psi_inv).max()), 0.0))
+        return bool(np.sqrt(max(v, 0.0)) <= st.sigma_hat + slack)
+
+
+def _ellipsoid(state: DeadZoneRLSState) -> Any:
+    """``R(k)`` as an Ellipsoid, if the sets module provides one and R(k) is full-dimensional."""
+    try:
+        from ampc.sets.ellipsoid import Ellipsoid
+    except ImportError:
+        return None
+    if not state.sigma_hat_sq > 0:
+        return None
+    try:
+        return Ellipsoid(state.theta_hat, state.sigma_hat_sq * state.psi)
+    except ValueError:
+        # numerically degenerate shape (the set has collapsed along some direction)
+        return None
