@@ -1,1 +1,40 @@
-"""ampc.experiments"""
+"""Thesis studies as named experiments, their result files, the report and campaigns.
+
+Inside
+------
+* :mod:`~ampc.experiments.registry`: :class:`Experiment`, :class:`RunSpec`,
+  :class:`ExperimentOutput`, :func:`register`, :func:`get`, :func:`names` (re-exported
+  here).
+* :mod:`~ampc.experiments.results`: one run's folder (``summary.json``,
+  ``trajectories.npz``, figures), written atomically.
+* :mod:`~ampc.experiments.report`: ``report.md``, thesis tables against ours.
+* :mod:`~ampc.experiments.campaign`: Monte Carlo campaigns on dask.distributed, recorded
+  in SQLite and resumable.
+* One module per study (``nominal_linear``, ``ch6_agv``, ...), each registering itself
+  when imported; :func:`load_all` imports them all.
+
+Importing this package imports neither the studies nor Dask, so ``ampc list`` and
+library users pay only for what they use.
+"""
+
+from ampc.experiments.registry import (
+    Experiment,
+    ExperimentOutput,
+    RunSpec,
+    UnknownExperimentError,
+    get,
+    load_all,
+    names,
+    register,
+)
+
+__all__ = [
+    "Experiment",
+    "ExperimentOutput",
+    "RunSpec",
+    "UnknownExperimentError",
+    "get",
+    "load_all",
+    "names",
+    "register",
+]

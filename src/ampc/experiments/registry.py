@@ -7,11 +7,17 @@ An experiment module defines its run function and figures and registers itself::
 :func:`load_all` imports the experiment modules listed in :data:`EXPERIMENT_MODULES` so
 that the registry is complete; the command line, ``ampc reproduce`` and campaigns use
 :func:`get` and :func:`names`.
+
+Further modules (a user's own studies, the toy experiments of the test suite) are named,
+comma-separated by their full import names, in the environment variable
+:data:`EXTRA_MODULES_ENV` (``AMPC_EXPERIMENT_MODULES``); :func:`load_all` imports them
+too, and campaigns pass them on to their Dask workers (:func:`extra_modules`).
 """
 
 from __future__ import annotations
 
 import importlib
+import os
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,10 +29,12 @@ from ampc.sim.result import SimulationResult
 
 __all__ = [
     "EXPERIMENT_MODULES",
+    "EXTRA_MODULES_ENV",
     "Experiment",
     "ExperimentOutput",
     "RunSpec",
     "UnknownExperimentError",
+    "extra_modules",
     "get",
     "load_all",
     "names",
@@ -35,6 +43,9 @@ __all__ = [
 
 #: Modules (under ``ampc.experiments``) that register an experiment when imported.
 EXPERIMENT_MODULES: tuple[str, ...] = ("nominal_linear", "ch6_agv")
+
+#: Environment variable listing extra experiment modules (full import names, comma-separated).
+EXTRA_MODULES_ENV = "AMPC_EXPERIMENT_MODULES"
 
 
 class UnknownExperimentError(KeyError):
@@ -138,8 +149,21 @@ def register(experiment: Experiment) -> Experiment:
     return experiment
 
 
+def extra_modules() -> tuple[str, ...]:
+    """The extra experiment modules named in :data:`EXTRA_MODULES_ENV` (may be empty)."""
+    raw = os.environ.get(EXTRA_MODULES_ENV, "")
+    return tuple(part.strip() for part in raw.split(",") if part.strip())
+
+
 def load_all() -> None:
-    """Import every experiment module so that the registry is complete."""
+    """Import every experiment module so that the registry is complete.
+
+    Raises
+    ------
+    ImportError
+        When a module named in :data:`EXTRA_MODULES_ENV` cannot be imported (a user's
+        explicit request, so it is not skipped silently).
+    """
     for module in EXPERIMENT_MODULES:
         try:
             importlib.import_module(f"ampc.experiments.{module}")
@@ -147,6 +171,14 @@ def load_all() -> None:
             # A module listed but not yet written is skipped; a broken import is not.
             if exc.name != f"ampc.experiments.{module}":
                 raise
+    for module in extra_modules():
+        try:
+            importlib.import_module(module)
+        except ImportError as exc:
+            raise ImportError(
+                f"cannot import experiment module {module!r} named in {EXTRA_MODULES_ENV}: "
+                f"{exc}"
+            ) from exc
 
 
 def names() -> list[str]:

@@ -1,0 +1,633 @@
+"""Robustness-constraint MPC for the AGV of Chapter 6: ALMPC (Alg. 6.1) and RMPC.
+
+Inside
+------
+* :class:`ALMPCConfig` -- the data of Alg. 6.1 (``T``, ``delta``, ``Q``, ``R``, ``P``,
+  ``K``, ``epsilon``, ``xi_x``, ``xi_e``, ``xi_alpha``, ``xi_u``, input bounds, prior).
+* :func:`shrinkage_rate` -- the dynamic shrinkage rate ``alpha(k)`` of (6.14);
+  :func:`robustness_bound` -- the radius of ``X(l|k)`` in (6.15).
+* :class:`RobustnessConstraintNLP` -- the MPC problem (6.16), built once with CasADi
+  and re-solved with new parameters (state, reference window, ``r_hat``, ``alpha``).
+* :class:`ALMPC` -- Alg. 6.1: the NLP with ``r_hat(k)`` and ``alpha(k)`` from the
+  dead-zone RLS estimate; :class:`RMPC` -- the same NLP with ``r_hat = r0_bar`` and the
+  constant shrinkage ``1 / xi_alpha`` (the baseline of Sec. 6.5).
+
+Formulation
+-----------
+Single shooting of the nominal model (6.7) with ``r_hat(k)``: the decision variables are
+``u(l|k)``, ``l = 0..T-1`` (``2T`` numbers) and one slack ``s_l >= 0`` per robustness
+constraint. The cost is (6.12), ``sum_{l<T} ||p_e(l|k)||_Q^2 + ||u_e(l|k)||_R^2 +
+||p_e(T|k)||_P^2`` with ``p_e(l|k) = f_p(eta(l|k), eta_s(k+l))`` (6.16c) and ``u_e`` of
+(6.8) with ``r_hat(k)``; the input bounds (6.16e) are simple bounds. The robustness
+constraint (6.16d) is imposed on squared norms (smooth):
+``||p_e(l|k)||^2 - b_l^2 <= s_l``, ``b_l = alpha(k) epsilon ((T-l) xi_x + l)/T``,
+``l = 0..T``, and ``rho sum s_l`` is added to the cost (exact L1 penalty: ``s = 0``
+whenever the hard problem is feasible and ``rho`` exceeds its multipliers). The
+``l = 0`` constraint involves only the measured ``p_e(k)``; with the data of Sec. 6.5
+it is violated at ``k = 0`` (``||p_e(0)|| = 0.283 > b_0 = 0.198``) and in the first
+steps, so the hard problem (6.16) is infeasible there: the soft problem is solved and
+:attr:`SolveInfo.slack_active` reports it.
+
+Solvers: ``"ipopt"`` (reference) or ``"sqp"`` (CasADi ``sqpmethod`` with the ``qrqp``
+active-set QP solver and exact Hessian, much faster on this 16-variable problem; the
+same KKT point to solver tolerance, IPOPT retried if it fails). A failed solve applies
+the declared fallback: the shifted previous solution, else the terminal law (6.13)
+clipped to ``U``; ``SolveStatus.FALLBACK``, never an exception.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from ampc.control.base import ControlAction, Controller, ParameterEstimate, SolveInfo, SolveStatus
+from ampc.models.agv import (
+    PathReference,
+    euler_step,
+    input_error,
+    position_error,
+    terminal_control_law,
+)
+
+__all__ = [
+    "ALMPC",
+    "RMPC",
+    "ALMPCConfig",
+    "NLPSolution",
+    "RobustnessConstraintNLP",
+    "robustness_bound",
+    "robustness_bounds",
+    "shrinkage_rate",
+]
+
+SOLVERS = ("ipopt", "sqp")
+
+
+def _eye(a: float) -> np.ndarray:
+    return a * np.eye(2)
+
+
+def _real(name: str, value: object, *, positive: bool = True, allow_zero: bool = False) -> float:
+    if isinstance(value, bool):
+        raise TypeError(f"{name} must be a real number, got a bool")
+    try:
+        v = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        raise TypeError(f"{name} must be a real number, got {value!r}") from None
+    if not math.isfinite(v):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    if positive and (v < 0 or (v == 0 and not allow_zero)):
+        raise ValueError(f"{name} must be {'>= 0' if allow_zero else '> 0'}, got {value!r}")
+    return v
+
+
+def _spd2(name: str, M: object) -> np.ndarray:
+    a = np.asarray(M, dtype=float)
+    if a.shape != (2, 2) or not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} must be a finite 2x2 matrix, got shape {a.shape}")
+    if not np.allclose(a, a.T) or np.linalg.eigvalsh(a).min() <= 0:
+        raise ValueError(f"{name} must be symmetric positive definite")
+    return a
+
+
+@dataclass(frozen=True)
+class ALMPCConfig:
+    """Data of Alg. 6.1 (defaults: Sec. 6.5).
+
+    Attributes
+    ----------
+    T
+        Prediction horizon.
+    dt
+        Sampling period ``delta``.
+    Q, R, P
+        Stage and terminal weights of (6.12).
+    K
+        Terminal gain of (6.13) (used by the fallback terminal law).
+    epsilon
+        Level of ``Omega`` (6.13), scale of the robustness constraint (6.15).
+    xi_x, xi_e, xi_alpha
+        Robustness-constraint parameters of (6.14)-(6.15).
+    xi_u
+        Input scaling of Lemma 6.2 (recorded; enters the design only).
+    v_max, omega_max
+        Input bounds ``|v| <= v_max``, ``|omega| <= omega_max`` (6.16e).
+    r_nominal
+        ``r0_bar``, centre of ``R0`` (the RMPC's fixed model, the ALMPC's ``r_hat(0)``).
+    sigma_max
+        ``sigma_check = sigma_hat(0)`` in (6.14).
+    penalty
+        ``rho`` of the exact L1 penalty on the robustness-constraint slacks.
+    solver
+        ``"ipopt"`` or ``"sqp"``.
+    tol
+        Solver tolerance (KKT), tight so that both solvers give the same optimum.
+    slack_tol
+        A slack above this (m^2) counts as active.
+    """
+
+    T: int = 5
+    dt: float = 0.1
+    Q: np.ndarray = field(default_factory=lambda: _eye(0.02))
+    R: np.ndarray = field(default_factory=lambda: _eye(0.1))
+    P: np.ndarray = field(default_factory=lambda: _eye(0.4656))
+    K: np.ndarray = field(default_factory=lambda: _eye(-0.4449))
+    epsilon: float = 0.0996
+    xi_x: float = 2.0823
+    xi_e: float = 0.0346
+    xi_alpha: float = 1.0457
+    xi_u: float = 1.0
+    v_max: float = 0.6
+    omega_max: float = math.pi / 8
+    r_nominal: float = 0.7
+    sigma_max: float = 0.25
+    penalty: float = 1e3
+    solver: str = "ipopt"
+    tol: float = 1e-12
+    slack_tol: float = 1e-8
+
+    def __post_init__(self) -> None:
+        if isinstance(self.T, bool) or not isinstance(self.T, int | np.integer) or self.T < 1:
+            raise ValueError(f"T must be an integer >= 1, got {self.T!r}")
+        for name in ("dt", "epsilon", "xi_alpha", "xi_u", "v_max", "omega_max", "r_nominal",
+                     "penalty", "tol", "slack_tol"):
+            _real(name, getattr(self, name))
+        _real("xi_e", self.xi_e, allow_zero=True)
+        _real("sigma_max", self.sigma_max, allow_zero=True)
+        if _real("xi_x", self.xi_x) <= 1:
+            raise ValueError(f"xi_x must be > 1 (6.15), got {self.xi_x}")
+        for name in ("Q", "R", "P"):
+            object.__setattr__(self, name, _spd2(name, getattr(self, name)))
+        K = np.asarray(self.K, dtype=float)
+        if K.shape != (2, 2) or not np.all(np.isfinite(K)):
+            raise ValueError(f"K must be a finite 2x2 matrix, got shape {K.shape}")
+        object.__setattr__(self, "K", K)
+        if self.solver not in SOLVERS:
+            raise ValueError(f"solver must be one of {SOLVERS}, got {self.solver!r}")
+
+
+def shrinkage_rate(sigma: float, xi_e: float, xi_alpha: float, sigma_max: float) -> float:
+    """Dynamic shrinkage rate ``alpha(k) = exp(xi_e (sigma_check - sigma(k))) / xi_alpha``, (6.14).
+
+    Parameters
+    ----------
+    sigma
+        ``sigma(k) = sqrt(psi(k)) sigma_hat(k) >= 0``, the estimation-error bound.
+    xi_e, xi_alpha
+        Tuning factors (``xi_e >= 0``, ``xi_alpha > 0``).
+    sigma_max
+        ``sigma_check``.
+    """
+    s = _real("sigma", sigma, allow_zero=True)
+    xe = _real("xi_e", xi_e, allow_zero=True)
+    xa = _real("xi_alpha", xi_alpha)
+    sm = _real("sigma_max", sigma_max, allow_zero=True)
+    return math.exp(xe * (sm - s)) / xa
+
+
+def robustness_bound(l: int, T: int, alpha: float, epsilon: float, xi_x: float) -> float:
+    """Radius of the robustness constraint ``X(l|k)``: ``alpha eps ((T-l) xi_x + l)/T``, (6.15)."""
+    if isinstance(T, bool) or not isinstance(T, int | np.integer) or T < 1:
+        raise ValueError(f"T must be an integer >= 1, got {T!r}")
+    if isinstance(l, bool) or not isinstance(l, int | np.integer) or not 0 <= l <= T:
+        raise ValueError(f"l must be an integer in [0, T] = [0, {T}], got {l!r}")
+    a = _real("alpha", alpha)
+    e = _real("epsilon", epsilon)
+    x = _real("xi_x", xi_x)
+    return a * e * ((T - l) * x + l) / T
+
+
+def robustness_bounds(T: int, alpha: float, epsilon: float, xi_x: float) -> np.ndarray:
+    """``[b_0, ..., b_T]`` of (6.15) (see :func:`robustness_bound`)."""
+    return np.array([robustness_bound(l, T, alpha, epsilon, xi_x) for l in range(T + 1)])
+
+
+@dataclass(frozen=True)
+class NLPSolution:
+    """One solve of (6.16).
+
+    Attributes
+    ----------
+    success
+        The solver reported convergence.
+    solver_status
+        Its status string.
+    inputs
+        ``(T, 2)`` optimal ``u(l|k)``.
+    slack
+        ``(T+1,)`` slacks of the robustness constraints.
+    cost
+        ``J_T`` of (6.9a)/(6.12) (without the penalty).
+    penalty
+        ``rho sum s_l``.
+    eta
+        ``(T+1, 3)`` predicted nominal states.
+    p_e
+        ``(T+1, 2)`` predicted position errors.
+    lam_g
+        Multipliers of the robustness constraints.
+    iterations
+        Solver iterations.
+    """
+
+    success: bool
+    solver_status: str
+    inputs: np.ndarray
+    slack: np.ndarray
+    cost: float
+    penalty: float
+    eta: np.ndarray
+    p_e: np.ndarray
+    lam_g: np.ndarray
+    iterations: int
+
+
+class RobustnessConstraintNLP:
+    """The MPC problem (6.16) with soft robustness constraints, built once.
+
+    Parameters of each solve: the measured state ``eta(k)``, the reference window
+    ``eta_s(k..k+T)``, ``u_s(k..k+T-1)``, the model parameter ``r_hat`` and the
+    constraint radii ``b_0..b_T`` of (6.15).
+
+    Parameters
+    ----------
+    config
+        The controller data.
+    solver
+        ``"ipopt"`` or ``"sqp"`` (default: ``config.solver``).
+    """
+
+    def __init__(self, config: ALMPCConfig, solver: str | None = None) -> None:
+        if not isinstance(config, ALMPCConfig):
+            raise TypeError(f"config must be an ALMPCConfig, got {type(config).__name__}")
+        solver = config.solver if solver is None else solver
+        if solver not in SOLVERS:
+            raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
+        self.config = config
+        self.solver_name = solver
+        T, dt = config.T, config.dt
+        self.T = T
+        u = ca.SX.sym("u", 2, T)
+        s = ca.SX.sym("s", T + 1)
+        eta0 = ca.SX.sym("eta0", 3)
+        eta_s = ca.SX.sym("eta_s", 3, T + 1)
+        u_s = ca.SX.sym("u_s", 2, T)
+        r = ca.SX.sym("r")
+        b = ca.SX.sym("b", T + 1)
+        Q, R, P = (ca.DM(getattr(config, n)) for n in ("Q", "R", "P"))
+        eta = eta0
+        etas = [eta]
+        pes = []
+        J = 0
+        g = []
+        for l in range(T):
+            pe = position_error(eta, eta_s[:, l])
+            ue = input_error(u[:, l], u_s[:, l], eta_s[2, l] - eta[2], r)
+            J += ca.bilin(Q, pe, pe) + ca.bilin(R, ue, ue)
+            g.append(ca.sumsqr(pe) - b[l] ** 2 - s[l])
+            pes.append(pe)
+            eta = euler_step(eta, u[:, l], r, dt)
+            etas.append(eta)
+        peT = position_error(eta, eta_s[:, T])
+        pes.append(peT)
+        J += ca.bilin(P, peT, peT)
+        g.append(ca.sumsqr(peT) - b[T] ** 2 - s[T])
+        w = ca.vertcat(ca.vec(u), s)
+        p = ca.vertcat(eta0, ca.vec(eta_s), ca.vec(u_s), r, b)
+        obj = J + config.penalty * ca.sum1(s)
+        self.n_w = int(w.numel())
+        self.n_g = T + 1
+        nlp = {"x": w, "p": p, "f": obj, "g": ca.vertcat(*g)}
+        self._solver = self._make_solver(nlp, solver)
+        self._ipopt = self._solver if solver == "ipopt" else self._make_solver(nlp, "ipopt")
+        self._predict = ca.Function(
+            "predict", [w, p], [J, ca.horzcat(*etas).T, ca.horzcat(*pes).T]
+        )
+        ub_u = np.tile([config.v_max, config.omega_max], T)
+        self._lbx = np.concatenate([-ub_u, np.zeros(T + 1)])
+        self._ubx_soft = np.concatenate([ub_u, np.full(T + 1, np.inf)])
+        self._ubx_hard = np.concatenate([ub_u, np.zeros(T + 1)])
+        self._ubg = np.zeros(T + 1)
+        self._lbg = np.full(T + 1, -np.inf)
+
+    def _make_solver(self, nlp: dict[str, Any], solver: str) -> ca.Function:
+        tol = self.config.tol
+        if solver == "ipopt":
+            opts = {
+                "expand": True,
+                "print_time": False,
+                "ipopt.print_level": 0,
+                "ipopt.sb": "yes",
+                "ipopt.tol": tol,
+                "ipopt.acceptable_tol": 1e-8,
+                "ipopt.constr_viol_tol": tol,
+                "ipopt.max_iter": 300,
+                "ipopt.warm_start_init_point": "yes",
+                "ipopt.warm_start_bound_push": 1e-9,
+                "ipopt.warm_start_mult_bound_push": 1e-9,
+                "ipopt.mu_init": 1e-3,
+            }
+            return ca.nlpsol("almpc_ipopt", "ipopt", nlp, opts)
+        opts = {
+            "expand": True,
+            "print_time": False,
+            "print_header": False,
+            "print_iteration": False,
+            "print_status": False,
+            "qpsol": "qrqp",
+            "qpsol_options": {"print_iter": False, "print_header": False, "print_info": False,
+                              "error_on_fail": False},
+            "convexify_strategy": "eigen-clip",
+            "max_iter": 100,
+            "tol_pr": tol,
+            "tol_du": tol,
+            "min_step_size": 1e-14,
+            "error_on_fail": False,
+        }
+        return ca.nlpsol("almpc_sqp", "sqpmethod", nlp, opts)
+
+    def parameters(
+        self, eta0: np.ndarray, eta_s: np.ndarray, u_s: np.ndarray, r_hat: float,
+        bounds: np.ndarray,
+    ) -> np.ndarray:
+        """Stack the solve parameters, validating shapes (see the class docstring)."""
+        T = self.T
+        e0 = np.asarray(eta0, dtype=float).reshape(-1)
+        es = np.asarray(eta_s, dtype=float)
+        us = np.asarray(u_s, dtype=float)
+        b = np.asarray(bounds, dtype=float).reshape(-1)
+        if e0.shape != (3,):
+            raise ValueError(f"eta0 must have shape (3,), got {e0.shape}")
+        if es.shape != (T + 1, 3):
+            raise ValueError(f"eta_s must have shape ({T + 1}, 3), got {es.shape}")
+        if us.shape[0] < T or us.ndim != 2 or us.shape[1] != 2:
+            raise ValueError(f"u_s must have shape ({T}, 2) or ({T + 1}, 2), got {us.shape}")
+        if b.shape != (T + 1,) or np.any(b <= 0):
+            raise ValueError(f"bounds must be {T + 1} positive radii, got {b}")
+        r = _real("r_hat", r_hat)
+        arr = np.concatenate([e0, es.reshape(-1), us[:T].reshape(-1),
+                              [r], b])
+        if not np.all(np.isfinite(arr)):
+            raise ValueError("NLP parameters contain non-finite values")
+        return arr
+
+    def predict(
+        self, inputs: np.ndarray, params: np.ndarray
+    ) -> tuple[float, np.ndarray, np.ndarray]:
+        """``(J_T, eta(0..T|k), p_e(0..T|k))`` for an input sequence ``(T, 2)``."""
+        w = np.concatenate([np.asarray(inputs, dtype=float).reshape(-1), np.zeros(self.T + 1)])
+        J, eta, pe = self._predict(w, params)
+        return float(J), np.asarray(eta), np.asarray(pe)
+
+    def solve(
+        self,
+        params: np.ndarray,
+        w0: np.ndarray | None = None,
+        lam_x0: np.ndarray | None = None,
+        lam_g0: np.ndarray | None = None,
+        hard: bool = False,
+        use_ipopt: bool = False,
+    ) -> tuple[NLPSolution, dict[str, np.ndarray]]:
+        """Solve once; ``hard=True`` fixes every slack at 0 (the hard problem (6.16)).
+
+        Returns the solution and the raw primal/dual vectors for warm starting.
+        """
+        solver = self._ipopt if use_ipopt else self._solver
+        args: dict[str, Any] = {
+            "p": params,
+            "lbx": self._lbx,
+            "ubx": self._ubx_hard if hard else self._ubx_soft,
+            "lbg": self._lbg,
+            "ubg": self._ubg,
+        }
+        if w0 is not None:
+            args["x0"] = w0
+        if lam_x0 is not None:
+            args["lam_x0"] = lam_x0
+        if lam_g0 is not None:
+            args["lam_g0"] = lam_g0
+        sol = solver(**args)
+        st = solver.stats()
+        w = np.asarray(sol["x"]).reshape(-1)
+        T = self.T
+        # IPOPT relaxes bounds by ~1e-8 (bound_relax_factor): clip onto U so the applied
+        # input is admissible exactly; the prediction is made with the clipped inputs.
+        u = np.clip(w[: 2 * T], self._lbx[: 2 * T], self._ubx_hard[: 2 * T]).reshape(T, 2)
+        s = np.maximum(w[2 * T :], 0.0)
+        J, eta, pe = self._predict(np.concatenate([u.reshape(-1), s]), params)
+        success = bool(st.get("success", False))
+        status = str(st.get("return_status", ""))
+        if not np.all(np.isfinite(w)):
+            success = False
+        out = NLPSolution(
+            success=success,
+            solver_status=status,
+            inputs=u,
+            slack=s,
+            cost=float(J),
+            penalty=float(self.config.penalty * s.sum()),
+            eta=np.asarray(eta),
+            p_e=np.asarray(pe),
+            lam_g=np.asarray(sol["lam_g"]).reshape(-1),
+            iterations=int(st.get("iter_count", -1)),
+        )
+        raw = {
+            "x": w,
+            "lam_x": np.asarray(sol["lam_x"]).reshape(-1),
+            "lam_g": np.asarray(sol["lam_g"]).reshape(-1),
+        }
+        return out, raw
+
+
+class ALMPC(Controller):
+    """Adaptive learning MPC, Alg. 6.1.
+
+    At each instant: read ``r_hat(k) = estimate.theta_hat[0]`` and
+    ``sigma(k) = estimate.extra["sigma"]`` (the prior ``r0_bar``, ``sigma_check`` when no
+    estimate is given), compute ``alpha(k)`` (6.14) and the radii (6.15), solve (6.16)
+    warm-started from the shifted previous solution, apply ``u*(0|k)``.
+
+    Parameters
+    ----------
+    config
+        :class:`ALMPCConfig`.
+    reference
+        The reference trajectory (:class:`ampc.models.agv.PathReference`).
+    name
+        Name in tables and figures.
+    """
+
+    n_x = 3
+    n_u = 2
+    adaptive = True
+
+    def __init__(
+        self, config: ALMPCConfig, reference: PathReference, name: str = "ALMPC"
+    ) -> None:
+        if not isinstance(config, ALMPCConfig):
+            raise TypeError(f"config must be an ALMPCConfig, got {type(config).__name__}")
+        if not isinstance(reference, PathReference):
+            raise TypeError(
+                f"reference must be an ampc.models.agv.PathReference, got "
+                f"{type(reference).__name__}"
+            )
+        if not isinstance(name, str) or not name:
+            raise ValueError("name must be a non-empty string")
+        self.config = config
+        self.reference = reference
+        self.name = name
+        self.nlp = RobustnessConstraintNLP(config)
+        self._warm: dict[str, np.ndarray] | None = None
+        self._prev_inputs: np.ndarray | None = None
+        self._prev_age = 0
+
+    # -- Controller interface -------------------------------------------------------
+    def reset(self, x0: np.ndarray) -> None:
+        """Clear the warm start and the fallback memory."""
+        x = np.asarray(x0, dtype=float).reshape(-1)
+        if x.shape != (3,) or not np.all(np.isfinite(x)):
+            raise ValueError(f"x0 must be a finite state of shape (3,), got {x.shape}")
+        self._warm = None
+        self._prev_inputs = None
+        self._prev_age = 0
+
+    def model_parameters(self, estimate: ParameterEstimate | None) -> tuple[float, float, float]:
+        """``(r_hat, sigma, alpha)`` used at this instant (6.14)."""
+        c = self.config
+        if estimate is None:
+            r_hat, sigma = c.r_nominal, c.sigma_max
+        else:
+            if not isinstance(estimate, ParameterEstimate):
+                raise TypeError("estimate must be a ParameterEstimate or None")
+            th = np.asarray(estimate.theta_hat, dtype=float).reshape(-1)
+            if th.size < 1 or not np.isfinite(th[0]) or th[0] <= 0:
+                raise ValueError(f"estimate.theta_hat[0] = r_hat must be > 0, got {th}")
+            r_hat = float(th[0])
+            if "sigma" not in estimate.extra:
+                raise ValueError('estimate.extra must hold "sigma" (sigma(k) of Sec. 6.3.2)')
+            sigma = _real('estimate.extra["sigma"]', estimate.extra["sigma"], allow_zero=True)
+        alpha = shrinkage_rate(sigma, c.xi_e, c.xi_alpha, c.sigma_max)
+        return r_hat, sigma, alpha
+
+    def act(
+        self, x: np.ndarray, k: int, estimate: ParameterEstimate | None = None
+    ) -> ControlAction:
+        """Solve (6.16) at instant ``k`` from the measured ``eta(k) = x`` (Alg. 6.1, step 6)."""
+        t0 = time.perf_counter()
+        eta = np.asarray(x, dtype=float).reshape(-1)
+        if eta.shape != (3,) or not np.all(np.isfinite(eta)):
+            raise ValueError(f"x must be a finite state of shape (3,), got {eta.shape}")
+        if isinstance(k, bool) or not isinstance(k, int | np.integer) or k < 0:
+            raise ValueError(f"k must be a non-negative integer, got {k!r}")
+        c = self.config
+        r_hat, sigma, alpha = self.model_parameters(estimate)
+        bounds = robustness_bounds(c.T, alpha, c.epsilon, c.xi_x)
+        eta_s, u_s = self.reference.window(int(k), c.T, c.dt)
+        params = self.nlp.parameters(eta, eta_s, u_s, r_hat, bounds)
+        w0, lx, lg = self._warm_start()
+        solver_status = ""
+        try:
+            sol, raw = self.nlp.solve(params, w0, lx, lg)
+            solver_status = sol.solver_status
+            if not sol.success and self.nlp.solver_name != "ipopt":
+                # A second exact solver before any fallback: same problem, same optimum.
+                sol, raw = self.nlp.solve(params, w0, lx, lg, use_ipopt=True)
+                solver_status = f"{solver_status}->ipopt:{sol.solver_status}"
+        except RuntimeError as exc:  # CasADi evaluation error: treat as a failed solve
+            sol, raw = None, None
+            solver_status = f"error: {exc}"
+        if sol is not None and sol.success:
+            self._warm = raw
+            self._prev_inputs = sol.inputs.copy()
+            self._prev_age = 0
+            slack_active = bool(np.max(sol.slack) > c.slack_tol)
+            info = SolveInfo(
+                status=SolveStatus.OPTIMAL,
+                solver_status=solver_status,
+                solve_time=time.perf_counter() - t0,
+                cost=sol.cost,
+                slack_active=slack_active,
+                extra={
+                    "predicted_eta": sol.eta,
+                    "predicted_p_e": sol.p_e,
+                    "inputs": sol.inputs,
+                    "alpha": alpha,
+                    "bounds": bounds,
+                    "slack": sol.slack,
+                    "penalty": sol.penalty,
+                    "r_hat": r_hat,
+                    "sigma": sigma,
+                    "iterations": sol.iterations,
+                },
+            )
+            return ControlAction(inputs=sol.inputs[:1].copy(), info=info)
+        return self._fallback(eta, eta_s, u_s, r_hat, sigma, alpha, bounds, solver_status, t0)
+
+    # -- internals ------------------------------------------------------------------
+    def _warm_start(self) -> tuple[np.ndarray | None, np.ndarray | None, np.ndarray | None]:
+        """Shifted previous primal solution and previous duals (None at the first solve)."""
+        if self._warm is None:
+            return None, None, None
+        T = self.config.T
+        w = self._warm["x"]
+        u = w[: 2 * T].reshape(T, 2)
+        s = w[2 * T :]
+        u_shift = np.vstack([u[1:], u[-1:]])
+        s_shift = np.concatenate([s[1:], s[-1:]])
+        return (
+            np.concatenate([u_shift.reshape(-1), s_shift]),
+            self._warm["lam_x"],
+            self._warm["lam_g"],
+        )
+
+    def _fallback(
+        self, eta: np.ndarray, eta_s: np.ndarray, u_s: np.ndarray, r_hat: float, sigma: float,
+        alpha: float, bounds: np.ndarray, solver_status: str, t0: float,
+    ) -> ControlAction:
+        """Declared fallback: shifted previous solution, else the clipped terminal law."""
+        c = self.config
+        self._warm = None
+        if self._prev_inputs is not None and self._prev_age + 1 < c.T:
+            self._prev_age += 1
+            u = self._prev_inputs[self._prev_age].copy()
+            name = "shifted_previous"
+        else:
+            self._prev_inputs = None
+            pe = position_error(eta, eta_s[0])
+            u = terminal_control_law(pe, eta_s[0, 2] - eta[2], u_s[0], r_hat, c.K)
+            name = "terminal_law"
+        u = np.clip(np.asarray(u, dtype=float), [-c.v_max, -c.omega_max], [c.v_max, c.omega_max])
+        info = SolveInfo(
+            status=SolveStatus.FALLBACK,
+            solver_status=solver_status,
+            solve_time=time.perf_counter() - t0,
+            fallback=name,
+            extra={"alpha": alpha, "bounds": bounds, "r_hat": r_hat, "sigma": sigma},
+        )
+        return ControlAction(inputs=u[None, :], info=info)
+
+
+class RMPC(ALMPC):
+    """Robust MPC of Sec. 6.5: the ALMPC's NLP with ``r_hat = r0_bar`` and ``alpha = 1/xi_alpha``.
+
+    No estimation (the estimate argument of :meth:`act` is ignored): the model parameter
+    is the centre ``r0_bar`` of ``R0`` and the shrinkage rate the constant
+    ``1 / xi_alpha`` of [41, 241] (Remark 6.2).
+    """
+
+    adaptive = False
+
+    def __init__(
+        self, config: ALMPCConfig, reference: PathReference, name: str = "RMPC"
+    ) -> None:
+        super().__init__(config, reference, name=name)
+
+    def model_parameters(self, estimate: ParameterEstimate | None) -> tuple[float, float, float]:
+        """``(r0_bar, sigma_check, 1/xi_alpha)`` at every instant."""
+        c = self.config
+        return c.r_nominal, c.sigma_max, 1.0 / c.xi_alpha

@@ -1,0 +1,602 @@
+"""Offline design of the adaptive learning MPC of Chapter 6 (Sec. 6.4).
+
+Inside
+------
+* :func:`terminal_ingredients` -- ``P``, ``K``, ``epsilon`` of Lemma 6.2 from the LMIs
+  (6.18) (cvxpy + CLARABEL), and :func:`check_terminal_ingredients`, the margins of
+  (6.18a)-(6.18b) for given (e.g. printed) ``P``, ``K``, ``epsilon``.
+* :func:`feasibility_conditions` -- both sides and the margin of each recursive
+  feasibility condition (6.20a)-(6.20c) of Theorem 6.1, with the constants
+  ``L_check`` and ``Delta_check`` of (6.19).
+* :func:`choose_robustness_parameters` -- ``xi_x``, ``xi_e``, ``xi_alpha`` satisfying
+  (6.20a)-(6.20c) when the data allow it, and a statement of which condition cannot be
+  met otherwise.
+
+Design choices (the thesis leaves them open)
+--------------------------------------------
+(6.18b) must hold for all ``|omega| <= xi_u * omega_max``; it is affine in ``omega``
+once written as a Schur complement in ``X = P^{-1}``, ``L = K X``, so it is imposed at
+the two vertices ``omega = +-xi_u * omega_max``. Among the solutions we take the one of
+smallest ``trace(P)`` (the least conservative terminal cost). For the data of Sec. 6.5
+this gives ``P = 0.46565 I``, ``K = -0.44493 I``, i.e. the printed values: the printed
+design is the *boundary* of (6.18b) (the inequality holds with equality, rounded).
+``epsilon`` is then the largest value with ``Omega`` inside ``X_U`` of (6.18a):
+``epsilon = min_i h_f,i / sqrt(K_i P^{-1} K_i^T)``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ampc.errors import InfeasibleProblemError
+
+__all__ = [
+    "FeasibilityConditions",
+    "Inequality",
+    "RobustnessParameters",
+    "TerminalCheck",
+    "TerminalIngredients",
+    "check_terminal_ingredients",
+    "choose_robustness_parameters",
+    "constraint_bound_hf",
+    "feasibility_conditions",
+    "terminal_ingredients",
+]
+
+
+# --------------------------------------------------------------------------- validation
+def _positive(name: str, value: object, *, allow_zero: bool = False) -> float:
+    if isinstance(value, bool):
+        raise TypeError(f"{name} must be a real number, got a bool")
+    try:
+        v = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        raise TypeError(f"{name} must be a real number, got {value!r}") from None
+    if not math.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
+        kind = "non-negative" if allow_zero else "positive"
+        raise ValueError(f"{name} must be a finite {kind} number, got {value!r}")
+    return v
+
+
+def _int_positive(name: str, value: object) -> int:
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
+        raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+    return int(value)
+
+
+def _matrix2(name: str, M: object, *, spd: bool = False) -> np.ndarray:
+    a = np.asarray(M, dtype=float)
+    if a.ndim == 0:
+        a = float(a) * np.eye(2)
+    if a.shape != (2, 2):
+        raise ValueError(f"{name} must be a 2x2 matrix (or a scalar times I), got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} contains non-finite values")
+    if spd:
+        if not np.allclose(a, a.T, atol=1e-12):
+            raise ValueError(f"{name} must be symmetric")
+        if np.linalg.eigvalsh(a).min() <= 0:
+            raise ValueError(f"{name} must be positive definite")
+    return a
+
+
+def _A(omega: float, dt: float) -> np.ndarray:
+    """``A(omega)`` of the error dynamics (6.8)."""
+    return np.array([[1.0, dt * omega], [-dt * omega, 1.0]])
+
+
+def constraint_bound_hf(
+    v_max: float, omega_max: float, r_min: float, v_s_max: float, xi_u: float = 1.0
+) -> np.ndarray:
+    """``h_f`` of Lemma 6.2: ``[xi_u v - v_s, xi_u r_min w - v_s]`` (twice, for ``H = [I, -I]^T``).
+
+    Parameters
+    ----------
+    v_max, omega_max
+        Input bounds ``v_check``, ``omega_check``.
+    r_min
+        ``r_underbar = min_{r in R0} |r|``.
+    v_s_max
+        ``v_s_check = max_k |v_s(k)|`` of the reference.
+    xi_u
+        Input scaling in ``(0, 1]``.
+
+    Raises
+    ------
+    InfeasibleProblemError
+        When an entry of ``h_f`` is not positive: then ``X_U`` has no interior and no
+        terminal set exists (the reference is too fast for the input bounds).
+    """
+    v = _positive("v_max", v_max)
+    w = _positive("omega_max", omega_max)
+    r = _positive("r_min", r_min)
+    vs = _positive("v_s_max", v_s_max, allow_zero=True)
+    xu = _positive("xi_u", xi_u)
+    if xu > 1:
+        raise ValueError(f"xi_u must lie in (0, 1], got {xi_u}")
+    hf2 = np.array([xu * v - vs, xu * r * w - vs])
+    if np.any(hf2 <= 0):
+        raise InfeasibleProblemError(
+            f"h_f = {hf2} has a non-positive entry: the reference speed v_s_max = {vs} "
+            f"exceeds xi_u*v_max = {xu * v} or xi_u*r_min*omega_max = {xu * r * w}"
+        )
+    return np.concatenate([hf2, hf2])
+
+
+# --------------------------------------------------------------------------- Lemma 6.2
+@dataclass(frozen=True)
+class TerminalIngredients:
+    """Terminal cost, gain and set of Lemma 6.2 (eqs. (6.12), (6.13), (6.18)).
+
+    Attributes
+    ----------
+    P, K
+        Terminal cost ``||p_e||_P^2`` and terminal gain (``u_e = K p_e`` in the
+        terminal law, so ``p_e+ = (A(omega) + dt K) p_e``).
+    epsilon
+        Level of ``Omega = {||p_e||_P <= epsilon}``.
+    xi_u
+        Input scaling used.
+    h_f
+        Right-hand side of ``X_U`` in (6.18a).
+    Q_bar
+        ``Q + K^T R K``.
+    lmi_margin
+        ``-max eig[(A+dt K)^T P (A+dt K) - P + Q_bar]`` over the vertices (>= 0 means
+        (6.18b) holds; ~0 because the design is the minimal ``P``).
+    solver_status
+        CVXPY status of the LMI.
+    """
+
+    P: np.ndarray
+    K: np.ndarray
+    epsilon: float
+    xi_u: float
+    h_f: np.ndarray
+    Q_bar: np.ndarray
+    lmi_margin: float
+    solver_status: str
+
+
+@dataclass(frozen=True)
+class TerminalCheck:
+    """Margins of (6.18) for a given ``P``, ``K``, ``epsilon`` (positive = holds).
+
+    Attributes
+    ----------
+    decrease_margin
+        ``-max_{omega vertex} max eig[(A+dt K)^T P (A+dt K) - P + Q_bar]``: (6.18b).
+    containment_margin
+        ``min_i (h_f,i - epsilon sqrt(K_i P^{-1} K_i^T))``: (6.18a).
+    epsilon_max
+        Largest ``epsilon`` with (6.18a): ``min_i h_f,i / sqrt(K_i P^{-1} K_i^T)``.
+    h_f
+        Right-hand side of ``X_U``.
+    """
+
+    decrease_margin: float
+    containment_margin: float
+    epsilon_max: float
+    h_f: np.ndarray
+
+
+def _decrease_margin(P: np.ndarray, K: np.ndarray, Qbar: np.ndarray, dt: float, w: float) -> float:
+    worst = -np.inf
+    for omega in (-w, w):
+        Acl = _A(omega, dt) + dt * K
+        M = Acl.T @ P @ Acl - P + Qbar
+        worst = max(worst, float(np.linalg.eigvalsh(0.5 * (M + M.T)).max()))
+    return -worst
+
+
+def _epsilon_max(P: np.ndarray, K: np.ndarray, h_f: np.ndarray) -> float:
+    HK = np.vstack([K, -K])
+    Pinv = np.linalg.inv(P)
+    support = np.sqrt(np.einsum("ij,jk,ik->i", HK, Pinv, HK))
+    return float(np.min(h_f / support))
+
+
+def check_terminal_ingredients(
+    P: object,
+    K: object,
+    epsilon: float,
+    Q: object,
+    R: object,
+    dt: float,
+    v_max: float,
+    omega_max: float,
+    r_min: float,
+    v_s_max: float,
+    xi_u: float = 1.0,
+) -> TerminalCheck:
+    """Margins of the conditions (6.18a)-(6.18b) of Lemma 6.2 for given ingredients.
+
+    Parameters are those of :func:`terminal_ingredients`, plus the ``P``, ``K`` and
+    ``epsilon`` to check (e.g. the printed ``0.4656 I``, ``-0.4449 I``, ``0.0996``).
+    """
+    Pm = _matrix2("P", P, spd=True)
+    Km = _matrix2("K", K)
+    Qm = _matrix2("Q", Q, spd=True)
+    Rm = _matrix2("R", R, spd=True)
+    eps = _positive("epsilon", epsilon)
+    d = _positive("dt", dt)
+    h_f = constraint_bound_hf(v_max, omega_max, r_min, v_s_max, xi_u)
+    Qbar = Qm + Km.T @ Rm @ Km
+    w = float(xi_u) * float(omega_max)
+    eps_max = _epsilon_max(Pm, Km, h_f)
+    HK = np.vstack([Km, -Km])
+    support = np.sqrt(np.einsum("ij,jk,ik->i", HK, np.linalg.inv(Pm), HK))
+    return TerminalCheck(
+        decrease_margin=_decrease_margin(Pm, Km, Qbar, d, w),
+        containment_margin=float(np.min(h_f - eps * support)),
+        epsilon_max=eps_max,
+        h_f=h_f,
+    )
+
+
+def terminal_ingredients(
+    Q: object,
+    R: object,
+    dt: float,
+    v_max: float,
+    omega_max: float,
+    r_min: float,
+    v_s_max: float,
+    xi_u: float = 1.0,
+) -> TerminalIngredients:
+    """``P``, ``K``, ``epsilon`` of Lemma 6.2 by the LMIs (6.18).
+
+    (6.18b), ``(A(w) + dt K)^T P (A(w) + dt K) - P + Q + K^T R K <= 0`` for all
+    ``|w| <= xi_u omega_max``, is written with ``X = P^{-1}``, ``L = K X`` as the Schur
+    complement::
+
+        [ X          (A X + dt L)^T   X Q^{1/2}   L^T R^{1/2} ]
+        [ A X + dt L  X               0           0           ]  >= 0
+        [ Q^{1/2} X   0               I           0           ]
+        [ R^{1/2} L   0               0           I           ]
+
+    which is affine in ``w`` and imposed at ``w = +-xi_u omega_max``. The objective is
+    ``min trace(P)`` via ``[[Z, I], [I, X]] >= 0``. ``epsilon`` is then the largest
+    level with ``Omega`` inside ``X_U`` (6.18a).
+
+    Parameters
+    ----------
+    Q, R
+        Stage weights (2x2).
+    dt
+        Sampling period ``delta``.
+    v_max, omega_max
+        Input bounds.
+    r_min
+        ``min_{r in R0} |r|``.
+    v_s_max
+        ``max |v_s|`` of the reference.
+    xi_u
+        Input scaling in ``(0, 1]``.
+
+    Raises
+    ------
+    InfeasibleProblemError
+        When the LMI has no solution or ``h_f`` is not positive.
+    """
+    import cvxpy as cp
+
+    Qm = _matrix2("Q", Q, spd=True)
+    Rm = _matrix2("R", R, spd=True)
+    d = _positive("dt", dt)
+    h_f = constraint_bound_hf(v_max, omega_max, r_min, v_s_max, xi_u)
+    w = float(xi_u) * float(omega_max)
+    Qh = np.real(_sqrtm_spd(Qm))
+    Rh = np.real(_sqrtm_spd(Rm))
+
+    X = cp.Variable((2, 2), symmetric=True)
+    L = cp.Variable((2, 2))
+    Z = cp.Variable((2, 2), symmetric=True)
+    I2 = np.eye(2)
+    O = np.zeros((2, 2))
+    cons = [cp.bmat([[Z, I2], [I2, X]]) >> 0, X >> 1e-8 * I2]
+    for omega in (-w, w):
+        AXL = _A(omega, d) @ X + d * L
+        big = cp.bmat(
+            [
+                [X, AXL.T, X @ Qh, L.T @ Rh],
+                [AXL, X, O, O],
+                [Qh @ X, O, I2, O],
+                [Rh @ L, O, O, I2],
+            ]
+        )
+        cons.append(0.5 * (big + big.T) >> 0)
+    prob = cp.Problem(cp.Minimize(cp.trace(Z)), cons)
+    try:
+        prob.solve(solver=cp.CLARABEL)
+    except cp.error.SolverError as exc:  # pragma: no cover - solver breakdown
+        raise InfeasibleProblemError(f"LMI (6.18b) could not be solved: {exc}") from exc
+    if prob.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or X.value is None:
+        raise InfeasibleProblemError(f"LMI (6.18b) is infeasible (status {prob.status})")
+    Xv = 0.5 * (X.value + X.value.T)
+    P = np.linalg.inv(Xv)
+    P = 0.5 * (P + P.T)
+    K = L.value @ P
+    Qbar = Qm + K.T @ Rm @ K
+    eps = _epsilon_max(P, K, h_f)
+    return TerminalIngredients(
+        P=P,
+        K=K,
+        epsilon=eps,
+        xi_u=float(xi_u),
+        h_f=h_f,
+        Q_bar=Qbar,
+        lmi_margin=_decrease_margin(P, K, Qbar, d, w),
+        solver_status=str(prob.status),
+    )
+
+
+def _sqrtm_spd(M: np.ndarray) -> np.ndarray:
+    lam, V = np.linalg.eigh(M)
+    return (V * np.sqrt(lam)) @ V.T
+
+
+# --------------------------------------------------------------------------- Theorem 6.1
+@dataclass(frozen=True)
+class Inequality:
+    """One inequality ``lhs <= rhs``; ``margin = rhs - lhs`` (>= 0 means it holds)."""
+
+    name: str
+    lhs: float
+    rhs: float
+
+    @property
+    def margin(self) -> float:
+        """``rhs - lhs``."""
+        return float(self.rhs - self.lhs)
+
+    @property
+    def satisfied(self) -> bool:
+        """True when ``lhs <= rhs`` up to a relative rounding tolerance of 1e-9."""
+        return self.margin >= -1e-9 * max(1.0, abs(self.rhs))
+
+
+@dataclass(frozen=True)
+class FeasibilityConditions:
+    """The recursive-feasibility conditions (6.20a)-(6.20c) of Theorem 6.1.
+
+    Attributes
+    ----------
+    a, b, c
+        (6.20a) ``xi_alpha T Delta e^{L(T-1)} <= epsilon (xi_x - 1)``;
+        (6.20b) ``sqrt(lmax P) e^{xi_e sigma} (T + xi_x - 1) <= T xi_alpha``;
+        (6.20c) ``xi_alpha sqrt(lmax(P - Q_bar)) <= sqrt(lmin P)``.
+    L_check
+        ``delta sqrt(2 (v^2 + w^2 r^2))`` of (6.19).
+    Delta_check
+        ``T w sigma + delta w sigma + d`` of (6.19).
+    """
+
+    a: Inequality
+    b: Inequality
+    c: Inequality
+    L_check: float
+    Delta_check: float
+
+    @property
+    def all_satisfied(self) -> bool:
+        """True when (6.20a), (6.20b) and (6.20c) all hold."""
+        return self.a.satisfied and self.b.satisfied and self.c.satisfied
+
+    def as_dict(self) -> dict[str, float]:
+        """Flat ``{name_lhs, name_rhs, name_margin, L_check, Delta_check}``."""
+        out: dict[str, float] = {"L_check": self.L_check, "Delta_check": self.Delta_check}
+        for ineq in (self.a, self.b, self.c):
+            out[f"{ineq.name}_lhs"] = ineq.lhs
+            out[f"{ineq.name}_rhs"] = ineq.rhs
+            out[f"{ineq.name}_margin"] = ineq.margin
+        return out
+
+
+def lipschitz_and_deviation(
+    T: int,
+    dt: float,
+    v_max: float,
+    omega_max: float,
+    r_max: float,
+    sigma_max: float,
+    d_max: float,
+) -> tuple[float, float]:
+    """``(L_check, Delta_check)`` of (6.19).
+
+    ``L_check = delta sqrt(2 (v^2 + w^2 r^2))`` and
+    ``Delta_check = T w sigma + delta w sigma + d``.
+    """
+    n = _int_positive("T", T)
+    d = _positive("dt", dt)
+    v = _positive("v_max", v_max)
+    w = _positive("omega_max", omega_max)
+    r = _positive("r_max", r_max)
+    s = _positive("sigma_max", sigma_max, allow_zero=True)
+    dd = _positive("d_max", d_max, allow_zero=True)
+    L_check = d * math.sqrt(2.0 * (v * v + w * w * r * r))
+    Delta_check = n * w * s + d * w * s + dd
+    return L_check, Delta_check
+
+
+def _eig_terms(P: np.ndarray, Qbar: np.ndarray) -> tuple[float, float, float]:
+    lam = np.linalg.eigvalsh(P)
+    lmax_pq = float(np.linalg.eigvalsh(P - Qbar).max())
+    if lmax_pq <= 0:
+        raise ValueError("P - Q_bar must have a positive eigenvalue (P too small for Q_bar)")
+    return float(lam.min()), float(lam.max()), lmax_pq
+
+
+def feasibility_conditions(
+    T: int,
+    dt: float,
+    v_max: float,
+    omega_max: float,
+    r_max: float,
+    sigma_max: float,
+    d_max: float,
+    epsilon: float,
+    P: object,
+    Q: object,
+    R: object,
+    K: object,
+    xi_x: float,
+    xi_e: float,
+    xi_alpha: float,
+) -> FeasibilityConditions:
+    """Both sides and the margin of each condition (6.20a)-(6.20c) of Theorem 6.1.
+
+    Parameters
+    ----------
+    T, dt
+        Horizon and sampling period.
+    v_max, omega_max
+        Input bounds ``v_check``, ``omega_check``.
+    r_max
+        ``r_check >= |r|`` on ``R0`` (Assumption 6.1).
+    sigma_max
+        ``sigma_check = sigma_hat(0)``.
+    d_max
+        ``d_check >= ||d||``.
+    epsilon, P, Q, R, K
+        Terminal ingredients and weights (``Q_bar = Q + K^T R K``).
+    xi_x, xi_e, xi_alpha
+        Robustness-constraint parameters of (6.14)-(6.15).
+    """
+    n = _int_positive("T", T)
+    L_check, Delta_check = lipschitz_and_deviation(
+        T, dt, v_max, omega_max, r_max, sigma_max, d_max
+    )
+    eps = _positive("epsilon", epsilon)
+    Pm = _matrix2("P", P, spd=True)
+    Qm = _matrix2("Q", Q, spd=True)
+    Rm = _matrix2("R", R, spd=True)
+    Km = _matrix2("K", K)
+    xx = _positive("xi_x", xi_x)
+    xe = _positive("xi_e", xi_e, allow_zero=True)
+    xa = _positive("xi_alpha", xi_alpha)
+    s = float(sigma_max)
+    lmin, lmax, lmax_pq = _eig_terms(Pm, Qm + Km.T @ Rm @ Km)
+    a = Inequality(
+        "6.20a", xa * n * Delta_check * math.exp(L_check * (n - 1)), eps * (xx - 1.0)
+    )
+    b = Inequality("6.20b", math.sqrt(lmax) * math.exp(xe * s) * (n + xx - 1.0), n * xa)
+    c = Inequality("6.20c", xa * math.sqrt(lmax_pq), math.sqrt(lmin))
+    return FeasibilityConditions(a=a, b=b, c=c, L_check=L_check, Delta_check=Delta_check)
+
+
+@dataclass(frozen=True)
+class RobustnessParameters:
+    """Outcome of :func:`choose_robustness_parameters`.
+
+    Attributes
+    ----------
+    xi_x, xi_e, xi_alpha
+        Chosen values (best effort when ``unsatisfiable`` is not empty).
+    conditions
+        The conditions (6.20a)-(6.20c) evaluated at the chosen values.
+    unsatisfiable
+        Names of the conditions no choice can satisfy for the data (empty if none).
+    delta_admissible
+        Largest ``Delta_check`` for which (6.20a)-(6.20c) can all hold with these
+        ``P``, ``epsilon``, ``T`` (compare with ``conditions.Delta_check``).
+    explanation
+        One sentence per unsatisfiable condition.
+    """
+
+    xi_x: float
+    xi_e: float
+    xi_alpha: float
+    conditions: FeasibilityConditions
+    unsatisfiable: tuple[str, ...]
+    delta_admissible: float
+    explanation: str
+
+
+def choose_robustness_parameters(
+    T: int,
+    dt: float,
+    v_max: float,
+    omega_max: float,
+    r_max: float,
+    sigma_max: float,
+    d_max: float,
+    epsilon: float,
+    P: object,
+    Q: object,
+    R: object,
+    K: object,
+    xi_e_fraction: float = 0.5,
+) -> RobustnessParameters:
+    """Pick ``xi_x``, ``xi_e``, ``xi_alpha`` satisfying (6.20a)-(6.20c) when possible.
+
+    Rule: ``xi_alpha`` is the largest value (6.20c) admits,
+    ``sqrt(lmin P / lmax(P - Q_bar))`` (it gives (6.20b) the most room);
+    ``xi_x`` is the smallest value (6.20a) admits, ``1 + xi_alpha T Delta e^{L(T-1)} /
+    epsilon``; ``xi_e`` is ``xi_e_fraction`` times the largest value (6.20b) then
+    admits (``xi_e > 0`` is required by (6.14)). If (6.20a) and (6.20b) cannot hold
+    together even for ``xi_e -> 0``, ``xi_x`` is set to the middle of the range (6.20b)
+    admits, ``xi_e`` by the same rule, and ``"6.20a"`` is reported unsatisfiable.
+
+    Parameters are those of :func:`feasibility_conditions`; ``xi_e_fraction`` in (0, 1).
+    """
+    n = _int_positive("T", T)
+    frac = _positive("xi_e_fraction", xi_e_fraction)
+    if frac >= 1:
+        raise ValueError(f"xi_e_fraction must lie in (0, 1), got {xi_e_fraction}")
+    L_check, Delta_check = lipschitz_and_deviation(
+        T, dt, v_max, omega_max, r_max, sigma_max, d_max
+    )
+    eps = _positive("epsilon", epsilon)
+    Pm = _matrix2("P", P, spd=True)
+    Qm = _matrix2("Q", Q, spd=True)
+    Rm = _matrix2("R", R, spd=True)
+    Km = _matrix2("K", K)
+    lmin, lmax, lmax_pq = _eig_terms(Pm, Qm + Km.T @ Rm @ Km)
+    s = float(sigma_max)
+    xi_alpha = math.sqrt(lmin / lmax_pq)
+    growth = math.exp(L_check * (n - 1))
+    xi_x_min = 1.0 + xi_alpha * n * Delta_check * growth / eps  # (6.20a)
+    xi_x_max = n * xi_alpha / math.sqrt(lmax) - n + 1.0  # (6.20b) with xi_e = 0
+    # Largest Delta for which some xi_x satisfies (6.20a) and (6.20b) (xi_e -> 0).
+    delta_adm = max(0.0, eps * (xi_x_max - 1.0) / (xi_alpha * n * growth))
+    unsat: list[str] = []
+    notes: list[str] = []
+    if xi_x_max <= 1.0:
+        unsat.append("6.20b")
+        notes.append(
+            f"(6.20b) needs xi_x <= {xi_x_max:.4g} but (6.15) needs xi_x > 1: "
+            "sqrt(lmax P) is too large for xi_alpha admitted by (6.20c)"
+        )
+        xi_x = 1.0 + 1e-6
+    elif xi_x_min <= xi_x_max:
+        xi_x = xi_x_min
+    else:
+        unsat.append("6.20a")
+        notes.append(
+            f"(6.20a) needs xi_x >= {xi_x_min:.4g} but (6.20b) allows at most "
+            f"xi_x = {xi_x_max:.4g}; (6.20a) holds only for Delta_check <= "
+            f"{delta_adm:.4g}, the data give Delta_check = {Delta_check:.4g}"
+        )
+        # Best effort: the middle of the range (6.20b) admits, so that xi_e > 0 fits.
+        xi_x = 1.0 + 0.5 * (xi_x_max - 1.0)
+    # Largest xi_e with (6.20b) at this xi_x, then a fraction of it (strictly inside).
+    ratio = n * xi_alpha / (math.sqrt(lmax) * (n + xi_x - 1.0))
+    xi_e_max = math.log(ratio) / s if (s > 0 and ratio > 1.0) else 0.0
+    xi_e = frac * xi_e_max if xi_e_max > 0 else 0.0
+    cond = feasibility_conditions(
+        n, dt, v_max, omega_max, r_max, sigma_max, d_max, eps, Pm, Qm, Rm, Km,
+        xi_x, xi_e, xi_alpha,
+    )
+    return RobustnessParameters(
+        xi_x=float(xi_x),
+        xi_e=float(xi_e),
+        xi_alpha=float(xi_alpha),
+        conditions=cond,
+        unsatisfiable=tuple(unsat),
+        delta_admissible=float(delta_adm),
+        explanation="; ".join(notes) if notes else "all of (6.20a)-(6.20c) hold",
+    )

@@ -1,0 +1,597 @@
+"""Monte Carlo campaigns of an experiment on dask.distributed, recorded in SQLite.
+
+Inside
+------
+* :func:`run_campaign`: run ``runs`` seeded runs of a registered experiment on a local
+  Dask cluster (or an existing one), record each run as it finishes, derive
+  ``campaign.json``.
+* :func:`execute_run`: the function a Dask worker executes for one run; :func:`warm_up`
+  imports the experiment's module on every worker before the clock starts.
+* :func:`campaign_throughput`: runs per second of a fresh campaign on ``W`` workers (for
+  ``benchmarks/``).
+* :func:`read_runs`, :func:`aggregate`: read the database back / compute the statistics.
+* :class:`CampaignSummary`, :class:`CampaignError`.
+
+How a campaign runs
+-------------------
+Run ``i`` has seed ``base_seed + i`` and the parameters
+``experiment.sample_parameters(numpy.random.default_rng(seed))`` (``{}`` when the
+experiment samples none); the parameters are drawn on the client, so they are recorded
+even for a run that fails. Each run is a task executing :func:`execute_run`, which calls
+``experiment.run(RunSpec(seed, quick, parameters))`` and sends back only small data
+(metrics, audit counts, status, error text, duration) - never trajectories. A run that
+raises is returned as ``status="error"`` with its error and does not stop the campaign.
+
+The folder ``OUT/`` of a campaign holds
+
+``campaign.sqlite``
+    The record. Table ``runs`` has one row per finished run (``run_index`` is the primary
+    key, so a run can never be counted twice): seed, sampled parameters (JSON), status
+    (``ok``/``error``), error text and traceback, metrics (JSON), audit (JSON), duration
+    (s) and the time it finished. Only the client writes, one transaction per row, as the
+    runs complete (:func:`distributed.as_completed`). Table ``config`` holds the
+    campaign's configuration (experiment, quick, base seed).
+``campaign.json``
+    Derived from the database after the runs (atomically written): per controller and
+    metric mean, sample standard deviation (``null`` for fewer than two values), min, max
+    and n; audit totals over the successful runs; the failed runs with their errors.
+
+Resuming: running the same campaign into the same folder skips the runs already in the
+database (finished successfully *or* with an error: a run is deterministic in its seed,
+so an error would repeat) and runs only the missing ones; asking for more runs extends the
+campaign. A folder refuses a campaign with another experiment, ``quick`` setting or base
+seed (:class:`CampaignError`), since the rows would not belong to one study. SQLite's
+journal makes each row's transaction all-or-nothing, so a killed campaign loses at most
+the runs that were still executing.
+
+Workers import experiments by name: besides the built-in experiments, the modules named
+in ``AMPC_EXPERIMENT_MODULES`` (:func:`ampc.experiments.registry.extra_modules`) are
+passed to every task and imported on the worker, so they must be importable there.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import importlib
+import json
+import logging
+import math
+import os
+import sqlite3
+import tempfile
+import time
+import traceback
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ampc.errors import AmpcError
+from ampc.experiments import registry
+from ampc.experiments.registry import RunSpec
+from ampc.experiments.results import atomic_write_json, audit_counts, to_jsonable
+
+__all__ = [
+    "CAMPAIGN_FILE",
+    "DATABASE_FILE",
+    "CampaignError",
+    "CampaignSummary",
+    "aggregate",
+    "campaign_throughput",
+    "execute_run",
+    "read_runs",
+    "run_campaign",
+    "warm_up",
+]
+
+DATABASE_FILE = "campaign.sqlite"
+CAMPAIGN_FILE = "campaign.json"
+_SCHEMA_VERSION = "1"
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS config (
+    key   TEXT PRIMARY KEY,
+    value TEXT NOT NULL
+);
+CREATE TABLE IF NOT EXISTS runs (
+    run_index   INTEGER PRIMARY KEY,
+    seed        INTEGER NOT NULL,
+    parameters  TEXT NOT NULL,
+    status      TEXT NOT NULL CHECK (status IN ('ok', 'error')),
+    error       TEXT,
+    traceback   TEXT,
+    metrics     TEXT NOT NULL,
+    audit       TEXT NOT NULL,
+    duration    REAL,
+    finished_at TEXT NOT NULL
+);
+"""
+
+
+class CampaignError(AmpcError, ValueError):
+    """A campaign cannot run as asked (folder of another campaign, bad arguments)."""
+
+
+@dataclass(frozen=True)
+class CampaignSummary:
+    """What :func:`run_campaign` did and found.
+
+    Attributes
+    ----------
+    experiment, quick, base_seed
+        The campaign's configuration.
+    runs
+        Runs requested (indices ``0 .. runs-1``).
+    executed
+        Runs executed by this call (the others were already recorded).
+    skipped
+        Runs found already recorded and not re-run.
+    ok, failed
+        Recorded runs (all of the database) that succeeded / raised.
+    elapsed
+        Wall-clock seconds from the first submission to the last completion of this call
+        (cluster start-up excluded; 0 when nothing was executed).
+    startup
+        Seconds spent starting or connecting to the cluster.
+    out_dir
+        The campaign folder.
+    statistics
+        The content of ``campaign.json``.
+    """
+
+    experiment: str
+    quick: bool
+    base_seed: int
+    runs: int
+    executed: int
+    skipped: int
+    ok: int
+    failed: int
+    elapsed: float
+    startup: float
+    out_dir: Path
+    statistics: Mapping[str, Any] = field(default_factory=dict)
+
+    @property
+    def runs_per_second(self) -> float:
+        """Throughput of this call's runs (``nan`` when none was executed)."""
+        if self.executed == 0 or self.elapsed <= 0:
+            return float("nan")
+        return self.executed / self.elapsed
+
+    @property
+    def database(self) -> Path:
+        """Path of ``campaign.sqlite``."""
+        return self.out_dir / DATABASE_FILE
+
+    @property
+    def campaign_file(self) -> Path:
+        """Path of ``campaign.json``."""
+        return self.out_dir / CAMPAIGN_FILE
+
+
+# ------------------------------------------------------------------ executed on workers
+
+
+def execute_run(
+    name: str,
+    index: int,
+    seed: int,
+    quick: bool,
+    parameters: Mapping[str, Any],
+    modules: Sequence[str] = (),
+) -> dict[str, Any]:
+    """Run one campaign run (on a Dask worker) and return only small, JSON-ready data.
+
+    Parameters
+    ----------
+    name
+        Registered experiment name.
+    index, seed
+        Run index and its seed.
+    quick
+        Quick variant of the experiment.
+    parameters
+        The run's sampled parameters (``RunSpec.parameters``).
+    modules
+        Extra experiment modules to import first (so the worker knows ``name``).
+
+    Returns
+    -------
+    dict
+        ``index``, ``seed``, ``status`` (``"ok"``/``"error"``), ``error``, ``traceback``,
+        ``metrics``, ``audit`` and ``duration`` (seconds). Never raises for a failing run.
+    """
+    start = time.perf_counter()
+    try:
+        for module in modules:
+            importlib.import_module(module)
+        experiment = registry.get(name)
+        output = experiment.run(RunSpec(seed=seed, quick=quick, parameters=dict(parameters)))
+        return {
+            "index": index,
+            "seed": seed,
+            "status": "ok",
+            "error": None,
+            "traceback": None,
+            "metrics": to_jsonable(output.metrics),
+            "audit": audit_counts(output),
+            "duration": time.perf_counter() - start,
+        }
+    except Exception as exc:  # a failing run is data, not the end of the campaign
+        return _error_record(index, seed, exc, time.perf_counter() - start)
+
+
+def warm_up(run_module: str, modules: Sequence[str] = ()) -> None:
+    """Import an experiment's module (and the extra modules) on a worker.
+
+    Run on every worker before the campaign's clock starts, so that import time counts
+    as cluster start-up and not as run time. An experiment module that imports its
+    solver stack lazily may define ``warm_up()`` to import it here.
+    """
+    for module in modules:
+        importlib.import_module(module)
+    registry.load_all()  # what execute_run's registry.get would import on the first run
+    imported = importlib.import_module(run_module)
+    hook = getattr(imported, "warm_up", None)
+    if callable(hook):
+        hook()
+
+
+def _error_record(index: int, seed: int, exc: BaseException, duration: float | None) -> dict:
+    return {
+        "index": index,
+        "seed": seed,
+        "status": "error",
+        "error": _one_line(exc),
+        "traceback": "".join(traceback.format_exception(exc)),
+        "metrics": {},
+        "audit": {},
+        "duration": duration,
+    }
+
+
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+
+
+# -------------------------------------------------------------------------- database
+
+
+def _connect(path: Path) -> sqlite3.Connection:
+    conn = sqlite3.connect(path, timeout=30.0)
+    conn.executescript(_SCHEMA)
+    return conn
+
+
+def _check_config(conn: sqlite3.Connection, config: Mapping[str, str], out_dir: Path) -> None:
+    """Store the configuration in a new folder, or refuse one of another campaign."""
+    stored = dict(conn.execute("SELECT key, value FROM config").fetchall())
+    if not stored:
+        with conn:
+            conn.executemany("INSERT INTO config (key, value) VALUES (?, ?)", config.items())
+        return
+    different = [k for k in config if k != "schema" and stored.get(k) != config[k]]
+    if different:
+        held = ", ".join(f"{k}={stored.get(k)}" for k in different)
+        asked = ", ".join(f"{k}={config[k]}" for k in different)
+        raise CampaignError(
+            f"{out_dir} holds another campaign ({held}); asked for {asked} "
+            "- use another --out folder"
+        )
+
+
+def _insert(conn: sqlite3.Connection, record: Mapping[str, Any], parameters: str) -> None:
+    now = _dt.datetime.now(_dt.UTC).isoformat(timespec="milliseconds")
+    duration = record.get("duration")
+    with conn:  # one transaction per row
+        conn.execute(
+            "INSERT OR IGNORE INTO runs (run_index, seed, parameters, status, error, traceback,"
+            " metrics, audit, duration, finished_at) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+            (
+                int(record["index"]),
+                int(record["seed"]),
+                parameters,
+                record["status"],
+                record.get("error"),
+                record.get("traceback"),
+                json.dumps(to_jsonable(record.get("metrics") or {}), allow_nan=False),
+                json.dumps(to_jsonable(record.get("audit") or {}), allow_nan=False),
+                None if duration is None else float(duration),
+                now,
+            ),
+        )
+
+
+def read_runs(out_dir: str | os.PathLike[str]) -> list[dict[str, Any]]:
+    """Every recorded run of the campaign in ``out_dir``, by run index (JSON decoded)."""
+    path = Path(out_dir) / DATABASE_FILE
+    if not path.is_file():
+        raise FileNotFoundError(f"no campaign database at {path}")
+    conn = sqlite3.connect(path, timeout=30.0)
+    try:
+        conn.row_factory = sqlite3.Row
+        rows = conn.execute("SELECT * FROM runs ORDER BY run_index").fetchall()
+    finally:
+        conn.close()
+    runs = []
+    for row in rows:
+        run = dict(row)
+        for key in ("parameters", "metrics", "audit"):
+            run[key] = json.loads(run[key])
+        runs.append(run)
+    return runs
+
+
+def aggregate(runs: Iterable[Mapping[str, Any]]) -> dict[str, Any]:
+    """Statistics of recorded runs: metrics per controller, audit totals, failures.
+
+    ``metrics[controller][metric]`` has ``mean``, ``std`` (sample, ``ddof=1``; ``None``
+    for fewer than two values), ``min``, ``max`` and ``n`` over the successful runs in
+    which the metric had a finite value.
+    """
+    values: dict[str, dict[str, list[float]]] = {}
+    audit: dict[str, dict[str, int]] = {}
+    failures = []
+    ok = failed = 0
+    for run in runs:
+        if run["status"] != "ok":
+            failed += 1
+            failures.append({"run": run["run_index"], "seed": run["seed"], "error": run["error"]})
+            continue
+        ok += 1
+        for controller, metrics in run["metrics"].items():
+            per = values.setdefault(controller, {})
+            for metric, value in metrics.items():
+                column = per.setdefault(metric, [])
+                if isinstance(value, int | float) and math.isfinite(value):
+                    column.append(float(value))
+        for controller, counts in run["audit"].items():
+            totals = audit.setdefault(controller, {})
+            for key, count in counts.items():
+                totals[key] = totals.get(key, 0) + int(count)
+    metrics: dict[str, dict[str, dict[str, float | int | None]]] = {}
+    for controller, per in values.items():
+        metrics[controller] = {}
+        for metric, column in per.items():
+            x = np.asarray(column)
+            metrics[controller][metric] = {
+                "mean": float(x.mean()) if x.size else None,
+                "std": float(x.std(ddof=1)) if x.size > 1 else None,
+                "min": float(x.min()) if x.size else None,
+                "max": float(x.max()) if x.size else None,
+                "n": int(x.size),
+            }
+    return {"ok": ok, "failed": failed, "metrics": metrics, "audit": audit,
+            "failures": failures}
+
+
+# ---------------------------------------------------------------------------- driver
+
+
+def _progress_bar(total: int, initial: int, name: str, enabled: bool) -> Any:
+    from tqdm.auto import tqdm
+
+    return tqdm(
+        total=total, initial=initial, desc=f"campaign {name}", unit="run", disable=not enabled
+    )
+
+
+def _start_client(workers: int, scheduler: str | None) -> tuple[Any, Any]:
+    """A dask.distributed client: to ``scheduler`` or to a new LocalCluster."""
+    from distributed import Client, LocalCluster
+
+    if scheduler is not None:
+        try:
+            return Client(scheduler, timeout="10s"), None
+        except (OSError, TimeoutError) as exc:
+            raise CampaignError(f"cannot connect to scheduler {scheduler}: {exc}") from exc
+    cluster = LocalCluster(
+        n_workers=workers,
+        processes=True,
+        threads_per_worker=1,
+        dashboard_address=":0",  # any free port: never clash with another cluster
+        # Worker logs are not the record (each run's error is); keep shutdown races quiet.
+        silence_logs=logging.CRITICAL,
+    )
+    try:
+        return Client(cluster), cluster
+    except BaseException:
+        cluster.close()
+        raise
+
+
+def run_campaign(
+    name: str,
+    runs: int,
+    out_dir: str | os.PathLike[str],
+    workers: int = 2,
+    scheduler: str | None = None,
+    quick: bool = False,
+    base_seed: int = 0,
+    progress: bool = False,
+) -> CampaignSummary:
+    """Run (or resume) a Monte Carlo campaign of experiment ``name`` into ``out_dir``.
+
+    Parameters
+    ----------
+    name
+        Registered experiment name.
+    runs
+        Number of runs (run ``i`` has seed ``base_seed + i``); ``>= 1``.
+    out_dir
+        Campaign folder (created); holds ``campaign.sqlite`` and ``campaign.json``.
+    workers
+        Worker processes of the local cluster (ignored with ``scheduler``); ``>= 1``.
+    scheduler
+        Address of an existing Dask scheduler (``"tcp://host:8786"``); ``None`` starts a
+        ``LocalCluster(n_workers=workers, processes=True, threads_per_worker=1)``.
+    quick
+        Run the quick variant of the experiment.
+    base_seed
+        Seed of run 0.
+    progress
+        Show a progress bar of finished runs.
+
+    Returns
+    -------
+    CampaignSummary
+
+    Raises
+    ------
+    ampc.experiments.registry.UnknownExperimentError
+        For an unknown experiment name.
+    CampaignError
+        For bad arguments, a folder holding another campaign, an unreachable scheduler.
+    OSError
+        When ``out_dir`` cannot be created or written.
+    """
+    if runs < 1:
+        raise CampaignError("runs must be >= 1")
+    if workers < 1:
+        raise CampaignError("workers must be >= 1")
+    experiment = registry.get(name)
+    modules = registry.extra_modules()
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    config = {
+        "schema": _SCHEMA_VERSION,
+        "experiment": experiment.name,
+        "quick": json.dumps(bool(quick)),
+        "base_seed": str(int(base_seed)),
+    }
+    try:
+        conn = _connect(out_dir / DATABASE_FILE)
+    except sqlite3.Error as exc:
+        raise OSError(f"cannot write to {out_dir}: {exc}") from exc
+    try:
+        _check_config(conn, config, out_dir)
+        done = {row[0] for row in conn.execute("SELECT run_index FROM runs")}
+        pending = [i for i in range(runs) if i not in done]
+        executed, elapsed, startup = 0, 0.0, 0.0
+        if pending:
+            executed, elapsed, startup = _execute(
+                conn, experiment, pending, runs, quick, base_seed, modules, workers,
+                scheduler, progress,
+            )
+    finally:
+        conn.close()
+    recorded = read_runs(out_dir)
+    statistics = aggregate(recorded)
+    document = {
+        "experiment": experiment.name,
+        "quick": bool(quick),
+        "base_seed": int(base_seed),
+        "runs_recorded": len(recorded),
+        **statistics,
+    }
+    atomic_write_json(out_dir / CAMPAIGN_FILE, document)
+    return CampaignSummary(
+        experiment=experiment.name,
+        quick=bool(quick),
+        base_seed=int(base_seed),
+        runs=runs,
+        executed=executed,
+        skipped=runs - len(pending),
+        ok=statistics["ok"],
+        failed=statistics["failed"],
+        elapsed=elapsed,
+        startup=startup,
+        out_dir=out_dir,
+        statistics=to_jsonable(document),
+    )
+
+
+def _execute(
+    conn: sqlite3.Connection,
+    experiment: registry.Experiment,
+    pending: list[int],
+    runs: int,
+    quick: bool,
+    base_seed: int,
+    modules: Sequence[str],
+    workers: int,
+    scheduler: str | None,
+    progress: bool,
+) -> tuple[int, float, float]:
+    """Submit the pending runs, record each as it finishes; (executed, elapsed, startup)."""
+    from distributed import as_completed
+
+    # Parameters are drawn on the client so a run that fails still has them recorded.
+    planned: dict[int, tuple[int, dict[str, Any], str]] = {}
+    for index in pending:
+        seed = int(base_seed) + index
+        try:
+            params = (
+                experiment.sample_parameters(np.random.default_rng(seed))
+                if experiment.sample_parameters is not None
+                else {}
+            )
+            params = to_jsonable(dict(params))
+        except Exception as exc:
+            _insert(conn, _error_record(index, seed, exc, None), "{}")
+            continue
+        planned[index] = (seed, params, json.dumps(params, allow_nan=False, sort_keys=True))
+
+    if not planned:
+        return 0, 0.0, 0.0
+    t0 = time.perf_counter()
+    client, cluster = _start_client(workers, scheduler)
+    executed = 0
+    bar = None
+    try:
+        try:
+            client.run(warm_up, experiment.run.__module__, tuple(modules))
+        except Exception:  # a worker that cannot import it records the error per run
+            pass
+        startup = time.perf_counter() - t0
+        bar = _progress_bar(runs, runs - len(pending), experiment.name, progress)
+        bar.update(len(pending) - len(planned))  # runs whose parameters could not be drawn
+        t1 = time.perf_counter()
+        futures = {}
+        for index, (seed, params, _) in planned.items():
+            future = client.submit(
+                execute_run, experiment.name, index, seed, bool(quick), params, tuple(modules),
+                pure=False,
+            )
+            futures[future] = index
+        for future in as_completed(list(futures)):
+            index = futures.pop(future)
+            seed, _, params_json = planned[index]
+            try:
+                record = future.result()
+            except Exception as exc:  # the worker died or the task could not run
+                record = _error_record(index, seed, exc, None)
+            _insert(conn, record, params_json)
+            executed += 1
+            bar.update(1)
+        elapsed = time.perf_counter() - t1
+    finally:
+        if bar is not None:
+            bar.close()
+        client.close()
+        if cluster is not None:
+            cluster.close()
+    return executed, elapsed, startup
+
+
+def campaign_throughput(
+    name: str = "nominal-linear",
+    runs: int = 8,
+    workers: int = 2,
+    quick: bool = True,
+    scheduler: str | None = None,
+) -> float:
+    """Runs per second of a fresh campaign of ``runs`` runs on ``workers`` workers.
+
+    The campaign is written to a temporary folder (removed afterwards); the time counted
+    is from the first submission to the last recorded run, cluster start-up excluded.
+    """
+    with tempfile.TemporaryDirectory(prefix="ampc-throughput-") as tmp:
+        summary = run_campaign(
+            name, runs, tmp, workers=workers, scheduler=scheduler, quick=quick
+        )
+    return summary.runs_per_second

@@ -1,0 +1,172 @@
+"""The reproduction report ``report.md``: thesis tables against ours, figures, audit, timing.
+
+Inside
+------
+* :func:`write_report`: writes ``OUT/report.md`` from the run summaries (``summary.json``
+  of each experiment, see :mod:`ampc.experiments.results`).
+* :func:`relative_difference`, :func:`format_value`: the number formatting of the tables.
+
+Per experiment the report has
+
+1. a table *thesis vs ours*: one row per controller and metric with the thesis's value,
+   ours and the relative difference ``(ours - thesis) / |thesis|`` in percent (``—``
+   where the thesis reports no value, or the value is zero so the ratio is undefined);
+2. the figures, linked relatively (``NAME/figure.png``) so the folder can be moved;
+3. the guarantee audit (constraint violations, solver failures, steps at which the true
+   parameter was outside the estimated set);
+4. per-solve timing (median, 95th percentile, maximum, in ms).
+
+The header names the machine (``os.cpu_count()``, platform, Python) and the date, since
+timings mean nothing without them. Experiments that failed are listed with their error.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import math
+import os
+import platform
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+from ampc import __version__
+from ampc.experiments.results import AUDIT_KEYS, atomic_write_text
+
+__all__ = ["REPORT_FILE", "format_value", "relative_difference", "write_report"]
+
+REPORT_FILE = "report.md"
+_DASH = "—"
+
+
+def relative_difference(ours: float | None, thesis: float | None) -> float | None:
+    """``(ours - thesis) / |thesis|``, or ``None`` when undefined (missing or zero thesis)."""
+    if ours is None or thesis is None:
+        return None
+    if not (math.isfinite(ours) and math.isfinite(thesis)) or thesis == 0:
+        return None
+    return (ours - thesis) / abs(thesis)
+
+
+def format_value(value: Any) -> str:
+    """A table cell: 4 significant digits for floats, ``—`` for a missing value."""
+    if value is None:
+        return _DASH
+    if isinstance(value, bool):
+        return str(value)
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        return f"{value:.4g}" if math.isfinite(value) else _DASH
+    return str(value)
+
+
+def _percent(value: float | None) -> str:
+    return _DASH if value is None else f"{100 * value:+.2f} %"
+
+
+def _table(header: list[str], rows: list[list[str]]) -> list[str]:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(row) + " |" for row in rows]
+    return lines
+
+
+def _comparison_rows(summary: Mapping[str, Any]) -> list[list[str]]:
+    thesis: Mapping[str, Mapping[str, float]] = summary.get("thesis") or {}
+    ours: Mapping[str, Mapping[str, float]] = summary.get("metrics") or {}
+    controllers = list(dict.fromkeys([*ours, *thesis]))
+    rows = []
+    for controller in controllers:
+        ours_c = ours.get(controller, {})
+        thesis_c = thesis.get(controller, {})
+        for metric in dict.fromkeys([*ours_c, *thesis_c]):
+            t_value = thesis_c.get(metric)
+            o_value = ours_c.get(metric)
+            rows.append(
+                [
+                    controller,
+                    metric,
+                    format_value(t_value),
+                    format_value(o_value),
+                    _percent(relative_difference(o_value, t_value)),
+                ]
+            )
+    return rows
+
+
+def _experiment_section(summary: Mapping[str, Any]) -> list[str]:
+    name = summary["experiment"]
+    lines = [f"## {name}", ""]
+    lines.append(f"Seed {summary['seed']}, {'quick' if summary['quick'] else 'full'} run.")
+    lines.append("")
+    if not summary.get("thesis"):
+        lines += ["The thesis reports no table for this study; our values only.", ""]
+    rows = _comparison_rows(summary)
+    if rows:
+        lines += _table(["Controller", "Metric", "Thesis", "Ours", "Rel. diff."], rows)
+        lines.append("")
+    for figure in summary.get("figures") or []:
+        lines += [f"![{name}: {figure}]({name}/{figure})", ""]
+    audit: Mapping[str, Mapping[str, int]] = summary.get("audit") or {}
+    if audit:
+        lines += ["Guarantee audit (counts of steps):", ""]
+        header = ["Controller", *(key.replace("_", " ") for key in AUDIT_KEYS)]
+        rows = [[c, *(format_value(counts.get(k)) for k in AUDIT_KEYS)] for c, counts in
+                audit.items()]
+        lines += _table(header, rows)
+        lines.append("")
+    timing: Mapping[str, Mapping[str, float | None]] = summary.get("timing") or {}
+    if timing:
+        lines += ["Time per solve (ms):", ""]
+        keys = ("median_ms", "p95_ms", "max_ms")
+        rows = [[c, *(format_value(t.get(k)) for k in keys)] for c, t in timing.items()]
+        lines += _table(["Controller", "median", "95th pct.", "max"], rows)
+        lines.append("")
+    return lines
+
+
+def write_report(
+    out_dir: str | os.PathLike[str],
+    summaries: Iterable[Mapping[str, Any]],
+    failures: Mapping[str, str] | None = None,
+) -> Path:
+    """Write ``out_dir/report.md`` (atomically) and return its path.
+
+    Parameters
+    ----------
+    out_dir
+        The results folder holding one sub-folder per experiment.
+    summaries
+        The run summaries (as :func:`ampc.experiments.results.load_summary` returns them),
+        in the order they should appear.
+    failures
+        ``{experiment: error text}`` of experiments that did not finish.
+    """
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    now = _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
+    lines = [
+        "# ampc reproduction report",
+        "",
+        f"- Date: {now}",
+        f"- ampc {__version__}, Python {platform.python_version()}",
+        f"- Machine: {platform.platform()}, {platform.machine()}, "
+        f"{os.cpu_count()} logical CPUs",
+        "",
+        "Relative difference = (ours - thesis) / |thesis|; "
+        f"{_DASH} where the thesis has no value.",
+        "",
+    ]
+    summaries = list(summaries)
+    if summaries:
+        rows = [[s["experiment"], "quick" if s["quick"] else "full", str(s["seed"])]
+                for s in summaries]
+        lines += _table(["Experiment", "Run", "Seed"], rows)
+        lines.append("")
+    if failures:
+        lines += ["## Failed experiments", ""]
+        lines += [f"- **{name}**: {error}" for name, error in failures.items()]
+        lines.append("")
+    for summary in summaries:
+        lines += _experiment_section(summary)
+    return atomic_write_text(out_dir / REPORT_FILE, "\n".join(lines).rstrip() + "\n")

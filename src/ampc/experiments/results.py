@@ -1,0 +1,369 @@
+"""Result files of one experiment run, written so that an interrupted run leaves nothing half-done.
+
+Inside
+------
+* :func:`write_run` writes the folder ``OUT/NAME/`` of one run: ``summary.json``,
+  ``trajectories.npz`` and the experiment's PNG figures.
+* :func:`load_summary` reads a ``summary.json`` back (and checks its keys).
+* :func:`build_summary`, :func:`timing_stats`: the pieces of ``summary.json``.
+* :func:`to_jsonable`, :func:`dumps_strict`: strict JSON (``NaN``/``inf`` become ``null``).
+* :func:`atomic_write_bytes`, :func:`atomic_write_text`, :func:`atomic_write_json`: a file is
+  written to a temporary name in its own folder and moved into place with
+  :func:`os.replace`, so readers see either the old or the new file, never a partial one.
+
+Atomicity of a run folder
+-------------------------
+The whole folder is assembled in a hidden sibling ``OUT/.NAME.tmp-XXXXXXXX/`` and renamed
+into place only once every file is written (``summary.json`` last). If anything raises (a
+figure function, a full disk, Ctrl-C) the temporary folder is removed and an earlier
+complete ``OUT/NAME/`` is left untouched. Replacing an earlier result takes two renames
+(old folder aside, new folder in); only a hard kill exactly between them can leave the
+old result under a hidden ``.NAME.old-*`` name instead of ``NAME`` - never a mixture.
+Hidden leftovers of a killed writer are removed by the next :func:`write_run` of the same
+experiment (two concurrent writers of the same experiment into one folder are not
+supported).
+
+Strict JSON
+-----------
+JSON has no ``NaN`` or infinity. Every non-finite float (a metric that could not be
+computed, an empty timing record) is written as ``null``; numpy scalars and arrays become
+plain numbers and lists. :func:`dumps_strict` passes ``allow_nan=False`` so that nothing
+non-standard can slip through.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import uuid
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ampc.experiments.registry import Experiment, ExperimentOutput, RunSpec
+from ampc.sim.result import SimulationResult
+
+__all__ = [
+    "AUDIT_KEYS",
+    "SUMMARY_FILE",
+    "SUMMARY_KEYS",
+    "TRAJECTORIES_FILE",
+    "atomic_write_bytes",
+    "atomic_write_json",
+    "atomic_write_text",
+    "audit_counts",
+    "build_summary",
+    "dumps_strict",
+    "load_summary",
+    "timing_stats",
+    "to_jsonable",
+    "trajectory_arrays",
+    "write_run",
+]
+
+SUMMARY_FILE = "summary.json"
+TRAJECTORIES_FILE = "trajectories.npz"
+#: The keys of ``summary.json``, in the order they are written.
+SUMMARY_KEYS: tuple[str, ...] = (
+    "experiment",
+    "quick",
+    "seed",
+    "thesis",
+    "metrics",
+    "audit",
+    "timing",
+    "figures",
+)
+#: The audit counts reported per controller.
+AUDIT_KEYS: tuple[str, ...] = (
+    "constraint_violations",
+    "solver_failures",
+    "estimator_excluded_truth",
+)
+#: The array fields of :class:`~ampc.sim.result.SimulationResult` saved per controller.
+_ARRAY_FIELDS: tuple[str, ...] = (
+    "time",
+    "state",
+    "input",
+    "sampled",
+    "solve_time",
+    "solver_status",
+    "cost",
+    "theta_hat",
+    "set_size",
+    "true_parameter",
+)
+
+
+# --------------------------------------------------------------------------- strict JSON
+
+
+def to_jsonable(obj: Any) -> Any:
+    """Convert ``obj`` to plain JSON types; non-finite floats become ``None``.
+
+    Mappings become dicts with string keys, sequences and numpy arrays become lists, numpy
+    scalars become Python numbers, :class:`~pathlib.Path` becomes its string.
+
+    Raises
+    ------
+    TypeError
+        For an object with no JSON meaning.
+    """
+    if obj is None or isinstance(obj, bool | str):
+        return obj
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    if isinstance(obj, int | np.integer):
+        return int(obj)
+    if isinstance(obj, float | np.floating):
+        value = float(obj)
+        return value if math.isfinite(value) else None
+    if isinstance(obj, Mapping):
+        return {str(key): to_jsonable(value) for key, value in obj.items()}
+    if isinstance(obj, np.ndarray):
+        return to_jsonable(obj.tolist())
+    if isinstance(obj, list | tuple):
+        return [to_jsonable(value) for value in obj]
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"cannot write an object of type {type(obj).__name__} to JSON")
+
+
+def dumps_strict(obj: Any, indent: int | None = 2) -> str:
+    """Strict JSON text of ``obj`` (see :func:`to_jsonable`; ``NaN``/``inf`` -> ``null``)."""
+    return json.dumps(to_jsonable(obj), indent=indent, allow_nan=False)
+
+
+# ------------------------------------------------------------------------- atomic files
+
+
+def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> Path:
+    """Write ``data`` to ``path`` atomically (temporary file in the same folder + replace)."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp-{uuid.uuid4().hex[:8]}")
+    try:
+        # "xb": the temporary name is new; the umask gives ordinary permissions.
+        with open(tmp, "xb") as handle:
+            handle.write(data)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return path
+
+
+def atomic_write_text(path: str | os.PathLike[str], text: str) -> Path:
+    """Write UTF-8 ``text`` to ``path`` atomically."""
+    return atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def atomic_write_json(path: str | os.PathLike[str], obj: Any) -> Path:
+    """Write ``obj`` as strict, indented JSON to ``path`` atomically."""
+    return atomic_write_text(path, dumps_strict(obj) + "\n")
+
+
+# ----------------------------------------------------------------------------- summary
+
+
+def timing_stats(solve_time: np.ndarray) -> dict[str, float | None]:
+    """Median, 95th percentile and maximum of per-solve times, in milliseconds.
+
+    ``None`` for every entry when there was no solve.
+    """
+    t = np.asarray(solve_time, dtype=float).ravel()
+    t = t[np.isfinite(t)]
+    if t.size == 0:
+        return {"median_ms": None, "p95_ms": None, "max_ms": None}
+    ms = 1e3 * t
+    return {
+        "median_ms": float(np.median(ms)),
+        "p95_ms": float(np.percentile(ms, 95)),
+        "max_ms": float(np.max(ms)),
+    }
+
+
+def _controllers(output: ExperimentOutput) -> list[str]:
+    """Controller names of an output, in the order they first appear."""
+    seen: dict[str, None] = {}
+    for name in (*output.results, *output.metrics, *output.audit):
+        seen.setdefault(str(name), None)
+    return list(seen)
+
+
+def audit_counts(output: ExperimentOutput) -> dict[str, dict[str, int]]:
+    """``{controller: {AUDIT_KEYS...}}`` of an output.
+
+    The experiment's own ``output.audit`` counts come first; a count it does not report is
+    taken from the controller's :class:`~ampc.sim.result.SimulationResult` audit (0 when
+    there is neither).
+    """
+    audit: dict[str, dict[str, int]] = {}
+    for name in _controllers(output):
+        counts = dict(output.audit.get(name, {}))
+        result = output.results.get(name)
+        if result is not None:
+            for key, value in result.audit.as_dict().items():
+                counts.setdefault(key, value)
+        audit[name] = {key: int(counts.get(key, 0)) for key in AUDIT_KEYS}
+    return audit
+
+
+def build_summary(
+    experiment: Experiment, spec: RunSpec, output: ExperimentOutput, figures: Iterable[str]
+) -> dict[str, Any]:
+    """The content of ``summary.json`` (keys :data:`SUMMARY_KEYS`, strict-JSON ready)."""
+    audit = audit_counts(output)
+    timing = {
+        name: timing_stats(result.solve_time) for name, result in output.results.items()
+    }
+    summary = {
+        "experiment": experiment.name,
+        "quick": bool(spec.quick),
+        "seed": int(spec.seed),
+        "thesis": {c: dict(m) for c, m in experiment.thesis.items()},
+        "metrics": {c: dict(m) for c, m in output.metrics.items()},
+        "audit": audit,
+        "timing": timing,
+        "figures": [str(f) for f in figures],
+    }
+    return to_jsonable(summary)
+
+
+def trajectory_arrays(results: Mapping[str, SimulationResult]) -> dict[str, np.ndarray]:
+    """Every array of every result, keyed ``"CONTROLLER/field"`` (plus ``CONTROLLER/dt``).
+
+    Absent optional arrays (``theta_hat`` without an estimator) are left out; status
+    strings are stored as a fixed-width unicode array so the file loads without pickle.
+    """
+    arrays: dict[str, np.ndarray] = {}
+    for name, result in results.items():
+        arrays[f"{name}/dt"] = np.asarray(float(result.dt))
+        for field_name in _ARRAY_FIELDS:
+            value = getattr(result, field_name)
+            if value is None:
+                continue
+            array = np.asarray(value)
+            if array.dtype == object:
+                array = array.astype(str)
+            arrays[f"{name}/{field_name}"] = array
+    return arrays
+
+
+def _save_npz(path: Path, arrays: Mapping[str, np.ndarray]) -> None:
+    tmp = path.with_name(f".{path.name}.tmp-{uuid.uuid4().hex[:8]}")
+    try:
+        with open(tmp, "xb") as handle:
+            np.savez_compressed(handle, **arrays)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def _remove_leftovers(out_dir: Path, name: str) -> None:
+    """Remove hidden temporary folders a killed writer of ``name`` left in ``out_dir``."""
+    for pattern in (f".{name}.tmp-*", f".{name}.old-*"):
+        for leftover in out_dir.glob(pattern):
+            if leftover.is_dir():
+                shutil.rmtree(leftover, ignore_errors=True)
+
+
+def _move_into_place(tmp: Path, final: Path) -> None:
+    """Rename the finished folder ``tmp`` to ``final``, replacing an earlier result."""
+    if not final.exists():
+        os.rename(tmp, final)
+        return
+    if not final.is_dir():
+        raise FileExistsError(f"{final} exists and is not a result folder")
+    old = final.with_name(f".{final.name}.old-{uuid.uuid4().hex[:8]}")
+    os.rename(final, old)
+    try:
+        os.rename(tmp, final)
+    except BaseException:
+        os.rename(old, final)  # put the earlier complete result back
+        raise
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def write_run(
+    experiment: Experiment,
+    spec: RunSpec,
+    output: ExperimentOutput,
+    out_dir: str | os.PathLike[str],
+) -> Path:
+    """Write the result folder ``out_dir/experiment.name/`` of one run, atomically.
+
+    Parameters
+    ----------
+    experiment
+        The experiment that was run (name, thesis table, figure function).
+    spec
+        The run's specification (seed, quick).
+    output
+        What ``experiment.run(spec)`` returned.
+    out_dir
+        Parent folder; created if missing.
+
+    Returns
+    -------
+    pathlib.Path
+        The run folder, holding ``summary.json``, ``trajectories.npz`` and the figures.
+
+    Raises
+    ------
+    OSError
+        When ``out_dir`` cannot be created or written.
+    Exception
+        Whatever the figure function raises; nothing is left behind in that case and an
+        earlier result of the same experiment is untouched.
+    """
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    _remove_leftovers(out_dir, experiment.name)
+    final = out_dir / experiment.name
+    tmp = out_dir / f".{experiment.name}.tmp-{uuid.uuid4().hex[:8]}"
+    tmp.mkdir()
+    try:
+        _save_npz(tmp / TRAJECTORIES_FILE, trajectory_arrays(output.results))
+        figures = [str(f) for f in experiment.figures(output, tmp)]
+        missing = [f for f in figures if not (tmp / f).is_file()]
+        if missing:
+            raise RuntimeError(
+                f"experiment {experiment.name!r} listed figures it did not write: {missing}"
+            )
+        # summary.json last: a folder with a summary is a complete one.
+        atomic_write_json(tmp / SUMMARY_FILE, build_summary(experiment, spec, output, figures))
+        _move_into_place(tmp, final)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return final
+
+
+def load_summary(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """Read ``summary.json`` from a run folder (or the file itself).
+
+    Raises
+    ------
+    FileNotFoundError
+        When there is no summary.
+    ValueError
+        When the file is not a summary (wrong or missing keys).
+    """
+    path = Path(path)
+    if path.is_dir():
+        path = path / SUMMARY_FILE
+    with open(path, encoding="utf-8") as handle:
+        summary = json.load(handle)
+    if not isinstance(summary, dict) or set(summary) != set(SUMMARY_KEYS):
+        keys = sorted(summary) if isinstance(summary, dict) else type(summary).__name__
+        raise ValueError(f"{path} is not an ampc run summary (keys: {keys})")
+    return summary

@@ -1,0 +1,981 @@
+"""Exact convex polytopes in H-representation: the class :class:`Polytope`.
+
+Inside: :class:`Polytope` (an immutable value ``{x : A x <= b}`` with lazily cached
+vertices), its constructors (:meth:`Polytope.from_vertices`, :meth:`Polytope.box`,
+:meth:`Polytope.full_space`, :meth:`Polytope.empty`) and the set operations of the
+thesis's Section 2.1 (Notations): Minkowski sum ``X ⊕ Y``, Pontryagin difference
+``X ⊖ Y = {z : z + y ∈ X ∀ y ∈ Y}``, linear image ``H X``, intersection, convex hull,
+support function, containment, redundancy removal, bounding box, Chebyshev ball, volume
+and uniform sampling.
+
+Numerics
+--------
+- Vertex enumeration (H -> V) and facet enumeration (V -> H) use qhull through scipy
+  (``HalfspaceIntersection`` around the Chebyshev centre, ``ConvexHull``). Sets of
+  lower dimension (a segment in R^2, ``P ⊖ P``, a polytope cut by an equality) are
+  first reduced to their affine hull, so qhull only ever sees full-dimensional input.
+  (cddlib's float double-description method was tried first and silently lost
+  vertices on Minkowski sums in R^3, depending on its row order.)
+- Redundancy removal (:meth:`Polytope.minimal`) is cddlib's LP-based canonicalisation
+  (``cdd.matrix_canonicalize``, which also finds implicit equalities).
+- The small LPs (support function, Chebyshev ball, emptiness, boundedness, implicit
+  equalities) use cddlib's dual simplex via :mod:`ampc.sets._lp` (~20-70 µs each in
+  dimensions 2-6, against ~1.2 ms for ``scipy.optimize.linprog``'s set-up).
+
+Every LP, qhull and cdd call is fed rows normalised to unit Euclidean norm, so the
+tolerances are Euclidean distances:
+
+- :data:`TOL` (``1e-9``): a polytope is *empty* when no point lies within ``TOL`` of
+  every half-space (the Chebyshev LP value is ``< -TOL``); ``contains`` and
+  ``is_subset`` accept violations up to ``tol`` (default ``TOL``) per normalised row.
+- A set whose inscribed ball has radius ``<= 1e-9`` is treated as lower-dimensional:
+  rows whose slack cannot exceed ``TOL`` on it are its implicit equalities.
+- Vertices closer than ``1e-9`` (relative to the coordinates' magnitude) are merged.
+
+Minkowski sums and hulls go through vertices, so their cost grows with the vertex
+counts: fine in dimensions 2-4; in dimension 6 a sum of a polytope with hundreds of
+vertices and a box is beyond a float convex hull (qhull precision errors, raised as
+``RuntimeError``).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import cdd
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.spatial import ConvexHull, Delaunay, HalfspaceIntersection, QhullError, cKDTree
+
+from ampc.errors import EmptySetError, UnboundedSetError
+from ampc.sets._lp import lp_max
+
+__all__ = ["TOL", "Polytope"]
+
+TOL: float = 1e-9
+"""Default distance tolerance for emptiness, containment and inclusion tests."""
+
+_VERTEX_DIM_MAX = 6  # up to this dimension, many support queries go through the vertices
+_INV_COND_MAX = 1e10  # square maps with a larger condition number go through the vertices
+_THIN = 1e-9  # Chebyshev radius below which a set is treated as lower-dimensional
+_JOGGLE_MAX_POINTS = 2000  # beyond this, a failed exact hull is not retried with joggling
+
+FloatArray = NDArray[np.float64]
+
+
+# --------------------------------------------------------------------------- validation
+
+
+def _as_float(x: Any, name: str, who: str) -> FloatArray:
+    try:
+        arr = np.array(x, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{who}: {name} must be a numeric array ({exc})") from exc
+    return arr
+
+
+def _matrix(x: Any, name: str, who: str) -> FloatArray:
+    arr = _as_float(x, name, who)
+    if arr.ndim != 2:
+        raise ValueError(f"{who}: {name} must be 2-D, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{who}: {name} contains NaN or inf")
+    return arr
+
+
+def _vector(x: Any, name: str, who: str, n: int | None = None) -> FloatArray:
+    arr = _as_float(x, name, who)
+    if arr.ndim != 1:
+        raise ValueError(f"{who}: {name} must be 1-D, got shape {arr.shape}")
+    if n is not None and arr.shape[0] != n:
+        raise ValueError(f"{who}: {name} has length {arr.shape[0]} but the dimension is {n}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{who}: {name} contains NaN or inf")
+    return arr
+
+
+def _points(x: Any, name: str, who: str, n: int) -> tuple[FloatArray, bool]:
+    """Return ``(X (k, n), single)`` for one point (n,) or many (k, n)."""
+    arr = _as_float(x, name, who)
+    if arr.ndim not in (1, 2) or arr.shape[-1] != n:
+        raise ValueError(f"{who}: {name} must have shape ({n},) or (k, {n}), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{who}: {name} contains NaN or inf")
+    return np.atleast_2d(arr), arr.ndim == 1
+
+
+def _positive_scalar(a: Any, name: str, who: str) -> float:
+    try:
+        val = float(a)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{who}: {name} must be a real scalar ({exc})") from exc
+    if not math.isfinite(val) or val <= 0.0:
+        raise ValueError(f"{who}: {name} must be finite and > 0, got {a!r}")
+    return val
+
+
+def _readonly(arr: FloatArray) -> FloatArray:
+    arr.flags.writeable = False
+    return arr
+
+
+def _same_dim(who: str, p: int, q: int) -> None:
+    if p != q:
+        raise ValueError(f"{who}: dimensions differ (self has dim {p}, other has dim {q})")
+
+
+# --------------------------------------------------------------------------- cdd helpers
+
+
+def _h_matrix(A: FloatArray, b: FloatArray) -> cdd.Matrix:
+    return cdd.matrix_from_array(np.hstack([b.reshape(-1, 1), -A]), rep_type=cdd.RepType.INEQUALITY)
+
+
+def _rows_from_cdd(mat: cdd.Matrix, n: int) -> tuple[FloatArray, FloatArray]:
+    """Turn a cdd H-matrix (``b - A x >= 0``, equalities in lin_set) into ``A x <= b``.
+
+    Each equality row becomes two opposite inequalities; rows are normalised and the
+    trivial row ``0 <= 1`` that cdd may emit is dropped.
+    """
+    arr = np.array(mat.array, dtype=float).reshape(-1, n + 1)
+    b, A = arr[:, 0], -arr[:, 1:]
+    lin = sorted(mat.lin_set)
+    if lin:
+        A = np.vstack([A, -A[lin]])
+        b = np.concatenate([b, -b[lin]])
+    norms = np.linalg.norm(A, axis=1)
+    keep = norms > 0.0
+    return A[keep] / norms[keep, None], b[keep] / norms[keep]
+
+
+def _unique_rows(V: FloatArray, tol: float, return_index: bool = False) -> Any:
+    """Rows of V without near-duplicates (max-norm distance <= tol * scale), in order."""
+    if V.shape[0] <= 1:
+        return np.arange(V.shape[0]) if return_index else V
+    scale = max(1.0, float(np.abs(V).max()))
+    pairs = cKDTree(V).query_pairs(tol * scale, p=np.inf, output_type="ndarray")
+    keep = np.ones(V.shape[0], dtype=bool)
+    keep[pairs.max(axis=1)] = False
+    return np.flatnonzero(keep) if return_index else V[keep]
+
+
+def _affine_rank(V: FloatArray) -> int:
+    if V.shape[0] <= 1:
+        return 0
+    centred = V - V.mean(axis=0)
+    s = np.linalg.svd(centred, compute_uv=False)
+    scale = max(1.0, float(np.abs(V).max()))
+    return int(np.sum(s > 1e-9 * scale))
+
+
+def _facets_of_points(V: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """H-representation (unit rows) and vertices of the convex hull of the rows of V.
+
+    Works for any affine rank. The vertices returned are input points (the hull's
+    extreme points), so they are exact.
+
+    The affine hull is found by an SVD of the centred points; it contributes pairs of
+    opposite equality rows. Inside it, a 1-D hull is an interval and a hull of
+    dimension >= 2 comes from qhull (``scipy.spatial.ConvexHull``), whose triangulated
+    facets are merged when coplanar.
+    """
+    k, n = V.shape
+    centre = V.mean(axis=0)
+    r = _affine_rank(V)
+    Wt = _right_singular_vectors(V - centre)
+    W, N = Wt[:r], Wt[r:]
+    rows = [N, -N]
+    rhs = [N @ centre, -(N @ centre)]
+    if r == 0:
+        extreme = np.array([0])
+    elif r == 1:
+        y = (V - centre) @ W[0]
+        extreme = np.array([int(np.argmin(y)), int(np.argmax(y))])
+        rows += [W, -W]
+        rhs += [np.array([y.max() + W[0] @ centre]), np.array([-y.min() - W[0] @ centre])]
+    else:
+        Y = (V - centre) @ W.T
+        try:
+            hull = ConvexHull(Y)
+        except QhullError as exc:
+            if k > _JOGGLE_MAX_POINTS:
+                raise RuntimeError(
+                    f"Polytope.from_vertices: qhull failed on {k} points in {r} dimensions "
+                    "(too many nearly degenerate points for a float convex hull)"
+                ) from exc
+            # Nearly flat inside the affine hull: joggled input (perturbation ~1e-11).
+            hull = ConvexHull(Y, qhull_options="QJ")
+        extreme = np.asarray(hull.vertices)
+        eq = hull.equations
+        a, d = eq[:, :-1], eq[:, -1]
+        rows.append(a @ W)
+        rhs.append(-d + a @ (W @ centre))
+    A = np.vstack(rows)
+    b = np.concatenate(rhs)
+    norms = np.linalg.norm(A, axis=1)
+    A, b = A / norms[:, None], b / norms
+    keep = _unique_rows(np.hstack([A, b[:, None]]), 1e-10, return_index=True)
+    return A[keep], b[keep], _unique_rows(V[extreme], 1e-12)
+
+
+def _vertices_of_rows(A: FloatArray, b: FloatArray) -> FloatArray:
+    """Vertices of the bounded, non-empty polytope ``{x : A x <= b}`` (unit rows).
+
+    Full-dimensional sets (Chebyshev radius > :data:`_THIN`) go through qhull's
+    half-space intersection around the Chebyshev centre. Thinner sets are reduced to
+    their affine hull: rows whose slack cannot exceed :data:`TOL` on the set (found by
+    LPs) are implicit equalities; the set is parametrised on their solution space and
+    enumerated there (a point, an interval, or qhull again).
+    """
+    m, n = A.shape
+    res = _chebyshev_lp(A, b, r_max=1.0)
+    if res.x is None:  # pragma: no cover - callers check emptiness first
+        raise EmptySetError("Polytope.vertices: the polytope is empty")
+    centre, radius = res.x[:-1], float(res.x[-1])
+    if n == 1:
+        a = A[:, 0]
+        lo, hi = float(np.max(b[a < 0] / a[a < 0])), float(np.min(b[a > 0] / a[a > 0]))
+        if hi - lo <= TOL:  # a point (possibly non-empty only within TOL)
+            return np.array([[0.5 * (lo + hi)]])
+        return np.array([[lo], [hi]])
+    if radius > _THIN:
+        try:
+            hs = HalfspaceIntersection(np.hstack([A, -b[:, None]]), centre)
+        except QhullError:
+            # Near-duplicate redundant rows can break qhull's merging: drop them, retry.
+            A, b = _irredundant_rows(A, b)
+            try:
+                hs = HalfspaceIntersection(np.hstack([A, -b[:, None]]), centre)
+            except QhullError as exc:
+                raise RuntimeError(
+                    f"Polytope.vertices: qhull failed on {A.shape[0]} irredundant rows in "
+                    f"{n} dimensions (too degenerate for float vertex enumeration)"
+                ) from exc
+        return _unique_rows(hs.intersections, 1e-9)
+    # Thin: a set that is non-empty only within TOL is first relaxed onto its nearest
+    # feasible version (each unit row moved out by the violation).
+    b = b + max(0.0, -radius)
+    slack = b - A @ centre
+    eq = []
+    for i in np.flatnonzero(slack <= _THIN + max(0.0, -radius)):
+        c = -A[i]  # maximise the slack b_i - a_i·x
+        r_i = lp_max(c, A, b)
+        if r_i.status == "optimal" and b[i] + r_i.value <= TOL:
+            eq.append(i)
+    if not eq:  # pragma: no cover - radius ~ 0 implies an implicit equality
+        raise RuntimeError("Polytope.vertices: thin set without implicit equalities")
+    A_e, b_e = A[eq], b[eq]
+    x0 = np.linalg.lstsq(A_e, b_e, rcond=None)[0]
+    _, s, Vt = np.linalg.svd(A_e)
+    rank = int(np.sum(s > 1e-9 * max(1.0, float(s[0]))))
+    Z = Vt[rank:].T  # (n, n - rank) basis of the affine hull's directions
+    if Z.shape[1] == 0:
+        return x0[None, :]
+    others = np.setdiff1d(np.arange(m), eq)
+    A_r = A[others] @ Z
+    b_r = b[others] - A[others] @ x0
+    norms = np.linalg.norm(A_r, axis=1)
+    nz = norms > 1e-12
+    A_r, b_r = A_r[nz] / norms[nz, None], b_r[nz] / norms[nz]
+    Y = _vertices_of_rows(A_r, b_r)
+    return x0 + Y @ Z.T
+
+
+def _irredundant_rows(A: FloatArray, b: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Drop redundant unit rows of a non-empty polytope, one LP per row.
+
+    Row i is redundant when ``max a_i·x`` over the other kept rows (with row i relaxed
+    by 1 to keep the LP bounded) does not exceed ``b_i + TOL``. Duplicates go first.
+    """
+    keep_idx = _unique_rows(np.hstack([A, b[:, None]]), 1e-12, return_index=True)
+    A, b = A[keep_idx], b[keep_idx]
+    keep = np.ones(A.shape[0], dtype=bool)
+    for i in range(A.shape[0]):
+        keep[i] = False
+        others = np.flatnonzero(keep)
+        G = np.vstack([A[others], A[i]])
+        h = np.concatenate([b[others], [b[i] + 1.0]])
+        res = lp_max(A[i], G, h)
+        keep[i] = not (res.status == "optimal" and res.value <= b[i] + TOL)
+    return A[keep], b[keep]
+
+
+def _right_singular_vectors(X: FloatArray) -> FloatArray:
+    """All n right singular vectors (rows, by decreasing singular value) of X (k, n)."""
+    k, n = X.shape
+    if k < n:
+        X = np.vstack([X, np.zeros((n - k, n))])
+    return np.linalg.svd(X, full_matrices=False)[2]
+
+
+def _rebuild(A: FloatArray, b: FloatArray) -> Polytope:
+    return Polytope._raw(A, b)
+
+
+# --------------------------------------------------------------------------- the class
+
+
+class Polytope:
+    """A convex polyhedron ``{x ∈ R^n : A x <= b}`` (immutable value).
+
+    The H-representation is the primary form; vertices, emptiness, boundedness and the
+    normalised rows are computed on first use and cached. ``A`` and ``b`` are
+    read-only arrays. Two polytopes compare equal (``==``) when they are the same set
+    (mutual inclusion up to :data:`TOL`); since equal sets may have different
+    representations, polytopes are unhashable (``__hash__ = None``).
+
+    Parameters
+    ----------
+    A : (m, n) array_like, m >= 1, n >= 1, finite
+    b : (m,) array_like, finite
+
+    Raises
+    ------
+    ValueError
+        On wrong shapes, non-finite entries or mismatching row counts.
+
+    Notes
+    -----
+    Operators: ``P + Q`` / ``P + v`` / ``v + P`` (Minkowski sum / translation),
+    ``P - Q`` / ``P - v`` (Pontryagin difference / translation), ``P & Q``
+    (intersection), ``M @ P`` (linear image), ``a * P`` (scaling), ``-P``, ``P <= Q``
+    (inclusion), ``P == Q`` (same set).
+    """
+
+    __slots__ = ("_A", "_b", "_cache")
+    __hash__ = None  # type: ignore[assignment]
+    # Make numpy defer to our reflected operators (v + P, M @ P) instead of broadcasting.
+    __array_ufunc__ = None
+
+    _A: FloatArray
+    _b: FloatArray
+    _cache: dict[str, Any]
+
+    def __init__(self, A: ArrayLike, b: ArrayLike) -> None:
+        who = "Polytope"
+        A_ = _matrix(A, "A", who)
+        b_ = _vector(b, "b", who)
+        m, n = A_.shape
+        if m == 0:
+            raise ValueError(f"{who}: A has no rows; use Polytope.full_space(n) for R^n")
+        if n == 0:
+            raise ValueError(f"{who}: A has no columns (dimension must be >= 1)")
+        if b_.shape[0] != m:
+            raise ValueError(f"{who}: A has {m} rows but b has {b_.shape[0]} entries")
+        self._init(A_, b_)
+
+    def _init(self, A: FloatArray, b: FloatArray) -> None:
+        object.__setattr__(self, "_A", _readonly(np.array(A, dtype=float)))
+        object.__setattr__(self, "_b", _readonly(np.array(b, dtype=float)))
+        object.__setattr__(self, "_cache", {})
+
+    @classmethod
+    def _raw(cls, A: FloatArray, b: FloatArray, **cache: Any) -> Polytope:
+        """Build without validation (internal: inputs already checked)."""
+        obj = object.__new__(cls)
+        obj._init(A, b)
+        obj._cache.update(cache)
+        return obj
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        raise AttributeError("Polytope is immutable")
+
+    def __reduce__(self) -> tuple[Any, tuple[FloatArray, FloatArray]]:
+        return _rebuild, (np.array(self._A), np.array(self._b))
+
+    def __copy__(self) -> Polytope:
+        return self
+
+    def __deepcopy__(self, memo: dict[int, Any]) -> Polytope:
+        return self
+
+    # ----------------------------------------------------------------- constructors
+
+    @classmethod
+    def full_space(cls, n: int) -> Polytope:
+        """The whole space ``R^n`` (the only polytope with no rows)."""
+        n = _dimension(n, "Polytope.full_space")
+        return cls._raw(np.zeros((0, n)), np.zeros(0), empty=False, bounded=False)
+
+    @classmethod
+    def empty(cls, n: int) -> Polytope:
+        """A canonical empty polytope in ``R^n`` (``x_1 <= -1`` and ``-x_1 <= -1``)."""
+        n = _dimension(n, "Polytope.empty")
+        A = np.zeros((2, n))
+        A[0, 0], A[1, 0] = 1.0, -1.0
+        return cls._raw(A, np.array([-1.0, -1.0]), empty=True, bounded=True, is_minimal=True)
+
+    @classmethod
+    def box(cls, lb: ArrayLike, ub: ArrayLike) -> Polytope:
+        """The box ``{x : lb <= x <= ub}``.
+
+        Parameters
+        ----------
+        lb, ub : (n,) array_like, finite, ``lb <= ub`` elementwise
+        """
+        who = "Polytope.box"
+        lo = _vector(lb, "lb", who)
+        hi = _vector(ub, "ub", who)
+        if lo.shape != hi.shape:
+            raise ValueError(f"{who}: lb has length {lo.shape[0]} but ub has {hi.shape[0]}")
+        if lo.shape[0] == 0:
+            raise ValueError(f"{who}: lb and ub must have length >= 1")
+        bad = np.flatnonzero(lo > hi)
+        if bad.size:
+            i = int(bad[0])
+            raise ValueError(f"{who}: lb[{i}] = {lo[i]} exceeds ub[{i}] = {hi[i]}")
+        n = lo.shape[0]
+        eye = np.eye(n)
+        return cls._raw(
+            np.vstack([eye, -eye]),
+            np.concatenate([hi, -lo]),
+            empty=False,
+            bounded=True,
+            is_minimal=bool(np.all(lo < hi)),
+        )
+
+    @classmethod
+    def from_vertices(cls, V: ArrayLike) -> Polytope:
+        """Convex hull of the rows of ``V`` (facet enumeration with qhull).
+
+        Lower-dimensional hulls are allowed (a point, a segment in R^2, ...); their
+        affine hull appears as pairs of opposite inequalities.
+
+        Parameters
+        ----------
+        V : (k, n) array_like, k >= 1, n >= 1, finite
+        """
+        who = "Polytope.from_vertices"
+        V_ = _matrix(V, "V", who)
+        k, n = V_.shape
+        if k == 0 or n == 0:
+            raise ValueError(f"{who}: V must have at least one row and one column, got {V_.shape}")
+        A, b, vertices = _facets_of_points(V_)
+        return cls._raw(A, b, empty=False, bounded=True, vertices=_readonly(vertices))
+
+    # ----------------------------------------------------------------- basic data
+
+    @property
+    def A(self) -> FloatArray:
+        """Constraint matrix (m, n), read-only."""
+        return self._A
+
+    @property
+    def b(self) -> FloatArray:
+        """Constraint vector (m,), read-only."""
+        return self._b
+
+    @property
+    def dim(self) -> int:
+        """Ambient dimension n."""
+        return int(self._A.shape[1])
+
+    @property
+    def n_constraints(self) -> int:
+        """Number of rows m of the H-representation."""
+        return int(self._A.shape[0])
+
+    def __repr__(self) -> str:
+        if self.is_empty:
+            return f"Polytope(dim={self.dim}, n_constraints={self.n_constraints}, empty)"
+        return (
+            f"Polytope(dim={self.dim}, n_constraints={self.n_constraints}, "
+            f"bounded={self.is_bounded})"
+        )
+
+    def _normalised(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Rows scaled to unit norm, zero rows dropped; also the original row norms.
+
+        A zero row with ``b_i < -TOL`` makes the set empty; it is kept as ``0 <= -1`` so
+        that the LPs see the infeasibility.
+        """
+        cached = self._cache.get("normalised")
+        if cached is None:
+            norms = np.linalg.norm(self._A, axis=1)
+            nz = norms > 0.0
+            A = self._A[nz] / norms[nz, None]
+            b = self._b[nz] / norms[nz]
+            if np.any(self._b[~nz] < -TOL):
+                A = np.vstack([A, np.zeros((1, self.dim))])
+                b = np.concatenate([b, [-1.0]])
+            cached = (A, b, norms)
+            self._cache["normalised"] = cached
+        return cached
+
+    # ----------------------------------------------------------------- predicates
+
+    @property
+    def is_empty(self) -> bool:
+        """True if no point lies within :data:`TOL` of every half-space.
+
+        Solves the Chebyshev LP ``max r s.t. a_i·x + r <= b_i`` (unit rows, ``r <= 1``)
+        and declares the set empty when the optimum is below ``-TOL``.
+        """
+        empty = self._cache.get("empty")
+        if empty is None:
+            A, b, _ = self._normalised()
+            if A.shape[0] == 0:
+                empty = False
+            else:
+                res = _chebyshev_lp(A, b, r_max=1.0)
+                empty = res.status == "infeasible" or res.value < -TOL
+            self._cache["empty"] = empty
+        return bool(empty)
+
+    @property
+    def is_bounded(self) -> bool:
+        """True if the set is bounded (the empty set counts as bounded).
+
+        The rows must positively span R^n: rank A = n and ``A^T y = 0`` for some
+        ``y >= 1`` (Gordan's alternative; one LP).
+        """
+        bounded = self._cache.get("bounded")
+        if bounded is None:
+            if self.is_empty:
+                bounded = True
+            else:
+                A, _, _ = self._normalised()
+                m, n = A.shape
+                if m <= n or np.linalg.matrix_rank(A) < n:
+                    bounded = False
+                else:
+                    # variables y (m): -y <= -1 and A^T y = 0
+                    G = np.vstack([-np.eye(m), A.T])
+                    h = np.concatenate([-np.ones(m), np.zeros(n)])
+                    eq = frozenset(range(m, m + n))
+                    res = lp_max(np.zeros(m), G, h, eq)
+                    bounded = res.status == "optimal"
+            self._cache["bounded"] = bounded
+        return bool(bounded)
+
+    def contains(self, x: ArrayLike, tol: float = TOL) -> bool | NDArray[np.bool_]:
+        """Membership ``A x <= b`` with each normalised row allowed a slack ``tol``.
+
+        Parameters
+        ----------
+        x : (n,) or (k, n) array_like
+        tol : float >= 0
+
+        Returns
+        -------
+        bool for one point, (k,) bool array for many.
+        """
+        who = "Polytope.contains"
+        X, single = _points(x, "x", who, self.dim)
+        tol = _nonneg(tol, "tol", who)
+        norms = self._normalised()[2]
+        ok = np.all(X @ self._A.T - self._b <= tol * norms, axis=1)
+        return bool(ok[0]) if single else ok
+
+    def is_subset(self, other: Polytope, tol: float = TOL) -> bool:
+        """``self ⊆ other``: ``h_self(a_i) <= b_i + tol ||a_i||`` for every row of other."""
+        who = "Polytope.is_subset"
+        _require_polytope(other, "other", who)
+        _same_dim(who, self.dim, other.dim)
+        tol = _nonneg(tol, "tol", who)
+        if self.is_empty:
+            return True
+        if other.n_constraints == 0:
+            return True
+        h = self._support_many(other.A)
+        norms = other._normalised()[2]
+        return bool(np.all(h <= other.b + tol * norms))
+
+    def __le__(self, other: object) -> bool:
+        if not isinstance(other, Polytope):
+            return NotImplemented
+        return self.is_subset(other)
+
+    def __ge__(self, other: object) -> bool:
+        if not isinstance(other, Polytope):
+            return NotImplemented
+        return other.is_subset(self)
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Polytope):
+            return NotImplemented
+        if self.dim != other.dim:
+            return False
+        return self.is_subset(other) and other.is_subset(self)
+
+    # ----------------------------------------------------------------- V-representation
+
+    @property
+    def vertices(self) -> FloatArray:
+        """Vertices (k, n), read-only (qhull half-space intersection; see module notes).
+
+        Raises
+        ------
+        EmptySetError
+            If the polytope is empty.
+        UnboundedSetError
+            If it is unbounded.
+        """
+        V = self._cache.get("vertices")
+        if V is None:
+            if self.is_empty:
+                raise EmptySetError("Polytope.vertices: the polytope is empty")
+            A, b, _ = self._normalised()
+            if A.shape[0] == 0:
+                raise UnboundedSetError("Polytope.vertices: the polytope is all of R^n")
+            if not self.is_bounded:
+                raise UnboundedSetError("Polytope.vertices: the polytope is unbounded")
+            V = _readonly(_vertices_of_rows(A, b))
+            self._cache["vertices"] = V
+            self._cache["bounded"] = True
+        return V
+
+    # ----------------------------------------------------------------- LP quantities
+
+    def _support_many(self, D: FloatArray) -> FloatArray:
+        """Support values for rows of D; ``inf`` where unbounded. Raises if empty."""
+        if self.is_empty:
+            raise EmptySetError("Polytope.support: the polytope is empty")
+        V = self._cache.get("vertices")
+        if (
+            V is None
+            and D.shape[0] > 1
+            and self.dim <= _VERTEX_DIM_MAX
+            and self.n_constraints > 0
+            and self.is_bounded
+        ):
+            V = self.vertices
+        if V is not None:
+            return (D @ V.T).max(axis=1)
+        A, b, _ = self._normalised()
+        out = np.empty(D.shape[0])
+        for i, d in enumerate(D):
+            if not np.any(d):
+                out[i] = 0.0
+                continue
+            res = lp_max(d, A, b)
+            if res.status == "infeasible":  # pragma: no cover - excluded by is_empty
+                raise EmptySetError("Polytope.support: the polytope is empty")
+            out[i] = res.value
+        return out
+
+    def support(self, direction: ArrayLike) -> float | FloatArray:
+        """Support function ``h_P(d) = max_{x ∈ P} d·x`` (thesis Sec. 2.1 set notation).
+
+        Parameters
+        ----------
+        direction : (n,) or (k, n) array_like
+
+        Returns
+        -------
+        float for one direction, (k,) array for many.
+
+        Raises
+        ------
+        EmptySetError
+            If the polytope is empty.
+        UnboundedSetError
+            If it is unbounded in a queried direction.
+        """
+        D, single = _points(direction, "direction", "Polytope.support", self.dim)
+        h = self._support_many(D)
+        bad = np.flatnonzero(~np.isfinite(h))
+        if bad.size:
+            raise UnboundedSetError(
+                f"Polytope.support: the polytope is unbounded in direction {D[bad[0]]}"
+            )
+        return float(h[0]) if single else h
+
+    def chebyshev_center(self) -> tuple[FloatArray, float]:
+        """Centre and radius of the largest Euclidean ball inside (one LP).
+
+        Returns
+        -------
+        (center (n,), radius >= 0); radius 0 for lower-dimensional sets.
+
+        Raises
+        ------
+        EmptySetError, UnboundedSetError (when the inscribed radius is unbounded)
+        """
+        if self.is_empty:
+            raise EmptySetError("Polytope.chebyshev_center: the polytope is empty")
+        A, b, _ = self._normalised()
+        res = _chebyshev_lp(A, b, r_max=None)
+        if res.status == "unbounded" or A.shape[0] == 0:
+            raise UnboundedSetError(
+                "Polytope.chebyshev_center: the polytope contains arbitrarily large balls"
+            )
+        if res.status != "optimal" or res.x is None:  # pragma: no cover
+            raise EmptySetError("Polytope.chebyshev_center: the polytope is empty")
+        return res.x[:-1].copy(), max(float(res.x[-1]), 0.0)
+
+    def bounding_box(self) -> tuple[FloatArray, FloatArray]:
+        """Smallest axis-aligned box ``(lb, ub)`` containing the polytope."""
+        n = self.dim
+        eye = np.eye(n)
+        h = self._support_many(np.vstack([eye, -eye]))
+        if not np.all(np.isfinite(h)):
+            raise UnboundedSetError("Polytope.bounding_box: the polytope is unbounded")
+        return -h[n:], h[:n]
+
+    def volume(self) -> float:
+        """n-dimensional volume (length in 1-D; 0.0 if empty or lower-dimensional).
+
+        Computed with qhull (``scipy.spatial.ConvexHull``) from the vertices; meant for
+        small dimensions (the vertex count grows quickly with n).
+        """
+        if self.is_empty:
+            return 0.0
+        V = self.vertices
+        if self.dim == 1:
+            return float(V.max() - V.min())
+        if _affine_rank(V) < self.dim:
+            return 0.0
+        return float(ConvexHull(V).volume)
+
+    # ----------------------------------------------------------------- operations
+
+    def minimal(self) -> Polytope:
+        """The same set with redundant rows removed and rows normalised to unit norm.
+
+        Uses cddlib's canonicalisation (``matrix_canonicalize``), which also detects
+        implicit equalities; each equality becomes two opposite rows. An empty
+        polytope maps to :meth:`Polytope.empty`, a row-free one to itself.
+        """
+        if self._cache.get("is_minimal"):
+            return self
+        n = self.dim
+        if self.is_empty:
+            return Polytope.empty(n)
+        A, b, _ = self._normalised()
+        if A.shape[0] == 0:
+            return Polytope.full_space(n)
+        mat = _h_matrix(A, b)
+        try:
+            cdd.matrix_canonicalize(mat)
+            A_min, b_min = _rows_from_cdd(mat, n)
+        except RuntimeError:
+            # cddlib gives up on some large degenerate inputs (LP cycling): one LP per row.
+            A_min, b_min = _irredundant_rows(A, b)
+        if A_min.shape[0] == 0:
+            return Polytope.full_space(n)
+        cache: dict[str, Any] = {"empty": False, "is_minimal": True}
+        for key in ("bounded", "vertices"):
+            if key in self._cache:
+                cache[key] = self._cache[key]
+        return Polytope._raw(A_min, b_min, **cache)
+
+    def translate(self, v: ArrayLike) -> Polytope:
+        """``P + v = {x + v : x ∈ P} = {y : A y <= b + A v}`` (exact)."""
+        v_ = _vector(v, "v", "Polytope.translate", self.dim)
+        cache = {k: self._cache[k] for k in ("empty", "bounded", "is_minimal") if k in self._cache}
+        if "vertices" in self._cache:
+            cache["vertices"] = _readonly(self._cache["vertices"] + v_)
+        return Polytope._raw(self._A, self._b + self._A @ v_, **cache)
+
+    def linear_map(self, M: ArrayLike) -> Polytope:
+        """Image ``M P = {M x : x ∈ P}`` (thesis Sec. 2.1 notation ``H𝓗``).
+
+        An invertible square ``M`` maps the H-representation exactly
+        (``{y : A M^{-1} y <= b}``); a singular or non-square ``M`` (projection,
+        lifting) maps the vertices and takes their hull, which needs a bounded ``P``.
+
+        Parameters
+        ----------
+        M : (p, n) array_like, finite
+        """
+        who = "Polytope.linear_map"
+        M_ = _matrix(M, "M", who)
+        p, n = M_.shape
+        if n != self.dim:
+            raise ValueError(f"{who}: M has {n} columns but the polytope has dim {self.dim}")
+        if p == 0:
+            raise ValueError(f"{who}: M must have at least one row")
+        if self.is_empty:
+            return Polytope.empty(p)
+        if p == n and np.linalg.cond(M_) < _INV_COND_MAX:
+            A_new = np.linalg.solve(M_.T, self._A.T).T
+            cache = {k: self._cache[k] for k in ("empty", "bounded") if k in self._cache}
+            if "vertices" in self._cache:
+                cache["vertices"] = _readonly(self._cache["vertices"] @ M_.T)
+            return Polytope._raw(A_new, self._b, **cache)
+        if not self.is_bounded:
+            raise UnboundedSetError(f"{who}: a singular or non-square M needs a bounded polytope")
+        return Polytope.from_vertices(self.vertices @ M_.T)
+
+    def minkowski_sum(self, other: Polytope | ArrayLike) -> Polytope:
+        """``P ⊕ Q = {x + y : x ∈ P, y ∈ Q}`` (thesis Sec. 2.1), or a translation.
+
+        With a polytope: hull of all pairwise vertex sums (exact; both operands must be
+        bounded). With a vector ``v``: :meth:`translate`.
+        """
+        who = "Polytope.minkowski_sum"
+        if not isinstance(other, Polytope):
+            return self.translate(_vector(other, "other", who, self.dim))
+        _same_dim(who, self.dim, other.dim)
+        if self.is_empty or other.is_empty:
+            return Polytope.empty(self.dim)
+        for name, P in (("self", self), ("other", other)):
+            if not P.is_bounded:
+                raise UnboundedSetError(f"{who}: {name} is unbounded (bounded operands needed)")
+        V1, V2 = self.vertices, other.vertices
+        sums = (V1[:, None, :] + V2[None, :, :]).reshape(-1, self.dim)
+        return Polytope.from_vertices(sums)
+
+    def pontryagin_difference(self, other: Any) -> Polytope:
+        """``P ⊖ Q = {z : z + y ∈ P ∀ y ∈ Q} = {z : A z <= b - h_Q(A_i)}`` (exact).
+
+        ``other`` may be a :class:`Polytope`, any bounded set with ``dim`` and a
+        ``support((k, n) directions)`` method (zonotope, ellipsoid), or a vector
+        ``v`` (then ``P - v`` is a translation). The result may be empty (then
+        ``is_empty`` is True); it is not reduced (call :meth:`minimal`).
+
+        Raises
+        ------
+        EmptySetError
+            If ``other`` is empty (``P ⊖ ∅`` would be all of R^n).
+        """
+        who = "Polytope.pontryagin_difference"
+        if not hasattr(other, "support"):
+            return self.translate(-_vector(other, "other", who, self.dim))
+        _same_dim(who, self.dim, int(other.dim))
+        if bool(getattr(other, "is_empty", False)):
+            raise EmptySetError(f"{who}: the subtracted set (other) is empty")
+        if self.is_empty:
+            return Polytope.empty(self.dim)
+        if self.n_constraints == 0:
+            return Polytope.full_space(self.dim)
+        if isinstance(other, Polytope):
+            h = other._support_many(self._A)
+        else:
+            h = np.asarray(other.support(self._A), dtype=float).reshape(-1)
+        if not np.all(np.isfinite(h)):
+            return Polytope.empty(self.dim)
+        return Polytope._raw(self._A, self._b - h)
+
+    def intersect(self, other: Polytope) -> Polytope:
+        """``P ∩ Q``: the rows of both stacked (not reduced; call :meth:`minimal`)."""
+        who = "Polytope.intersect"
+        _require_polytope(other, "other", who)
+        _same_dim(who, self.dim, other.dim)
+        return Polytope._raw(np.vstack([self._A, other.A]), np.concatenate([self._b, other.b]))
+
+    def hull(self, other: Polytope) -> Polytope:
+        """Convex hull of ``P ∪ Q`` (from the vertices of both; bounded operands)."""
+        who = "Polytope.hull"
+        _require_polytope(other, "other", who)
+        _same_dim(who, self.dim, other.dim)
+        if self.is_empty:
+            return other
+        if other.is_empty:
+            return self
+        return Polytope.from_vertices(np.vstack([self.vertices, other.vertices]))
+
+    def scale(self, a: float) -> Polytope:
+        """``a P = {a x : x ∈ P} = {y : A y <= a b}`` for a scalar ``a > 0``."""
+        a_ = _positive_scalar(a, "a", "Polytope.scale")
+        cache = {k: self._cache[k] for k in ("empty", "bounded", "is_minimal") if k in self._cache}
+        if "vertices" in self._cache:
+            cache["vertices"] = _readonly(self._cache["vertices"] * a_)
+        return Polytope._raw(self._A, a_ * self._b, **cache)
+
+    def sample(self, n_samples: int, rng: np.random.Generator | int | None = None) -> FloatArray:
+        """Points drawn uniformly from the polytope, shape (n_samples, n).
+
+        Method: triangulate the vertices inside their affine hull (Delaunay, qhull),
+        pick simplices with probability proportional to their volume and draw flat
+        Dirichlet weights inside each, so the points are exactly uniform (for a
+        lower-dimensional set: uniform on its affine hull) and, as convex combinations
+        of vertices, always inside. Suited to small dimensions.
+
+        Parameters
+        ----------
+        n_samples : int >= 0
+        rng : numpy Generator, seed or None
+        """
+        who = "Polytope.sample"
+        if isinstance(n_samples, bool) or not isinstance(n_samples, int | np.integer):
+            raise ValueError(f"{who}: n_samples must be an int, got {n_samples!r}")
+        if n_samples < 0:
+            raise ValueError(f"{who}: n_samples must be >= 0, got {n_samples}")
+        gen = np.random.default_rng(rng)
+        V = self.vertices
+        n = self.dim
+        centre = V.mean(axis=0)
+        r = _affine_rank(V)
+        if r == 0:
+            return np.tile(centre, (n_samples, 1))
+        Wt = _right_singular_vectors(V - centre)
+        Y = (V - centre) @ Wt[:r].T
+        if r == 1:
+            lo, hi = int(np.argmin(Y[:, 0])), int(np.argmax(Y[:, 0]))
+            t = gen.uniform(size=(n_samples, 1))
+            return (1.0 - t) * V[lo] + t * V[hi]
+        simplices = Delaunay(Y).simplices
+        edges = Y[simplices[:, 1:]] - Y[simplices[:, :1]]
+        vols = np.abs(np.linalg.det(edges))
+        idx = gen.choice(simplices.shape[0], size=n_samples, p=vols / vols.sum())
+        w = gen.dirichlet(np.ones(r + 1), size=n_samples)
+        out = np.einsum("kj,kjd->kd", w, V[simplices[idx]])
+        return out.reshape(n_samples, n)
+
+    # ----------------------------------------------------------------- operators
+
+    def __add__(self, other: object) -> Polytope:
+        return self.minkowski_sum(other)  # type: ignore[arg-type]
+
+    __radd__ = __add__
+
+    def __sub__(self, other: object) -> Polytope:
+        return self.pontryagin_difference(other)
+
+    def __and__(self, other: object) -> Polytope:
+        if not isinstance(other, Polytope):
+            return NotImplemented
+        return self.intersect(other)
+
+    def __rmatmul__(self, M: object) -> Polytope:
+        return self.linear_map(M)  # type: ignore[arg-type]
+
+    def __mul__(self, a: object) -> Polytope:
+        if not np.isscalar(a):
+            return NotImplemented
+        return self.scale(a)  # type: ignore[arg-type]
+
+    __rmul__ = __mul__
+
+    def __neg__(self) -> Polytope:
+        return self.linear_map(-np.eye(self.dim))
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def _chebyshev_lp(A: FloatArray, b: FloatArray, r_max: float | None) -> Any:
+    """``max r s.t. a_i·x + r <= b_i`` over (x, r) for unit rows (optionally ``r <= r_max``)."""
+    m, n = A.shape
+    G = np.hstack([A, np.ones((m, 1))])
+    h = b
+    if r_max is not None:
+        G = np.vstack([G, np.eye(1, n + 1, n)])
+        h = np.concatenate([b, [r_max]])
+    c = np.zeros(n + 1)
+    c[-1] = 1.0
+    return lp_max(c, G, h)
+
+
+def _dimension(n: Any, who: str) -> int:
+    if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 1:
+        raise ValueError(f"{who}: n must be an int >= 1, got {n!r}")
+    return int(n)
+
+
+def _nonneg(tol: Any, name: str, who: str) -> float:
+    try:
+        val = float(tol)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{who}: {name} must be a real scalar ({exc})") from exc
+    if not math.isfinite(val) or val < 0.0:
+        raise ValueError(f"{who}: {name} must be finite and >= 0, got {tol!r}")
+    return val
+
+
+def _require_polytope(other: object, name: str, who: str) -> None:
+    if not isinstance(other, Polytope):
+        raise TypeError(f"{who}: {name} must be a Polytope, got {type(other).__name__}")

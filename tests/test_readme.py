@@ -1,0 +1,22 @@
+"""The example in README.md runs and prints the audit it claims."""
+
+import contextlib
+import io
+import re
+from pathlib import Path
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+
+
+def test_readme_example_runs_and_its_audit_is_clean() -> None:
+    text = README.read_text(encoding="utf-8")
+    blocks = re.findall(r"```python\n(.*?)```", text, flags=re.S)
+    assert blocks, "README.md has no python example"
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        exec(compile(blocks[0], "README.md", "exec"), {})
+    first_line = out.getvalue().splitlines()[0]
+    assert first_line == (
+        "{'constraint_violations': 0, 'solver_failures': 0, 'estimator_excluded_truth': 0}"
+    )
+    assert first_line in text  # the README shows what the example really prints
