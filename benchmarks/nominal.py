@@ -11,7 +11,9 @@ Measures the per-decision solve time (median and 95th percentile over a closed l
   for ``x0`` and re-solved (OSQP through CVXPY, same tolerances) at the same states.
 
 ``ratio_vs_cvxpy[name] = median_ms[name] / median_ms["cvxpy_N10"]`` (below 1: faster than
-the CVXPY baseline). The last line printed is one JSON object.
+the CVXPY baseline). It also measures the throughput of a Monte Carlo campaign
+(``nominal-linear``, quick runs) on a local Dask cluster with 1 and 2 workers. The last
+line printed is one JSON object.
 
 Run: ``.venv/bin/python benchmarks/nominal.py``.
 """
@@ -25,6 +27,7 @@ import cvxpy as cp
 import numpy as np
 
 from ampc.control import LinearMPC, NonlinearMPC, dare_terminal
+from ampc.experiments.campaign import campaign_throughput
 from ampc.models import AffineNonlinearSystem, LinearParametricPlant, ch3_linear_example
 from ampc.sim import metrics, simulate
 
@@ -72,13 +75,20 @@ def _cvxpy_times(ex, A, B, N, states):
     return np.array(times), np.array(u0)
 
 
-def campaign_throughput(*args, **kwargs):  # pragma: no cover - placeholder for the lead
-    """TODO(lead): runs per second of a Monte Carlo campaign (ampc.experiments.campaign).
+def campaign_throughput_by_workers() -> dict[str, float]:
+    """Runs per second of fresh campaigns with 1 and 2 local Dask workers.
 
-    To be filled once the campaign module exists; returns ``None`` until then and is
-    not part of the JSON line.
+    Two kinds of run: ``nominal-linear`` quick (~ms per run: the campaign's own overhead
+    per run dominates) and ``ch6-agv`` quick (~seconds per run: compute-bound, where the
+    second worker should nearly double the throughput). Cluster start-up and the workers'
+    imports are excluded (:func:`ampc.experiments.campaign.campaign_throughput`).
     """
-    return None
+    cases = {"nominal-linear": 16, "ch6-agv": 4}
+    return {
+        f"{name}@workers_{w}": campaign_throughput(name, runs=runs, workers=w, quick=True)
+        for name, runs in cases.items()
+        for w in (1, 2)
+    }
 
 
 def main() -> dict:
@@ -104,11 +114,22 @@ def main() -> dict:
         print(f"{k:12s} median {median[k]:8.3f} ms   p95 {p95[k]:8.3f} ms"
               + (f"   ratio vs cvxpy {ratio[k]:.3f}" if k in ratio else ""))
     print(f"max |u_ampc - u_cvxpy| over the N=10 loop: {err:.2e}")
+    throughput = campaign_throughput_by_workers()
+    speedup = {
+        name: throughput[f"{name}@workers_2"] / throughput[f"{name}@workers_1"]
+        for name in ("nominal-linear", "ch6-agv")
+    }
+    for k, v in throughput.items():
+        print(f"campaign {k:28s} {v:8.2f} runs/s")
+    for k, v in speedup.items():
+        print(f"campaign {k}: speed-up 2 vs 1 workers {v:.2f}")
     out = {"benchmark": "nominal", "steps": STEPS,
            "median_ms": {k: round(v, 4) for k, v in median.items()},
            "p95_ms": {k: round(v, 4) for k, v in p95.items()},
            "ratio_vs_cvxpy": {k: round(v, 4) for k, v in ratio.items()},
-           "max_input_difference_vs_cvxpy": err}
+           "max_input_difference_vs_cvxpy": err,
+           "campaign_runs_per_s": {k: round(v, 3) for k, v in throughput.items()},
+           "campaign_speedup_2_vs_1": {k: round(v, 3) for k, v in speedup.items()}}
     print(json.dumps(out))
     return out
 

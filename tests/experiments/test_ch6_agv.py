@@ -57,7 +57,7 @@ def test_quick_run_guarantees_metrics_and_figures(quick_output, tmp_path):
         # V_bar is the sum of the optimal costs
         assert m["V_bar"] == pytest.approx(float(np.sum(out.results[name].cost)))
     assert out.results["RMPC"].theta_hat is None
-    design = out.extra["design"]
+    design = out.details["design"]
     assert design["robustness_choice"]["unsatisfiable"] == ["6.20a"]
     assert design["initial_robustness"]["p_e0_norm"] > design["initial_robustness"]["b_0"]
     files = get("ch6-agv").figures(out, tmp_path)

@@ -191,3 +191,17 @@ def test_plots_write_png_files_atomically(tmp_path: Path) -> None:
     assert save_figure(fig, tmp_path / "f.png").read_bytes().startswith(PNG_MAGIC)
     with pytest.raises(ValueError, match="labels"):
         state_input_figure({"P": toy.toy_result(0, 3)}, tmp_path / "x.png", ["x", "y"], ["u"])
+
+
+def test_details_are_written_beside_the_summary_and_shown_in_the_report(tmp_path: Path) -> None:
+    spec = RunSpec(seed=1, quick=True)
+    output = dataclasses.replace(
+        toy.TOY_OK.run(spec),
+        details={"design": {"margin_6_20a": -3.83, "holds": False}, "note": "checked"},
+    )
+    folder = write_run(toy.TOY_OK, spec, output, tmp_path)
+    details = _strict_loads((folder / "details.json").read_text())
+    assert details == {"design": {"margin_6_20a": -3.83, "holds": False}, "note": "checked"}
+    assert list(load_summary(folder)) == list(SUMMARY_KEYS)  # the summary keys stay exact
+    report = write_report(tmp_path, [load_summary(folder)]).read_text()
+    assert "margin_6_20a: -3.83" in report and "holds: false" in report

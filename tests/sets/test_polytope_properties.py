@@ -74,8 +74,8 @@ def polytope_pairs(draw: st.DrawFn) -> tuple[Polytope, Polytope]:
 
 
 def _lp_support(P: Polytope, d: np.ndarray) -> float:
-    """Independent support value: scipy's HiGHS interior-point method on the raw rows."""
-    res = linprog(-d, A_ub=P.A, b_ub=P.b, bounds=[(None, None)] * P.dim, method="highs-ipm")
+    """Independent support value: scipy's HiGHS dual simplex on the raw rows."""
+    res = linprog(-d, A_ub=P.A, b_ub=P.b, bounds=[(None, None)] * P.dim, method="highs-ds")
     assert res.status == 0
     return float(-res.fun)
 
@@ -533,3 +533,17 @@ def test_one_dimensional_point_and_interval() -> None:
     np.testing.assert_allclose(np.sort(interval.vertices, axis=0), [[-1.0], [2.0]])
     assert interval.volume() == pytest.approx(3.0)
     assert interval.minimal().n_constraints == 2
+
+
+@SETTINGS
+@given(st.one_of(gauss_clouds(), grid_clouds()), SEEDS)
+def test_minimal_from_vertices_and_from_lps_agree(V: np.ndarray, seed: int) -> None:
+    P = Polytope.from_vertices(V)  # vertices cached: facets read off the vertices
+    rng = np.random.default_rng(seed)
+    extra = rng.normal(size=(3, P.dim))
+    R = Polytope(np.vstack([P.A, extra]), np.concatenate([P.b, P.support(extra) + 0.5]))
+    fresh = Polytope(R.A, R.b)  # no cached vertices: cddlib's LP canonicalisation
+    via_vertices = Polytope._raw(R.A, R.b, vertices=P.vertices).minimal()
+    via_lps = fresh.minimal()
+    assert via_vertices == via_lps == P
+    assert via_vertices.n_constraints == via_lps.n_constraints

@@ -30,6 +30,9 @@ _LAZY = {
     "NonlinearMPC": "ampc.control.nominal",
     "dare_terminal": "ampc.control.nominal",
     "halfspaces": "ampc.control.nominal",
+    "ALMPC": "ampc.control.almpc",
+    "RMPC": "ampc.control.almpc",
+    "ALMPCConfig": "ampc.control.almpc",
 }
 
 __all__ = [

@@ -55,6 +55,7 @@ import numpy as np
 
 from ampc.control.base import Estimator, ParameterEstimate
 from ampc.errors import EmptySetError
+from ampc.sets.ellipsoid import Ellipsoid
 
 __all__ = [
     "DeadZoneRLS",
@@ -433,11 +434,7 @@ class DeadZoneRLS(Estimator):
 
 
 def _ellipsoid(state: DeadZoneRLSState) -> Any:
-    """``R(k)`` as an Ellipsoid, if the sets module provides one and R(k) is full-dimensional."""
-    try:
-        from ampc.sets.ellipsoid import Ellipsoid
-    except ImportError:
-        return None
+    """``R(k)`` as an Ellipsoid when it is full-dimensional (``None`` once it collapsed)."""
     if not state.sigma_hat_sq > 0:
         return None
     try:

@@ -264,7 +264,7 @@ def run(spec: RunSpec) -> ExperimentOutput:
             "slack_steps": int(res.audit.slack_steps),
         }
     a, r = metrics["ALMPC"], metrics["RMPC"]
-    extra = {
+    details = {
         "r_star": r_star,
         "disturbance": dist,
         "design": design_report(),
@@ -274,9 +274,11 @@ def run(spec: RunSpec) -> ExperimentOutput:
             "thesis_J_p_reduction": 1.0 - THESIS["ALMPC"]["J_p"] / THESIS["RMPC"]["J_p"],
             "thesis_MSE_x_reduction": 1.0 - THESIS["ALMPC"]["MSE_x"] / THESIS["RMPC"]["MSE_x"],
         },
-        "traces": traces,
     }
-    return ExperimentOutput(results=results, metrics=metrics, audit=audit, extra=extra)
+    extra = {"r_star": r_star, "disturbance": dist, "traces": traces}
+    return ExperimentOutput(
+        results=results, metrics=metrics, audit=audit, extra=extra, details=details
+    )
 
 
 # --------------------------------------------------------------------------- figures

@@ -66,14 +66,15 @@ class RunSpec:
     quick
         Shorter horizon and fewer repeats, for tests.
     parameters
-        Overrides of the experiment's defaults (e.g. ``{"r_star": 0.52}`` in a campaign).
+        Overrides of the experiment's defaults (e.g. ``{"r_star": 0.52}`` in a campaign,
+        or ``{"disturbance": "boundary"}``).
     progress
         Show progress bars.
     """
 
     seed: int = 0
     quick: bool = False
-    parameters: Mapping[str, float] = field(default_factory=dict)
+    parameters: Mapping[str, Any] = field(default_factory=dict)
     progress: bool = False
 
 
@@ -91,13 +92,18 @@ class ExperimentOutput:
         ``{controller: {constraint_violations, solver_failures, estimator_excluded_truth,
         ...}}``.
     extra
-        Anything else the figures or the report need (offline data, margins).
+        Anything else the figures need (traces, offline data); not written to disk.
+    details
+        JSON-ready findings beyond the table that a reader must see (offline design
+        margins, derived comparisons): written to ``details.json`` beside
+        ``summary.json`` and shown in the report.
     """
 
     results: Mapping[str, SimulationResult]
     metrics: Mapping[str, Mapping[str, float]]
     audit: Mapping[str, Mapping[str, int]]
     extra: Mapping[str, Any] = field(default_factory=dict)
+    details: Mapping[str, Any] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)

@@ -23,6 +23,7 @@ timings mean nothing without them. Experiments that failed are listed with their
 from __future__ import annotations
 
 import datetime as _dt
+import json
 import math
 import os
 import platform
@@ -31,7 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from ampc import __version__
-from ampc.experiments.results import AUDIT_KEYS, atomic_write_text
+from ampc.experiments.results import AUDIT_KEYS, DETAILS_FILE, atomic_write_text
 
 __all__ = ["REPORT_FILE", "format_value", "relative_difference", "write_report"]
 
@@ -94,7 +95,32 @@ def _comparison_rows(summary: Mapping[str, Any]) -> list[list[str]]:
     return rows
 
 
-def _experiment_section(summary: Mapping[str, Any]) -> list[str]:
+def _load_details(out_dir: Path, name: str) -> Mapping[str, Any] | None:
+    path = out_dir / name / DETAILS_FILE
+    if not path.is_file():
+        return None
+    with open(path, encoding="utf-8") as handle:
+        return json.load(handle)
+
+
+def _details_lines(details: Mapping[str, Any], depth: int = 0) -> list[str]:
+    """Nested bullet list of a details mapping (lists of numbers stay on one line)."""
+    lines = []
+    indent = "  " * depth
+    for key, value in details.items():
+        if isinstance(value, Mapping):
+            lines.append(f"{indent}- {key}:")
+            lines += _details_lines(value, depth + 1)
+        elif isinstance(value, float):
+            lines.append(f"{indent}- {key}: {format_value(value)}")
+        else:
+            lines.append(f"{indent}- {key}: {json.dumps(value)}")
+    return lines
+
+
+def _experiment_section(
+    summary: Mapping[str, Any], run_folder: Path | None = None
+) -> list[str]:
     name = summary["experiment"]
     lines = [f"## {name}", ""]
     lines.append(f"Seed {summary['seed']}, {'quick' if summary['quick'] else 'full'} run.")
@@ -114,6 +140,11 @@ def _experiment_section(summary: Mapping[str, Any]) -> list[str]:
         rows = [[c, *(format_value(counts.get(k)) for k in AUDIT_KEYS)] for c, counts in
                 audit.items()]
         lines += _table(header, rows)
+        lines.append("")
+    details = _load_details(run_folder, name) if run_folder is not None else None
+    if details:
+        lines += [f"Details (`{name}/{DETAILS_FILE}`):", ""]
+        lines += _details_lines(details)
         lines.append("")
     timing: Mapping[str, Mapping[str, float | None]] = summary.get("timing") or {}
     if timing:
@@ -168,5 +199,5 @@ def write_report(
         lines += [f"- **{name}**: {error}" for name, error in failures.items()]
         lines.append("")
     for summary in summaries:
-        lines += _experiment_section(summary)
+        lines += _experiment_section(summary, out_dir)
     return atomic_write_text(out_dir / REPORT_FILE, "\n".join(lines).rstrip() + "\n")

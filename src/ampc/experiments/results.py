@@ -49,6 +49,7 @@ from ampc.sim.result import SimulationResult
 
 __all__ = [
     "AUDIT_KEYS",
+    "DETAILS_FILE",
     "SUMMARY_FILE",
     "SUMMARY_KEYS",
     "TRAJECTORIES_FILE",
@@ -67,6 +68,8 @@ __all__ = [
 
 SUMMARY_FILE = "summary.json"
 TRAJECTORIES_FILE = "trajectories.npz"
+#: Optional findings of a run beyond its table (``ExperimentOutput.details``).
+DETAILS_FILE = "details.json"
 #: The keys of ``summary.json``, in the order they are written.
 SUMMARY_KEYS: tuple[str, ...] = (
     "experiment",
@@ -339,6 +342,8 @@ def write_run(
             raise RuntimeError(
                 f"experiment {experiment.name!r} listed figures it did not write: {missing}"
             )
+        if output.details:
+            atomic_write_json(tmp / DETAILS_FILE, to_jsonable(output.details))
         # summary.json last: a folder with a summary is a complete one.
         atomic_write_json(tmp / SUMMARY_FILE, build_summary(experiment, spec, output, figures))
         _move_into_place(tmp, final)

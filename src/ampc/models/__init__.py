@@ -5,9 +5,12 @@
 * :mod:`ampc.models.nonlinear` -- :class:`AffineNonlinearSystem` (eq. (2.13)) and
   :class:`NonlinearPlant`;
 * :mod:`ampc.models.discretisation` -- RK4 / Euler discretisation to CasADi Functions;
-* :mod:`ampc.models.examples` -- the examples of Sec. 3.5 and Sec. 4.4.
+* :mod:`ampc.models.examples` -- the examples of Sec. 3.5 and Sec. 4.4;
+* :mod:`ampc.models.agv` -- the differential-drive vehicle of Ch.6 (head-point kinematics
+  (6.2), error frame (6.4)-(6.8), path references (6.3), the plant (6.6)).
 """
 
+from ampc.models.agv import AGVPlant, PathReference, lemniscate_reference
 from ampc.models.discretisation import as_casadi_function, discretise_euler, discretise_rk4
 from ampc.models.examples import (
     Ch3LinearExample,
@@ -19,6 +22,7 @@ from ampc.models.linear import LazySequence, LinearParametricPlant, LinearParame
 from ampc.models.nonlinear import AffineNonlinearSystem, NonlinearPlant
 
 __all__ = [
+    "AGVPlant",
     "AffineNonlinearSystem",
     "Ch3LinearExample",
     "Ch4NonlinearExample",
@@ -26,9 +30,11 @@ __all__ = [
     "LinearParametricPlant",
     "LinearParametricSystem",
     "NonlinearPlant",
+    "PathReference",
     "as_casadi_function",
     "ch3_linear_example",
     "ch4_nonlinear_example",
     "discretise_euler",
     "discretise_rk4",
+    "lemniscate_reference",
 ]

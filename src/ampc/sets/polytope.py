@@ -215,7 +215,9 @@ def _facets_of_points(V: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray
     b = np.concatenate(rhs)
     norms = np.linalg.norm(A, axis=1)
     A, b = A / norms[:, None], b / norms
-    keep = _unique_rows(np.hstack([A, b[:, None]]), 1e-10, return_index=True)
+    # Triangulated pieces of one facet carry (numerically) the same hyperplane.
+    _, keep = np.unique(np.round(np.hstack([A, b[:, None]]), 10), axis=0, return_index=True)
+    keep = np.sort(keep)
     return A[keep], b[keep], _unique_rows(V[extreme], 1e-12)
 
 
@@ -298,6 +300,23 @@ def _irredundant_rows(A: FloatArray, b: FloatArray) -> tuple[FloatArray, FloatAr
         h = np.concatenate([b[others], [b[i] + 1.0]])
         res = lp_max(A[i], G, h)
         keep[i] = not (res.status == "optimal" and res.value <= b[i] + TOL)
+    return A[keep], b[keep]
+
+
+def _facet_rows(A: FloatArray, b: FloatArray, V: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Rows of a full-dimensional polytope that are facets, from its vertices V.
+
+    A row is a facet when the vertices on it (within 1e-9) span an (n-1)-flat;
+    duplicates of a facet are dropped.
+    """
+    n = A.shape[1]
+    keep_idx = _unique_rows(np.hstack([A, b[:, None]]), 1e-10, return_index=True)
+    A, b = A[keep_idx], b[keep_idx]
+    scale = max(1.0, float(np.abs(V).max()))
+    on = np.abs(V @ A.T - b) <= 1e-9 * scale
+    keep = np.array(
+        [on[:, i].sum() >= n and _affine_rank(V[on[:, i]]) == n - 1 for i in range(A.shape[0])]
+    )
     return A[keep], b[keep]
 
 
@@ -734,9 +753,11 @@ class Polytope:
     def minimal(self) -> Polytope:
         """The same set with redundant rows removed and rows normalised to unit norm.
 
-        Uses cddlib's canonicalisation (``matrix_canonicalize``), which also detects
-        implicit equalities; each equality becomes two opposite rows. An empty
-        polytope maps to :meth:`Polytope.empty`, a row-free one to itself.
+        If the vertices are cached and the set is full-dimensional, the facets are read
+        off the vertices (a row is kept when the vertices on it span a hyperplane).
+        Otherwise cddlib's LP-based canonicalisation (``matrix_canonicalize``) is used,
+        which also detects implicit equalities; each equality becomes two opposite rows.
+        An empty polytope maps to :meth:`Polytope.empty`, a row-free one to itself.
         """
         if self._cache.get("is_minimal"):
             return self
@@ -746,13 +767,18 @@ class Polytope:
         A, b, _ = self._normalised()
         if A.shape[0] == 0:
             return Polytope.full_space(n)
-        mat = _h_matrix(A, b)
-        try:
-            cdd.matrix_canonicalize(mat)
-            A_min, b_min = _rows_from_cdd(mat, n)
-        except RuntimeError:
-            # cddlib gives up on some large degenerate inputs (LP cycling): one LP per row.
-            A_min, b_min = _irredundant_rows(A, b)
+        V = self._cache.get("vertices")
+        if V is not None and _affine_rank(V) == n:
+            # Vertices known: facets are read off them (no LPs; fast for many rows).
+            A_min, b_min = _facet_rows(A, b, V)
+        else:
+            mat = _h_matrix(A, b)
+            try:
+                cdd.matrix_canonicalize(mat)
+                A_min, b_min = _rows_from_cdd(mat, n)
+            except RuntimeError:
+                # cddlib gives up on some large degenerate inputs (LP cycling).
+                A_min, b_min = _irredundant_rows(A, b)
         if A_min.shape[0] == 0:
             return Polytope.full_space(n)
         cache: dict[str, Any] = {"empty": False, "is_minimal": True}
