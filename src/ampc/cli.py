@@ -10,7 +10,8 @@ Sub-commands
 ``ampc reproduce [--quick] [--seed S] [--out DIR]``
     Every registered experiment in turn, then ``DIR/report.md``. A failing experiment is
     reported and the others still run; the exit code is then 1.
-``ampc campaign NAME --runs N [--workers W] [--scheduler ADDR] [--quick] [--seed S] [--out DIR]``
+``ampc campaign NAME --runs N [--workers W] [--scheduler ADDR] [--quick] [--seed S]
+[--set KEY=VALUE ...] [--no-sample] [--out DIR]``
     A Monte Carlo campaign on dask.distributed, resumable
     (:mod:`ampc.experiments.campaign`).
 
@@ -99,10 +100,34 @@ def build_parser() -> argparse.ArgumentParser:
         "--seed", type=int, default=0, metavar="S", help="seed of run 0; run i has S+i"
     )
     campaign.add_argument(
+        "--set", dest="fixed", action="append", default=[], metavar="KEY=VALUE",
+        help="fix a parameter in every run, e.g. --set r_star=0.47 (repeatable; numbers "
+        "are read as numbers); one campaign per value makes a parameter sweep",
+    )
+    campaign.add_argument(
+        "--no-sample", dest="sample", action="store_false",
+        help="do not draw the experiment's random parameters: runs differ by seed only",
+    )
+    campaign.add_argument(
         "--out", metavar="DIR", default=None,
         help=f"campaign folder (default {_DEFAULT_OUT}/campaigns/NAME/)",
     )
     return parser
+
+
+def _parse_fixed(items: Sequence[str]) -> dict[str, float | str]:
+    """``["r_star=0.47", "disturbance=boundary"]`` -> ``{"r_star": 0.47, ...}``."""
+    fixed: dict[str, float | str] = {}
+    for item in items:
+        key, sep, raw = item.partition("=")
+        if not sep or not key.strip() or not raw.strip():
+            raise UsageError(f"--set expects KEY=VALUE, got {item!r}")
+        try:
+            value: float | str = float(raw)
+        except ValueError:
+            value = raw.strip()
+        fixed[key.strip()] = value
+    return fixed
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -230,6 +255,7 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
         raise UsageError("--runs must be >= 1")
     if args.workers < 1:
         raise UsageError("--workers must be >= 1")
+    fixed = _parse_fixed(args.fixed)
     _experiment(args.name)
     out = _writable_dir(args.out or Path(_DEFAULT_OUT) / "campaigns" / args.name)
 
@@ -238,7 +264,8 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
     try:
         summary = run_campaign(
             args.name, args.runs, out, workers=args.workers, scheduler=args.scheduler,
-            quick=args.quick, base_seed=args.seed, progress=True,
+            quick=args.quick, base_seed=args.seed, progress=True, fixed=fixed,
+            sample=args.sample,
         )
     except CampaignError as exc:
         raise UsageError(str(exc)) from None

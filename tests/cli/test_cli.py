@@ -122,6 +122,8 @@ def test_malformed_options_exit_2_without_traceback() -> None:
         (["campaign", "foo", "--runs", "2"], "ampc: error: unknown experiment 'foo' (known: "),
         (["campaign", "toy-ok", "--runs", "2", "--workers", "0"], "--workers must be >= 1"),
         (["campaign", "toy-ok", "--runs", "1", "--out", "/proc/x"], "cannot write to /proc/x"),
+        (["campaign", "toy-ok", "--runs", "1", "--set", "a"], "--set expects KEY=VALUE"),
+        (["campaign", "toy-ok", "--runs", "1", "--set", "=1"], "--set expects KEY=VALUE"),
         (["reproduce", "--out", "BLOCKED/sub"], "cannot write to"),
         (["run", "toy-ok", "--out", "BLOCKED"], "cannot write to"),
     ],

@@ -129,6 +129,25 @@ def test_a_folder_refuses_another_campaign(tmp_path: Path, scheduler: str) -> No
     assert len(read_runs(tmp_path)) == 1
 
 
+def test_fixed_parameters_override_sampling_and_are_part_of_the_campaign(
+    tmp_path: Path, scheduler: str
+) -> None:
+    fixed_dir, seeds_dir = tmp_path / "fixed", tmp_path / "seeds"
+    summary = run_campaign(
+        "toy-ok", 3, fixed_dir, scheduler=scheduler, quick=True, fixed={"a": 0.6}
+    )
+    assert summary.ok == 3
+    for run in read_runs(fixed_dir):
+        assert run["parameters"] == {"a": 0.6}
+        assert run["metrics"]["P"]["J"] == pytest.approx(_j(run["seed"], 0.6))
+    with pytest.raises(CampaignError, match="fixed="):
+        run_campaign("toy-ok", 3, fixed_dir, scheduler=scheduler, quick=True, fixed={"a": 0.7})
+    run_campaign("toy-ok", 2, seeds_dir, scheduler=scheduler, quick=True, sample=False)
+    assert [r["parameters"] for r in read_runs(seeds_dir)] == [{}, {}]
+    stats = json.loads((fixed_dir / "campaign.json").read_text())
+    assert stats["fixed"] == {"a": 0.6} and stats["sample"] is True
+
+
 def test_bad_arguments_are_refused_before_any_work(tmp_path: Path) -> None:
     with pytest.raises(CampaignError, match="runs must be >= 1"):
         run_campaign("toy-ok", 0, tmp_path / "a")

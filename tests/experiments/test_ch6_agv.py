@@ -106,12 +106,40 @@ def test_sigma_monotone_and_truth_inside_in_30_sampled_runs():
 
 
 @pytest.mark.slow
+def test_almpc_advantage_in_every_one_of_30_seeds_at_full_length(tmp_path):
+    """The >= 25 % advantage (J_p and MSE_x) at r* = 0.47 in each of 30 seeds, M = 1300.
+
+    A campaign on 2 Dask workers with r* fixed and the disturbance sequence varying with
+    the seed; the audit of every run is clean as well.
+    """
+    from ampc.experiments.campaign import read_runs, run_campaign
+
+    summary = run_campaign(
+        "ch6-agv", runs=30, out_dir=tmp_path, workers=2, quick=False,
+        fixed={"r_star": 0.47}, sample=False,
+    )
+    assert summary.ok == 30 and summary.failed == 0
+    for r in read_runs(tmp_path):
+        a, rm = r["metrics"]["ALMPC"], r["metrics"]["RMPC"]
+        assert a["M"] == 1300
+        assert a["J_p"] <= 0.75 * rm["J_p"], r["seed"]
+        assert a["MSE_x"] <= 0.75 * rm["MSE_x"], r["seed"]
+        # The guaranteed bound (Lemma 6.1); the 0.01 accuracy of the main run is not
+        # reached in every seed (docs/reproduction.md), so it is asserted on seeds 0-4 below.
+        assert abs(a["r_hat_final"] - 0.47) <= a["sigma_final"], r["seed"]
+        for name in ("ALMPC", "RMPC"):
+            assert r["audit"][name]["constraint_violations"] == 0
+            assert r["audit"][name]["solver_failures"] == 0
+            assert r["audit"][name]["estimator_excluded_truth"] == 0
+
+
+@pytest.mark.slow
 def test_almpc_advantage_over_rmpc_at_full_length():
     """Table 6.1 claim: ALMPC J_p and MSE_x at least 25 % below RMPC's, r* = 0.47.
 
     The claim is made over the table's run (M ~ 1300); over short runs the initial
     transient (identical for both) dominates J_p and the J_p advantage is smaller
-    (about 10 % at M = 300, 25-30 % from M ~ 700, see docs/ch6-notes.md).
+    (about 10 % at M = 300, 25-30 % from M ~ 700, see docs/reproduction.md).
     """
     for seed in range(5):
         out = ch6_agv.run(RunSpec(seed=seed))

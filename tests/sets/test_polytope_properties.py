@@ -547,3 +547,19 @@ def test_minimal_from_vertices_and_from_lps_agree(V: np.ndarray, seed: int) -> N
     via_lps = fresh.minimal()
     assert via_vertices == via_lps == P
     assert via_vertices.n_constraints == via_lps.n_constraints
+
+
+def test_sampling_paths_are_uniform_thin_sliver_and_embedded_triangle() -> None:
+    # A diagonal sliver: under 1e-3 of its bounding box, so rejection gives way to the
+    # triangulation; the mean must still be the centroid.
+    sliver = Polytope.from_vertices([[0.0, 0.0], [1.0, 1.0], [1.0, 1.0 + 1e-4]])
+    X = sliver.sample(20000, 3)
+    assert np.all(sliver.contains(X, tol=1e-9))
+    np.testing.assert_allclose(X.mean(axis=0), sliver.vertices.mean(axis=0), atol=0.01)
+    # A triangle in R^3 (affine rank 2): uniform on its plane.
+    V = np.array([[0.0, 0.0, 1.0], [2.0, 0.0, 1.0], [0.0, 2.0, 1.0]])
+    tri = Polytope.from_vertices(V)
+    Y = tri.sample(20000, 4)
+    np.testing.assert_allclose(Y[:, 2], 1.0, atol=1e-12)
+    np.testing.assert_allclose(Y.mean(axis=0), V.mean(axis=0), atol=0.02)
+    assert abs(np.mean(Y[:, 0] + Y[:, 1] <= 1.0) - 0.25) < 0.015

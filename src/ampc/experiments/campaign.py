@@ -267,6 +267,10 @@ def _connect(path: Path) -> sqlite3.Connection:
     return conn
 
 
+#: Values of configuration keys added after the first schema, for older folders.
+_CONFIG_DEFAULTS = {"fixed": "{}", "sample": "true"}
+
+
 def _check_config(conn: sqlite3.Connection, config: Mapping[str, str], out_dir: Path) -> None:
     """Store the configuration in a new folder, or refuse one of another campaign."""
     stored = dict(conn.execute("SELECT key, value FROM config").fetchall())
@@ -274,6 +278,8 @@ def _check_config(conn: sqlite3.Connection, config: Mapping[str, str], out_dir: 
         with conn:
             conn.executemany("INSERT INTO config (key, value) VALUES (?, ?)", config.items())
         return
+    # Folders written before a key existed hold its default.
+    stored = {**_CONFIG_DEFAULTS, **stored}
     different = [k for k in config if k != "schema" and stored.get(k) != config[k]]
     if different:
         held = ", ".join(f"{k}={stored.get(k)}" for k in different)
@@ -413,6 +419,8 @@ def run_campaign(
     quick: bool = False,
     base_seed: int = 0,
     progress: bool = False,
+    fixed: Mapping[str, Any] | None = None,
+    sample: bool = True,
 ) -> CampaignSummary:
     """Run (or resume) a Monte Carlo campaign of experiment ``name`` into ``out_dir``.
 
@@ -435,6 +443,12 @@ def run_campaign(
         Seed of run 0.
     progress
         Show a progress bar of finished runs.
+    fixed
+        Parameters set to the same value in every run (e.g. ``{"r_star": 0.47}``); they
+        override sampled ones. One campaign per value of ``fixed`` is a parameter sweep.
+    sample
+        Draw each run's parameters with ``experiment.sample_parameters`` (when it has
+        one); ``False``: the runs differ by their seed (and ``fixed``) only.
 
     Returns
     -------
@@ -457,11 +471,17 @@ def run_campaign(
     modules = registry.extra_modules()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        fixed_params = to_jsonable(dict(fixed or {}))
+    except TypeError as exc:
+        raise CampaignError(f"fixed parameters are not JSON values: {exc}") from None
     config = {
         "schema": _SCHEMA_VERSION,
         "experiment": experiment.name,
         "quick": json.dumps(bool(quick)),
         "base_seed": str(int(base_seed)),
+        "fixed": json.dumps(fixed_params, sort_keys=True),
+        "sample": json.dumps(bool(sample)),
     }
     try:
         conn = _connect(out_dir / DATABASE_FILE)
@@ -475,7 +495,7 @@ def run_campaign(
         if pending:
             executed, elapsed, startup = _execute(
                 conn, experiment, pending, runs, quick, base_seed, modules, workers,
-                scheduler, progress,
+                scheduler, progress, fixed_params, sample,
             )
     finally:
         conn.close()
@@ -485,6 +505,8 @@ def run_campaign(
         "experiment": experiment.name,
         "quick": bool(quick),
         "base_seed": int(base_seed),
+        "fixed": fixed_params,
+        "sample": bool(sample),
         "runs_recorded": len(recorded),
         **statistics,
     }
@@ -516,6 +538,8 @@ def _execute(
     workers: int,
     scheduler: str | None,
     progress: bool,
+    fixed: Mapping[str, Any],
+    sample: bool,
 ) -> tuple[int, float, float]:
     """Submit the pending runs, record each as it finishes; (executed, elapsed, startup)."""
     from distributed import as_completed
@@ -526,11 +550,11 @@ def _execute(
         seed = int(base_seed) + index
         try:
             params = (
-                experiment.sample_parameters(np.random.default_rng(seed))
-                if experiment.sample_parameters is not None
+                dict(experiment.sample_parameters(np.random.default_rng(seed)))
+                if sample and experiment.sample_parameters is not None
                 else {}
             )
-            params = to_jsonable(dict(params))
+            params = to_jsonable({**params, **fixed})
         except Exception as exc:
             _insert(conn, _error_record(index, seed, exc, None), "{}")
             continue

@@ -7,7 +7,7 @@ Data of Sec. 6.5: ``|v| <= 0.6``, ``|omega| <= pi/8``, the lemniscate
 ``K = -0.4449 I``, ``xi_u = 1``, ``epsilon = 0.0996``, ``xi_x = 2.0823``,
 ``xi_e = 0.0346``, ``xi_alpha = 1.0457``, ``eta(0) = [0.2, -0.2, pi/2]``.
 
-Choices where the thesis is silent (documented in ``docs/ch6-notes.md``):
+Choices where the thesis is silent (documented in ``docs/reproduction.md``):
 
 * ``M = 1300`` steps (130 s, about one period of the lemniscate) for the main run: the
   table is self-consistent (``J_p = M (0.02 MSE_x + 0.1 MSE_u)``) only for ``M ~ 1300``;

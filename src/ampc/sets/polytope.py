@@ -464,6 +464,14 @@ class Polytope:
         Parameters
         ----------
         V : (k, n) array_like, k >= 1, n >= 1, finite
+
+        Raises
+        ------
+        ValueError
+            On a bad array.
+        RuntimeError
+            If qhull fails on more than 2000 nearly degenerate points (smaller sets are
+            retried with joggled input).
         """
         who = "Polytope.from_vertices"
         V_ = _matrix(V, "V", who)
@@ -630,6 +638,9 @@ class Polytope:
             If the polytope is empty.
         UnboundedSetError
             If it is unbounded.
+        RuntimeError
+            If qhull cannot enumerate a very degenerate set even after redundancy
+            removal (seen only for thousands of near-parallel rows in dimension 6).
         """
         V = self._cache.get("vertices")
         if V is None:
@@ -904,11 +915,13 @@ class Polytope:
     def sample(self, n_samples: int, rng: np.random.Generator | int | None = None) -> FloatArray:
         """Points drawn uniformly from the polytope, shape (n_samples, n).
 
-        Method: triangulate the vertices inside their affine hull (Delaunay, qhull),
-        pick simplices with probability proportional to their volume and draw flat
-        Dirichlet weights inside each, so the points are exactly uniform (for a
-        lower-dimensional set: uniform on its affine hull) and, as convex combinations
-        of vertices, always inside. Suited to small dimensions.
+        Method (both exactly uniform): a full-dimensional set is sampled by rejection
+        from its bounding box (points kept when ``A x <= b`` holds exactly); if fewer
+        than 1 in 1000 box points are accepted, or the set is lower-dimensional, the
+        vertices are triangulated inside their affine hull (Delaunay, qhull), simplices
+        are picked with probability proportional to their volume and flat Dirichlet
+        weights are drawn inside each (for a lower-dimensional set: uniform on its
+        affine hull; the points are convex combinations of vertices, hence inside).
 
         Parameters
         ----------
@@ -922,24 +935,31 @@ class Polytope:
             raise ValueError(f"{who}: n_samples must be >= 0, got {n_samples}")
         gen = np.random.default_rng(rng)
         V = self.vertices
-        n = self.dim
-        centre = V.mean(axis=0)
         r = _affine_rank(V)
-        if r == 0:
-            return np.tile(centre, (n_samples, 1))
-        Wt = _right_singular_vectors(V - centre)
-        Y = (V - centre) @ Wt[:r].T
-        if r == 1:
-            lo, hi = int(np.argmin(Y[:, 0])), int(np.argmax(Y[:, 0]))
-            t = gen.uniform(size=(n_samples, 1))
-            return (1.0 - t) * V[lo] + t * V[hi]
-        simplices = Delaunay(Y).simplices
-        edges = Y[simplices[:, 1:]] - Y[simplices[:, :1]]
-        vols = np.abs(np.linalg.det(edges))
-        idx = gen.choice(simplices.shape[0], size=n_samples, p=vols / vols.sum())
-        w = gen.dirichlet(np.ones(r + 1), size=n_samples)
-        out = np.einsum("kj,kjd->kd", w, V[simplices[idx]])
-        return out.reshape(n_samples, n)
+        if r == self.dim and n_samples > 0:
+            X = self._sample_rejection(int(n_samples), V, gen)
+            if X is not None:
+                return X
+        return _sample_triangulation(V, r, int(n_samples), gen)
+
+    def _sample_rejection(
+        self, k: int, V: FloatArray, gen: np.random.Generator
+    ) -> FloatArray | None:
+        """Uniform points by rejection from the bounding box; None if acceptance < 1e-3."""
+        lb, ub = V.min(axis=0), V.max(axis=0)
+        kept: list[FloatArray] = []
+        got = drawn = 0
+        while got < k:
+            rate = max(got / drawn, 1e-3) if drawn else 0.5
+            if drawn >= 4000 and got / drawn < 1e-3:
+                return None
+            batch = int(min(max(64, 1.2 * (k - got) / rate), 1_000_000))
+            X = gen.uniform(lb, ub, size=(batch, self.dim))
+            inside = np.all(X @ self._A.T <= self._b, axis=1)
+            kept.append(X[inside])
+            got += int(inside.sum())
+            drawn += batch
+        return np.vstack(kept)[:k]
 
     # ----------------------------------------------------------------- operators
 
@@ -971,6 +991,26 @@ class Polytope:
 
 
 # --------------------------------------------------------------------------- helpers
+
+
+def _sample_triangulation(V: FloatArray, r: int, k: int, gen: np.random.Generator) -> FloatArray:
+    """Uniform points on conv(V) (affine rank r) via a volume-weighted triangulation."""
+    n = V.shape[1]
+    centre = V.mean(axis=0)
+    if r == 0:
+        return np.tile(centre, (k, 1))
+    Wt = _right_singular_vectors(V - centre)
+    Y = (V - centre) @ Wt[:r].T
+    if r == 1:
+        lo, hi = int(np.argmin(Y[:, 0])), int(np.argmax(Y[:, 0]))
+        t = gen.uniform(size=(k, 1))
+        return (1.0 - t) * V[lo] + t * V[hi]
+    simplices = Delaunay(Y).simplices
+    edges = Y[simplices[:, 1:]] - Y[simplices[:, :1]]
+    vols = np.abs(np.linalg.det(edges))
+    idx = gen.choice(simplices.shape[0], size=k, p=vols / vols.sum())
+    w = gen.dirichlet(np.ones(r + 1), size=k)
+    return np.einsum("kj,kjd->kd", w, V[simplices[idx]]).reshape(k, n)
 
 
 def _chebyshev_lp(A: FloatArray, b: FloatArray, r_max: float | None) -> Any:
