@@ -33,6 +33,7 @@ import numpy as np
 import scipy.optimize
 import scipy.spatial
 
+from ampc._validation import as_int, as_matrix, as_scalar
 from ampc.errors import ConvergenceError, EmptySetError, InfeasibleProblemError
 from ampc.sets.polytope import Polytope
 
@@ -65,14 +66,9 @@ _MAX_PRODUCTS = 4096
 
 
 def _finite_matrix(name: str, M: object) -> np.ndarray:
-    try:
-        arr = np.array(M, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise TypeError(f"{name} must be a numeric matrix") from exc
-    if arr.ndim != 2 or arr.size == 0:
+    arr = as_matrix(name, M)
+    if arr.size == 0:
         raise ValueError(f"{name} must be a non-empty 2-D matrix, got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} contains NaN or infinite entries")
     return arr
 
 
@@ -279,8 +275,7 @@ def invariant_recursion(
     """
     mats = _matrix_family(name, A)
     n = mats[0].shape[0]
-    if isinstance(max_iter, bool) or not isinstance(max_iter, int | np.integer) or max_iter < 1:
-        raise ValueError(f"max_iter must be a positive integer, got {max_iter!r}")
+    as_int("max_iter", max_iter)
     H0, h0 = _hrep("X", X, n)
     _require_origin_interior("X", h0)
     _check_family_stable(name, mats)
@@ -438,10 +433,8 @@ def is_invariant(
     mats = _matrix_family("A", A)
     n = mats[0].shape[0]
     H, h = _hrep("S", S, n)
-    if not (np.isfinite(lam) and lam > 0):
-        raise ValueError(f"lam must be a positive number, got {lam!r}")
-    if not (np.isfinite(tol) and tol >= 0):
-        raise ValueError(f"tol must be a non-negative number, got {tol!r}")
+    as_scalar("lam", lam, positive=True)
+    as_scalar("tol", tol, nonnegative=True)
     shift = np.zeros(len(h))
     if W is not None:
         HW, hW = _hrep("W", W, n)
@@ -581,10 +574,8 @@ def minimal_rpi_outer(
     rho = _spectral_radius(Am)
     if rho >= 1.0:
         raise ValueError(f"A must be Schur stable (spectral radius {rho:.6g} >= 1)")
-    if not (np.isfinite(epsilon) and epsilon > 0):
-        raise ValueError(f"epsilon must be a positive number, got {epsilon!r}")
-    if isinstance(max_s, bool) or not isinstance(max_s, int | np.integer) or max_s < 1:
-        raise ValueError(f"max_s must be a positive integer, got {max_s!r}")
+    as_scalar("epsilon", epsilon, positive=True)
+    as_int("max_s", max_s)
     F, g = _hrep("W", W, n)
     _require_origin_interior("W", g)
     VW = _polytope_vertices("W", W, n)

@@ -31,6 +31,7 @@ import cvxpy as cp
 import numpy as np
 import scipy.linalg
 
+from ampc._validation import as_array, as_int, as_matrix, as_scalar, as_spd, as_vector
 from ampc.errors import InfeasibleProblemError
 
 __all__ = [
@@ -55,52 +56,28 @@ _SOLVER = "CLARABEL"
 # --------------------------------------------------------------------------- validation
 
 
-def _matrix(name: str, M: object, shape: tuple[int | None, int | None] | None = None) -> np.ndarray:
-    """Return ``M`` as a finite 2-D float array, checking its shape; raise naming ``name``."""
-    try:
-        arr = np.array(M, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise TypeError(f"{name} must be a numeric matrix") from exc
-    if arr.ndim == 0:
-        arr = arr.reshape(1, 1)
-    if arr.ndim != 2:
-        raise ValueError(f"{name} must be a 2-D matrix, got an array with {arr.ndim} dimensions")
+def _matrix(
+    name: str,
+    M: object,
+    shape: tuple[int | None, int | None] | None = None,
+    *,
+    square: bool = False,
+) -> np.ndarray:
+    """``M`` as a finite non-empty 2-D float array (a scalar is ``1x1``); raise naming ``name``."""
+    arr = as_array(name, M)
+    arr = as_matrix(name, arr.reshape(1, 1) if arr.ndim == 0 else arr, shape, square=square)
     if arr.size == 0:
         raise ValueError(f"{name} must not be empty")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} contains NaN or infinite entries")
-    if shape is not None:
-        for axis, want in enumerate(shape):
-            if want is not None and arr.shape[axis] != want:
-                want_shape = tuple(s if s else "*" for s in shape)
-                raise ValueError(f"{name} has shape {arr.shape}, expected {want_shape}")
     return arr
 
 
 def _square(name: str, M: object, n: int | None = None) -> np.ndarray:
-    arr = _matrix(name, M)
-    if arr.shape[0] != arr.shape[1]:
-        raise ValueError(f"{name} must be square, got shape {arr.shape}")
-    if n is not None and arr.shape[0] != n:
-        raise ValueError(f"{name} must be {n}x{n}, got shape {arr.shape}")
-    return arr
+    return _matrix(name, M, None if n is None else (n, n), square=True)
 
 
 def _symmetric(name: str, M: object, n: int | None = None, *, definite: str = "pd") -> np.ndarray:
     """Check ``M`` symmetric and positive (semi)definite (``definite`` in {'pd', 'psd'})."""
-    arr = _square(name, M, n)
-    scale = max(1.0, float(np.max(np.abs(arr))))
-    if not np.allclose(arr, arr.T, atol=1e-9 * scale, rtol=0.0):
-        raise ValueError(f"{name} must be symmetric")
-    arr = 0.5 * (arr + arr.T)
-    lam_min = float(np.linalg.eigvalsh(arr)[0])
-    if definite == "pd" and lam_min <= 1e-12 * scale:
-        raise ValueError(f"{name} must be positive definite (smallest eigenvalue {lam_min:.3g})")
-    if definite == "psd" and lam_min < -1e-9 * scale:
-        raise ValueError(
-            f"{name} must be positive semidefinite (smallest eigenvalue {lam_min:.3g})"
-        )
-    return arr
+    return as_spd(name, _square(name, M, n), semidefinite=definite == "psd")
 
 
 def spectral_radius(A: object) -> float:
@@ -227,8 +204,7 @@ def shift_matrices(N: int, nu: int) -> tuple[np.ndarray, np.ndarray]:
         ``N`` or ``nu`` not a positive integer.
     """
     for name, val in (("N", N), ("nu", nu)):
-        if isinstance(val, bool) or not isinstance(val, int | np.integer) or val < 1:
-            raise ValueError(f"{name} must be a positive integer, got {val!r}")
+        as_int(name, val)
     E = np.zeros((nu, N * nu))
     E[:, :nu] = np.eye(nu)
     T = np.eye(N * nu, k=nu)
@@ -371,8 +347,7 @@ def robust_cost_matrix(
     for j, M in enumerate(mats):
         _schur(f"Psi[{j}]", M)
     Qbar = _symmetric("Qbar", Qbar, p, definite="psd")
-    if not (np.isfinite(margin) and margin >= 0):
-        raise ValueError(f"margin must be a finite non-negative number, got {margin!r}")
+    as_scalar("margin", margin, nonnegative=True)
     Wp = None if W_prev is None else _symmetric("W_prev", W_prev, p, definite="pd")
 
     W = cp.Variable((p, p), symmetric=True)
@@ -499,10 +474,9 @@ def common_lyapunov_matrix(
     """
     mats = _matrix_list("matrices", matrices)
     n = mats[0].shape[0]
-    if not (np.isfinite(rate) and 0.0 < rate <= 1.0):
+    if not (0.0 < as_scalar("rate", rate) <= 1.0):
         raise ValueError(f"rate must lie in (0, 1], got {rate!r}")
-    if not (np.isfinite(margin) and margin >= 0):
-        raise ValueError(f"margin must be a finite non-negative number, got {margin!r}")
+    as_scalar("margin", margin, nonnegative=True)
     P = cp.Variable((n, n), symmetric=True)
     eye = np.eye(n)
     cons = [P >> eye] + [_sym(rate**2 * P - M.T @ P @ M) >> margin * eye for M in mats]
@@ -612,14 +586,11 @@ def robust_state_feedback(
     R = _symmetric("R", R, m, definite="pd")
     x0v = None
     if x0 is not None:
-        x0v = np.asarray(x0, dtype=float).reshape(-1)
-        if x0v.shape != (n,) or not np.all(np.isfinite(x0v)):
-            raise ValueError(f"x0 must be a finite vector of length {n}")
+        x0v = as_vector("x0", as_array("x0", x0).reshape(-1), n)
     if u_max is not None:
         if x0v is None:
             raise ValueError("u_max needs x0 (the input bound holds on the ellipsoid through x0)")
-        if not (np.isfinite(u_max) and u_max > 0):
-            raise ValueError(f"u_max must be a positive finite number, got {u_max!r}")
+        as_scalar("u_max", u_max, positive=True)
 
     Qh = np.real(scipy.linalg.sqrtm(Q))
     Rh = np.real(scipy.linalg.sqrtm(R))

@@ -332,9 +332,15 @@ def test_random_regular_paths_satisfy_63(c, b1, a2, b2, frac, backwards):
         return sgn * (c * t + a1 * ca.sin(b1 * t)), a2 * ca.sin(b2 * t) + 0.3 * ca.cos(t)
 
     ref = PathReference(path, name="random")
-    h = 1e-5
     ts = np.linspace(0.01, 30.0, 41)
-    fd = (ref.state(ts + h) - ref.state(ts - h)) / (2 * h)
+
+    def central(h):
+        return (ref.state(ts + h) - ref.state(ts - h)) / (2 * h)
+
+    # Richardson extrapolation of central differences (error O(h^4)): the paths turn fast
+    # where xdot_s is small, and plain O(h^2) differences are not an accurate reference.
+    h = 1e-4
+    fd = (4.0 * central(h / 2) - central(h)) / 3.0
     pairs = zip(ref.state(ts), ref.input(ts), strict=True)
     fo = np.array([midpoint_kinematics(e, u) for e, u in pairs])
     np.testing.assert_allclose(fd, fo, atol=1e-6)
@@ -413,9 +419,17 @@ def test_reference_errors():
         REF.window(0, 5, 0.0)
     with pytest.raises(ValueError, match="t_end"):
         REF.max_speed(-1.0)
+    hopeless = PathReference(lambda t: (ca.cos(1e9 * t), ca.sin(1e9 * t)), grid_step=0.01)
+    with pytest.raises(ValueError, match="heading cannot be resolved"):
+        hopeless.state(1.0)
+
+
+def test_fast_turns_are_resolved_by_local_refinement():
+    """A circle at 400 rad/s turns 4 rad per grid step: the table refines, theta_s stays
+    continuous (theta_s = pi/2 + 400 t exactly)."""
     fast = PathReference(lambda t: (ca.cos(400 * t), ca.sin(400 * t)), grid_step=0.01)
-    with pytest.raises(ValueError, match="grid_step"):
-        fast.state(1.0)
+    ts = np.array([0.0, 0.37, 1.0, 2.5])
+    np.testing.assert_allclose(fast.state(ts)[:, 2], np.pi / 2 + 400 * ts, atol=1e-9)
 
 
 def test_reference_pickles():

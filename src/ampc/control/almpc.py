@@ -45,6 +45,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from ampc._validation import as_array, as_int, as_matrix, as_scalar, as_spd, as_vector
 from ampc.control.base import ControlAction, Controller, ParameterEstimate, SolveInfo, SolveStatus
 from ampc.models.agv import (
     PathReference,
@@ -70,29 +71,6 @@ SOLVERS = ("ipopt", "sqp")
 
 def _eye(a: float) -> np.ndarray:
     return a * np.eye(2)
-
-
-def _real(name: str, value: object, *, positive: bool = True, allow_zero: bool = False) -> float:
-    if isinstance(value, bool):
-        raise TypeError(f"{name} must be a real number, got a bool")
-    try:
-        v = float(value)  # type: ignore[arg-type]
-    except (TypeError, ValueError):
-        raise TypeError(f"{name} must be a real number, got {value!r}") from None
-    if not math.isfinite(v):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-    if positive and (v < 0 or (v == 0 and not allow_zero)):
-        raise ValueError(f"{name} must be {'>= 0' if allow_zero else '> 0'}, got {value!r}")
-    return v
-
-
-def _spd2(name: str, M: object) -> np.ndarray:
-    a = np.asarray(M, dtype=float)
-    if a.shape != (2, 2) or not np.all(np.isfinite(a)):
-        raise ValueError(f"{name} must be a finite 2x2 matrix, got shape {a.shape}")
-    if not np.allclose(a, a.T) or np.linalg.eigvalsh(a).min() <= 0:
-        raise ValueError(f"{name} must be symmetric positive definite")
-    return a
 
 
 @dataclass(frozen=True)
@@ -152,21 +130,17 @@ class ALMPCConfig:
     slack_tol: float = 1e-8
 
     def __post_init__(self) -> None:
-        if isinstance(self.T, bool) or not isinstance(self.T, int | np.integer) or self.T < 1:
-            raise ValueError(f"T must be an integer >= 1, got {self.T!r}")
+        as_int("T", self.T)
         for name in ("dt", "epsilon", "xi_alpha", "xi_u", "v_max", "omega_max", "r_nominal",
                      "penalty", "tol", "slack_tol"):
-            _real(name, getattr(self, name))
-        _real("xi_e", self.xi_e, allow_zero=True)
-        _real("sigma_max", self.sigma_max, allow_zero=True)
-        if _real("xi_x", self.xi_x) <= 1:
+            as_scalar(name, getattr(self, name), positive=True)
+        as_scalar("xi_e", self.xi_e, nonnegative=True)
+        as_scalar("sigma_max", self.sigma_max, nonnegative=True)
+        if as_scalar("xi_x", self.xi_x, positive=True) <= 1:
             raise ValueError(f"xi_x must be > 1 (6.15), got {self.xi_x}")
         for name in ("Q", "R", "P"):
-            object.__setattr__(self, name, _spd2(name, getattr(self, name)))
-        K = np.asarray(self.K, dtype=float)
-        if K.shape != (2, 2) or not np.all(np.isfinite(K)):
-            raise ValueError(f"K must be a finite 2x2 matrix, got shape {K.shape}")
-        object.__setattr__(self, "K", K)
+            object.__setattr__(self, name, as_spd(name, getattr(self, name), 2))
+        object.__setattr__(self, "K", as_matrix("K", self.K, (2, 2)))
         if self.solver not in SOLVERS:
             raise ValueError(f"solver must be one of {SOLVERS}, got {self.solver!r}")
 
@@ -183,22 +157,21 @@ def shrinkage_rate(sigma: float, xi_e: float, xi_alpha: float, sigma_max: float)
     sigma_max
         ``sigma_check``.
     """
-    s = _real("sigma", sigma, allow_zero=True)
-    xe = _real("xi_e", xi_e, allow_zero=True)
-    xa = _real("xi_alpha", xi_alpha)
-    sm = _real("sigma_max", sigma_max, allow_zero=True)
+    s = as_scalar("sigma", sigma, nonnegative=True)
+    xe = as_scalar("xi_e", xi_e, nonnegative=True)
+    xa = as_scalar("xi_alpha", xi_alpha, positive=True)
+    sm = as_scalar("sigma_max", sigma_max, nonnegative=True)
     return math.exp(xe * (sm - s)) / xa
 
 
 def robustness_bound(l: int, T: int, alpha: float, epsilon: float, xi_x: float) -> float:
     """Radius of the robustness constraint ``X(l|k)``: ``alpha eps ((T-l) xi_x + l)/T``, (6.15)."""
-    if isinstance(T, bool) or not isinstance(T, int | np.integer) or T < 1:
-        raise ValueError(f"T must be an integer >= 1, got {T!r}")
+    as_int("T", T)
     if isinstance(l, bool) or not isinstance(l, int | np.integer) or not 0 <= l <= T:
         raise ValueError(f"l must be an integer in [0, T] = [0, {T}], got {l!r}")
-    a = _real("alpha", alpha)
-    e = _real("epsilon", epsilon)
-    x = _real("xi_x", xi_x)
+    a = as_scalar("alpha", alpha, positive=True)
+    e = as_scalar("epsilon", epsilon, positive=True)
+    x = as_scalar("xi_x", xi_x, positive=True)
     return a * e * ((T - l) * x + l) / T
 
 
@@ -369,7 +342,7 @@ class RobustnessConstraintNLP:
             raise ValueError(f"u_s must have shape ({T}, 2) or ({T + 1}, 2), got {us.shape}")
         if b.shape != (T + 1,) or np.any(b <= 0):
             raise ValueError(f"bounds must be {T + 1} positive radii, got {b}")
-        r = _real("r_hat", r_hat)
+        r = as_scalar("r_hat", r_hat, positive=True)
         arr = np.concatenate([e0, es.reshape(-1), us[:T].reshape(-1),
                               [r], b])
         if not np.all(np.isfinite(arr)):
@@ -489,9 +462,7 @@ class ALMPC(Controller):
     # -- Controller interface -------------------------------------------------------
     def reset(self, x0: np.ndarray) -> None:
         """Clear the warm start and the fallback memory."""
-        x = np.asarray(x0, dtype=float).reshape(-1)
-        if x.shape != (3,) or not np.all(np.isfinite(x)):
-            raise ValueError(f"x0 must be a finite state of shape (3,), got {x.shape}")
+        as_vector("x0", as_array("x0", x0).reshape(-1), 3)
         self._warm = None
         self._prev_inputs = None
         self._prev_age = 0
@@ -510,7 +481,9 @@ class ALMPC(Controller):
             r_hat = float(th[0])
             if "sigma" not in estimate.extra:
                 raise ValueError('estimate.extra must hold "sigma" (sigma(k) of Sec. 6.3.2)')
-            sigma = _real('estimate.extra["sigma"]', estimate.extra["sigma"], allow_zero=True)
+            sigma = as_scalar(
+                'estimate.extra["sigma"]', estimate.extra["sigma"], nonnegative=True
+            )
         alpha = shrinkage_rate(sigma, c.xi_e, c.xi_alpha, c.sigma_max)
         return r_hat, sigma, alpha
 
@@ -519,11 +492,8 @@ class ALMPC(Controller):
     ) -> ControlAction:
         """Solve (6.16) at instant ``k`` from the measured ``eta(k) = x`` (Alg. 6.1, step 6)."""
         t0 = time.perf_counter()
-        eta = np.asarray(x, dtype=float).reshape(-1)
-        if eta.shape != (3,) or not np.all(np.isfinite(eta)):
-            raise ValueError(f"x must be a finite state of shape (3,), got {eta.shape}")
-        if isinstance(k, bool) or not isinstance(k, int | np.integer) or k < 0:
-            raise ValueError(f"k must be a non-negative integer, got {k!r}")
+        eta = as_vector("x", as_array("x", x).reshape(-1), 3)
+        as_int("k", k, minimum=0)
         c = self.config
         r_hat, sigma, alpha = self.model_parameters(estimate)
         bounds = robustness_bounds(c.T, alpha, c.epsilon, c.xi_x)

@@ -31,6 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ampc._validation import as_array, as_int, as_matrix, as_scalar, as_spd
 from ampc.errors import InfeasibleProblemError
 
 __all__ = [
@@ -48,39 +49,12 @@ __all__ = [
 
 
 # --------------------------------------------------------------------------- validation
-def _positive(name: str, value: object, *, allow_zero: bool = False) -> float:
-    if isinstance(value, bool):
-        raise TypeError(f"{name} must be a real number, got a bool")
-    try:
-        v = float(value)  # type: ignore[arg-type]
-    except (TypeError, ValueError):
-        raise TypeError(f"{name} must be a real number, got {value!r}") from None
-    if not math.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
-        kind = "non-negative" if allow_zero else "positive"
-        raise ValueError(f"{name} must be a finite {kind} number, got {value!r}")
-    return v
-
-
-def _int_positive(name: str, value: object) -> int:
-    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
-        raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
-    return int(value)
-
-
 def _matrix2(name: str, M: object, *, spd: bool = False) -> np.ndarray:
-    a = np.asarray(M, dtype=float)
+    """A finite 2x2 matrix (a scalar ``a`` is ``a I``); symmetric positive definite if ``spd``."""
+    a = as_array(name, M)
     if a.ndim == 0:
         a = float(a) * np.eye(2)
-    if a.shape != (2, 2):
-        raise ValueError(f"{name} must be a 2x2 matrix (or a scalar times I), got {a.shape}")
-    if not np.all(np.isfinite(a)):
-        raise ValueError(f"{name} contains non-finite values")
-    if spd:
-        if not np.allclose(a, a.T, atol=1e-12):
-            raise ValueError(f"{name} must be symmetric")
-        if np.linalg.eigvalsh(a).min() <= 0:
-            raise ValueError(f"{name} must be positive definite")
-    return a
+    return as_spd(name, a, 2) if spd else as_matrix(name, a, (2, 2))
 
 
 def _A(omega: float, dt: float) -> np.ndarray:
@@ -110,11 +84,11 @@ def constraint_bound_hf(
         When an entry of ``h_f`` is not positive: then ``X_U`` has no interior and no
         terminal set exists (the reference is too fast for the input bounds).
     """
-    v = _positive("v_max", v_max)
-    w = _positive("omega_max", omega_max)
-    r = _positive("r_min", r_min)
-    vs = _positive("v_s_max", v_s_max, allow_zero=True)
-    xu = _positive("xi_u", xi_u)
+    v = as_scalar("v_max", v_max, positive=True)
+    w = as_scalar("omega_max", omega_max, positive=True)
+    r = as_scalar("r_min", r_min, positive=True)
+    vs = as_scalar("v_s_max", v_s_max, nonnegative=True)
+    xu = as_scalar("xi_u", xi_u, positive=True)
     if xu > 1:
         raise ValueError(f"xi_u must lie in (0, 1], got {xi_u}")
     hf2 = np.array([xu * v - vs, xu * r * w - vs])
@@ -221,8 +195,8 @@ def check_terminal_ingredients(
     Km = _matrix2("K", K)
     Qm = _matrix2("Q", Q, spd=True)
     Rm = _matrix2("R", R, spd=True)
-    eps = _positive("epsilon", epsilon)
-    d = _positive("dt", dt)
+    eps = as_scalar("epsilon", epsilon, positive=True)
+    d = as_scalar("dt", dt, positive=True)
     h_f = constraint_bound_hf(v_max, omega_max, r_min, v_s_max, xi_u)
     Qbar = Qm + Km.T @ Rm @ Km
     w = float(xi_u) * float(omega_max)
@@ -286,7 +260,7 @@ def terminal_ingredients(
 
     Qm = _matrix2("Q", Q, spd=True)
     Rm = _matrix2("R", R, spd=True)
-    d = _positive("dt", dt)
+    d = as_scalar("dt", dt, positive=True)
     h_f = constraint_bound_hf(v_max, omega_max, r_min, v_s_max, xi_u)
     w = float(xi_u) * float(omega_max)
     Qh = np.real(_sqrtm_spd(Qm))
@@ -410,13 +384,13 @@ def lipschitz_and_deviation(
     ``L_check = delta sqrt(2 (v^2 + w^2 r^2))`` and
     ``Delta_check = T w sigma + delta w sigma + d``.
     """
-    n = _int_positive("T", T)
-    d = _positive("dt", dt)
-    v = _positive("v_max", v_max)
-    w = _positive("omega_max", omega_max)
-    r = _positive("r_max", r_max)
-    s = _positive("sigma_max", sigma_max, allow_zero=True)
-    dd = _positive("d_max", d_max, allow_zero=True)
+    n = as_int("T", T)
+    d = as_scalar("dt", dt, positive=True)
+    v = as_scalar("v_max", v_max, positive=True)
+    w = as_scalar("omega_max", omega_max, positive=True)
+    r = as_scalar("r_max", r_max, positive=True)
+    s = as_scalar("sigma_max", sigma_max, nonnegative=True)
+    dd = as_scalar("d_max", d_max, nonnegative=True)
     L_check = d * math.sqrt(2.0 * (v * v + w * w * r * r))
     Delta_check = n * w * s + d * w * s + dd
     return L_check, Delta_check
@@ -466,18 +440,18 @@ def feasibility_conditions(
     xi_x, xi_e, xi_alpha
         Robustness-constraint parameters of (6.14)-(6.15).
     """
-    n = _int_positive("T", T)
+    n = as_int("T", T)
     L_check, Delta_check = lipschitz_and_deviation(
         T, dt, v_max, omega_max, r_max, sigma_max, d_max
     )
-    eps = _positive("epsilon", epsilon)
+    eps = as_scalar("epsilon", epsilon, positive=True)
     Pm = _matrix2("P", P, spd=True)
     Qm = _matrix2("Q", Q, spd=True)
     Rm = _matrix2("R", R, spd=True)
     Km = _matrix2("K", K)
-    xx = _positive("xi_x", xi_x)
-    xe = _positive("xi_e", xi_e, allow_zero=True)
-    xa = _positive("xi_alpha", xi_alpha)
+    xx = as_scalar("xi_x", xi_x, positive=True)
+    xe = as_scalar("xi_e", xi_e, nonnegative=True)
+    xa = as_scalar("xi_alpha", xi_alpha, positive=True)
     s = float(sigma_max)
     lmin, lmax, lmax_pq = _eig_terms(Pm, Qm + Km.T @ Rm @ Km)
     a = Inequality(
@@ -543,14 +517,14 @@ def choose_robustness_parameters(
 
     Parameters are those of :func:`feasibility_conditions`; ``xi_e_fraction`` in (0, 1).
     """
-    n = _int_positive("T", T)
-    frac = _positive("xi_e_fraction", xi_e_fraction)
+    n = as_int("T", T)
+    frac = as_scalar("xi_e_fraction", xi_e_fraction, positive=True)
     if frac >= 1:
         raise ValueError(f"xi_e_fraction must lie in (0, 1), got {xi_e_fraction}")
     L_check, Delta_check = lipschitz_and_deviation(
         T, dt, v_max, omega_max, r_max, sigma_max, d_max
     )
-    eps = _positive("epsilon", epsilon)
+    eps = as_scalar("epsilon", epsilon, positive=True)
     Pm = _matrix2("P", P, spd=True)
     Qm = _matrix2("Q", Q, spd=True)
     Rm = _matrix2("R", R, spd=True)

@@ -34,6 +34,7 @@ import osqp
 import scipy.linalg as sla
 import scipy.sparse as sp
 
+from ampc._validation import as_array, as_int, as_matrix, as_scalar, as_vector
 from ampc.control.base import ControlAction, Controller, ParameterEstimate, SolveInfo, SolveStatus
 
 __all__ = ["LinearMPC", "NonlinearMPC", "dare_terminal", "halfspaces"]
@@ -44,26 +45,11 @@ log = logging.getLogger(__name__)
 # ---------------------------------------------------------------------------- helpers
 
 
-def _mat(name: str, M: Any, shape: tuple[int, int] | None = None) -> np.ndarray:
-    a = np.atleast_2d(np.asarray(M, dtype=float))
-    if a.ndim != 2:
-        raise ValueError(f"{name} must be a matrix, got shape {a.shape}")
-    if shape is not None and a.shape != shape:
-        raise ValueError(f"{name} must have shape {shape}, got {a.shape}")
-    if not np.all(np.isfinite(a)):
-        raise ValueError(f"{name} contains non-finite values")
-    return a
-
-
-def _vec(name: str, v: Any, n: int) -> np.ndarray:
-    a = np.asarray(v, dtype=float)
-    if a.ndim == 0 and n == 1:
-        a = a.reshape(1)
-    if a.shape != (n,):
-        raise ValueError(f"{name} must have shape ({n},), got {a.shape}")
-    if not np.all(np.isfinite(a)):
-        raise ValueError(f"{name} contains non-finite values")
-    return a
+def _mat(
+    name: str, M: Any, shape: tuple[int, int] | None = None, *, square: bool = False
+) -> np.ndarray:
+    """``M`` as a finite matrix; a scalar or a 1-D array is read as one row (``atleast_2d``)."""
+    return as_matrix(name, np.atleast_2d(as_array(name, M)), shape, square=square)
 
 
 def halfspaces(name: str, obj: Any, n: int) -> tuple[np.ndarray, np.ndarray] | None:
@@ -166,14 +152,9 @@ class _Fallback:
 
 
 def _common_args(Q: Any, R: Any, N: Any) -> tuple[np.ndarray, np.ndarray, int]:
-    Qm = _mat("Q", Q)
-    if Qm.shape[0] != Qm.shape[1]:
-        raise ValueError(f"Q must be square, got {Qm.shape}")
-    Rm = _mat("R", R)
-    if Rm.shape[0] != Rm.shape[1]:
-        raise ValueError(f"R must be square, got {Rm.shape}")
-    if isinstance(N, bool) or not isinstance(N, int | np.integer) or N < 1:
-        raise ValueError(f"N must be an integer >= 1, got {N!r}")
+    Qm = _mat("Q", Q, square=True)
+    Rm = _mat("R", R, square=True)
+    N = as_int("N", N)
     if np.min(np.linalg.eigvalsh(0.5 * (Qm + Qm.T))) < -1e-12:
         raise ValueError("Q must be positive semidefinite")
     if np.min(np.linalg.eigvalsh(0.5 * (Rm + Rm.T))) <= 0:
@@ -245,11 +226,9 @@ class LinearMPC(Controller):
     ) -> None:
         if solver != "osqp":
             raise ValueError(f"solver must be 'osqp', got {solver!r}")
-        Am = _mat("A", A)
+        Am = _mat("A", A, square=True)
         n_x = Am.shape[0]
-        if Am.shape != (n_x, n_x):
-            raise ValueError(f"A must be square, got {Am.shape}")
-        Bm = np.asarray(B, dtype=float)
+        Bm = as_array("B", B)
         if Bm.ndim == 1:
             Bm = Bm[:, None]
         Bm = _mat("B", Bm)
@@ -388,7 +367,7 @@ class LinearMPC(Controller):
     def update_model(self, A: Any, B: Any) -> None:
         """Replace the prediction model's ``A``, ``B`` in place (same QP sparsity)."""
         Am = _mat("A", A, (self.n_x, self.n_x))
-        Bm = np.asarray(B, dtype=float)
+        Bm = as_array("B", B)
         if Bm.ndim == 1:
             Bm = Bm[:, None]
         Bm = _mat("B", Bm, (self.n_x, self.n_u))
@@ -402,7 +381,7 @@ class LinearMPC(Controller):
 
     def reset(self, x0: np.ndarray) -> None:
         """Clear the warm start and the fallback plan."""
-        _vec("x0", x0, self.n_x)
+        as_vector("x0", x0, self.n_x, allow_scalar=True)
         self._z, self._y = None, None
         self._fallback.reset()
 
@@ -417,7 +396,7 @@ class LinearMPC(Controller):
 
     def solve(self, x: Any) -> tuple[np.ndarray | None, SolveInfo]:
         """Solve (2.12) at ``x``: ``(U*, info)`` with ``U*`` ``(N, n_u)`` or ``None`` if failed."""
-        xv = _vec("x", x, self.n_x)
+        xv = as_vector("x", x, self.n_x, allow_scalar=True)
         t0 = time.perf_counter()
         self._l[self._row_x0] = xv
         self._u[self._row_x0] = xv
@@ -456,7 +435,7 @@ class LinearMPC(Controller):
         self, x: np.ndarray, k: int, estimate: ParameterEstimate | None = None
     ) -> ControlAction:
         """Solve (2.12) at ``x`` and return ``u_{0|k}`` (or the declared fallback)."""
-        xv = _vec("x", x, self.n_x)
+        xv = as_vector("x", x, self.n_x, allow_scalar=True)
         U, info = self.solve(xv)
         if U is not None:
             self._fallback.store(U)
@@ -553,12 +532,16 @@ class NonlinearMPC(Controller):
         self.Q, self.R, self.P = Qm, Rm, Pm
         self.F = F_fun
         self.feas_tol = float(feas_tol)
-        self.v_nominal = np.zeros(n_p) if v_nominal is None else _vec("v_nominal", v_nominal, n_p)
+        self.v_nominal = (
+            np.zeros(n_p)
+            if v_nominal is None
+            else as_vector("v_nominal", v_nominal, n_p, allow_scalar=True)
+        )
         x_hs = halfspaces("state_bounds", state_bounds, n_x)
         u_hs = halfspaces("input_bounds", input_bounds, n_u)
         f_hs = halfspaces("terminal_polytope", terminal_polytope, n_x)
-        if terminal_level is not None and not (np.isfinite(terminal_level) and terminal_level > 0):
-            raise ValueError(f"terminal_level must be positive, got {terminal_level}")
+        if terminal_level is not None:
+            as_scalar("terminal_level", terminal_level, positive=True)
         Pf = Pm if terminal_matrix is None else _mat("terminal_matrix", terminal_matrix, (n_x, n_x))
         K = None if terminal_gain is None else _mat("terminal_gain", terminal_gain, (n_u, n_x))
         if path_constraint is not None:
@@ -653,7 +636,7 @@ class NonlinearMPC(Controller):
 
     def reset(self, x0: np.ndarray) -> None:
         """Clear the warm start and the fallback plan."""
-        _vec("x0", x0, self.n_x)
+        as_vector("x0", x0, self.n_x, allow_scalar=True)
         self._prev = None
         self._fallback.reset()
 
@@ -681,8 +664,8 @@ class NonlinearMPC(Controller):
         self, x: Any, p: Any = None
     ) -> tuple[np.ndarray | None, SolveInfo]:
         """Solve (2.12) at ``x`` (with model parameter ``p``): ``(U*, info)``."""
-        xv = _vec("x", x, self.n_x)
-        pv = self.v_nominal if p is None else _vec("p", p, self.n_p)
+        xv = as_vector("x", x, self.n_x, allow_scalar=True)
+        pv = self.v_nominal if p is None else as_vector("p", p, self.n_p, allow_scalar=True)
         t0 = time.perf_counter()
         args: dict[str, Any] = {"p": np.concatenate([xv, pv]), "lbx": self._lbw,
                                 "ubx": self._ubw, "lbg": self._lbg, "ubg": self._ubg}
@@ -734,10 +717,10 @@ class NonlinearMPC(Controller):
         With an estimate and a parametric model (``n_p > 0``), ``estimate.theta_hat`` is
         the prediction model's parameter.
         """
-        xv = _vec("x", x, self.n_x)
+        xv = as_vector("x", x, self.n_x, allow_scalar=True)
         p = None
         if estimate is not None and self.n_p:
-            p = _vec("estimate.theta_hat", estimate.theta_hat, self.n_p)
+            p = as_vector("estimate.theta_hat", estimate.theta_hat, self.n_p, allow_scalar=True)
         U, info = self.solve(xv, p)
         if U is not None:
             self._fallback.store(U)

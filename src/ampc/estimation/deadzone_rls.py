@@ -53,6 +53,7 @@ from typing import Any
 
 import numpy as np
 
+from ampc._validation import as_matrix, as_scalar, as_spd, as_vector
 from ampc.control.base import Estimator, ParameterEstimate
 from ampc.errors import EmptySetError
 from ampc.sets.ellipsoid import Ellipsoid
@@ -76,37 +77,16 @@ def _frozen(a: np.ndarray) -> np.ndarray:
     return a
 
 
-def _finite_scalar(x: Any, name: str) -> float:
-    try:
-        a = np.asarray(x, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise TypeError(f"{name} must be a real number, got {type(x).__name__}") from exc
-    if a.size != 1:
-        raise ValueError(f"{name} must be a scalar, got shape {a.shape}")
-    v = float(a.reshape(()))
-    if not np.isfinite(v):
-        raise ValueError(f"{name} must be finite, got {v}")
-    return v
-
-
-def _finite_vector(x: Any, name: str, n: int | None = None) -> np.ndarray:
-    try:
-        a = np.atleast_1d(np.asarray(x, dtype=float))
-    except (TypeError, ValueError) as exc:
-        raise TypeError(f"{name} must be numeric, got {type(x).__name__}") from exc
-    if a.ndim != 1:
-        raise ValueError(f"{name} must be 1-D, got shape {a.shape}")
-    if n is not None and a.shape != (n,):
-        raise ValueError(f"{name} must have shape ({n},), got {a.shape}")
+def _parameter_vector(x: Any, name: str) -> np.ndarray:
+    """A non-empty finite parameter vector (a scalar is the vector of length 1)."""
+    a = as_vector(name, x, allow_scalar=True)
     if a.size == 0:
         raise ValueError(f"{name} must not be empty")
-    if not np.all(np.isfinite(a)):
-        raise ValueError(f"{name} must be finite, got {a}")
     return a
 
 
 def _noise_bound(x: Any) -> float:
-    v = _finite_scalar(x, "noise_bound")
+    v = as_scalar("noise_bound", x)
     if not v > 0:
         # (6.11e) divides by d_check; Assumption 6.1 takes it positive
         raise ValueError(f"noise_bound must be > 0 (Assumption 6.1), got {v}")
@@ -139,22 +119,11 @@ class DeadZoneRLSState:
     lambda_f: float = 0.0
 
     def __post_init__(self) -> None:
-        th = _finite_vector(self.theta_hat, "theta_hat")
+        th = _parameter_vector(self.theta_hat, "theta_hat")
         n = th.size
-        mats = {}
-        for name in ("psi_inv", "psi"):
-            m = np.asarray(getattr(self, name), dtype=float)
-            if m.shape != (n, n):
-                raise ValueError(f"{name} must have shape ({n}, {n}), got {m.shape}")
-            if not np.all(np.isfinite(m)):
-                raise ValueError(f"{name} must be finite")
-            mats[name] = m
-        s2 = _finite_scalar(self.sigma_hat_sq, "sigma_hat_sq")
-        if s2 < 0:
-            raise ValueError(f"sigma_hat_sq must be >= 0, got {s2}")
-        lam = _finite_scalar(self.lambda_f, "lambda_f")
-        if lam < 0:
-            raise ValueError(f"lambda_f must be >= 0, got {lam}")
+        mats = {name: as_matrix(name, getattr(self, name), (n, n)) for name in ("psi_inv", "psi")}
+        s2 = as_scalar("sigma_hat_sq", self.sigma_hat_sq, nonnegative=True)
+        lam = as_scalar("lambda_f", self.lambda_f, nonnegative=True)
         object.__setattr__(self, "theta_hat", _frozen(th))
         object.__setattr__(self, "psi_inv", _frozen(mats["psi_inv"]))
         object.__setattr__(self, "psi", _frozen(mats["psi"]))
@@ -181,7 +150,7 @@ class DeadZoneRLSState:
 
     def lyapunov(self, theta: Any) -> float:
         """``V = (theta - theta_hat)' psi^{-1} (theta - theta_hat)`` (proof of Lemma 6.1)."""
-        e = _finite_vector(theta, "theta", self.n) - self.theta_hat
+        e = as_vector("theta", theta, self.n, allow_scalar=True) - self.theta_hat
         return float(e @ self.psi_inv @ e)
 
 
@@ -191,27 +160,13 @@ def initial_state(theta0: Any, sigma0: float, psi0: Any = 1.0) -> DeadZoneRLSSta
     ``psi0`` is a positive scalar (``psi(0) = psi0 I``; the thesis takes 1) or an
     ``(n, n)`` symmetric positive definite matrix.
     """
-    th = _finite_vector(theta0, "theta0")
+    th = _parameter_vector(theta0, "theta0")
     n = th.size
-    s0 = _finite_scalar(sigma0, "sigma0")
-    if not s0 > 0:
-        raise ValueError(f"sigma0 must be > 0, got {s0}")
-    p = np.asarray(psi0, dtype=float)
-    if p.size == 1:
-        p0 = _finite_scalar(p, "psi0")
-        if not p0 > 0:
-            raise ValueError(f"psi0 must be > 0, got {p0}")
-        psi = p0 * np.eye(n)
+    s0 = as_scalar("sigma0", sigma0, positive=True)
+    if np.size(psi0) == 1:
+        psi = as_scalar("psi0", psi0, positive=True) * np.eye(n)
     else:
-        if p.shape != (n, n):
-            raise ValueError(f"psi0 must be a scalar or have shape ({n}, {n}), got {p.shape}")
-        if not np.all(np.isfinite(p)):
-            raise ValueError("psi0 must be finite")
-        if not np.allclose(p, p.T, rtol=1e-10, atol=0.0):
-            raise ValueError("psi0 must be symmetric")
-        psi = 0.5 * (p + p.T)
-        if np.linalg.eigvalsh(psi).min() <= 0:
-            raise ValueError("psi0 must be positive definite")
+        psi = as_spd("psi0", psi0, n)
     return DeadZoneRLSState(th, np.linalg.inv(psi), psi, s0 * s0, 0.0)
 
 
@@ -253,8 +208,8 @@ def deadzone_rls_step(
     """
     if not isinstance(state, DeadZoneRLSState):
         raise TypeError(f"state must be a DeadZoneRLSState, got {type(state).__name__}")
-    h = _finite_scalar(h, "h")
-    g = _finite_vector(g, "g", state.n)
+    h = as_scalar("h", h)
+    g = as_vector("g", g, state.n, allow_scalar=True)
     dbar = _noise_bound(noise_bound)
 
     h_tilde = h - float(g @ state.theta_hat)
@@ -424,9 +379,7 @@ class DeadZoneRLS(Estimator):
         psi^{-1}))``, which holds for every point within Euclidean distance ``tol`` of
         ``R(k)``; for ``n = 1`` it is exactly ``|theta - theta_hat| <= sigma + tol``.
         """
-        tol = _finite_scalar(tol, "tol")
-        if tol < 0:
-            raise ValueError(f"tol must be >= 0, got {tol}")
+        tol = as_scalar("tol", tol, nonnegative=True)
         st = self.state
         v = st.lyapunov(theta)
         slack = tol * np.sqrt(max(float(np.linalg.eigvalsh(st.psi_inv).max()), 0.0))

@@ -44,6 +44,7 @@ import casadi as ca
 import numpy as np
 from scipy.optimize import minimize_scalar
 
+from ampc._validation import as_array, as_int, as_matrix, as_scalar, as_vector
 from ampc.control.base import Plant
 
 __all__ = [
@@ -75,30 +76,10 @@ def _is_symbolic(*args: Any) -> bool:
 
 def _num_vec(x: Any, n: int, name: str) -> np.ndarray:
     """Argument ``x`` as a finite float array of shape ``(n,)`` (``(n, 1)`` accepted)."""
-    try:
-        a = np.asarray(x, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise TypeError(f"{name} must be numeric, got {type(x).__name__}") from exc
-    if a.shape not in ((n,), (n, 1), (1, n)):
-        raise ValueError(f"{name} must have shape ({n},), got {a.shape}")
-    a = a.reshape(n)
-    if not np.all(np.isfinite(a)):
-        raise ValueError(f"{name} must be finite, got {a}")
-    return a
-
-
-def _num_scalar(x: Any, name: str) -> float:
-    """Argument ``x`` as a finite float."""
-    try:
-        a = np.asarray(x, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise TypeError(f"{name} must be a real number, got {type(x).__name__}") from exc
-    if a.size != 1:
-        raise ValueError(f"{name} must be a scalar, got shape {a.shape}")
-    v = float(a.reshape(()))
-    if not np.isfinite(v):
-        raise ValueError(f"{name} must be finite, got {v}")
-    return v
+    a = as_array(name, x)
+    if a.shape in ((n, 1), (1, n)):
+        a = a.reshape(n)
+    return as_vector(name, a, n)
 
 
 def _sym_vec(x: Any, n: int, name: str) -> Any:
@@ -115,13 +96,7 @@ def _sym_scalar(x: Any, name: str) -> Any:
         if x.numel() != 1:
             raise ValueError(f"{name} must be a scalar, got shape {x.shape}")
         return x
-    return _num_scalar(x, name)
-
-
-def _positive(x: float, name: str) -> float:
-    if not x > 0:
-        raise ValueError(f"{name} must be > 0, got {x}")
-    return x
+    return as_scalar(name, x)
 
 
 def _prepare(symbolic: bool, specs: list[tuple[Any, int, str]]) -> list[Any]:
@@ -131,7 +106,7 @@ def _prepare(symbolic: bool, specs: list[tuple[Any, int, str]]) -> list[Any]:
         if symbolic:
             out.append(_sym_scalar(x, name) if n == 0 else _sym_vec(x, n, name))
         else:
-            out.append(_num_scalar(x, name) if n == 0 else _num_vec(x, n, name))
+            out.append(as_scalar(name, x) if n == 0 else _num_vec(x, n, name))
     return out
 
 
@@ -194,7 +169,7 @@ def euler_step(eta: Any, u: Any, r: Any, dt: Any) -> Any:
     sym = _is_symbolic(eta, u, r, dt)
     eta_v, dt_v = _prepare(sym, [(eta, 3, "eta"), (dt, 0, "dt")])
     if not sym:
-        _positive(dt_v, "dt")
+        as_scalar("dt", dt_v, positive=True)
     return eta_v + dt_v * head_point_kinematics(eta_v, u, r)
 
 
@@ -243,7 +218,7 @@ def error_state_matrix(omega: Any, dt: Any) -> Any:
     omega, dt = _prepare(sym, [(omega, 0, "omega"), (dt, 0, "dt")])
     if sym:
         return ca.vertcat(ca.horzcat(1, dt * omega), ca.horzcat(-dt * omega, 1))
-    _positive(dt, "dt")
+    as_scalar("dt", dt, positive=True)
     return np.array([[1.0, dt * omega], [-dt * omega, 1.0]])
 
 
@@ -318,13 +293,9 @@ def terminal_control_law(p_e: Any, theta_e: Any, u_s: Any, r_hat: Any, K: Any) -
             raise ValueError(f"K must have shape (2, 2), got {K.shape}")
         k_mat = K
     else:
-        k_mat = np.asarray(K, dtype=float)
-        if k_mat.shape != (2, 2):
-            raise ValueError(f"K must have shape (2, 2), got {k_mat.shape}")
-        if not np.all(np.isfinite(k_mat)):
-            raise ValueError("K must be finite")
+        k_mat = as_matrix("K", K, (2, 2))
     if not sym:
-        _positive(r_hat, "r_hat")
+        as_scalar("r_hat", r_hat, positive=True)
     m = ca if sym else np
     kp = ca.mtimes(k_mat, p_e) if sym else k_mat @ p_e
     dv0 = u_s[0] * m.cos(theta_e)
@@ -336,6 +307,12 @@ def terminal_control_law(p_e: Any, theta_e: Any, u_s: Any, r_hat: Any, K: Any) -
 def _lemniscate_path(t: Any) -> tuple[Any, Any]:
     """The Sec. 6.5 path ``x_s = sin(0.05 t)``, ``y_s = sin(0.1 t)`` (casadi-compatible)."""
     return ca.sin(0.05 * t), ca.sin(0.1 * t)
+
+
+#: Halvings of the heading table's step allowed where the heading turns fast, and the
+#: table's size limit (a path that needs more is nearly singular: v_s close to 0).
+_MAX_REFINEMENTS = 20
+_MAX_TABLE_POINTS = 2_000_000
 
 
 @dataclass(frozen=True)
@@ -354,7 +331,8 @@ class PathReference:
       ``t = 0`` (the thesis prints ``atan2(xdot_s, ydot_s)``, inconsistent with (6.3)).
 
     The branch ``n(t)`` is read off a cached, lazily extended table of the unwrapped
-    heading on a grid of step ``grid_step`` (checked against ``omega_s``), so any ``t``
+    heading on a grid of step ``grid_step``, halved locally wherever the unwrapped step
+    disagrees with the integral of ``omega_s`` (fast turns), so any ``t``
     can be queried in any order and always gets the same, continuous value. Times are
     ``t >= 0``.
 
@@ -363,8 +341,8 @@ class PathReference:
     path
         ``t -> (x_s, y_s)`` on a CasADi ``SX`` scalar.
     grid_step
-        Step of the unwrapping table (seconds); must resolve the heading, i.e.
-        ``grid_step * max |omega_s| < pi / 2``.
+        Initial step of the unwrapping table (seconds); refined locally (up to 2^20
+        times finer) where the heading turns faster than the step resolves.
     name
         Label for logs.
     """
@@ -378,8 +356,7 @@ class PathReference:
     def __post_init__(self) -> None:
         if not callable(self.path):
             raise TypeError("path must be callable: t -> (x_s(t), y_s(t))")
-        step = _num_scalar(self.grid_step, "grid_step")
-        _positive(step, "grid_step")
+        as_scalar("grid_step", self.grid_step, positive=True)
         t = ca.SX.sym("t")
         try:
             xs, ys = self.path(t)
@@ -432,6 +409,7 @@ class PathReference:
         return v, w, np.arctan2(yd, xd)
 
     def _extend_table(self, t_max: float) -> None:
+        """Grow the table of the unwrapped heading to ``t_max`` (locally refined grid)."""
         tab = self._table
         if tab["t"].size and tab["t"][-1] >= t_max:
             return
@@ -441,17 +419,26 @@ class PathReference:
         t_new_end = max(t_max, 2.0 * tab["t"][-1] if n_old else t_max, 10.0)
         n_new = int(np.ceil(t_new_end / h)) + 1
         grid = np.arange(n_new) * h
-        der = self._derivatives(grid)
-        _, w, a = self._speed_and_heading(der, grid)
-        theta = np.unwrap(a)
-        # np.unwrap assumes |heading change| < pi per grid step; verify against omega_s
-        dtheta = np.diff(theta)
-        expected = 0.5 * h * (w[1:] + w[:-1])
-        if dtheta.size and np.max(np.abs(dtheta - expected)) > np.pi / 2:
-            i = int(np.argmax(np.abs(dtheta - expected)))
+        for _ in range(_MAX_REFINEMENTS + 1):
+            der = self._derivatives(grid)
+            _, w, a = self._speed_and_heading(der, grid)
+            theta = np.unwrap(a)
+            # np.unwrap assumes |heading change| < pi per grid step: check each step against
+            # the integral of omega_s and halve the steps where they disagree (fast turns).
+            dtheta = np.diff(theta)
+            expected = 0.5 * np.diff(grid) * (w[1:] + w[:-1])
+            bad = np.abs(dtheta - expected) > np.pi / 4
+            if not np.any(bad):
+                break
+            if grid.size + np.count_nonzero(bad) > _MAX_TABLE_POINTS:
+                break
+            grid = np.union1d(grid, 0.5 * (grid[:-1][bad] + grid[1:][bad]))
+        if np.any(bad):
+            i = int(np.argmax(bad))
             raise ValueError(
-                f"grid_step = {h} does not resolve the reference heading near "
-                f"t = {grid[i]:.6g} (|omega_s| too large); use a smaller grid_step"
+                f"the reference heading cannot be resolved near t = {grid[i]:.6g} within "
+                f"{_MAX_REFINEMENTS} halvings of the {h} s step and {_MAX_TABLE_POINTS} table "
+                "points (|omega_s| too large): the path is nearly singular there"
             )
         tab["t"], tab["theta"] = grid, theta
 
@@ -491,11 +478,9 @@ class PathReference:
         u_s
             Shape ``(T + 1, 2)``.
         """
-        if isinstance(k, bool) or not isinstance(k, int | np.integer) or k < 0:
-            raise ValueError(f"k must be a non-negative integer, got {k!r}")
-        if isinstance(T, bool) or not isinstance(T, int | np.integer) or T < 0:
-            raise ValueError(f"T must be a non-negative integer, got {T!r}")
-        dt = _positive(_num_scalar(dt, "dt"), "dt")
+        k = as_int("k", k, minimum=0)
+        T = as_int("T", T, minimum=0)
+        dt = as_scalar("dt", dt, positive=True)
         ts = (int(k) + np.arange(int(T) + 1)) * dt
         return self._evaluate(ts)
 
@@ -506,9 +491,7 @@ class PathReference:
         by a bounded scalar search, so the result is the maximum to solver precision
         unless a peak is narrower than ``grid_step``.
         """
-        t_end = _num_scalar(t_end, "t_end")
-        if t_end < 0:
-            raise ValueError(f"t_end must be >= 0, got {t_end}")
+        t_end = as_scalar("t_end", t_end, nonnegative=True)
         h = float(self.grid_step)
         grid = np.linspace(0.0, t_end, max(int(np.ceil(t_end / h)) + 1, 2))
         v, _, _ = self._speed_and_heading(self._derivatives(grid), grid)
@@ -578,11 +561,9 @@ class AGVPlant(Plant):
         disturbance: str = "uniform_disc",
         seed: int | None = None,
     ) -> None:
-        self.r_star = _positive(_num_scalar(r_star, "r_star"), "r_star")
-        self.dt = _positive(_num_scalar(dt, "dt"), "dt")
-        bound = _num_scalar(disturbance_bound, "disturbance_bound")
-        if bound < 0:
-            raise ValueError(f"disturbance_bound must be >= 0, got {bound}")
+        self.r_star = as_scalar("r_star", r_star, positive=True)
+        self.dt = as_scalar("dt", dt, positive=True)
+        bound = as_scalar("disturbance_bound", disturbance_bound, nonnegative=True)
         self.disturbance_bound = bound
         if disturbance not in DISTURBANCE_KINDS:
             raise ValueError(
@@ -657,7 +638,7 @@ def agv_regression(
     e0 = _num_vec(eta_prev, 3, "eta_prev")
     u0 = _num_vec(u_prev, 2, "u_prev")
     e1 = _num_vec(eta, 3, "eta")
-    dt = _positive(_num_scalar(dt, "dt"), "dt")
+    dt = as_scalar("dt", dt, positive=True)
     h = e1[1] - e0[1] - dt * u0[0] * np.sin(e0[2])
     g = dt * u0[1] * np.cos(e0[2])
     return float(h), np.array([g])

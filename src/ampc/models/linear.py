@@ -20,33 +20,18 @@ from typing import Any
 
 import numpy as np
 
+from ampc._validation import as_array, as_matrix, as_scalar, as_vector
 from ampc.control.base import Plant
 
 __all__ = ["LinearParametricPlant", "LinearParametricSystem", "LazySequence"]
 
 
 def _matrix(name: str, M: Any, shape: tuple[int, int] | None = None) -> np.ndarray:
-    a = np.array(M, dtype=float)
+    """``M`` as a finite matrix; a 1-D array is read as the column when ``shape`` is one."""
+    a = as_array(name, M)
     if a.ndim == 1 and shape is not None and shape[1] == 1 and a.size == shape[0]:
         a = a[:, None]
-    if a.ndim != 2:
-        raise ValueError(f"{name} must be a 2-D matrix, got shape {a.shape}")
-    if shape is not None and a.shape != shape:
-        raise ValueError(f"{name} must have shape {shape}, got {a.shape}")
-    if not np.all(np.isfinite(a)):
-        raise ValueError(f"{name} contains non-finite values")
-    return a
-
-
-def _vector(name: str, v: Any, n: int) -> np.ndarray:
-    a = np.asarray(v, dtype=float)
-    if a.ndim == 0 and n == 1:
-        a = a.reshape(1)
-    if a.shape != (n,):
-        raise ValueError(f"{name} must have shape ({n},), got {a.shape}")
-    if not np.all(np.isfinite(a)):
-        raise ValueError(f"{name} contains non-finite values")
-    return a
+    return as_matrix(name, a, shape)
 
 
 @dataclass(frozen=True)
@@ -67,14 +52,12 @@ class LinearParametricSystem:
     B_list: tuple[np.ndarray, ...]
 
     def __post_init__(self) -> None:
-        A0 = _matrix("A0", self.A0)
+        A0 = as_matrix("A0", self.A0, square=True)
         n_x = A0.shape[0]
-        if A0.shape != (n_x, n_x):
-            raise ValueError(f"A0 must be square, got shape {A0.shape}")
-        B0 = np.array(self.B0, dtype=float)
+        B0 = as_array("B0", self.B0)
         if B0.ndim == 1 and B0.size == n_x:
             B0 = B0[:, None]
-        B0 = _matrix("B0", B0)
+        B0 = as_matrix("B0", B0)
         if B0.shape[0] != n_x:
             raise ValueError(f"B0 must have {n_x} rows (as A0), got shape {B0.shape}")
         n_u = B0.shape[1]
@@ -112,7 +95,7 @@ class LinearParametricSystem:
     def _theta(self, theta: Any) -> np.ndarray:
         if theta is None and self.n_theta == 0:
             return np.zeros(0)
-        return _vector("theta", theta, self.n_theta)
+        return as_vector("theta", theta, self.n_theta, allow_scalar=True)
 
     def A(self, theta: Any) -> np.ndarray:
         """``A(theta) = A0 + sum_i A_i theta_i``."""
@@ -128,11 +111,11 @@ class LinearParametricSystem:
 
     def step(self, x: Any, u: Any, theta: Any, w: Any = None) -> np.ndarray:
         """One step ``A(theta) x + B(theta) u + w`` (eq. (3.1) plus an additive ``w``)."""
-        xv = _vector("x", x, self.n_x)
-        uv = _vector("u", u, self.n_u)
+        xv = as_vector("x", x, self.n_x, allow_scalar=True)
+        uv = as_vector("u", u, self.n_u, allow_scalar=True)
         out = self.A(theta) @ xv + self.B(theta) @ uv
         if w is not None:
-            out = out + _vector("w", w, self.n_x)
+            out = out + as_vector("w", w, self.n_x, allow_scalar=True)
         return out
 
     def regressor(self, x: Any, u: Any) -> np.ndarray:
@@ -141,8 +124,8 @@ class LinearParametricSystem:
         With it ``x+ = A0 x + B0 u + D(x, u) theta`` (the linear-in-theta form the
         estimators of Ch.3 use).
         """
-        xv = _vector("x", x, self.n_x)
-        uv = _vector("u", u, self.n_u)
+        xv = as_vector("x", x, self.n_x, allow_scalar=True)
+        uv = as_vector("u", u, self.n_u, allow_scalar=True)
         if self.n_theta == 0:
             return np.zeros((self.n_x, 0))
         return np.column_stack(
@@ -202,7 +185,7 @@ class LazySequence:
         else:
             arr = np.array(source, dtype=float)
             if arr.ndim <= 1:
-                self._kind, self._const = "const", _vector(name, arr.ravel(), self.dim)
+                self._kind, self._const = "const", as_vector(name, arr.ravel(), self.dim)
             elif arr.ndim == 2 and arr.shape[1] == self.dim and arr.shape[0] >= 1:
                 if not np.all(np.isfinite(arr)):
                     raise ValueError(f"{name} contains non-finite values")
@@ -243,7 +226,7 @@ class LazySequence:
             while len(self._values) <= k:
                 j = len(self._values)
                 self._values.append(
-                    _vector(self.name, np.ravel(self.source.sample(j, self._rng)), self.dim)
+                    as_vector(self.name, np.ravel(self.source.sample(j, self._rng)), self.dim)
                 )
         else:
             if len(self._values) <= k:
@@ -288,8 +271,7 @@ class LinearParametricPlant(Plant):
             raise TypeError("system must be a LinearParametricSystem")
         if theta_true is None and system.n_theta > 0:
             raise ValueError("theta_true is required for a system with uncertain parameters")
-        if not (np.isfinite(dt) and dt > 0):
-            raise ValueError(f"dt must be positive and finite, got {dt}")
+        as_scalar("dt", dt, positive=True)
         self.system = system
         self.n_x, self.n_u, self.dt = system.n_x, system.n_u, float(dt)
         self._theta = LazySequence("theta_true", theta_true, system.n_theta)
@@ -323,7 +305,7 @@ class LinearParametricPlant(Plant):
         U = np.asarray(inputs, dtype=float)
         if U.ndim != 2 or U.shape[1] != self.n_u:
             raise ValueError(f"inputs must have shape (K, {self.n_u}), got {U.shape}")
-        X = [_vector("x0", x0, self.n_x)]
+        X = [as_vector("x0", x0, self.n_x, allow_scalar=True)]
         for k, u in enumerate(U):
             X.append(self.step(X[-1], u, k))
         return np.vstack(X)

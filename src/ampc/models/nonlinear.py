@@ -18,9 +18,10 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from ampc._validation import as_array, as_int, as_matrix, as_scalar, as_vector
 from ampc.control.base import Plant
 from ampc.models.discretisation import as_casadi_function
-from ampc.models.linear import LazySequence, _matrix, _vector
+from ampc.models.linear import LazySequence
 
 __all__ = ["AffineNonlinearSystem", "NonlinearPlant"]
 
@@ -70,9 +71,7 @@ class AffineNonlinearSystem:
 
     def __post_init__(self) -> None:
         for nm in ("n_x", "n_u", "n_v"):
-            val = getattr(self, nm)
-            if isinstance(val, bool) or not isinstance(val, int | np.integer) or val < 0:
-                raise ValueError(f"{nm} must be a non-negative integer, got {val!r}")
+            as_int(nm, getattr(self, nm), minimum=0)
         n_x, n_u, n_v = int(self.n_x), int(self.n_u), int(self.n_v)
         if n_x < 1 or n_u < 1:
             raise ValueError(f"n_x and n_u must be >= 1, got {n_x}, {n_u}")
@@ -104,17 +103,15 @@ class AffineNonlinearSystem:
         cls, A: Any, B: Any, G: Any = None
     ) -> AffineNonlinearSystem:
         """The linear system ``x+ = A x + B u + G v + d`` in the form (2.13)."""
-        Am = _matrix("A", A)
+        Am = as_matrix("A", A, square=True)
         n_x = Am.shape[0]
-        if Am.shape != (n_x, n_x):
-            raise ValueError(f"A must be square, got {Am.shape}")
-        Bm = np.array(B, dtype=float)
+        Bm = as_array("B", B)
         if Bm.ndim == 1:
             Bm = Bm[:, None]
-        Bm = _matrix("B", Bm)
+        Bm = as_matrix("B", Bm)
         if Bm.shape[0] != n_x:
             raise ValueError(f"B must have {n_x} rows, got {Bm.shape}")
-        Gm = None if G is None else _matrix("G", G)
+        Gm = None if G is None else as_matrix("G", G)
         if Gm is not None and Gm.shape[0] != n_x:
             raise ValueError(f"G must have {n_x} rows, got {Gm.shape}")
         n_v = 0 if Gm is None else Gm.shape[1]
@@ -125,7 +122,10 @@ class AffineNonlinearSystem:
     def eval_f(self, x: Any, u: Any) -> np.ndarray:
         """Numeric ``f(x, u)``, shape ``(n_x,)``."""
         return np.asarray(
-            self.f_fun(_vector("x", x, self.n_x), _vector("u", u, self.n_u))
+            self.f_fun(
+                as_vector("x", x, self.n_x, allow_scalar=True),
+                as_vector("u", u, self.n_u, allow_scalar=True),
+            )
         ).reshape(self.n_x)
 
     def eval_g(self, x: Any, u: Any) -> np.ndarray:
@@ -133,20 +133,24 @@ class AffineNonlinearSystem:
         if self.n_v == 0:
             return np.zeros((self.n_x, 0))
         return np.asarray(
-            self.g_fun(_vector("x", x, self.n_x), _vector("u", u, self.n_u))
+            self.g_fun(
+                as_vector("x", x, self.n_x, allow_scalar=True),
+                as_vector("u", u, self.n_u, allow_scalar=True),
+            )
         ).reshape(self.n_x, self.n_v)
 
     def step(self, x: Any, u: Any, v: Any = None, d: Any = None) -> np.ndarray:
         """Numeric ``f(x, u) + g(x, u) v + d`` (``v``, ``d`` default to zero)."""
-        xv, uv = _vector("x", x, self.n_x), _vector("u", u, self.n_u)
+        xv = as_vector("x", x, self.n_x, allow_scalar=True)
+        uv = as_vector("u", u, self.n_u, allow_scalar=True)
         out = self.eval_f(xv, uv)
         if self.n_v:
-            vv = np.zeros(self.n_v) if v is None else _vector("v", v, self.n_v)
+            vv = np.zeros(self.n_v) if v is None else as_vector("v", v, self.n_v, allow_scalar=True)
             out = out + self.eval_g(xv, uv) @ vv
         elif v is not None and np.size(v) != 0:
             raise ValueError("v must be empty for a system with n_v = 0")
         if d is not None:
-            out = out + _vector("d", d, self.n_x)
+            out = out + as_vector("d", d, self.n_x, allow_scalar=True)
         return out
 
 
@@ -178,8 +182,7 @@ class NonlinearPlant(Plant):
             raise TypeError("system must be an AffineNonlinearSystem")
         if v_true is None and system.n_v > 0:
             raise ValueError("v_true is required for a system with n_v > 0")
-        if not (np.isfinite(dt) and dt > 0):
-            raise ValueError(f"dt must be positive and finite, got {dt}")
+        as_scalar("dt", dt, positive=True)
         self.system = system
         self.n_x, self.n_u, self.dt = system.n_x, system.n_u, float(dt)
         self._v = LazySequence("v_true", v_true, system.n_v)

@@ -23,6 +23,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import linprog
 from scipy.special import gammaln
 
+from ampc._validation import as_int, as_matrix, as_points, as_rng, as_scalar, as_spd, as_vector
 from ampc.errors import UnboundedSetError
 from ampc.sets.polytope import Polytope
 
@@ -30,55 +31,12 @@ __all__ = ["Ellipsoid", "default_directions"]
 
 FloatArray = NDArray[np.float64]
 
-#: Relative asymmetry ``||Q - Q'|| / ||Q||`` accepted (and symmetrised away).
-_SYM_TOL = 1e-8
-
-
 # ----------------------------------------------------------------------------- validation
-
-
-def _as_vector(value: ArrayLike, name: str, dim: int | None = None) -> FloatArray:
-    arr = np.asarray(value, dtype=float)
-    if arr.ndim != 1:
-        raise ValueError(f"{name} must be a 1-D array, got shape {arr.shape}")
-    if dim is not None and arr.shape[0] != dim:
-        raise ValueError(f"{name} must have length {dim}, got {arr.shape[0]}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite (no NaN/inf)")
-    return arr
-
-
-def _as_matrix(
-    value: ArrayLike, name: str, rows: int | None = None, cols: int | None = None
-) -> FloatArray:
-    arr = np.asarray(value, dtype=float)
-    if arr.ndim != 2:
-        raise ValueError(f"{name} must be a 2-D array, got shape {arr.shape}")
-    if rows is not None and arr.shape[0] != rows:
-        raise ValueError(f"{name} must have {rows} rows, got shape {arr.shape}")
-    if cols is not None and arr.shape[1] != cols:
-        raise ValueError(f"{name} must have {cols} columns, got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite (no NaN/inf)")
-    return arr
-
-
-def _as_points(value: ArrayLike, name: str, dim: int) -> tuple[FloatArray, bool]:
-    arr = np.asarray(value, dtype=float)
-    if arr.ndim == 1:
-        return _as_vector(arr, name, dim)[None, :], True
-    if arr.ndim == 2:
-        return _as_matrix(arr, name, cols=dim), False
-    raise ValueError(f"{name} must have shape ({dim},) or (k, {dim}), got {arr.shape}")
 
 
 def _spd_cholesky(value: ArrayLike, name: str, dim: int) -> tuple[FloatArray, FloatArray]:
     """Return ``(symmetrised Q, lower Cholesky factor L)``; ``Q = L L'``."""
-    q = _as_matrix(value, name, rows=dim, cols=dim)
-    scale = max(float(np.abs(q).max()), np.finfo(float).tiny)
-    if float(np.abs(q - q.T).max()) > _SYM_TOL * scale:
-        raise ValueError(f"{name} must be symmetric")
-    q = 0.5 * (q + q.T)
+    q = as_spd(name, value, dim)
     try:
         chol = np.linalg.cholesky(q)
     except np.linalg.LinAlgError:
@@ -89,24 +47,10 @@ def _spd_cholesky(value: ArrayLike, name: str, dim: int) -> tuple[FloatArray, Fl
     return q, chol
 
 
-def _as_rng(rng: np.random.Generator | int | None) -> np.random.Generator:
-    if isinstance(rng, np.random.Generator):
-        return rng
-    if rng is None or isinstance(rng, (int, np.integer)):
-        return np.random.default_rng(rng)
-    raise TypeError(f"rng must be a numpy Generator, an int seed or None, got {type(rng)}")
-
-
 def _frozen(arr: FloatArray) -> FloatArray:
     out = np.array(arr, dtype=float, copy=True)
     out.setflags(write=False)
     return out
-
-
-def _check_count(n: object, name: str, minimum: int) -> int:
-    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or int(n) < minimum:
-        raise ValueError(f"{name} must be an integer >= {minimum}, got {n!r}")
-    return int(n)
 
 
 # ------------------------------------------------------------------------- directions
@@ -132,16 +76,16 @@ def default_directions(dim: int, n_directions: int, seed: int = 0) -> FloatArray
     The signed axes (``dim != 2``) and the even angles (``dim == 2``, at least 3 of them)
     positively span ``R^dim``, so every polytope built on them is bounded.
     """
-    dim = _check_count(dim, "dim", 1)
+    dim = as_int("dim", dim, minimum=1)
     if dim == 1:
         if n_directions != 2:
             raise ValueError("in dimension 1, n_directions must be 2 (the directions ±1)")
         return np.array([[1.0], [-1.0]])
     if dim == 2:
-        k = _check_count(n_directions, "n_directions", 3)
+        k = as_int("n_directions", n_directions, minimum=3)
         angles = 2.0 * math.pi * np.arange(k) / k
         return np.column_stack([np.cos(angles), np.sin(angles)])
-    k = _check_count(n_directions, "n_directions", 2 * dim)
+    k = as_int("n_directions", n_directions, minimum=2 * dim)
     axes = np.vstack([np.eye(dim), -np.eye(dim)])
     extra = k - 2 * dim
     if extra == 0:
@@ -199,7 +143,7 @@ class Ellipsoid:
     __array_ufunc__ = None
 
     def __init__(self, center: ArrayLike, shape: ArrayLike) -> None:
-        c = _as_vector(center, "center")
+        c = as_vector("center", center)
         if c.shape[0] == 0:
             raise ValueError("center must have at least one entry")
         q, chol = _spd_cholesky(shape, "shape", c.shape[0])
@@ -220,20 +164,16 @@ class Ellipsoid:
         proof of Lemma 3.1) ``||θ - θ̂_k||_Γ`` denotes the quadratic form
         ``(θ - θ̂_k)' Γ_k (θ - θ̂_k)``.
         """
-        c = _as_vector(center, "center")
+        c = as_vector("center", center)
         p, _ = _spd_cholesky(P, "P", c.shape[0])
-        lev = float(level)
-        if not math.isfinite(lev) or lev <= 0.0:
-            raise ValueError(f"level must be a finite positive number, got {level}")
+        lev = as_scalar("level", level, positive=True)
         return cls(c, lev * np.linalg.inv(p))
 
     @classmethod
     def ball(cls, center: ArrayLike, radius: float) -> Ellipsoid:
         """Euclidean ball ``{x : ||x - c||_2 <= radius}``, ``radius > 0``."""
-        c = _as_vector(center, "center")
-        r = float(radius)
-        if not math.isfinite(r) or r <= 0.0:
-            raise ValueError(f"radius must be a finite positive number, got {radius}")
+        c = as_vector("center", center)
+        r = as_scalar("radius", radius, positive=True)
         return cls(c, r * r * np.eye(c.shape[0]))
 
     # ------------------------------------------------------------------ attributes
@@ -272,7 +212,7 @@ class Ellipsoid:
     def __add__(self, other: object) -> Ellipsoid:
         """Translation ``E + v`` by a vector ``v`` of shape (n,)."""
         if isinstance(other, (np.ndarray, list, tuple, int, float, np.number)):
-            v = _as_vector(np.atleast_1d(np.asarray(other, dtype=float)), "vector", self.dim)
+            v = as_vector("vector", other, self.dim, allow_scalar=True)
             return Ellipsoid(self._center + v, self._shape)
         return NotImplemented
 
@@ -281,7 +221,7 @@ class Ellipsoid:
     def __sub__(self, other: object) -> Ellipsoid:
         """Translation ``E - v``."""
         if isinstance(other, (np.ndarray, list, tuple, int, float, np.number)):
-            v = _as_vector(np.atleast_1d(np.asarray(other, dtype=float)), "vector", self.dim)
+            v = as_vector("vector", other, self.dim, allow_scalar=True)
             return Ellipsoid(self._center - v, self._shape)
         return NotImplemented
 
@@ -294,7 +234,7 @@ class Ellipsoid:
             If ``M`` has the wrong number of columns or is not of full row rank (the image
             would be a degenerate ellipsoid).
         """
-        mat = _as_matrix(M, "M", cols=self.dim)
+        mat = as_matrix("M", M, (None, self.dim))
         if mat.shape[0] == 0 or mat.shape[0] > self.dim:
             raise ValueError(f"M must have between 1 and {self.dim} rows, got {mat.shape[0]}")
         if np.linalg.matrix_rank(mat) < mat.shape[0]:
@@ -315,10 +255,8 @@ class Ellipsoid:
         tol : float
             Non-negative relative enlargement of the ellipsoid.
         """
-        pts, single = _as_points(x, "x", self.dim)
-        t = float(tol)
-        if not math.isfinite(t) or t < 0.0:
-            raise ValueError(f"tol must be a finite non-negative number, got {tol}")
+        pts, single = as_points("x", x, self.dim)
+        t = as_scalar("tol", tol, nonnegative=True)
         from scipy.linalg import solve_triangular
 
         u = solve_triangular(self._chol, (pts - self._center).T, lower=True)
@@ -327,7 +265,7 @@ class Ellipsoid:
 
     def support(self, d: ArrayLike) -> float | FloatArray:
         """Support function ``h_E(d) = c'd + sqrt(d' Q d)``; ``d`` of shape (n,) or (k, n)."""
-        dirs, single = _as_points(d, "d", self.dim)
+        dirs, single = as_points("d", d, self.dim)
         values = dirs @ self._center + np.linalg.norm(dirs @ self._chol, axis=1)
         return float(values[0]) if single else values
 
@@ -340,8 +278,8 @@ class Ellipsoid:
         self, n_samples: int, rng: np.random.Generator | int | None = None
     ) -> FloatArray:
         """``n_samples`` points uniformly distributed in ``E``, shape (n_samples, n)."""
-        n = _check_count(n_samples, "n_samples", 0)
-        gen = _as_rng(rng)
+        n = as_int("n_samples", n_samples, minimum=0)
+        gen = as_rng(rng)
         g = gen.standard_normal((n, self.dim))
         norms = np.linalg.norm(g, axis=1, keepdims=True)
         norms[norms == 0.0] = 1.0
@@ -352,8 +290,8 @@ class Ellipsoid:
         self, n_samples: int, rng: np.random.Generator | int | None = None
     ) -> FloatArray:
         """``n_samples`` points ``c + L u / ||u||`` (``u`` Gaussian) on the boundary of ``E``."""
-        n = _check_count(n_samples, "n_samples", 0)
-        gen = _as_rng(rng)
+        n = as_int("n_samples", n_samples, minimum=0)
+        gen = as_rng(rng)
         g = gen.standard_normal((n, self.dim))
         norms = np.linalg.norm(g, axis=1, keepdims=True)
         norms[norms == 0.0] = 1.0
@@ -369,7 +307,7 @@ class Ellipsoid:
         if directions is None:
             k = n_directions if n_directions is not None else _default_count(self.dim)
             return default_directions(self.dim, k)
-        dirs = _as_matrix(directions, "directions", cols=self.dim)
+        dirs = as_matrix("directions", directions, (None, self.dim))
         norms = np.linalg.norm(dirs, axis=1)
         if dirs.shape[0] == 0 or np.any(norms == 0.0):
             raise ValueError("directions must be non-empty and have no zero rows")

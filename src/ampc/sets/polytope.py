@@ -40,7 +40,6 @@ vertices and a box is beyond a float convex hull (qhull precision errors, raised
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import cdd
@@ -48,6 +47,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import ConvexHull, Delaunay, HalfspaceIntersection, QhullError, cKDTree
 
+from ampc._validation import as_int, as_matrix, as_points, as_scalar, as_vector
 from ampc.errors import EmptySetError, UnboundedSetError
 from ampc.sets._lp import lp_max
 
@@ -67,52 +67,11 @@ FloatArray = NDArray[np.float64]
 # --------------------------------------------------------------------------- validation
 
 
-def _as_float(x: Any, name: str, who: str) -> FloatArray:
-    try:
-        arr = np.array(x, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{who}: {name} must be a numeric array ({exc})") from exc
-    return arr
-
-
-def _matrix(x: Any, name: str, who: str) -> FloatArray:
-    arr = _as_float(x, name, who)
-    if arr.ndim != 2:
-        raise ValueError(f"{who}: {name} must be 2-D, got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{who}: {name} contains NaN or inf")
-    return arr
-
-
 def _vector(x: Any, name: str, who: str, n: int | None = None) -> FloatArray:
-    arr = _as_float(x, name, who)
-    if arr.ndim != 1:
-        raise ValueError(f"{who}: {name} must be 1-D, got shape {arr.shape}")
+    arr = as_vector(f"{who}: {name}", x)
     if n is not None and arr.shape[0] != n:
         raise ValueError(f"{who}: {name} has length {arr.shape[0]} but the dimension is {n}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{who}: {name} contains NaN or inf")
     return arr
-
-
-def _points(x: Any, name: str, who: str, n: int) -> tuple[FloatArray, bool]:
-    """Return ``(X (k, n), single)`` for one point (n,) or many (k, n)."""
-    arr = _as_float(x, name, who)
-    if arr.ndim not in (1, 2) or arr.shape[-1] != n:
-        raise ValueError(f"{who}: {name} must have shape ({n},) or (k, {n}), got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{who}: {name} contains NaN or inf")
-    return np.atleast_2d(arr), arr.ndim == 1
-
-
-def _positive_scalar(a: Any, name: str, who: str) -> float:
-    try:
-        val = float(a)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{who}: {name} must be a real scalar ({exc})") from exc
-    if not math.isfinite(val) or val <= 0.0:
-        raise ValueError(f"{who}: {name} must be finite and > 0, got {a!r}")
-    return val
 
 
 def _readonly(arr: FloatArray) -> FloatArray:
@@ -373,7 +332,7 @@ class Polytope:
 
     def __init__(self, A: ArrayLike, b: ArrayLike) -> None:
         who = "Polytope"
-        A_ = _matrix(A, "A", who)
+        A_ = as_matrix(f"{who}: A", A)
         b_ = _vector(b, "b", who)
         m, n = A_.shape
         if m == 0:
@@ -414,13 +373,13 @@ class Polytope:
     @classmethod
     def full_space(cls, n: int) -> Polytope:
         """The whole space ``R^n`` (the only polytope with no rows)."""
-        n = _dimension(n, "Polytope.full_space")
+        n = as_int("Polytope.full_space: n", n)
         return cls._raw(np.zeros((0, n)), np.zeros(0), empty=False, bounded=False)
 
     @classmethod
     def empty(cls, n: int) -> Polytope:
         """A canonical empty polytope in ``R^n`` (``x_1 <= -1`` and ``-x_1 <= -1``)."""
-        n = _dimension(n, "Polytope.empty")
+        n = as_int("Polytope.empty: n", n)
         A = np.zeros((2, n))
         A[0, 0], A[1, 0] = 1.0, -1.0
         return cls._raw(A, np.array([-1.0, -1.0]), empty=True, bounded=True, is_minimal=True)
@@ -474,7 +433,7 @@ class Polytope:
             retried with joggled input).
         """
         who = "Polytope.from_vertices"
-        V_ = _matrix(V, "V", who)
+        V_ = as_matrix(f"{who}: V", V)
         k, n = V_.shape
         if k == 0 or n == 0:
             raise ValueError(f"{who}: V must have at least one row and one column, got {V_.shape}")
@@ -589,8 +548,8 @@ class Polytope:
         bool for one point, (k,) bool array for many.
         """
         who = "Polytope.contains"
-        X, single = _points(x, "x", who, self.dim)
-        tol = _nonneg(tol, "tol", who)
+        X, single = as_points(f"{who}: x", x, self.dim)
+        tol = as_scalar(f"{who}: tol", tol, nonnegative=True)
         norms = self._normalised()[2]
         ok = np.all(X @ self._A.T - self._b <= tol * norms, axis=1)
         return bool(ok[0]) if single else ok
@@ -600,7 +559,7 @@ class Polytope:
         who = "Polytope.is_subset"
         _require_polytope(other, "other", who)
         _same_dim(who, self.dim, other.dim)
-        tol = _nonneg(tol, "tol", who)
+        tol = as_scalar(f"{who}: tol", tol, nonnegative=True)
         if self.is_empty:
             return True
         if other.n_constraints == 0:
@@ -703,7 +662,7 @@ class Polytope:
         UnboundedSetError
             If it is unbounded in a queried direction.
         """
-        D, single = _points(direction, "direction", "Polytope.support", self.dim)
+        D, single = as_points("Polytope.support: direction", direction, self.dim)
         h = self._support_many(D)
         bad = np.flatnonzero(~np.isfinite(h))
         if bad.size:
@@ -818,7 +777,7 @@ class Polytope:
         M : (p, n) array_like, finite
         """
         who = "Polytope.linear_map"
-        M_ = _matrix(M, "M", who)
+        M_ = as_matrix(f"{who}: M", M)
         p, n = M_.shape
         if n != self.dim:
             raise ValueError(f"{who}: M has {n} columns but the polytope has dim {self.dim}")
@@ -906,7 +865,7 @@ class Polytope:
 
     def scale(self, a: float) -> Polytope:
         """``a P = {a x : x ∈ P} = {y : A y <= a b}`` for a scalar ``a > 0``."""
-        a_ = _positive_scalar(a, "a", "Polytope.scale")
+        a_ = as_scalar("Polytope.scale: a", a, positive=True)
         cache = {k: self._cache[k] for k in ("empty", "bounded", "is_minimal") if k in self._cache}
         if "vertices" in self._cache:
             cache["vertices"] = _readonly(self._cache["vertices"] * a_)
@@ -1024,22 +983,6 @@ def _chebyshev_lp(A: FloatArray, b: FloatArray, r_max: float | None) -> Any:
     c = np.zeros(n + 1)
     c[-1] = 1.0
     return lp_max(c, G, h)
-
-
-def _dimension(n: Any, who: str) -> int:
-    if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 1:
-        raise ValueError(f"{who}: n must be an int >= 1, got {n!r}")
-    return int(n)
-
-
-def _nonneg(tol: Any, name: str, who: str) -> float:
-    try:
-        val = float(tol)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{who}: {name} must be a real scalar ({exc})") from exc
-    if not math.isfinite(val) or val < 0.0:
-        raise ValueError(f"{who}: {name} must be finite and >= 0, got {tol!r}")
-    return val
 
 
 def _require_polytope(other: object, name: str, who: str) -> None:

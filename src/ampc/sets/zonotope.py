@@ -23,6 +23,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import linprog
 
+from ampc._validation import as_array, as_int, as_matrix, as_points, as_rng, as_scalar, as_vector
 from ampc.errors import InfeasibleProblemError
 from ampc.sets.polytope import Polytope
 
@@ -40,57 +41,6 @@ MAX_VERTEX_GENERATORS = 16
 
 
 # ----------------------------------------------------------------------------- validation
-
-
-def _as_vector(value: ArrayLike, name: str, dim: int | None = None) -> FloatArray:
-    arr = np.asarray(value, dtype=float)
-    if arr.ndim != 1:
-        raise ValueError(f"{name} must be a 1-D array, got shape {arr.shape}")
-    if dim is not None and arr.shape[0] != dim:
-        raise ValueError(f"{name} must have length {dim}, got {arr.shape[0]}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite (no NaN/inf)")
-    return arr
-
-
-def _as_matrix(
-    value: ArrayLike, name: str, rows: int | None = None, cols: int | None = None
-) -> FloatArray:
-    arr = np.asarray(value, dtype=float)
-    if arr.ndim != 2:
-        raise ValueError(f"{name} must be a 2-D array, got shape {arr.shape}")
-    if rows is not None and arr.shape[0] != rows:
-        raise ValueError(f"{name} must have {rows} rows, got shape {arr.shape}")
-    if cols is not None and arr.shape[1] != cols:
-        raise ValueError(f"{name} must have {cols} columns, got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite (no NaN/inf)")
-    return arr
-
-
-def _as_points(value: ArrayLike, name: str, dim: int) -> tuple[FloatArray, bool]:
-    """Return ``(points (k, dim), single)`` for one point ``(dim,)`` or many ``(k, dim)``."""
-    arr = np.asarray(value, dtype=float)
-    if arr.ndim == 1:
-        return _as_vector(arr, name, dim)[None, :], True
-    if arr.ndim == 2:
-        return _as_matrix(arr, name, cols=dim), False
-    raise ValueError(f"{name} must have shape ({dim},) or (k, {dim}), got {arr.shape}")
-
-
-def _as_tol(tol: float, name: str = "tol") -> float:
-    tol = float(tol)
-    if not math.isfinite(tol) or tol < 0.0:
-        raise ValueError(f"{name} must be a finite non-negative number, got {tol}")
-    return tol
-
-
-def _as_rng(rng: np.random.Generator | int | None) -> np.random.Generator:
-    if isinstance(rng, np.random.Generator):
-        return rng
-    if rng is None or isinstance(rng, (int, np.integer)):
-        return np.random.default_rng(rng)
-    raise TypeError(f"rng must be a numpy Generator, an int seed or None, got {type(rng)}")
 
 
 def _frozen(arr: FloatArray) -> FloatArray:
@@ -190,16 +140,16 @@ class Zonotope:
     __array_ufunc__ = None
 
     def __init__(self, center: ArrayLike, generators: ArrayLike | None = None) -> None:
-        c = _as_vector(center, "center")
+        c = as_vector("center", center)
         if c.shape[0] == 0:
             raise ValueError("center must have at least one entry")
         if generators is None:
             g = np.zeros((c.shape[0], 0))
         else:
-            g = np.asarray(generators, dtype=float)
+            g = as_array("generators", generators)
             if g.ndim == 2 and g.shape[1] == 0 and g.shape[0] == c.shape[0]:
                 g = np.zeros((c.shape[0], 0))
-            g = _as_matrix(g, "generators", rows=c.shape[0])
+            g = as_matrix("generators", g, (c.shape[0], None))
         object.__setattr__(self, "_center", _frozen(c))
         object.__setattr__(self, "_generators", _frozen(g))
 
@@ -217,8 +167,8 @@ class Zonotope:
         ValueError
             If ``lb``/``ub`` are not finite vectors of equal length or ``lb > ub``.
         """
-        lo = _as_vector(lb, "lb")
-        hi = _as_vector(ub, "ub", lo.shape[0])
+        lo = as_vector("lb", lb)
+        hi = as_vector("ub", ub, lo.shape[0])
         if np.any(lo > hi):
             raise ValueError("lb must be <= ub elementwise")
         return cls((lo + hi) / 2.0, np.diag((hi - lo) / 2.0))
@@ -267,7 +217,7 @@ class Zonotope:
                 np.hstack([self._generators, other._generators]),
             )
         if isinstance(other, (np.ndarray, list, tuple, int, float, np.number)):
-            v = _as_vector(np.atleast_1d(np.asarray(other, dtype=float)), "vector", self.dim)
+            v = as_vector("vector", other, self.dim, allow_scalar=True)
             return Zonotope(self._center + v, self._generators)
         return NotImplemented
 
@@ -276,17 +226,17 @@ class Zonotope:
     def __sub__(self, other: object) -> Zonotope:
         """Translation by ``-v`` (a vector only; the Pontryagin difference is not closed)."""
         if isinstance(other, (np.ndarray, list, tuple, int, float, np.number)):
-            v = _as_vector(np.atleast_1d(np.asarray(other, dtype=float)), "vector", self.dim)
+            v = as_vector("vector", other, self.dim, allow_scalar=True)
             return self + (-v)
         return NotImplemented
 
     def translate(self, v: ArrayLike) -> Zonotope:
         """``Z + v`` for a vector ``v`` of shape (n,)."""
-        return Zonotope(self._center + _as_vector(v, "v", self.dim), self._generators)
+        return Zonotope(self._center + as_vector("v", v, self.dim), self._generators)
 
     def linear_map(self, M: ArrayLike) -> Zonotope:
         """Image ``M Z = M p ⊕ M S B^m`` for ``M`` of shape (k, n)."""
-        mat = _as_matrix(M, "M", cols=self.dim)
+        mat = as_matrix("M", M, (None, self.dim))
         if mat.shape[0] == 0:
             raise ValueError("M must have at least one row")
         return Zonotope(mat @ self._center, mat @ self._generators)
@@ -296,9 +246,7 @@ class Zonotope:
 
     def scale(self, alpha: float) -> Zonotope:
         """Image ``alpha Z = alpha p ⊕ alpha S B^m`` (scaling about the origin)."""
-        a = float(alpha)
-        if not math.isfinite(a):
-            raise ValueError(f"alpha must be finite, got {alpha}")
+        a = as_scalar("alpha", alpha)
         return Zonotope(a * self._center, a * self._generators)
 
     def __mul__(self, alpha: float) -> Zonotope:
@@ -381,7 +329,7 @@ class Zonotope:
         -------
         float or ndarray of shape (k,)
         """
-        dirs, single = _as_points(d, "d", self.dim)
+        dirs, single = as_points("d", d, self.dim)
         values = dirs @ self._center + np.abs(dirs @ self._generators).sum(axis=1)
         return float(values[0]) if single else values
 
@@ -404,8 +352,8 @@ class Zonotope:
         -------
         bool or ndarray of bool, shape (k,)
         """
-        pts, single = _as_points(x, "x", self.dim)
-        tol = _as_tol(tol)
+        pts, single = as_points("x", x, self.dim)
+        tol = as_scalar("tol", tol, nonnegative=True)
         lb, ub = self.bounds()
         inside_box = np.all((pts >= lb - tol) & (pts <= ub + tol), axis=1)
         n, m = self._generators.shape
@@ -435,10 +383,8 @@ class Zonotope:
 
         The points lie in ``Z`` but are not uniformly distributed over it.
         """
-        k = n_samples
-        if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 0:
-            raise ValueError(f"n_samples must be a non-negative integer, got {k!r}")
-        gen = _as_rng(rng)
+        k = as_int("n_samples", n_samples, minimum=0)
+        gen = as_rng(rng)
         xi = gen.uniform(-1.0, 1.0, size=(int(k), self.n_generators))
         return self._center + xi @ self._generators.T
 
@@ -551,8 +497,8 @@ def interval_matrix_zonotope_product(
     """
     if not isinstance(Z, Zonotope):
         raise TypeError(f"Z must be a Zonotope, got {type(Z).__name__}")
-    jc = _as_matrix(J_center, "J_center", cols=Z.dim)
-    jr = _as_matrix(J_radius, "J_radius", rows=jc.shape[0], cols=Z.dim)
+    jc = as_matrix("J_center", J_center, (None, Z.dim))
+    jr = as_matrix("J_radius", J_radius, (jc.shape[0], Z.dim))
     if jc.shape[0] == 0:
         raise ValueError("J_center must have at least one row")
     if np.any(jr < 0.0):

@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from ampc._validation import as_int, as_scalar, as_vector
 from ampc.control.base import ControlAction, Controller, Estimator, Plant, SolveStatus
 from ampc.sim import metrics as _metrics
 from ampc.sim.result import Audit, ConstraintSpec, SimulationResult
@@ -68,16 +69,6 @@ def count_constraint_violations(
         )
     n = sum(_violates(constraints, x[k], u[k]) for k in range(u.shape[0]))
     return int(n + _violates(constraints, x[-1], None))
-
-
-def _vector(name: str, v: Any, n: int | None = None) -> np.ndarray:
-    a = np.asarray(v, dtype=float)
-    if a.ndim != 1 or (n is not None and a.shape[0] != n):
-        want = f"({n},)" if n is not None else "a 1-D vector"
-        raise ValueError(f"{name} must have shape {want}, got {a.shape}")
-    if not np.all(np.isfinite(a)):
-        raise ValueError(f"{name} contains non-finite values")
-    return a
 
 
 def simulate(
@@ -138,18 +129,16 @@ def simulate(
         raise TypeError(f"controller must be an ampc Controller, got {type(controller).__name__}")
     if estimator is not None and not isinstance(estimator, Estimator):
         raise TypeError(f"estimator must be an ampc Estimator, got {type(estimator).__name__}")
-    if isinstance(steps, bool) or not isinstance(steps, int | np.integer) or steps < 1:
-        raise ValueError(f"steps must be an integer >= 1, got {steps!r}")
+    as_int("steps", steps)
     if constraints is not None and not isinstance(constraints, ConstraintSpec):
         raise TypeError("constraints must be an ampc.sim.ConstraintSpec or None")
     steps = int(steps)
     n_x = int(getattr(plant, "n_x", np.asarray(x0).size))
     n_u = int(plant.n_u)
-    x0a = _vector("x0", x0, n_x)
+    x0a = as_vector("x0", x0, n_x)
     name = str(getattr(controller, "name", type(controller).__name__))
     dt = float(getattr(plant, "dt", 1.0))
-    if not (np.isfinite(dt) and dt > 0):
-        raise ValueError(f"plant.dt must be positive and finite, got {dt}")
+    as_scalar("plant.dt", dt, positive=True)
 
     plant.reset(seed)
     controller.reset(x0a.copy())
@@ -211,7 +200,7 @@ def simulate(
             for row in u[: steps - k]:
                 U[k] = row
                 x_next = np.asarray(plant.step(X[k].copy(), row.copy(), k), dtype=float)
-                X[k + 1] = _vector(f"plant.step(x, u, {k})", x_next.ravel(), n_x)
+                X[k + 1] = as_vector(f"plant.step(x, u, {k})", x_next.ravel(), n_x)
                 k += 1
                 if bar is not None:
                     bar.update(1)

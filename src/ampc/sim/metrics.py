@@ -23,6 +23,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ampc._validation import as_array, as_matrix, as_scalar
+
 __all__ = [
     "average_quadratic_cost",
     "average_sampling_interval",
@@ -33,26 +35,15 @@ __all__ = [
 ]
 
 
-def _as_2d(name: str, a: np.ndarray, width: int | None = None) -> np.ndarray:
-    arr = np.asarray(a, dtype=float)
-    if arr.ndim == 1:
-        arr = arr[:, None]
-    if arr.ndim != 2:
-        raise ValueError(f"{name} must be a 2-D array (rows = time), got shape {arr.shape}")
-    if width is not None and arr.shape[1] != width:
-        raise ValueError(f"{name} must have {width} columns, got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} contains non-finite values")
-    return arr
+def _as_2d(name: str, a: np.ndarray) -> np.ndarray:
+    """A finite 2-D log (rows = time); a 1-D array is one column."""
+    arr = as_array(name, a)
+    return as_matrix(name, arr[:, None] if arr.ndim == 1 else arr)
 
 
 def _weight(name: str, W: np.ndarray | float, n: int) -> np.ndarray:
-    w = np.atleast_2d(np.asarray(W, dtype=float))
-    if w.shape != (n, n):
-        raise ValueError(f"{name} must have shape ({n}, {n}), got {w.shape}")
-    if not np.all(np.isfinite(w)):
-        raise ValueError(f"{name} contains non-finite values")
-    return w
+    """A finite ``(n, n)`` weight; a scalar is ``(1, 1)``."""
+    return as_matrix(name, np.atleast_2d(as_array(name, W)), (n, n))
 
 
 def cumulative_quadratic_cost(
@@ -131,8 +122,7 @@ def average_sampling_interval(sampled: np.ndarray, dt: float = 1.0) -> float:
     last interval runs to the end of the simulation (it may be truncated).
     """
     s = _sampled(sampled)
-    if not (np.isfinite(dt) and dt > 0):
-        raise ValueError(f"dt must be a positive finite number, got {dt}")
+    dt = as_scalar("dt", dt, positive=True)
     n = np.count_nonzero(s)
     if n == 0:
         raise ValueError("sampled has no sampling instant")

@@ -24,6 +24,8 @@ from typing import Any
 
 import numpy as np
 
+from ampc._validation import as_array, as_int, as_matrix, as_rng, as_scalar, as_vector
+
 __all__ = [
     "DriftingParameter",
     "UniformBall",
@@ -35,28 +37,12 @@ __all__ = [
 ]
 
 
-def as_rng(rng: np.random.Generator | int | None) -> np.random.Generator:
-    """A ``numpy.random.Generator`` from a generator, a seed or ``None``."""
-    if isinstance(rng, np.random.Generator):
-        return rng
-    if rng is None or (isinstance(rng, int | np.integer) and not isinstance(rng, bool)):
-        return np.random.default_rng(rng)
-    raise TypeError(f"rng must be a numpy Generator, an int seed or None, got {type(rng).__name__}")
-
-
 def _vec(name: str, v: Any) -> np.ndarray:
-    a = np.array(v, dtype=float).ravel()
+    """A non-empty finite vector from any array (flattened)."""
+    a = as_array(name, v).ravel()
     if a.size == 0:
         raise ValueError(f"{name} must not be empty")
-    if not np.all(np.isfinite(a)):
-        raise ValueError(f"{name} contains non-finite values")
-    return a
-
-
-def _steps(steps: int) -> int:
-    if isinstance(steps, bool) or not isinstance(steps, int | np.integer) or steps < 0:
-        raise ValueError(f"steps must be a non-negative integer, got {steps!r}")
-    return int(steps)
+    return as_vector(name, a)
 
 
 def _point(v: Any, dim: int) -> np.ndarray:
@@ -76,7 +62,7 @@ class _IID:
 
     def sequence(self, steps: int, rng: np.random.Generator | int | None) -> np.ndarray:
         """``steps`` consecutive samples, shape ``(steps, dim)``."""
-        n = _steps(steps)
+        n = as_int("steps", steps, minimum=0)
         g = as_rng(rng)
         out = np.empty((n, self.dim))
         for k in range(n):
@@ -91,8 +77,7 @@ class ZeroSequence(_IID):
     dim: int
 
     def __post_init__(self) -> None:
-        if isinstance(self.dim, bool) or not isinstance(self.dim, int | np.integer) or self.dim < 1:
-            raise ValueError(f"dim must be a positive integer, got {self.dim!r}")
+        as_int("dim", self.dim)
 
     def sample(self, k: int, rng: np.random.Generator) -> np.ndarray:
         """The zero vector."""
@@ -155,11 +140,8 @@ class UniformBall(_IID):
     center: np.ndarray | None = None
 
     def __post_init__(self) -> None:
-        r = float(self.radius)
-        if not (np.isfinite(r) and r >= 0):
-            raise ValueError(f"radius must be finite and non-negative, got {self.radius}")
-        if isinstance(self.dim, bool) or not isinstance(self.dim, int | np.integer) or self.dim < 1:
-            raise ValueError(f"dim must be a positive integer, got {self.dim!r}")
+        r = as_scalar("radius", self.radius, nonnegative=True)
+        as_int("dim", self.dim)
         c = np.zeros(int(self.dim)) if self.center is None else _vec("center", self.center)
         if c.size != self.dim:
             raise ValueError(f"center must have {self.dim} entries, got {c.size}")
@@ -191,11 +173,9 @@ class VertexSwitching(_IID):
     vertices: np.ndarray
 
     def __post_init__(self) -> None:
-        V = np.array(self.vertices, dtype=float)
-        if V.ndim != 2 or V.shape[0] < 1 or V.shape[1] < 1:
+        V = as_matrix("vertices", self.vertices)
+        if V.shape[0] < 1 or V.shape[1] < 1:
             raise ValueError(f"vertices must have shape (n_vertices, dim), got {V.shape}")
-        if not np.all(np.isfinite(V)):
-            raise ValueError("vertices contains non-finite values")
         object.__setattr__(self, "vertices", V)
 
     @classmethod
@@ -240,9 +220,7 @@ class DriftingParameter:
 
     def __post_init__(self) -> None:
         box = UniformBox(self.lower, self.upper)
-        r = float(self.rate)
-        if not (np.isfinite(r) and r >= 0):
-            raise ValueError(f"rate must be finite and non-negative, got {self.rate}")
+        r = as_scalar("rate", self.rate, nonnegative=True)
         init = None
         if self.initial is not None:
             init = _vec("initial", self.initial)
@@ -261,7 +239,7 @@ class DriftingParameter:
 
     def sequence(self, steps: int, rng: np.random.Generator | int | None) -> np.ndarray:
         """The parameter at ``k = 0..steps-1``, shape ``(steps, dim)``."""
-        n = _steps(steps)
+        n = as_int("steps", steps, minimum=0)
         g = as_rng(rng)
         out = np.empty((n, self.dim))
         if n == 0:
@@ -298,13 +276,12 @@ class UserSequence:
     tol: float = 1e-9
 
     def __post_init__(self) -> None:
-        v = np.array(self.values, dtype=float)
+        v = as_array("values", self.values)
         if v.ndim == 1:
             v = v[:, None]
-        if v.ndim != 2 or v.shape[0] < 1:
+        v = as_matrix("values", v)
+        if v.shape[0] < 1:
             raise ValueError(f"values must have shape (T, dim), got {v.shape}")
-        if not np.all(np.isfinite(v)):
-            raise ValueError("values contains non-finite values")
         if self.bound is not None:
             for k, row in enumerate(v):
                 if not bool(np.all(self.bound.contains(row, tol=self.tol))):
@@ -324,7 +301,7 @@ class UserSequence:
 
     def sequence(self, steps: int, rng: np.random.Generator | int | None = None) -> np.ndarray:
         """The first ``steps`` values (raises when the sequence is shorter)."""
-        n = _steps(steps)
+        n = as_int("steps", steps, minimum=0)
         if n > self.values.shape[0]:
             raise ValueError(f"UserSequence has {self.values.shape[0]} values, {n} requested")
         return self.values[:n].copy()
