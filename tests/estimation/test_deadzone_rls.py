@@ -363,3 +363,18 @@ def test_closed_chain_with_agv_plant(r_star, kind, seed):
         assert abs(e.theta_hat[0] - r_star) <= e.size + 1e-12
         assert e.size <= sigma_prev * (1 + 1e-12)
         sigma_prev = e.size
+
+
+def test_estimate_is_built_once_per_update_and_cannot_be_altered():
+    est = _agv_estimator()
+    first = est.estimate
+    assert est.estimate is first  # no update in between: the same record
+    with pytest.raises(ValueError):
+        first.theta_hat[0] = 0.0  # read-only: a caller cannot corrupt the estimator
+    plant = AGVPlant(0.47, seed=1)
+    x0 = np.array([0.0, 0.0, 0.3])
+    u = np.array([0.1, 0.3])
+    est.update(x0, u[None, :], plant.step(x0, u, 0))
+    second = est.estimate
+    assert second is not first and est.estimate is second
+    assert est.set_monotone is True

@@ -92,6 +92,8 @@ def test_campaign_of_30_seeded_runs_guarantees_hold(tmp_path):
             assert a["constraint_violations"] == 0
             assert a["solver_failures"] == 0
             assert a["estimator_excluded_truth"] == 0
+            assert a["set_growth_steps"] == 0  # sigma(k) non-increasing at every step
+            assert a["slack_steps"] == 2  # k = 0, 1: (6.15) unsatisfiable, see the notes
         m = r["metrics"]["ALMPC"]
         assert abs(m["r_hat_final"] - r["parameters"]["r_star"]) <= m["sigma_final"] + 1e-9
         assert m["sigma_final"] <= 0.25
@@ -131,6 +133,7 @@ def test_almpc_advantage_in_every_one_of_30_seeds_at_full_length(tmp_path):
             assert r["audit"][name]["constraint_violations"] == 0
             assert r["audit"][name]["solver_failures"] == 0
             assert r["audit"][name]["estimator_excluded_truth"] == 0
+            assert r["audit"][name]["set_growth_steps"] == 0
 
 
 @pytest.mark.slow

@@ -224,3 +224,26 @@ def test_type_validation():
         simulate(ScalarPlant(), object(), [1.0], 3)
     with pytest.raises(TypeError, match="estimator"):
         simulate(ScalarPlant(), Gain(), [1.0], 3, estimator=object())
+
+
+class GrowingInterval(IntervalEstimator):
+    """An interval that widens at every update (upper end +0.1)."""
+
+    def update(self, x_prev, inputs, x):
+        super().update(x_prev, inputs, x)
+        self.hi += 0.1
+
+
+def test_set_growth_is_counted_only_for_estimators_that_promise_monotone_sets():
+    plant = ScalarPlant(a=0.9)
+    drifting = simulate(plant, Gain(), [1.0], 4, estimator=GrowingInterval(0.8, 1.0))
+    assert drifting.audit.set_growth_steps == 0  # growth allowed (set_monotone False)
+
+    class Monotone(GrowingInterval):
+        set_monotone = True
+
+    promised = simulate(plant, Gain(), [1.0], 4, estimator=Monotone(0.8, 1.0))
+    assert promised.audit.set_growth_steps == 4  # every one of the 4 updates grew it
+    steady = IntervalEstimator(0.8, 1.0)
+    steady.set_monotone = True
+    assert simulate(plant, Gain(), [1.0], 4, estimator=steady).audit.set_growth_steps == 0

@@ -153,6 +153,11 @@ class Plant(abc.ABC):
 class Estimator(abc.ABC):
     """Set-membership / RLS estimator of the unknown parameters."""
 
+    #: True when the thesis proves that the estimated set never grows (its
+    #: ``estimate.size`` is non-increasing); the closed-loop audit then counts every
+    #: instant at which it grew. False for sets that may grow (drifting parameters).
+    set_monotone: bool = False
+
     @abc.abstractmethod
     def reset(self) -> None:
         """Return to the prior (initial estimate and initial set)."""

@@ -266,6 +266,9 @@ def residual_rounding(h: float, g: np.ndarray, theta_hat: np.ndarray, noise_boun
 class DeadZoneRLS(Estimator):
     """Dead-zone RLS set-membership estimator (6.11a)-(6.11f) as an ``Estimator``.
 
+    ``set_monotone`` is True: by Lemma 6.1 ``sigma(k)`` never increases, and the
+    closed-loop audit counts any instant at which it did.
+
     Parameters
     ----------
     theta0
@@ -287,6 +290,8 @@ class DeadZoneRLS(Estimator):
     ``max_i sqrt(psi_ii) sigma_hat``, which is ``sigma(k)`` of Sec. 6.3.2 for ``n = 1``.
     """
 
+    set_monotone = True
+
     def __init__(
         self,
         theta0: Any,
@@ -302,6 +307,8 @@ class DeadZoneRLS(Estimator):
         self._prior = initial_state(theta0, sigma0, psi0)
         self.state = self._prior
         self.n_updates = 0
+        self._estimate_of: DeadZoneRLSState | None = None
+        self._estimate: ParameterEstimate | None = None
 
     def reset(self) -> None:
         """Return to the prior ``R(0)``."""
@@ -357,20 +364,26 @@ class DeadZoneRLS(Estimator):
         latest update) and ``bounds = (lo, hi)``, the bounding box of ``R(k)``.
         """
         st = self.state
+        # Built once per state (the controller and the engine both ask every step); its
+        # arrays are read-only so the cached record cannot be altered by a caller.
+        if self._estimate_of is st:
+            return self._estimate
         hw = st.half_widths
-        sigma: float | np.ndarray = float(hw[0]) if st.n == 1 else hw.copy()
-        return ParameterEstimate(
-            theta_hat=st.theta_hat.copy(),
+        sigma: float | np.ndarray = float(hw[0]) if st.n == 1 else _read_only(hw)
+        self._estimate = ParameterEstimate(
+            theta_hat=_read_only(st.theta_hat),
             set=_ellipsoid(st),
             size=float(hw.max()),
             extra={
                 "sigma": sigma,
                 "sigma_hat": st.sigma_hat,
-                "psi": float(st.psi[0, 0]) if st.n == 1 else st.psi.copy(),
+                "psi": float(st.psi[0, 0]) if st.n == 1 else _read_only(st.psi),
                 "lambda_f": st.lambda_f,
-                "bounds": (st.theta_hat - hw, st.theta_hat + hw),
+                "bounds": (_read_only(st.theta_hat - hw), _read_only(st.theta_hat + hw)),
             },
         )
+        self._estimate_of = st
+        return self._estimate
 
     def contains(self, theta: np.ndarray, tol: float = 1e-9) -> bool:
         """True when ``theta`` lies in ``R(k)`` enlarged by ``tol``.
@@ -384,6 +397,12 @@ class DeadZoneRLS(Estimator):
         v = st.lyapunov(theta)
         slack = tol * np.sqrt(max(float(np.linalg.eigvalsh(st.psi_inv).max()), 0.0))
         return bool(np.sqrt(max(v, 0.0)) <= st.sigma_hat + slack)
+
+
+def _read_only(a: np.ndarray) -> np.ndarray:
+    out = np.array(a, dtype=float)
+    out.setflags(write=False)
+    return out
 
 
 def _ellipsoid(state: DeadZoneRLSState) -> Any:

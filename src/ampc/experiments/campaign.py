@@ -175,6 +175,16 @@ class CampaignSummary:
 # ------------------------------------------------------------------ executed on workers
 
 
+def _full_audit(output: registry.ExperimentOutput) -> dict[str, dict[str, int]]:
+    """The summary's audit counts plus every further count the experiment reports
+    (``slack_steps``, ``set_growth_steps``, ...): a campaign keeps them all."""
+    audit = audit_counts(output)
+    for name, counts in output.audit.items():
+        extra = {k: int(v) for k, v in counts.items() if k not in audit.get(name, {})}
+        audit.setdefault(name, {}).update(extra)
+    return audit
+
+
 def execute_run(
     name: str,
     index: int,
@@ -217,7 +227,7 @@ def execute_run(
             "error": None,
             "traceback": None,
             "metrics": to_jsonable(output.metrics),
-            "audit": audit_counts(output),
+            "audit": _full_audit(output),
             "duration": time.perf_counter() - start,
         }
     except Exception as exc:  # a failing run is data, not the end of the campaign

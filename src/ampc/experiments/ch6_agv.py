@@ -262,6 +262,7 @@ def run(spec: RunSpec) -> ExperimentOutput:
             "solver_failures": int(res.audit.solver_failures),
             "estimator_excluded_truth": int(res.audit.estimator_excluded_truth),
             "slack_steps": int(res.audit.slack_steps),
+            "set_growth_steps": int(res.audit.set_growth_steps),
         }
     a, r = metrics["ALMPC"], metrics["RMPC"]
     details = {

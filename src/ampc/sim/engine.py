@@ -27,7 +27,7 @@ from ampc.control.base import ControlAction, Controller, Estimator, Plant, Solve
 from ampc.sim import metrics as _metrics
 from ampc.sim.result import Audit, ConstraintSpec, SimulationResult
 
-__all__ = ["count_constraint_violations", "simulate"]
+__all__ = ["count_constraint_violations", "count_set_growth", "simulate"]
 
 log = logging.getLogger(__name__)
 
@@ -49,6 +49,22 @@ def _violates(constraints: ConstraintSpec, x: np.ndarray, u: np.ndarray | None) 
         if np.any(np.asarray(F) @ x + np.asarray(G) @ u > 1.0 + tol):
             return True
     return False
+
+
+#: Relative tolerance of the set-growth audit (rounding of the size measure).
+SET_GROWTH_RTOL = 1e-12
+
+
+def count_set_growth(set_size: np.ndarray, rtol: float = SET_GROWTH_RTOL) -> int:
+    """Instants at which a set the thesis proves non-increasing grew (``size`` increased).
+
+    ``set_size[j+1] > set_size[j] (1 + rtol)`` counts as growth; ``rtol`` absorbs the
+    rounding of the size measure (e.g. ``sigma = sqrt(psi) sigma_hat``).
+    """
+    size = np.asarray(set_size, dtype=float)
+    if size.size < 2:
+        return 0
+    return int(np.count_nonzero(size[1:] > size[:-1] + rtol * np.abs(size[:-1])))
 
 
 def count_constraint_violations(
@@ -224,14 +240,21 @@ def simulate(
     true_par = None
     if truths and all(t is not None for t in truths):
         true_par = np.vstack(truths)
+    growth = (
+        count_set_growth(np.array(set_size))
+        if estimator is not None and getattr(estimator, "set_monotone", False)
+        else 0
+    )
     audit = Audit(
         constraint_violations=count_constraint_violations(X, U, constraints),
         solver_failures=failures,
         estimator_excluded_truth=excluded,
         slack_steps=slack,
+        set_growth_steps=growth,
         tolerances={
             "constraint": float(constraints.tol) if constraints is not None else float("nan"),
             "estimator_contains": 1e-9,
+            "set_growth_relative": SET_GROWTH_RTOL,
         },
     )
 

@@ -59,6 +59,9 @@ class Audit:
         Sampling instants at which the true parameter was outside the estimated set.
     slack_steps
         Decisions in which an exact-penalty slack was active (not failures).
+    set_growth_steps
+        Instants at which the estimated set grew although its estimator declares
+        ``set_monotone`` (the thesis proves it never grows, e.g. Lemma 6.1).
     tolerances
         The tolerances used, by name.
     """
@@ -67,6 +70,7 @@ class Audit:
     solver_failures: int = 0
     estimator_excluded_truth: int = 0
     slack_steps: int = 0
+    set_growth_steps: int = 0
     tolerances: Mapping[str, float] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, int]:
