@@ -544,3 +544,19 @@ def test_regression_validation():
         agv_regression(np.zeros(3), np.zeros(2), [0, 0, np.inf], 0.1)
     with pytest.raises(ValueError, match="dt"):
         agv_regression(np.zeros(3), np.zeros(2), np.zeros(3), -0.1)
+
+
+def test_windows_served_from_chunks_equal_direct_evaluation_in_any_order():
+    """window() caches the sampled reference in chunks; the values must not depend on the
+    order of the requests or on the chunk boundaries (k = 0 .. 1300, then back)."""
+    ref = lemniscate_reference()
+    ks = [0, 1, 2, 511, 512, 513, 1299, 700, 3, 2000]
+    for k in ks:
+        eta_w, u_w = ref.window(k, 5, 0.1)
+        ts = (k + np.arange(6)) * 0.1
+        np.testing.assert_array_equal(eta_w, ref.state(ts))
+        np.testing.assert_array_equal(u_w, ref.input(ts))
+    eta_w, _ = ref.window(4, 5, 0.1)
+    eta_w[0, 0] = 99.0  # the caller's copy: the cache is not altered
+    assert ref.window(4, 5, 0.1)[0][0, 0] != 99.0
+    assert ref.window(4, 3, 0.05)[0].shape == (4, 3)  # another dt has its own chunk

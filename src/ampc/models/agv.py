@@ -313,6 +313,8 @@ def _lemniscate_path(t: Any) -> tuple[Any, Any]:
 #: table's size limit (a path that needs more is nearly singular: v_s close to 0).
 _MAX_REFINEMENTS = 20
 _MAX_TABLE_POINTS = 2_000_000
+#: Sampling instants evaluated at once by :meth:`PathReference.window`.
+_WINDOW_CHUNK = 512
 
 
 @dataclass(frozen=True)
@@ -352,6 +354,9 @@ class PathReference:
     name: str = "path"
     _fun: Any = field(init=False, repr=False, compare=False)
     _table: dict[str, np.ndarray] = field(init=False, repr=False, compare=False)
+    _samples: dict[float, tuple[int, np.ndarray, np.ndarray]] = field(
+        init=False, repr=False, compare=False
+    )
 
     def __post_init__(self) -> None:
         if not callable(self.path):
@@ -373,6 +378,7 @@ class PathReference:
         fun = ca.Function("path_derivatives", [t], [ca.vertcat(xs, ys, xd, yd, xdd, ydd)])
         object.__setattr__(self, "_fun", fun)
         object.__setattr__(self, "_table", {"t": np.zeros(0), "theta": np.zeros(0)})
+        object.__setattr__(self, "_samples", {})
 
     def __reduce__(self) -> tuple[Any, tuple[Any, ...]]:
         # The CasADi function is rebuilt from the path on unpickling (Dask workers).
@@ -481,8 +487,16 @@ class PathReference:
         k = as_int("k", k, minimum=0)
         T = as_int("T", T, minimum=0)
         dt = as_scalar("dt", dt, positive=True)
-        ts = (int(k) + np.arange(int(T) + 1)) * dt
-        return self._evaluate(ts)
+        # An MPC asks for k, k+1, ... in turn: evaluate the sampled reference in chunks of
+        # _WINDOW_CHUNK instants (one CasADi call) and serve windows from the chunk.
+        k, T = int(k), int(T)
+        chunk = self._samples.get(dt)
+        if chunk is None or not (chunk[0] <= k and k + T < chunk[0] + chunk[1].shape[0]):
+            ts = (k + np.arange(max(T + 1, _WINDOW_CHUNK))) * dt
+            chunk = (k, *self._evaluate(ts))
+            self._samples[dt] = chunk
+        i = k - chunk[0]
+        return chunk[1][i : i + T + 1].copy(), chunk[2][i : i + T + 1].copy()
 
     def max_speed(self, t_end: float) -> float:
         """``max_{0 <= t <= t_end} v_s(t)`` (the bound on ``v_s`` used in Lemma 6.2).
