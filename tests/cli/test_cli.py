@@ -124,6 +124,7 @@ def test_malformed_options_exit_2_without_traceback() -> None:
         (["campaign", "toy-ok", "--runs", "1", "--out", "/proc/x"], "cannot write to /proc/x"),
         (["campaign", "toy-ok", "--runs", "1", "--set", "a"], "--set expects KEY=VALUE"),
         (["campaign", "toy-ok", "--runs", "1", "--set", "=1"], "--set expects KEY=VALUE"),
+        (["campaign", "toy-ok", "--runs", "1", "--set", "b=1"], "unknown parameter(s) b"),
         (["reproduce", "--out", "BLOCKED/sub"], "cannot write to"),
         (["run", "toy-ok", "--out", "BLOCKED"], "cannot write to"),
     ],

@@ -145,6 +145,7 @@ def _register(name: str, run, title: str) -> Experiment:
             run=run,
             figures=_figures,
             sample_parameters=_sample,
+            parameter_names=("a",),
         )
     )
 

@@ -155,6 +155,8 @@ def test_bad_arguments_are_refused_before_any_work(tmp_path: Path) -> None:
         run_campaign("toy-ok", 1, tmp_path / "b", workers=0)
     with pytest.raises(UnknownExperimentError, match="unknown experiment 'nope'"):
         run_campaign("nope", 1, tmp_path / "c")
+    with pytest.raises(CampaignError, match=r"unknown parameter\(s\) bogus .*known: a"):
+        run_campaign("toy-ok", 1, tmp_path / "d", fixed={"bogus": 1.0})
     assert list(tmp_path.iterdir()) == []
 
 

@@ -115,3 +115,9 @@ def test_result_folder_of_a_quick_run(experiment, tmp_path) -> None:
     assert set(summary["metrics"]["MPC"]) == set(experiment.metrics)
     assert summary["figures"] == ["nominal_linear_state_input.png"]
     assert (folder / "nominal_linear_state_input.png").stat().st_size > 1000
+
+
+def test_unknown_parameters_are_refused_not_ignored():
+    experiment = get("nominal-linear")
+    with pytest.raises(ValueError, match=r"unknown parameter\(s\) theta_3 .*known: theta_1"):
+        experiment.run(RunSpec(quick=True, parameters={"theta_3": 0.1}))

@@ -478,13 +478,14 @@ def run_campaign(
     if workers < 1:
         raise CampaignError("workers must be >= 1")
     experiment = registry.get(name)
+    try:
+        fixed_params = to_jsonable(dict(fixed or {}))
+        experiment.check_parameters(fixed_params)
+    except (TypeError, ValueError) as exc:
+        raise CampaignError(f"fixed parameters: {exc}") from None
     modules = registry.extra_modules()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    try:
-        fixed_params = to_jsonable(dict(fixed or {}))
-    except TypeError as exc:
-        raise CampaignError(f"fixed parameters are not JSON values: {exc}") from None
     config = {
         "schema": _SCHEMA_VERSION,
         "experiment": experiment.name,

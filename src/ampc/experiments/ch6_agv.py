@@ -234,12 +234,15 @@ def run_controller(
     return res, m
 
 
+#: What RunSpec.parameters may set: the true offset, the disturbance kind
+#: ("uniform_disc", "boundary", "none"), the run length and the NLP solver.
+PARAMETER_NAMES = ("r_star", "disturbance", "M", "solver")
+
+
 def run(spec: RunSpec) -> ExperimentOutput:
     """Both controllers on the same plant data (same seed, same ``r*``)."""
     p = dict(spec.parameters)
-    unknown = set(p) - {"r_star", "disturbance", "M", "solver"}
-    if unknown:
-        raise ValueError(f"unknown ch6-agv parameters {sorted(unknown)}")
+    EXPERIMENT.check_parameters(p)
     r_star = float(p.get("r_star", DEFAULTS["r_star"]))
     M = int(p.get("M", DEFAULTS["M_quick"] if spec.quick else DEFAULTS["M"]))
     dist = str(p.get("disturbance", DEFAULTS["disturbance"]))
@@ -381,5 +384,6 @@ EXPERIMENT = register(
         run=run,
         figures=figures,
         sample_parameters=sample_parameters,
+        parameter_names=PARAMETER_NAMES,
     )
 )

@@ -90,6 +90,7 @@ def _parameters(spec: RunSpec) -> tuple[np.ndarray, np.ndarray]:
 
     ex = ch3_linear_example()
     p: Mapping[str, float] = spec.parameters
+    EXPERIMENT.check_parameters(p)
     theta = np.array([p.get("theta_1", ex.theta_true[0]), p.get("theta_2", ex.theta_true[1])])
     x0 = np.array([p.get("x0_1", ex.x0[0]), p.get("x0_2", ex.x0[1])])
     return theta.astype(float), x0.astype(float)
@@ -186,5 +187,6 @@ EXPERIMENT = register(
         run=run,
         figures=figures,
         sample_parameters=sample_parameters,
+        parameter_names=("theta_1", "theta_2", "x0_1", "x0_2"),
     )
 )

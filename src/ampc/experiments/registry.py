@@ -131,6 +131,9 @@ class Experiment:
     sample_parameters
         For campaigns: ``sample_parameters(rng) -> parameters`` of one Monte Carlo run
         (``None``: campaigns vary the seed only).
+    parameter_names
+        The names :attr:`RunSpec.parameters` may use; anything else is refused by
+        :meth:`check_parameters` (before a campaign starts, and by ``run``).
     """
 
     name: str
@@ -142,6 +145,17 @@ class Experiment:
     run: Callable[[RunSpec], ExperimentOutput]
     figures: Callable[[ExperimentOutput, Path], list[str]]
     sample_parameters: Callable[[np.random.Generator], dict[str, float]] | None = None
+    parameter_names: tuple[str, ...] = ()
+
+    def check_parameters(self, parameters: Mapping[str, Any]) -> None:
+        """Raise ``ValueError`` naming every parameter this experiment does not know."""
+        unknown = sorted(set(parameters) - set(self.parameter_names))
+        if unknown:
+            known = ", ".join(self.parameter_names) or "none"
+            raise ValueError(
+                f"unknown parameter(s) {', '.join(unknown)} for experiment {self.name!r} "
+                f"(known: {known})"
+            )
 
 
 _REGISTRY: dict[str, Experiment] = {}
