@@ -142,6 +142,20 @@ class _Fallback:
     def store(self, U: np.ndarray) -> None:
         self.plan, self.age = U.copy(), 0
 
+    def action(
+        self, U: np.ndarray | None, info: SolveInfo, x: np.ndarray, k: int, name: str, n_u: int
+    ) -> ControlAction:
+        """``u_{0|k}`` of a successful solve ``U`` (stored for later), else the fallback."""
+        if U is not None:
+            self.store(U)
+            return ControlAction(U[:1], info)
+        u, which = self.input(x, n_u)
+        log.warning("%s: solve failed at k=%d (%s); applying %s", name, k,
+                    info.solver_status, which)
+        info = SolveInfo(SolveStatus.FALLBACK, info.solver_status, info.solve_time,
+                         float("nan"), fallback=which, extra=info.extra)
+        return ControlAction(u[None, :], info)
+
     def input(self, x: np.ndarray, n_u: int) -> tuple[np.ndarray, str]:
         self.age += 1
         if self.plan is not None and self.age < self.plan.shape[0]:
@@ -437,15 +451,7 @@ class LinearMPC(Controller):
         """Solve (2.12) at ``x`` and return ``u_{0|k}`` (or the declared fallback)."""
         xv = as_vector("x", x, self.n_x, allow_scalar=True)
         U, info = self.solve(xv)
-        if U is not None:
-            self._fallback.store(U)
-            return ControlAction(U[:1], info)
-        u, which = self._fallback.input(xv, self.n_u)
-        log.warning("%s: solve failed at k=%d (%s); applying %s", self.name, k,
-                    info.solver_status, which)
-        info = SolveInfo(SolveStatus.FALLBACK, info.solver_status, info.solve_time,
-                         float("nan"), fallback=which, extra=info.extra)
-        return ControlAction(u[None, :], info)
+        return self._fallback.action(U, info, xv, k, self.name, self.n_u)
 
 
 # ---------------------------------------------------------------------- nonlinear MPC
@@ -722,14 +728,6 @@ class NonlinearMPC(Controller):
         if estimate is not None and self.n_p:
             p = as_vector("estimate.theta_hat", estimate.theta_hat, self.n_p, allow_scalar=True)
         U, info = self.solve(xv, p)
-        if U is not None:
-            self._fallback.store(U)
-            return ControlAction(U[:1], info)
-        u, which = self._fallback.input(xv, self.n_u)
-        log.warning("%s: solve failed at k=%d (%s); applying %s", self.name, k,
-                    info.solver_status, which)
-        info = SolveInfo(SolveStatus.FALLBACK, info.solver_status, info.solve_time,
-                         float("nan"), fallback=which, extra=info.extra)
-        return ControlAction(u[None, :], info)
+        return self._fallback.action(U, info, xv, k, self.name, self.n_u)
 
 
