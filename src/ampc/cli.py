@@ -4,7 +4,7 @@ Sub-commands
 ------------
 ``ampc list``
     Registered experiments with their titles and thesis references.
-``ampc run NAME [--quick] [--seed S] [--out DIR]``
+``ampc run NAME [--quick] [--seed S] [--set KEY=VALUE ...] [--out DIR]``
     One run of experiment ``NAME``, written to ``DIR/NAME/`` (``summary.json``,
     ``trajectories.npz``, figures; see :mod:`ampc.experiments.results`).
 ``ampc reproduce [--quick] [--seed S] [--out DIR]``
@@ -41,6 +41,12 @@ class UsageError(Exception):
     """A mistake in the command line or its arguments (exit code 2)."""
 
 
+def _add_set(parser: argparse.ArgumentParser, help_text: str) -> None:
+    parser.add_argument(
+        "--set", dest="fixed", action="append", default=[], metavar="KEY=VALUE", help=help_text
+    )
+
+
 def _add_common(parser: argparse.ArgumentParser, out_help: str) -> None:
     parser.add_argument("--quick", action="store_true", help="short horizon, for a fast check")
     parser.add_argument("--seed", type=int, default=0, metavar="S", help="random seed (default 0)")
@@ -69,6 +75,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.add_argument("name", metavar="NAME", help="experiment name (see 'ampc list')")
     _add_common(run, f"results folder (default {_DEFAULT_OUT}/)")
+    _add_set(run, "set a parameter of the run, e.g. --set disturbance=boundary "
+             "(repeatable; numbers are read as numbers; recorded in details.json)")
 
     reproduce = sub.add_parser(
         "reproduce",
@@ -99,11 +107,8 @@ def build_parser() -> argparse.ArgumentParser:
     campaign.add_argument(
         "--seed", type=int, default=0, metavar="S", help="seed of run 0; run i has S+i"
     )
-    campaign.add_argument(
-        "--set", dest="fixed", action="append", default=[], metavar="KEY=VALUE",
-        help="fix a parameter in every run, e.g. --set r_star=0.47 (repeatable; numbers "
-        "are read as numbers); one campaign per value makes a parameter sweep",
-    )
+    _add_set(campaign, "fix a parameter in every run, e.g. --set r_star=0.47 (repeatable; "
+             "numbers are read as numbers); one campaign per value makes a parameter sweep")
     campaign.add_argument(
         "--no-sample", dest="sample", action="store_false",
         help="do not draw the experiment's random parameters: runs differ by seed only",
@@ -186,12 +191,15 @@ def _cmd_list(args: argparse.Namespace) -> int:
     return 0
 
 
-def _run_one(name: str, seed: int, quick: bool, out: Path, progress: bool) -> Path:
+def _run_one(
+    name: str, seed: int, quick: bool, out: Path, progress: bool,
+    parameters: dict[str, float | str] | None = None,
+) -> Path:
     from ampc.experiments.registry import RunSpec
     from ampc.experiments.results import write_run
 
     experiment = _experiment(name)
-    spec = RunSpec(seed=seed, quick=quick, progress=progress)
+    spec = RunSpec(seed=seed, quick=quick, parameters=parameters or {}, progress=progress)
     output = experiment.run(spec)
     return write_run(experiment, spec, output, out)
 
@@ -199,10 +207,18 @@ def _run_one(name: str, seed: int, quick: bool, out: Path, progress: bool) -> Pa
 def _cmd_run(args: argparse.Namespace) -> int:
     from ampc.experiments.results import load_summary
 
-    _experiment(args.name)  # unknown name: usage error before any work
+    fixed = _parse_fixed(args.fixed)
+    experiment = _experiment(args.name)  # unknown name: usage error before any work
+    try:
+        experiment.check_parameters(fixed)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
     out = _writable_dir(args.out or _DEFAULT_OUT)
     try:
-        folder = _run_one(args.name, args.seed, args.quick, out, progress=sys.stderr.isatty())
+        folder = _run_one(
+            args.name, args.seed, args.quick, out, progress=sys.stderr.isatty(),
+            parameters=fixed,
+        )
     except (UsageError, KeyboardInterrupt):
         raise
     except Exception as exc:

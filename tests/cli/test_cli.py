@@ -187,3 +187,12 @@ def test_campaign_refuses_a_folder_of_another_campaign(
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("ampc: error: ")
     assert "holds another campaign (quick=false)" in err[0]
+
+
+def test_run_with_set_records_the_parameters_and_uses_them(tmp_path: Path) -> None:
+    assert cli.main(["run", "toy-ok", "--quick", "--set", "a=0.6", "--out", str(tmp_path)]) == 0
+    details = json.loads((tmp_path / "toy-ok" / "details.json").read_text())
+    assert details == {"parameters": {"a": 0.6}}
+    summary = json.loads((tmp_path / "toy-ok" / "summary.json").read_text())
+    assert summary["metrics"]["P"]["a"] == 0.6
+    assert cli.main(["run", "toy-ok", "--quick", "--set", "zz=1", "--out", str(tmp_path)]) == 2

@@ -342,8 +342,10 @@ def write_run(
             raise RuntimeError(
                 f"experiment {experiment.name!r} listed figures it did not write: {missing}"
             )
-        if output.details:
-            atomic_write_json(tmp / DETAILS_FILE, to_jsonable(output.details))
+        details = {**({"parameters": dict(spec.parameters)} if spec.parameters else {}),
+                   **output.details}
+        if details:
+            atomic_write_json(tmp / DETAILS_FILE, to_jsonable(details))
         # summary.json last: a folder with a summary is a complete one.
         atomic_write_json(tmp / SUMMARY_FILE, build_summary(experiment, spec, output, figures))
         _move_into_place(tmp, final)
