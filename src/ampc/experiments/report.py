@@ -95,6 +95,16 @@ def _comparison_rows(summary: Mapping[str, Any]) -> list[list[str]]:
     return rows
 
 
+def _registered(name: str) -> Any:
+    """The registered experiment of that name, or None (a summary of an unknown one)."""
+    from ampc.experiments import registry
+
+    try:
+        return registry.get(name)
+    except registry.UnknownExperimentError:
+        return None
+
+
 def _load_details(out_dir: Path, name: str) -> Mapping[str, Any] | None:
     path = out_dir / name / DETAILS_FILE
     if not path.is_file():
@@ -123,8 +133,17 @@ def _experiment_section(
 ) -> list[str]:
     name = summary["experiment"]
     lines = [f"## {name}", ""]
+    experiment = _registered(name)
+    if experiment is not None:
+        lines += [f"{experiment.title}. Thesis: {experiment.thesis_reference}.", ""]
     lines.append(f"Seed {summary['seed']}, {'quick' if summary['quick'] else 'full'} run.")
     lines.append("")
+    if summary.get("thesis"):
+        lines += [
+            "What we checked in the thesis, the consistent readings we implement and the "
+            "investigation of every difference above 10 % are in `docs/reproduction.md`.",
+            "",
+        ]
     if not summary.get("thesis"):
         lines += ["The thesis reports no table for this study; our values only.", ""]
     rows = _comparison_rows(summary)
