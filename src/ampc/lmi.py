@@ -46,11 +46,31 @@ __all__ = [
     "robust_cost_matrix",
     "robust_state_feedback",
     "shift_matrices",
+    "solve_lmi",
     "spectral_radius",
     "terminal_cost_matrix",
 ]
 
 _SOLVER = "CLARABEL"
+
+
+def solve_lmi(problem: cp.Problem, variable: cp.Variable, what: str) -> np.ndarray:
+    """Solve an offline LMI/SDP with CLARABEL; return the symmetrised value of ``variable``.
+
+    Raises
+    ------
+    InfeasibleProblemError
+        Naming ``what`` and the solver status when the solver fails or the problem is
+        not solved (infeasible, unbounded, ...).
+    """
+    try:
+        problem.solve(solver=_SOLVER)
+    except cp.error.SolverError as exc:
+        raise InfeasibleProblemError(f"{what}: solver {_SOLVER} failed: {exc}") from exc
+    if problem.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or variable.value is None:
+        raise InfeasibleProblemError(f"{what} not solved: status {problem.status!r}")
+    value = np.asarray(variable.value, dtype=float)
+    return 0.5 * (value + value.T)
 
 
 # --------------------------------------------------------------------------- validation
@@ -357,13 +377,7 @@ def robust_cost_matrix(
     if Wp is not None:
         cons.append(_sym(Wp - W) >> 0)
     prob = cp.Problem(cp.Minimize(cp.trace(W)), cons)
-    try:
-        prob.solve(solver=_SOLVER)
-    except cp.error.SolverError as exc:
-        raise InfeasibleProblemError(f"Lemma 3.2 LMI: solver {_SOLVER} failed: {exc}") from exc
-    if prob.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or W.value is None:
-        raise InfeasibleProblemError(f"Lemma 3.2 LMI not solved: status {prob.status!r}")
-    Wv = 0.5 * (W.value + W.value.T)
+    Wv = solve_lmi(prob, W, "Lemma 3.2 LMI")
     slack = min(_psd_violation(Wv - M.T @ Wv @ M - Qbar) for M in mats)
     slack_prev = None if Wp is None else _psd_violation(Wp - Wv)
     tol = 1e-7 * max(1.0, float(np.max(np.abs(Wv))))
@@ -481,15 +495,7 @@ def common_lyapunov_matrix(
     eye = np.eye(n)
     cons = [P >> eye] + [_sym(rate**2 * P - M.T @ P @ M) >> margin * eye for M in mats]
     prob = cp.Problem(cp.Minimize(cp.trace(P)), cons)
-    try:
-        prob.solve(solver=_SOLVER)
-    except cp.error.SolverError as exc:
-        raise InfeasibleProblemError(f"common Lyapunov LMI: solver failed: {exc}") from exc
-    if prob.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or P.value is None:
-        raise InfeasibleProblemError(
-            f"no common quadratic Lyapunov matrix at rate {rate}: status {prob.status!r}"
-        )
-    Pv = 0.5 * (P.value + P.value.T)
+    Pv = solve_lmi(prob, P, f"common quadratic Lyapunov LMI at rate {rate}")
     worst = min(_psd_violation(rate**2 * Pv - M.T @ Pv @ M) for M in mats)
     if worst < -1e-7 * max(1.0, float(np.max(np.abs(Pv)))):
         raise InfeasibleProblemError(
@@ -620,15 +626,7 @@ def robust_state_feedback(
         cons.append(_sym(cp.bmat([[X, np.eye(n)], [np.eye(n), Y]])) >> 0)
         objective = cp.Minimize(cp.trace(X))
     prob = cp.Problem(objective, cons)
-    try:
-        prob.solve(solver=_SOLVER)
-    except cp.error.SolverError as exc:
-        raise InfeasibleProblemError(f"robust state feedback LMI: solver failed: {exc}") from exc
-    if prob.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or Y.value is None:
-        raise InfeasibleProblemError(
-            f"robust state feedback LMI not solved: status {prob.status!r}"
-        )
-    Yv = 0.5 * (Y.value + Y.value.T)
+    Yv = solve_lmi(prob, Y, "robust state feedback LMI")
     g = float(gamma.value) if isinstance(gamma, cp.Variable) else 1.0
     K = np.linalg.solve(Yv.T, L.value.T).T
     P = g * np.linalg.inv(Yv)

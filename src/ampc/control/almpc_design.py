@@ -33,6 +33,7 @@ import numpy as np
 
 from ampc._validation import as_array, as_int, as_matrix, as_scalar, as_spd
 from ampc.errors import InfeasibleProblemError
+from ampc.lmi import solve_lmi
 
 __all__ = [
     "FeasibilityConditions",
@@ -284,13 +285,7 @@ def terminal_ingredients(
         )
         cons.append(0.5 * (big + big.T) >> 0)
     prob = cp.Problem(cp.Minimize(cp.trace(Z)), cons)
-    try:
-        prob.solve(solver=cp.CLARABEL)
-    except cp.error.SolverError as exc:  # pragma: no cover - solver breakdown
-        raise InfeasibleProblemError(f"LMI (6.18b) could not be solved: {exc}") from exc
-    if prob.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or X.value is None:
-        raise InfeasibleProblemError(f"LMI (6.18b) is infeasible (status {prob.status})")
-    Xv = 0.5 * (X.value + X.value.T)
+    Xv = solve_lmi(prob, X, "LMI (6.18b)")
     P = np.linalg.inv(Xv)
     P = 0.5 * (P + P.T)
     K = L.value @ P
