@@ -47,6 +47,14 @@ def _spd_cholesky(value: ArrayLike, name: str, dim: int) -> tuple[FloatArray, Fl
     return q, chol
 
 
+def _unit_directions(gen: np.random.Generator, n: int, dim: int) -> FloatArray:
+    """``n`` directions uniform on the unit sphere of R^dim (normalised Gaussians)."""
+    g = gen.standard_normal((n, dim))
+    norms = np.linalg.norm(g, axis=1, keepdims=True)
+    norms[norms == 0.0] = 1.0
+    return g / norms
+
+
 def _frozen(arr: FloatArray) -> FloatArray:
     out = np.array(arr, dtype=float, copy=True)
     out.setflags(write=False)
@@ -280,22 +288,16 @@ class Ellipsoid:
         """``n_samples`` points uniformly distributed in ``E``, shape (n_samples, n)."""
         n = as_int("n_samples", n_samples, minimum=0)
         gen = as_rng(rng)
-        g = gen.standard_normal((n, self.dim))
-        norms = np.linalg.norm(g, axis=1, keepdims=True)
-        norms[norms == 0.0] = 1.0
+        u = _unit_directions(gen, n, self.dim)
         radii = gen.uniform(0.0, 1.0, size=(n, 1)) ** (1.0 / self.dim)
-        return self._center + (radii * g / norms) @ self._chol.T
+        return self._center + (radii * u) @ self._chol.T
 
     def boundary_points(
         self, n_samples: int, rng: np.random.Generator | int | None = None
     ) -> FloatArray:
         """``n_samples`` points ``c + L u / ||u||`` (``u`` Gaussian) on the boundary of ``E``."""
         n = as_int("n_samples", n_samples, minimum=0)
-        gen = as_rng(rng)
-        g = gen.standard_normal((n, self.dim))
-        norms = np.linalg.norm(g, axis=1, keepdims=True)
-        norms[norms == 0.0] = 1.0
-        return self._center + (g / norms) @ self._chol.T
+        return self._center + _unit_directions(as_rng(rng), n, self.dim) @ self._chol.T
 
     # ------------------------------------------------------ polytopic outer bounds
 
