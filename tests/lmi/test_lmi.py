@@ -21,16 +21,14 @@ from ampc.lmi import (
     spectral_radius,
     terminal_cost_matrix,
 )
+from ampc.models.examples import ch3_linear_example
 
-# Thesis Section 3.5 example.
-A0 = np.array([[0.42, -0.28], [0.02, 0.6]])
-A1 = np.array([[-0.12, -0.08], [-0.12, -0.17]])
-A2 = -A1
-B0 = np.array([[0.3], [-0.4]])
-B1 = np.array([[0.04], [-0.08]])
-B2 = -1.5 * B1
-K_THESIS = np.array([[-0.4187, 1.1562]])
-THETA_STAR = np.array([-0.2, 0.5])
+# Thesis Section 3.5 example (one source of the data: ampc.models.examples).
+_EX = ch3_linear_example()
+A0, (A1, A2) = _EX.system.A0, _EX.system.A_list
+B0, (B1, B2) = _EX.system.B0, _EX.system.B_list
+K_THESIS = _EX.K
+THETA_STAR = _EX.theta_true
 
 
 def ab(theta):
