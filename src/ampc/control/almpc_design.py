@@ -399,6 +399,42 @@ def _eig_terms(P: np.ndarray, Qbar: np.ndarray) -> tuple[float, float, float]:
     return float(lam.min()), float(lam.max()), lmax_pq
 
 
+@dataclass(frozen=True)
+class _DesignTerms:
+    """The validated data of Theorem 6.1 and the quantities (6.20a)-(6.20c) are built of."""
+
+    n: int
+    L_check: float
+    Delta_check: float
+    eps: float
+    sigma_max: float
+    P: np.ndarray
+    Q: np.ndarray
+    R: np.ndarray
+    K: np.ndarray
+    lmin: float
+    lmax: float
+    lmax_pq: float
+
+
+def _design_terms(
+    T: int, dt: float, v_max: float, omega_max: float, r_max: float, sigma_max: float,
+    d_max: float, epsilon: float, P: object, Q: object, R: object, K: object,
+) -> _DesignTerms:
+    n = as_int("T", T)
+    L_check, Delta_check = lipschitz_and_deviation(
+        T, dt, v_max, omega_max, r_max, sigma_max, d_max
+    )
+    eps = as_scalar("epsilon", epsilon, positive=True)
+    Pm = _matrix2("P", P, spd=True)
+    Qm = _matrix2("Q", Q, spd=True)
+    Rm = _matrix2("R", R, spd=True)
+    Km = _matrix2("K", K)
+    lmin, lmax, lmax_pq = _eig_terms(Pm, Qm + Km.T @ Rm @ Km)
+    return _DesignTerms(n, L_check, Delta_check, eps, float(sigma_max), Pm, Qm, Rm, Km,
+                        lmin, lmax, lmax_pq)
+
+
 def feasibility_conditions(
     T: int,
     dt: float,
@@ -435,20 +471,12 @@ def feasibility_conditions(
     xi_x, xi_e, xi_alpha
         Robustness-constraint parameters of (6.14)-(6.15).
     """
-    n = as_int("T", T)
-    L_check, Delta_check = lipschitz_and_deviation(
-        T, dt, v_max, omega_max, r_max, sigma_max, d_max
-    )
-    eps = as_scalar("epsilon", epsilon, positive=True)
-    Pm = _matrix2("P", P, spd=True)
-    Qm = _matrix2("Q", Q, spd=True)
-    Rm = _matrix2("R", R, spd=True)
-    Km = _matrix2("K", K)
+    t = _design_terms(T, dt, v_max, omega_max, r_max, sigma_max, d_max, epsilon, P, Q, R, K)
+    n, L_check, Delta_check, eps, s = t.n, t.L_check, t.Delta_check, t.eps, t.sigma_max
+    lmin, lmax, lmax_pq = t.lmin, t.lmax, t.lmax_pq
     xx = as_scalar("xi_x", xi_x, positive=True)
     xe = as_scalar("xi_e", xi_e, nonnegative=True)
     xa = as_scalar("xi_alpha", xi_alpha, positive=True)
-    s = float(sigma_max)
-    lmin, lmax, lmax_pq = _eig_terms(Pm, Qm + Km.T @ Rm @ Km)
     a = Inequality(
         "6.20a", xa * n * Delta_check * math.exp(L_check * (n - 1)), eps * (xx - 1.0)
     )
@@ -512,20 +540,13 @@ def choose_robustness_parameters(
 
     Parameters are those of :func:`feasibility_conditions`; ``xi_e_fraction`` in (0, 1).
     """
-    n = as_int("T", T)
     frac = as_scalar("xi_e_fraction", xi_e_fraction, positive=True)
     if frac >= 1:
         raise ValueError(f"xi_e_fraction must lie in (0, 1), got {xi_e_fraction}")
-    L_check, Delta_check = lipschitz_and_deviation(
-        T, dt, v_max, omega_max, r_max, sigma_max, d_max
-    )
-    eps = as_scalar("epsilon", epsilon, positive=True)
-    Pm = _matrix2("P", P, spd=True)
-    Qm = _matrix2("Q", Q, spd=True)
-    Rm = _matrix2("R", R, spd=True)
-    Km = _matrix2("K", K)
-    lmin, lmax, lmax_pq = _eig_terms(Pm, Qm + Km.T @ Rm @ Km)
-    s = float(sigma_max)
+    t = _design_terms(T, dt, v_max, omega_max, r_max, sigma_max, d_max, epsilon, P, Q, R, K)
+    n, L_check, Delta_check, eps, s = t.n, t.L_check, t.Delta_check, t.eps, t.sigma_max
+    lmin, lmax, lmax_pq = t.lmin, t.lmax, t.lmax_pq
+    Pm, Qm, Rm, Km = t.P, t.Q, t.R, t.K
     xi_alpha = math.sqrt(lmin / lmax_pq)
     growth = math.exp(L_check * (n - 1))
     xi_x_min = 1.0 + xi_alpha * n * Delta_check * growth / eps  # (6.20a)
