@@ -1,8 +1,9 @@
-"""The layers of DESIGN.md hold: a module imports only its own layer or lower ones.
+"""The layers of docs/architecture.md hold: a module imports only its own layer or lower.
 
-errors, _validation, control.base  <  sets  <  invariance, lmi  <  models  <  estimation
-<  control  <  sim  <  plots  <  experiments  <  cli. ``control.base`` (the interfaces)
-imports nothing of ampc, so every layer may use it. Lazy imports inside functions count.
+errors, _validation  <  sets  <  invariance, lmi  <  models  <  estimation  <  control
+<  sim  <  plots  <  experiments  <  cli. Each interface lives in the layer that owns it
+(``models.base.Plant``, ``estimation.base.Estimator``, ``control.base.Controller``), so
+there is no exception to the rule. Lazy imports inside functions count.
 """
 
 from __future__ import annotations
@@ -18,7 +19,6 @@ SRC = Path(__file__).resolve().parents[1] / "src" / "ampc"
 RANKS = {
     "ampc.errors": 0,
     "ampc._validation": 0,
-    "ampc.control.base": 0,
     "ampc.sets": 1,
     "ampc.invariance": 2,
     "ampc.lmi": 2,
@@ -67,8 +67,5 @@ MODULES = sorted(SRC.rglob("*.py"))
 @pytest.mark.parametrize("path", MODULES, ids=lambda p: module_name(p))
 def test_module_imports_only_its_layer_or_lower(path: Path) -> None:
     me = module_name(path)
-    if me == "ampc.control.base":
-        assert ampc_imports(path) == set(), "control.base must import nothing of ampc"
-        return
     higher = sorted(m for m in ampc_imports(path) if rank(m) > rank(me))
     assert not higher, f"{me} (layer {rank(me)}) imports higher layers: {higher}"

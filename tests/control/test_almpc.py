@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 
+from ampc.control import SolveStatus
 from ampc.control.almpc import (
     ALMPC,
     RMPC,
@@ -18,7 +19,7 @@ from ampc.control.almpc import (
     robustness_bounds,
     shrinkage_rate,
 )
-from ampc.control.base import ParameterEstimate, SolveStatus
+from ampc.estimation import ParameterEstimate
 from ampc.estimation.deadzone_rls import DeadZoneRLS
 from ampc.models.agv import AGVPlant, agv_regression, euler_step, lemniscate_reference
 from ampc.models.agv import position_error as f_p
@@ -74,7 +75,7 @@ def test_validation_errors():
     with pytest.raises(ValueError, match="k must"):
         ctl.act(X0, -1)
     with pytest.raises(ValueError, match="r_hat"):
-        ctl.act(X0, 0, ParameterEstimate(theta_hat=np.array([-0.1]), extra={"sigma": 0.1}))
+        ctl.act(X0, 0, ParameterEstimate(theta_hat=np.array([-0.1]), radius=0.1))
     with pytest.raises(ValueError, match="sigma"):
         ctl.act(X0, 0, ParameterEstimate(theta_hat=np.array([0.6])))
 
@@ -82,7 +83,7 @@ def test_validation_errors():
 def test_prediction_matches_euler_rollout_and_inputs_in_bounds(rmpc_run):
     cfg = ALMPCConfig()
     ctl = ALMPC(cfg, REF)
-    est = ParameterEstimate(theta_hat=np.array([0.55]), extra={"sigma": 0.1})
+    est = ParameterEstimate(theta_hat=np.array([0.55]), radius=0.1)
     for k in (0, 10, 30, 55):
         x = rmpc_run.state[k]
         act = ctl.act(x, k, est)
@@ -171,7 +172,7 @@ def test_fallback_shifted_previous_then_terminal_law(monkeypatch):
 def test_rmpc_ignores_estimate_and_uses_constant_shrinkage():
     cfg = ALMPCConfig()
     ctl = RMPC(cfg, REF)
-    est = ParameterEstimate(theta_hat=np.array([0.5]), extra={"sigma": 0.01})
+    est = ParameterEstimate(theta_hat=np.array([0.5]), radius=0.01)
     act = ctl.act(X0, 0, est)
     assert act.info.extra["r_hat"] == cfg.r_nominal
     assert act.info.extra["alpha"] == pytest.approx(1 / cfg.xi_alpha)

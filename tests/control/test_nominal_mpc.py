@@ -263,7 +263,7 @@ def test_nmpc_ch4_terminal_ellipsoid_and_bounds_hold():
     for k in range(ex.N):
         np.testing.assert_allclose(Xp[k + 1], ex.system.step(Xp[k], U[k]), atol=1e-6)
     # estimate-driven prediction parameter: a different v_hat changes the plan
-    from ampc.control import ParameterEstimate
+    from ampc.estimation import ParameterEstimate
 
     nl.reset(x0)
     a = nl.act(x0, 0, ParameterEstimate(np.array([0.3, -0.3])))

@@ -9,9 +9,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ampc.control.base import ParameterEstimate
 from ampc.errors import EmptySetError
-from ampc.estimation import DeadZoneRLS, DeadZoneRLSState, deadzone_rls_step, initial_state
+from ampc.estimation import (
+    DeadZoneRLS,
+    DeadZoneRLSState,
+    ParameterEstimate,
+    deadzone_rls_step,
+    initial_state,
+)
 from ampc.estimation.deadzone_rls import residual_rounding
 from ampc.models.agv import AGVPlant, agv_regression, euler_step
 
@@ -262,10 +267,10 @@ def test_estimator_interface_and_reset():
     e0 = est.estimate
     assert isinstance(e0, ParameterEstimate)
     np.testing.assert_array_equal(e0.theta_hat, [0.7])
-    assert np.isclose(e0.size, 0.25) and np.isclose(e0.extra["sigma"], 0.25)
-    assert e0.extra["sigma_hat"] == 0.25 and e0.extra["psi"] == 1.0
-    assert e0.extra["lambda_f"] == 0.0
-    lo, hi = e0.extra["bounds"]
+    assert np.isclose(e0.size, 0.25) and np.isclose(e0.radius, 0.25)
+    assert e0.bound == 0.25 and est.state.psi[0, 0] == 1.0
+    assert est.state.lambda_f == 0.0
+    lo, hi = e0.set.bounding_box()
     np.testing.assert_allclose([lo[0], hi[0]], [0.45, 0.95])
     assert est.contains(np.array([0.45])) and est.contains(np.array([0.95]))
     assert not est.contains(np.array([0.96]))
@@ -293,11 +298,10 @@ def test_estimate_set_is_the_ellipsoid_when_available():
     rng = np.random.default_rng(0)
     for p in rng.uniform(-1.5, 2.5, size=(200, 2)):
         assert bool(e.set.contains(p, tol=0.0)) == est.contains(p, tol=0.0)
-    lo, hi = e.extra["bounds"]
-    box_lo, box_hi = e.set.bounding_box()
-    np.testing.assert_allclose(lo, box_lo, atol=1e-12)
-    np.testing.assert_allclose(hi, box_hi, atol=1e-12)
-    np.testing.assert_allclose(e.extra["sigma"], (hi - lo) / 2)
+    lo, hi = e.set.bounding_box()
+    np.testing.assert_allclose(e.theta_hat - e.radius, lo, atol=1e-12)
+    np.testing.assert_allclose(e.theta_hat + e.radius, hi, atol=1e-12)
+    np.testing.assert_allclose(e.radius, (hi - lo) / 2)
     assert np.isclose(e.size, np.max((hi - lo) / 2))
 
 

@@ -19,8 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ampc.control.base import ControlAction, Controller, Plant, SolveInfo, SolveStatus
+from ampc.control import ControlAction, Controller, SolveInfo, SolveStatus
 from ampc.experiments.registry import Experiment, ExperimentOutput, RunSpec, register
+from ampc.models import Plant
 from ampc.plots import state_input_figure
 from ampc.sim.result import Audit, SimulationResult
 

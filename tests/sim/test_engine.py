@@ -5,15 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ampc.control.base import (
-    ControlAction,
-    Controller,
-    Estimator,
-    ParameterEstimate,
-    Plant,
-    SolveInfo,
-    SolveStatus,
-)
+from ampc.control import ControlAction, Controller, SolveInfo, SolveStatus
+from ampc.estimation import Estimator, ParameterEstimate
+from ampc.models import Plant
 from ampc.sim import ConstraintSpec, simulate
 from ampc.sim.engine import count_constraint_violations
 

@@ -46,7 +46,8 @@ import casadi as ca
 import numpy as np
 
 from ampc._validation import as_array, as_int, as_matrix, as_scalar, as_spd, as_vector
-from ampc.control.base import ControlAction, Controller, ParameterEstimate, SolveInfo, SolveStatus
+from ampc.control.base import ControlAction, Controller, SolveInfo, SolveStatus
+from ampc.estimation.base import ParameterEstimate
 from ampc.models.agv import (
     PathReference,
     euler_step,
@@ -421,7 +422,7 @@ class ALMPC(Controller):
     """Adaptive learning MPC, Alg. 6.1.
 
     At each instant: read ``r_hat(k) = estimate.theta_hat[0]`` and
-    ``sigma(k) = estimate.extra["sigma"]`` (the prior ``r0_bar``, ``sigma_check`` when no
+    ``sigma(k) = estimate.radius`` (the prior ``r0_bar``, ``sigma_check`` when no
     estimate is given), compute ``alpha(k)`` (6.14) and the radii (6.15), solve (6.16)
     warm-started from the shifted previous solution, apply ``u*(0|k)``.
 
@@ -479,11 +480,12 @@ class ALMPC(Controller):
             if th.size < 1 or not np.isfinite(th[0]) or th[0] <= 0:
                 raise ValueError(f"estimate.theta_hat[0] = r_hat must be > 0, got {th}")
             r_hat = float(th[0])
-            if "sigma" not in estimate.extra:
-                raise ValueError('estimate.extra must hold "sigma" (sigma(k) of Sec. 6.3.2)')
-            sigma = as_scalar(
-                'estimate.extra["sigma"]', estimate.extra["sigma"], nonnegative=True
-            )
+            if not estimate.has_radius:
+                raise ValueError(
+                    "estimate.radius must hold sigma(k) of Sec. 6.3.2 (the bound "
+                    "|r* - r_hat| <= sigma(k)); this estimator gives none"
+                )
+            sigma = as_scalar("estimate.radius", estimate.scalar_radius(), nonnegative=True)
         alpha = shrinkage_rate(sigma, c.xi_e, c.xi_alpha, c.sigma_max)
         return r_hat, sigma, alpha
 

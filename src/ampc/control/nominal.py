@@ -35,7 +35,8 @@ import scipy.linalg as sla
 import scipy.sparse as sp
 
 from ampc._validation import as_array, as_int, as_matrix, as_scalar, as_vector
-from ampc.control.base import ControlAction, Controller, ParameterEstimate, SolveInfo, SolveStatus
+from ampc.control.base import ControlAction, Controller, SolveInfo, SolveStatus
+from ampc.estimation.base import ParameterEstimate
 
 __all__ = ["LinearMPC", "NonlinearMPC", "dare_terminal", "halfspaces"]
 

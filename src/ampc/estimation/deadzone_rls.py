@@ -7,7 +7,7 @@ Contents
 * :func:`deadzone_rls_step` -- one update (6.11a)-(6.11f), a pure function.
 * :func:`initial_state` -- the prior ``theta_hat(0)``, ``psi(0) = psi0 I``,
   ``sigma_hat(0)``.
-* :class:`DeadZoneRLS` -- the :class:`~ampc.control.base.Estimator` wrapping them.
+* :class:`DeadZoneRLS` -- the :class:`~ampc.estimation.base.Estimator` wrapping them.
 
 The thesis writes the estimator for the scalar head-point distance ``r`` of the AGV; it
 is written here for a parameter ``theta in R^n`` with a scalar measurement
@@ -54,9 +54,9 @@ from typing import Any
 import numpy as np
 
 from ampc._validation import as_matrix, as_scalar, as_spd, as_vector
-from ampc.control.base import Estimator, ParameterEstimate
 from ampc.errors import EmptySetError
-from ampc.sets.ellipsoid import Ellipsoid
+from ampc.estimation.base import Estimator, ParameterEstimate
+from ampc.sets import Ellipsoid, Polytope
 
 __all__ = [
     "DeadZoneRLS",
@@ -355,32 +355,32 @@ class DeadZoneRLS(Estimator):
 
     @property
     def estimate(self) -> ParameterEstimate:
-        """Point estimate, set ``R(k)`` and ``size = max half-width`` (``sigma(k)``).
+        """Point estimate ``theta_hat(k)``, the set ``R(k)`` and its radius ``sigma(k)``.
 
-        ``set`` is an :class:`ampc.sets.ellipsoid.Ellipsoid` with shape
-        ``sigma_hat^2 psi`` when that module is available and the set is not degenerate
-        (``sigma_hat > 0``), else ``None``. ``extra`` holds ``sigma`` (scalar for n = 1,
-        else the per-coordinate half-widths), ``sigma_hat``, ``psi``, ``lambda_f`` (of the
-        latest update) and ``bounds = (lo, hi)``, the bounding box of ``R(k)``.
+        ``set`` is ``R(k)``: for one parameter the interval
+        ``[theta_hat - sigma, theta_hat + sigma]`` as a box :class:`~ampc.sets.Polytope`;
+        for several the :class:`~ampc.sets.Ellipsoid` with shape ``sigma_hat^2 psi``
+        (``None`` once it has collapsed numerically). ``radius`` is ``sigma(k)`` of
+        Sec. 6.3.2 (a scalar for one parameter, else the per-coordinate half-widths
+        ``sqrt(psi_ii) sigma_hat``), ``bound`` is ``sigma_hat(k)`` and ``size`` the largest
+        half-width. ``psi`` and ``lambda_f`` are on :attr:`state`.
         """
         st = self.state
-        # Built once per state (the controller and the engine both ask every step); its
-        # arrays are read-only so the cached record cannot be altered by a caller.
+        # Built once per state (the controller and the engine both ask every step).
         if self._estimate_of is st:
             return self._estimate
         hw = st.half_widths
-        sigma: float | np.ndarray = float(hw[0]) if st.n == 1 else _read_only(hw)
+        if st.n == 1:
+            set_: Any = Polytope.box(st.theta_hat - hw, st.theta_hat + hw)
+            radius: float | np.ndarray = float(hw[0])
+        else:
+            set_, radius = _ellipsoid(st), hw
         self._estimate = ParameterEstimate(
-            theta_hat=_read_only(st.theta_hat),
-            set=_ellipsoid(st),
+            theta_hat=st.theta_hat,
+            set=set_,
             size=float(hw.max()),
-            extra={
-                "sigma": sigma,
-                "sigma_hat": st.sigma_hat,
-                "psi": float(st.psi[0, 0]) if st.n == 1 else _read_only(st.psi),
-                "lambda_f": st.lambda_f,
-                "bounds": (_read_only(st.theta_hat - hw), _read_only(st.theta_hat + hw)),
-            },
+            radius=radius,
+            bound=st.sigma_hat,
         )
         self._estimate_of = st
         return self._estimate
@@ -397,12 +397,6 @@ class DeadZoneRLS(Estimator):
         v = st.lyapunov(theta)
         slack = tol * np.sqrt(max(float(np.linalg.eigvalsh(st.psi_inv).max()), 0.0))
         return bool(np.sqrt(max(v, 0.0)) <= st.sigma_hat + slack)
-
-
-def _read_only(a: np.ndarray) -> np.ndarray:
-    out = np.array(a, dtype=float)
-    out.setflags(write=False)
-    return out
 
 
 def _ellipsoid(state: DeadZoneRLSState) -> Any:

@@ -1,5 +1,6 @@
 """ampc.models: system classes, discretisation and the thesis's example plants.
 
+* :mod:`ampc.models.base` -- the :class:`Plant` interface and the seed rule;
 * :mod:`ampc.models.linear` -- :class:`LinearParametricSystem` (eq. (3.1)) and
   :class:`LinearParametricPlant`;
 * :mod:`ampc.models.nonlinear` -- :class:`AffineNonlinearSystem` (eq. (2.13)) and
@@ -11,6 +12,7 @@
 """
 
 from ampc.models.agv import AGVPlant, PathReference, lemniscate_reference
+from ampc.models.base import Plant, seed_rule
 from ampc.models.discretisation import as_casadi_function, discretise_euler, discretise_rk4
 from ampc.models.examples import (
     Ch3LinearExample,
@@ -30,6 +32,7 @@ __all__ = [
     "LinearParametricPlant",
     "LinearParametricSystem",
     "NonlinearPlant",
+    "Plant",
     "PathReference",
     "as_casadi_function",
     "ch3_linear_example",
@@ -37,4 +40,5 @@ __all__ = [
     "discretise_euler",
     "discretise_rk4",
     "lemniscate_reference",
+    "seed_rule",
 ]

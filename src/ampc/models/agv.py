@@ -45,7 +45,7 @@ import numpy as np
 from scipy.optimize import minimize_scalar
 
 from ampc._validation import as_array, as_int, as_matrix, as_scalar, as_vector
-from ampc.control.base import Plant
+from ampc.models.base import Plant
 
 __all__ = [
     "AGVPlant",

@@ -5,7 +5,7 @@ Inside:
 * :class:`LinearParametricSystem` -- ``x+ = A(theta) x + B(theta) u (+ w)`` with
   ``A(theta) = A0 + sum_i A_i theta_i`` and ``B(theta) = B0 + sum_i B_i theta_i``
   (Sec. 3.2);
-* :class:`LinearParametricPlant` -- a :class:`~ampc.control.base.Plant` holding the
+* :class:`LinearParametricPlant` -- a :class:`~ampc.models.base.Plant` holding the
   true parameter (constant ``theta*``, a given sequence, or a seeded generator) and an
   optional seeded additive disturbance;
 * :class:`LazySequence` -- the lazy, seeded parameter / disturbance sequences both
@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from ampc._validation import as_array, as_matrix, as_scalar, as_vector
-from ampc.control.base import Plant
+from ampc.models.base import Plant
 
 __all__ = ["LinearParametricPlant", "LinearParametricSystem", "LazySequence"]
 

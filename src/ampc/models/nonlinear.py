@@ -5,7 +5,7 @@ Inside:
 * :class:`AffineNonlinearSystem` -- ``x+ = f(x, u) + g(x, u) v + d`` (eq. (2.13)), with
   ``f`` and ``g`` given as CasADi Functions or Python callables of CasADi symbols;
   numeric evaluation and the CasADi Functions ``f_fun``, ``g_fun``, ``F_fun``;
-* :class:`NonlinearPlant` -- a :class:`~ampc.control.base.Plant` with the true
+* :class:`NonlinearPlant` -- a :class:`~ampc.models.base.Plant` with the true
   parameter sequence ``v_k`` and a seeded disturbance ``d_k``.
 """
 
@@ -19,7 +19,7 @@ import casadi as ca
 import numpy as np
 
 from ampc._validation import as_array, as_int, as_matrix, as_scalar, as_vector
-from ampc.control.base import Plant
+from ampc.models.base import Plant
 from ampc.models.discretisation import as_casadi_function
 from ampc.models.linear import LazySequence
 

@@ -23,7 +23,9 @@ from typing import Any
 import numpy as np
 
 from ampc._validation import as_int, as_scalar, as_vector
-from ampc.control.base import ControlAction, Controller, Estimator, Plant, SolveStatus
+from ampc.control.base import ControlAction, Controller, SolveStatus
+from ampc.estimation.base import Estimator
+from ampc.models.base import Plant
 from ampc.sim import metrics as _metrics
 from ampc.sim.result import Audit, ConstraintSpec, SimulationResult
 
