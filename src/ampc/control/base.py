@@ -36,6 +36,9 @@ class SolveStatus:
     SUBOPTIMAL = "suboptimal"  #: solver stopped early with a usable, feasible point
     FALLBACK = "fallback"  #: solve failed; a declared fallback input was applied
     NO_SOLVE = "no_solve"  #: no optimisation at this instant (e.g. an explicit law)
+    #: a solver result that is no usable solution (``QPSolution`` / ``NLPResult`` only:
+    #: a controller turns it into ``FALLBACK``)
+    FAILED = "failed"
 
 
 @dataclass(frozen=True)
