@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -19,6 +20,7 @@ from ampc.control.almpc import (
     robustness_bounds,
     shrinkage_rate,
 )
+from ampc.control.ocp import NLPResult
 from ampc.estimation import ParameterEstimate
 from ampc.estimation.deadzone_rls import DeadZoneRLS
 from ampc.models.agv import AGVPlant, agv_regression, euler_step, lemniscate_reference
@@ -27,6 +29,18 @@ from ampc.sim import simulate
 
 X0 = np.array([0.2, -0.2, math.pi / 2])
 REF = lemniscate_reference()
+
+
+PRIOR = ParameterEstimate(theta_hat=np.array([0.7]), radius=0.25)  # r0_bar, sigma_check
+
+
+def _failed(solver_status: str) -> NLPSolution:
+    """An NLPSolution of a solve that did not converge."""
+    nan = np.full(16, np.nan)
+    res = NLPResult(nan, nan, np.zeros(6), np.nan, np.zeros(6), SolveStatus.FAILED,
+                    solver_status, 3, np.inf, 0.0)
+    return NLPSolution(res, np.zeros((5, 2)), np.zeros(6), np.nan, 0.0, np.zeros((6, 3)),
+                       np.zeros((6, 2)))
 
 
 def _estimator() -> DeadZoneRLS:
@@ -147,8 +161,7 @@ def test_fallback_shifted_previous_then_terminal_law(monkeypatch):
     ctl.reset(X0)
     first = ctl.act(X0, 0)
     assert not first.info.failed
-    failed = NLPSolution(False, "Maximum_Iterations_Exceeded", np.zeros((5, 2)), np.zeros(6),
-                         np.nan, 0.0, np.zeros((6, 3)), np.zeros((6, 2)), np.zeros(6), 300)
+    failed = _failed("Maximum_Iterations_Exceeded")
     monkeypatch.setattr(ctl.nlp, "solve", lambda *a, **k: (failed, {}))
     names = []
     for k in range(1, 7):
@@ -194,11 +207,9 @@ def test_fast_sqp_closed_loop_identical_to_ipopt():
 
 def test_sqp_failure_is_retried_with_ipopt_before_any_fallback(monkeypatch):
     ctl = ALMPC(ALMPCConfig(solver="sqp"), REF)
-    reference = ALMPC(ALMPCConfig(solver="ipopt"), REF).act(X0, 0)
+    reference = ALMPC(ALMPCConfig(solver="ipopt"), REF).act(X0, 0, PRIOR)
     original = ctl.nlp.solve
-    failed = NLPSolution(False, "Search_Direction_Becomes_Too_Small", np.zeros((5, 2)),
-                         np.zeros(6), np.nan, 0.0, np.zeros((6, 3)), np.zeros((6, 2)),
-                         np.zeros(6), 3)
+    failed = _failed("Search_Direction_Becomes_Too_Small")
     calls = []
 
     def flaky(*args, use_ipopt=False, **kwargs):
@@ -206,8 +217,21 @@ def test_sqp_failure_is_retried_with_ipopt_before_any_fallback(monkeypatch):
         return original(*args, use_ipopt=True, **kwargs) if use_ipopt else (failed, {})
 
     monkeypatch.setattr(ctl.nlp, "solve", flaky)
-    act = ctl.act(X0, 0)
+    act = ctl.act(X0, 0, PRIOR)
     assert calls == [False, True]
     assert act.info.status == SolveStatus.OPTIMAL and not act.info.failed
     assert "->ipopt" in act.info.solver_status
     np.testing.assert_allclose(act.inputs, reference.inputs, atol=1e-8)
+
+
+def test_almpc_without_estimate_warns_once_and_uses_the_prior():
+    cfg = ALMPCConfig()
+    ctl = ALMPC(cfg, REF)
+    with pytest.warns(RuntimeWarning, match="no parameter estimate"):
+        first = ctl.act(X0, 0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        ctl.act(X0, 1)  # no second warning
+    assert first.info.extra["r_hat"] == cfg.r_nominal
+    np.testing.assert_allclose(first.inputs, ALMPC(cfg, REF).act(X0, 0, PRIOR).inputs,
+                               atol=1e-12)

@@ -1,4 +1,4 @@
-"""Tests of the nominal MPCs (2.12): :class:`LinearMPC` (OSQP) and :class:`NonlinearMPC`."""
+"""Tests of the nominal MPCs (2.12): :class:`LinearMPC` (ParametricQP) and :class:`NonlinearMPC`."""
 
 from __future__ import annotations
 
@@ -125,7 +125,7 @@ def test_infeasible_initial_state_gives_fallback_and_is_audited():
     # N = 2 from x0 = [8, 8] with |u| <= 1.5 cannot reach the terminal box |x| <= 3
     mpc = LinearMPC(A_STAR, B_STAR, EX.Q, EX.R, 2, EX.state_constraints, U_TIGHT, XF)
     _, info = mpc.solve(EX.x0)
-    assert info.status == SolveStatus.FALLBACK and info.failed
+    assert info.status == SolveStatus.FAILED and info.failed
     assert "infeasible" in info.solver_status
     plant = LinearParametricPlant(EX.system, EX.theta_true)
     cons = ConstraintSpec(state=Box(-EX.x_max, EX.x_max), input=Box([-1.5], [1.5]))
@@ -218,7 +218,7 @@ def test_nmpc_on_linear_model_equals_linear_mpc_along_closed_loop():
     lin = LinearMPC(A_STAR, B_STAR, EX.Q, EX.R, EX.N, EX.state_constraints, U_TIGHT, XF)
     nl = NonlinearMPC(
         AffineNonlinearSystem.from_linear(A_STAR, B_STAR), EX.Q, EX.R, EX.N, P,
-        EX.state_constraints, U_TIGHT, terminal_polytope=XF, terminal_gain=K,
+        EX.state_constraints, U_TIGHT, terminal_set=XF, terminal_gain=K,
     )
     plant = LinearParametricPlant(EX.system, EX.theta_true)
     res_l = simulate(plant, lin, EX.x0, 12)
@@ -236,7 +236,7 @@ def test_nmpc_casadi_function_model_and_parameter():
     x, u, p = ca.SX.sym("x", 2), ca.SX.sym("u", 1), ca.SX.sym("p", 2)
     F = ca.Function("F", [x, u, p], [ca.mtimes(ca.DM(A_STAR), x) + ca.mtimes(ca.DM(B_STAR), u) + p])
     P, _ = dare_terminal(A_STAR, B_STAR, EX.Q, EX.R)
-    nl = NonlinearMPC(F, EX.Q, EX.R, 5, P, input_bounds=U_TIGHT)
+    nl = NonlinearMPC(F, EX.Q, EX.R, 5, P, input_constraints=U_TIGHT)
     assert nl.n_p == 2
     U0, i0 = nl.solve(np.array([1.0, 1.0]))
     U1, i1 = nl.solve(np.array([1.0, 1.0]), p=np.array([0.5, 0.0]))
@@ -288,7 +288,7 @@ def test_nmpc_validation():
     model = AffineNonlinearSystem.from_linear(A_STAR, B_STAR)
     with pytest.raises(TypeError, match="model"):
         NonlinearMPC(object(), EX.Q, EX.R, 5, P)
-    with pytest.raises(ValueError, match="P must have shape"):
+    with pytest.raises(ValueError, match="terminal_cost must have shape"):
         NonlinearMPC(model, EX.Q, EX.R, 5, np.eye(3))
     with pytest.raises(ValueError, match="terminal_level"):
         NonlinearMPC(model, EX.Q, EX.R, 5, P, terminal_level=-1.0)

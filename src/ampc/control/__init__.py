@@ -2,6 +2,9 @@
 
 * :mod:`ampc.control.base` -- the :class:`Controller` interface and its records
   (:class:`ControlAction`, :class:`SolveInfo`, :class:`SolveStatus`);
+* :mod:`ampc.control.ocp` -- the build-once optimisation layer the controllers share
+  (:class:`~ampc.control.ocp.ParametricQP`, :class:`~ampc.control.ocp.ParametricNLP`,
+  the fallback policy and the warm-start shift);
 * :mod:`ampc.control.nominal` -- nominal MPC (2.12): :class:`LinearMPC` and
   :class:`NonlinearMPC`;
 * :mod:`ampc.control.almpc_design`, :mod:`ampc.control.almpc` -- Ch.6 robustness-constraint

@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -47,6 +48,9 @@ import numpy as np
 
 from ampc._validation import as_array, as_int, as_matrix, as_scalar, as_spd, as_vector
 from ampc.control.base import ControlAction, Controller, SolveInfo, SolveStatus
+from ampc.control.ocp import FallbackPolicy, NLPResult, ParametricNLP, shift_stages, solve_info
+from ampc.control.ocp.nlp import default_options
+from ampc.control.ocp.solve_policy import USABLE
 from ampc.estimation.base import ParameterEstimate
 from ampc.models.agv import (
     PathReference,
@@ -108,6 +112,11 @@ class ALMPCConfig:
         Solver tolerance (KKT), tight so that both solvers give the same optimum.
     slack_tol
         A slack above this (m^2) counts as active.
+    jit
+        Compile the NLP's functions to C (when a compiler is present; see
+        :class:`~ampc.control.ocp.ParametricNLP`).
+    feas_tol
+        Largest bound/constraint violation of a solution counted optimal.
     """
 
     T: int = 5
@@ -129,11 +138,13 @@ class ALMPCConfig:
     solver: str = "ipopt"
     tol: float = 1e-12
     slack_tol: float = 1e-8
+    jit: bool = False
+    feas_tol: float = 1e-6
 
     def __post_init__(self) -> None:
         as_int("T", self.T)
         for name in ("dt", "epsilon", "xi_alpha", "xi_u", "v_max", "omega_max", "r_nominal",
-                     "penalty", "tol", "slack_tol"):
+                     "penalty", "tol", "slack_tol", "feas_tol"):
             as_scalar(name, getattr(self, name), positive=True)
         as_scalar("xi_e", self.xi_e, nonnegative=True)
         as_scalar("sigma_max", self.sigma_max, nonnegative=True)
@@ -183,16 +194,14 @@ def robustness_bounds(T: int, alpha: float, epsilon: float, xi_x: float) -> np.n
 
 @dataclass(frozen=True)
 class NLPSolution:
-    """One solve of (6.16).
+    """One solve of (6.16): the solver result and what it means for the AGV.
 
     Attributes
     ----------
-    success
-        The solver reported convergence.
-    solver_status
-        Its status string.
+    result
+        The :class:`~ampc.control.ocp.NLPResult` (status checked against the bounds).
     inputs
-        ``(T, 2)`` optimal ``u(l|k)``.
+        ``(T, 2)`` optimal ``u(l|k)``, clipped onto ``U``.
     slack
         ``(T+1,)`` slacks of the robustness constraints.
     cost
@@ -203,22 +212,37 @@ class NLPSolution:
         ``(T+1, 3)`` predicted nominal states.
     p_e
         ``(T+1, 2)`` predicted position errors.
-    lam_g
-        Multipliers of the robustness constraints.
-    iterations
-        Solver iterations.
     """
 
-    success: bool
-    solver_status: str
+    result: NLPResult
     inputs: np.ndarray
     slack: np.ndarray
     cost: float
     penalty: float
     eta: np.ndarray
     p_e: np.ndarray
-    lam_g: np.ndarray
-    iterations: int
+
+    @property
+    def status(self) -> str:
+        return self.result.status
+
+    @property
+    def solver_status(self) -> str:
+        return self.result.solver_status
+
+    @property
+    def success(self) -> bool:
+        """The solver converged to a point within the bounds (optimal)."""
+        return self.result.ok
+
+    @property
+    def lam_g(self) -> np.ndarray:
+        """Multipliers of the robustness constraints."""
+        return self.result.lam_g
+
+    @property
+    def iterations(self) -> int:
+        return self.result.iterations
 
 
 class RobustnessConstraintNLP:
@@ -272,58 +296,39 @@ class RobustnessConstraintNLP:
         J += ca.bilin(P, peT, peT)
         g.append(ca.sumsqr(peT) - b[T] ** 2 - s[T])
         w = ca.vertcat(ca.vec(u), s)
-        p = ca.vertcat(eta0, ca.vec(eta_s), ca.vec(u_s), r, b)
         obj = J + config.penalty * ca.sum1(s)
         self.n_w = int(w.numel())
         self.n_g = T + 1
-        nlp = {"x": w, "p": p, "f": obj, "g": ca.vertcat(*g)}
-        self._solver = self._make_solver(nlp, solver)
-        self._ipopt = self._solver if solver == "ipopt" else self._make_solver(nlp, "ipopt")
-        self._predict = ca.Function(
-            "predict", [w, p], [J, ca.horzcat(*etas).T, ca.horzcat(*pes).T]
-        )
         ub_u = np.tile([config.v_max, config.omega_max], T)
         self._lbx = np.concatenate([-ub_u, np.zeros(T + 1)])
         self._ubx_soft = np.concatenate([ub_u, np.full(T + 1, np.inf)])
         self._ubx_hard = np.concatenate([ub_u, np.zeros(T + 1)])
-        self._ubg = np.zeros(T + 1)
-        self._lbg = np.full(T + 1, -np.inf)
+        problem = (w, obj, ca.vertcat(*g),
+                   {"eta0": eta0, "eta_s": eta_s, "u_s": u_s, "r_hat": r, "b": b})
+        self._solver = self._make_solver(problem, solver)
+        self._ipopt = self._solver if solver == "ipopt" else self._make_solver(problem, "ipopt")
+        self._hard = {id(self._solver): False, id(self._ipopt): False}
+        p = ca.vertcat(*(ca.vec(v) for v in problem[3].values()))
+        self._predict = ca.Function(
+            "predict", [w, p], [J, ca.horzcat(*etas).T, ca.horzcat(*pes).T]
+        )
 
-    def _make_solver(self, nlp: dict[str, Any], solver: str) -> ca.Function:
-        tol = self.config.tol
+    def _make_solver(self, problem: tuple[Any, ...], solver: str) -> ParametricNLP:
+        c = self.config
+        tol = c.tol
         if solver == "ipopt":
-            opts = {
-                "expand": True,
-                "print_time": False,
-                "ipopt.print_level": 0,
-                "ipopt.sb": "yes",
-                "ipopt.tol": tol,
-                "ipopt.acceptable_tol": 1e-8,
-                "ipopt.constr_viol_tol": tol,
-                "ipopt.max_iter": 300,
-                "ipopt.warm_start_init_point": "yes",
-                "ipopt.warm_start_bound_push": 1e-9,
-                "ipopt.warm_start_mult_bound_push": 1e-9,
-                "ipopt.mu_init": 1e-3,
-            }
-            return ca.nlpsol("almpc_ipopt", "ipopt", nlp, opts)
-        opts = {
-            "expand": True,
-            "print_time": False,
-            "print_header": False,
-            "print_iteration": False,
-            "print_status": False,
-            "qpsol": "qrqp",
-            "qpsol_options": {"print_iter": False, "print_header": False, "print_info": False,
-                              "error_on_fail": False},
-            "convexify_strategy": "eigen-clip",
-            "max_iter": 100,
-            "tol_pr": tol,
-            "tol_du": tol,
-            "min_step_size": 1e-14,
-            "error_on_fail": False,
-        }
-        return ca.nlpsol("almpc_sqp", "sqpmethod", nlp, opts)
+            opts = {"ipopt.tol": tol, "ipopt.acceptable_tol": 1e-8,
+                    "ipopt.constr_viol_tol": tol, "ipopt.max_iter": 300,
+                    "ipopt.warm_start_init_point": "yes",
+                    "ipopt.warm_start_bound_push": 1e-9,
+                    "ipopt.warm_start_mult_bound_push": 1e-9, "ipopt.mu_init": 1e-3}
+        else:
+            opts = default_options("sqp", tol, max_iter=100)
+        w, f, g, params = problem
+        return ParametricNLP(w, f, g, params, lbw=self._lbx, ubw=self._ubx_soft,
+                             lbg=np.full(self.n_g, -np.inf), ubg=np.zeros(self.n_g),
+                             solver=solver, jit=c.jit, options=opts, feas_tol=c.feas_tol,
+                             name=f"almpc_{solver}")
 
     def parameters(
         self, eta0: np.ndarray, eta_s: np.ndarray, u_s: np.ndarray, r_hat: float,
@@ -344,8 +349,8 @@ class RobustnessConstraintNLP:
         if b.shape != (T + 1,) or np.any(b <= 0):
             raise ValueError(f"bounds must be {T + 1} positive radii, got {b}")
         r = as_scalar("r_hat", r_hat, positive=True)
-        arr = np.concatenate([e0, es.reshape(-1), us[:T].reshape(-1),
-                              [r], b])
+        # the stacking order of the NLP's named parameters (eta0, eta_s, u_s, r_hat, b)
+        arr = np.concatenate([e0, es.reshape(-1), us[:T].reshape(-1), [r], b])
         if not np.all(np.isfinite(arr)):
             raise ValueError("NLP parameters contain non-finite values")
         return arr
@@ -371,60 +376,33 @@ class RobustnessConstraintNLP:
 
         Returns the solution and the raw primal/dual vectors for warm starting.
         """
-        solver = self._ipopt if use_ipopt else self._solver
-        args: dict[str, Any] = {
-            "p": params,
-            "lbx": self._lbx,
-            "ubx": self._ubx_hard if hard else self._ubx_soft,
-            "lbg": self._lbg,
-            "ubg": self._ubg,
-        }
-        if w0 is not None:
-            args["x0"] = w0
-        if lam_x0 is not None:
-            args["lam_x0"] = lam_x0
-        if lam_g0 is not None:
-            args["lam_g0"] = lam_g0
-        sol = solver(**args)
-        st = solver.stats()
-        w = np.asarray(sol["x"]).reshape(-1)
+        nlp = self._ipopt if use_ipopt else self._solver
+        if self._hard[id(nlp)] != hard:
+            nlp.set_bounds(ubw=self._ubx_hard if hard else self._ubx_soft)
+            self._hard[id(nlp)] = hard
+        res = nlp.solve(params, w0, lam_x0, lam_g0)
         T = self.T
         # IPOPT relaxes bounds by ~1e-8 (bound_relax_factor): clip onto U so the applied
         # input is admissible exactly; the prediction is made with the clipped inputs.
-        u = np.clip(w[: 2 * T], self._lbx[: 2 * T], self._ubx_hard[: 2 * T]).reshape(T, 2)
-        s = np.maximum(w[2 * T :], 0.0)
+        u = np.clip(res.w[: 2 * T], self._lbx[: 2 * T], self._ubx_hard[: 2 * T]).reshape(T, 2)
+        s = np.maximum(res.w[2 * T:], 0.0)
         J, eta, pe = self._predict(np.concatenate([u.reshape(-1), s]), params)
-        success = bool(st.get("success", False))
-        status = str(st.get("return_status", ""))
-        if not np.all(np.isfinite(w)):
-            success = False
         out = NLPSolution(
-            success=success,
-            solver_status=status,
-            inputs=u,
-            slack=s,
-            cost=float(J),
-            penalty=float(self.config.penalty * s.sum()),
-            eta=np.asarray(eta),
+            result=res, inputs=u, slack=s, cost=float(J),
+            penalty=float(self.config.penalty * s.sum()), eta=np.asarray(eta),
             p_e=np.asarray(pe),
-            lam_g=np.asarray(sol["lam_g"]).reshape(-1),
-            iterations=int(st.get("iter_count", -1)),
         )
-        raw = {
-            "x": w,
-            "lam_x": np.asarray(sol["lam_x"]).reshape(-1),
-            "lam_g": np.asarray(sol["lam_g"]).reshape(-1),
-        }
-        return out, raw
+        return out, {"x": res.w, "lam_x": res.lam_w, "lam_g": res.lam_g}
 
 
 class ALMPC(Controller):
     """Adaptive learning MPC, Alg. 6.1.
 
     At each instant: read ``r_hat(k) = estimate.theta_hat[0]`` and
-    ``sigma(k) = estimate.radius`` (the prior ``r0_bar``, ``sigma_check`` when no
-    estimate is given), compute ``alpha(k)`` (6.14) and the radii (6.15), solve (6.16)
-    warm-started from the shifted previous solution, apply ``u*(0|k)``.
+    ``sigma(k) = estimate.radius``, compute ``alpha(k)`` (6.14) and the radii (6.15),
+    solve (6.16) warm-started from the shifted previous solution, apply ``u*(0|k)``.
+    Without an estimate it runs on the prior (``r0_bar``, ``sigma_check``), i.e. as the
+    robust baseline, and warns once that it does.
 
     Parameters
     ----------
@@ -456,22 +434,28 @@ class ALMPC(Controller):
         self.reference = reference
         self.name = name
         self.nlp = RobustnessConstraintNLP(config)
+        u_max = np.array([config.v_max, config.omega_max])
+        self._fallback = FallbackPolicy(-u_max, u_max)
         self._warm: dict[str, np.ndarray] | None = None
-        self._prev_inputs: np.ndarray | None = None
-        self._prev_age = 0
+        self._warned_no_estimate = False
 
     # -- Controller interface -------------------------------------------------------
     def reset(self, x0: np.ndarray) -> None:
         """Clear the warm start and the fallback memory."""
         as_vector("x0", as_array("x0", x0).reshape(-1), 3)
         self._warm = None
-        self._prev_inputs = None
-        self._prev_age = 0
+        self._fallback.reset()
 
     def model_parameters(self, estimate: ParameterEstimate | None) -> tuple[float, float, float]:
         """``(r_hat, sigma, alpha)`` used at this instant (6.14)."""
         c = self.config
         if estimate is None:
+            if not self._warned_no_estimate:
+                warnings.warn(
+                    f"{self.name}: no parameter estimate given; using the prior r0_bar = "
+                    f"{c.r_nominal}, sigma_check = {c.sigma_max} (the adaptive controller "
+                    "then acts like the robust baseline)", RuntimeWarning, stacklevel=3)
+                self._warned_no_estimate = True
             r_hat, sigma = c.r_nominal, c.sigma_max
         else:
             if not isinstance(estimate, ParameterEstimate):
@@ -502,7 +486,7 @@ class ALMPC(Controller):
         eta_s, u_s = self.reference.window(int(k), c.T, c.dt)
         params = self.nlp.parameters(eta, eta_s, u_s, r_hat, bounds)
         w0, lx, lg = self._warm_start()
-        solver_status = ""
+        sol: NLPSolution | None = None
         try:
             sol, raw = self.nlp.solve(params, w0, lx, lg)
             solver_status = sol.solver_status
@@ -511,34 +495,27 @@ class ALMPC(Controller):
                 sol, raw = self.nlp.solve(params, w0, lx, lg, use_ipopt=True)
                 solver_status = f"{solver_status}->ipopt:{sol.solver_status}"
         except RuntimeError as exc:  # CasADi evaluation error: treat as a failed solve
-            sol, raw = None, None
             solver_status = f"error: {exc}"
-        if sol is not None and sol.success:
+        extra: dict[str, Any] = {"alpha": alpha, "bounds": bounds, "r_hat": r_hat,
+                                 "sigma": sigma}
+        if sol is not None and sol.status in USABLE:
             self._warm = raw
-            self._prev_inputs = sol.inputs.copy()
-            self._prev_age = 0
-            slack_active = bool(np.max(sol.slack) > c.slack_tol)
-            info = SolveInfo(
-                status=SolveStatus.OPTIMAL,
-                solver_status=solver_status,
-                solve_time=time.perf_counter() - t0,
-                cost=sol.cost,
-                slack_active=slack_active,
-                extra={
-                    "predicted_eta": sol.eta,
-                    "predicted_p_e": sol.p_e,
-                    "inputs": sol.inputs,
-                    "alpha": alpha,
-                    "bounds": bounds,
-                    "slack": sol.slack,
-                    "penalty": sol.penalty,
-                    "r_hat": r_hat,
-                    "sigma": sigma,
-                    "iterations": sol.iterations,
-                },
-            )
-            return ControlAction(inputs=sol.inputs[:1].copy(), info=info)
-        return self._fallback(eta, eta_s, u_s, r_hat, sigma, alpha, bounds, solver_status, t0)
+            extra.update({"predicted_eta": sol.eta, "predicted_p_e": sol.p_e,
+                          "inputs": sol.inputs, "slack": sol.slack, "penalty": sol.penalty})
+            info = solve_info(sol.result, cost=sol.cost, solver_status=solver_status,
+                              solve_time=time.perf_counter() - t0,
+                              slack_active=bool(np.max(sol.slack) > c.slack_tol), extra=extra)
+            return self._fallback.action(sol.inputs, info, eta, k, self.name)
+        self._warm = None
+        failed = SolveInfo(SolveStatus.FAILED, solver_status, time.perf_counter() - t0,
+                           extra=extra)
+
+        def terminal_law(e: np.ndarray) -> np.ndarray:
+            """(6.13) around the reference at instant k with the model parameter r_hat."""
+            pe = position_error(e, eta_s[0])
+            return np.asarray(terminal_control_law(pe, eta_s[0, 2] - e[2], u_s[0], r_hat, c.K))
+
+        return self._fallback.action(None, failed, eta, k, self.name, terminal_law)
 
     # -- internals ------------------------------------------------------------------
     def _warm_start(self) -> tuple[np.ndarray | None, np.ndarray | None, np.ndarray | None]:
@@ -546,42 +523,8 @@ class ALMPC(Controller):
         if self._warm is None:
             return None, None, None
         T = self.config.T
-        w = self._warm["x"]
-        u = w[: 2 * T].reshape(T, 2)
-        s = w[2 * T :]
-        u_shift = np.vstack([u[1:], u[-1:]])
-        s_shift = np.concatenate([s[1:], s[-1:]])
-        return (
-            np.concatenate([u_shift.reshape(-1), s_shift]),
-            self._warm["lam_x"],
-            self._warm["lam_g"],
-        )
-
-    def _fallback(
-        self, eta: np.ndarray, eta_s: np.ndarray, u_s: np.ndarray, r_hat: float, sigma: float,
-        alpha: float, bounds: np.ndarray, solver_status: str, t0: float,
-    ) -> ControlAction:
-        """Declared fallback: shifted previous solution, else the clipped terminal law."""
-        c = self.config
-        self._warm = None
-        if self._prev_inputs is not None and self._prev_age + 1 < c.T:
-            self._prev_age += 1
-            u = self._prev_inputs[self._prev_age].copy()
-            name = "shifted_previous"
-        else:
-            self._prev_inputs = None
-            pe = position_error(eta, eta_s[0])
-            u = terminal_control_law(pe, eta_s[0, 2] - eta[2], u_s[0], r_hat, c.K)
-            name = "terminal_law"
-        u = np.clip(np.asarray(u, dtype=float), [-c.v_max, -c.omega_max], [c.v_max, c.omega_max])
-        info = SolveInfo(
-            status=SolveStatus.FALLBACK,
-            solver_status=solver_status,
-            solve_time=time.perf_counter() - t0,
-            fallback=name,
-            extra={"alpha": alpha, "bounds": bounds, "r_hat": r_hat, "sigma": sigma},
-        )
-        return ControlAction(inputs=u[None, :], info=info)
+        w = shift_stages(self._warm["x"], [(T, 2), (T + 1, 1)])
+        return w, self._warm["lam_x"], self._warm["lam_g"]
 
 
 class RMPC(ALMPC):

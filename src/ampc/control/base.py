@@ -76,7 +76,7 @@ class SolveInfo:
     @property
     def failed(self) -> bool:
         """True when the optimisation did not deliver a usable solution."""
-        return self.status == SolveStatus.FALLBACK
+        return self.status in (SolveStatus.FALLBACK, SolveStatus.FAILED)
 
 
 @dataclass(frozen=True)

@@ -3,44 +3,58 @@
 Inside:
 
 * :class:`LinearMPC` -- (2.12) for ``x+ = A x + B u`` with polytopic state, input,
-  mixed and terminal constraints and a quadratic cost, as a sparse QP in the stacked
-  ``(x, u)`` variables, built once and solved by OSQP; each step only the initial-state
-  bounds are updated in place (warm-started); :meth:`LinearMPC.update_model` changes the
-  values of ``A``, ``B`` in place (same sparsity) for the adaptive variants;
+  mixed and terminal constraints and a quadratic cost, as a sparse
+  :class:`~ampc.control.ocp.ParametricQP` in the stacked ``(x, u)`` variables, built
+  once; each step only the initial-state bounds (parameter ``"x0"``) are updated in
+  place; :meth:`LinearMPC.update_model` overwrites the model entries (parameter
+  ``"model"``, same sparsity) for the adaptive variants;
 * :class:`NonlinearMPC` -- (2.12) for ``x+ = F(x, u)`` (an
   :class:`~ampc.models.AffineNonlinearSystem` with the nominal / estimated parameter,
-  or a CasADi Function), multiple shooting, CasADi ``nlpsol`` with IPOPT built once,
-  warm-started from the shifted previous primal and dual solution;
-* helpers :func:`halfspaces` (constraint argument normalisation) and
-  :func:`dare_terminal` (terminal cost and gain from the discrete algebraic Riccati
-  equation).
+  or a CasADi Function), multiple shooting, a :class:`~ampc.control.ocp.ParametricNLP`
+  built once (IPOPT, or the fast SQP path with optional JIT), regulation or tracking of
+  a time-varying reference, warm-started from the shifted previous primal-dual solution;
+* :func:`dare_terminal` (terminal cost and gain from the discrete algebraic Riccati
+  equation); :func:`halfspaces` (re-exported from :mod:`ampc.control.ocp.constraints`).
 
-Failed solves are never applied silently. Both controllers use the same declared
-fallback: the shifted previous optimal input sequence (``"shifted_previous"``: at the
-``j``-th consecutive failure, ``u_{j|k-j}``) while it lasts, then the terminal law
-(``"terminal_law"``: ``u = K x``, saturated to the input box when the input constraints
-are a box). The decision is reported with :attr:`SolveStatus.FALLBACK`.
+Both controllers name their arguments alike: ``state_constraints``,
+``input_constraints``, ``terminal_set`` (a polytope), ``terminal_cost`` (the weight of
+``l_f``), ``terminal_gain`` (``K`` of the fallback terminal law). Failed solves are never
+applied silently: the declared fallback of :class:`~ampc.control.ocp.FallbackPolicy`
+(shifted previous plan, then the terminal law, clipped to the input box), reported with
+:attr:`SolveStatus.FALLBACK`.
 """
 
 from __future__ import annotations
 
-import logging
 import time
+import warnings
+from collections.abc import Callable
 from typing import Any
 
 import casadi as ca
 import numpy as np
-import osqp
 import scipy.linalg as sla
 import scipy.sparse as sp
 
 from ampc._validation import as_array, as_int, as_matrix, as_scalar, as_vector
-from ampc.control.base import ControlAction, Controller, SolveInfo, SolveStatus
+from ampc.control.base import ControlAction, Controller, SolveInfo
+from ampc.control.ocp import (
+    DEFAULT_QP_SOLVER,
+    QP_SOLVERS,
+    FallbackPolicy,
+    ParametricNLP,
+    ParametricQP,
+    box_of,
+    halfspaces,
+    is_box,
+    shift_stages,
+    solve_info,
+)
+from ampc.control.ocp.nlp import default_options
+from ampc.control.ocp.solve_policy import USABLE
 from ampc.estimation.base import ParameterEstimate
 
-__all__ = ["LinearMPC", "NonlinearMPC", "dare_terminal", "halfspaces"]
-
-log = logging.getLogger(__name__)
+__all__ = ["LinearMPC", "NonlinearMPC", "Reference", "dare_terminal", "halfspaces"]
 
 
 # ---------------------------------------------------------------------------- helpers
@@ -51,70 +65,6 @@ def _mat(
 ) -> np.ndarray:
     """``M`` as a finite matrix; a scalar or a 1-D array is read as one row (``atleast_2d``)."""
     return as_matrix(name, np.atleast_2d(as_array(name, M)), shape, square=square)
-
-
-def halfspaces(name: str, obj: Any, n: int) -> tuple[np.ndarray, np.ndarray] | None:
-    """``(H, h)`` with ``{z : H z <= h}`` from a constraint argument.
-
-    Accepts ``None``, a pair ``(H, h)``, an object with ``.A``/``.b`` (an H-polytope),
-    ``.H``/``.h``, or a box with ``.lower``/``.upper`` (or ``.lb``/``.ub``); infinite box
-    bounds are dropped.
-    """
-    if obj is None:
-        return None
-    if isinstance(obj, tuple | list) and len(obj) == 2:
-        H, h = obj
-    elif hasattr(obj, "A") and hasattr(obj, "b"):
-        H, h = obj.A, obj.b
-    elif hasattr(obj, "H") and hasattr(obj, "h"):
-        H, h = obj.H, obj.h
-    else:
-        lo = getattr(obj, "lower", getattr(obj, "lb", None))
-        hi = getattr(obj, "upper", getattr(obj, "ub", None))
-        if lo is None or hi is None:
-            raise TypeError(
-                f"{name} must be (H, h), a polytope with .A/.b or a box with .lower/.upper, "
-                f"got {type(obj).__name__}"
-            )
-        lo, hi = np.asarray(lo, float).ravel(), np.asarray(hi, float).ravel()
-        if lo.shape != (n,) or hi.shape != (n,):
-            raise ValueError(f"{name} box bounds must have shape ({n},)")
-        I = np.eye(n)
-        rows = [(I[i], hi[i]) for i in range(n) if np.isfinite(hi[i])]
-        rows += [(-I[i], -lo[i]) for i in range(n) if np.isfinite(lo[i])]
-        if not rows:
-            return None
-        return np.array([r for r, _ in rows]), np.array([b for _, b in rows])
-    Hm = np.atleast_2d(np.asarray(H, dtype=float))
-    hv = np.asarray(h, dtype=float).ravel()
-    if Hm.ndim != 2 or Hm.shape[1] != n:
-        raise ValueError(f"{name}: H must have {n} columns, got shape {Hm.shape}")
-    if hv.shape != (Hm.shape[0],):
-        raise ValueError(f"{name}: h must have {Hm.shape[0]} entries, got {hv.shape}")
-    if not (np.all(np.isfinite(Hm)) and np.all(np.isfinite(hv))):
-        raise ValueError(f"{name} contains non-finite values")
-    return Hm, hv
-
-
-def _box_of(hs: tuple[np.ndarray, np.ndarray] | None, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """Bounds implied by the rows of ``H`` that are ``+-`` unit vectors (others ignored)."""
-    lo, hi = np.full(n, -np.inf), np.full(n, np.inf)
-    if hs is None:
-        return lo, hi
-    H, h = hs
-    for row, b in zip(H, h, strict=True):
-        nz = np.flatnonzero(row)
-        if nz.size == 1:
-            i, c = nz[0], row[nz[0]]
-            if c > 0:
-                hi[i] = min(hi[i], b / c)
-            else:
-                lo[i] = max(lo[i], b / c)
-    return lo, hi
-
-
-def _is_box(hs: tuple[np.ndarray, np.ndarray] | None) -> bool:
-    return hs is None or all(np.count_nonzero(r) == 1 for r in hs[0])
 
 
 def dare_terminal(
@@ -129,52 +79,38 @@ def dare_terminal(
     return 0.5 * (P + P.T), K
 
 
-class _Fallback:
-    """The declared fallback: shifted previous plan, then the (saturated) terminal law."""
-
-    def __init__(self, K: np.ndarray | None, u_box: tuple[np.ndarray, np.ndarray]) -> None:
-        self.K, self.u_box = K, u_box
-        self.plan: np.ndarray | None = None
-        self.age = 0
-
-    def reset(self) -> None:
-        self.plan, self.age = None, 0
-
-    def store(self, U: np.ndarray) -> None:
-        self.plan, self.age = U.copy(), 0
-
-    def action(
-        self, U: np.ndarray | None, info: SolveInfo, x: np.ndarray, k: int, name: str, n_u: int
-    ) -> ControlAction:
-        """``u_{0|k}`` of a successful solve ``U`` (stored for later), else the fallback."""
-        if U is not None:
-            self.store(U)
-            return ControlAction(U[:1], info)
-        u, which = self.input(x, n_u)
-        log.warning("%s: solve failed at k=%d (%s); applying %s", name, k,
-                    info.solver_status, which)
-        info = SolveInfo(SolveStatus.FALLBACK, info.solver_status, info.solve_time,
-                         float("nan"), fallback=which, extra=info.extra)
-        return ControlAction(u[None, :], info)
-
-    def input(self, x: np.ndarray, n_u: int) -> tuple[np.ndarray, str]:
-        self.age += 1
-        if self.plan is not None and self.age < self.plan.shape[0]:
-            return self.plan[self.age].copy(), "shifted_previous"
-        if self.K is not None:
-            return np.clip(self.K @ x, *self.u_box), "terminal_law"
-        return np.clip(np.zeros(n_u), *self.u_box), "zero_input"
-
-
-def _common_args(Q: Any, R: Any, N: Any) -> tuple[np.ndarray, np.ndarray, int]:
+def _common_args(Q: Any, R: Any, N: Any, n_x: int, n_u: int) -> tuple[np.ndarray, np.ndarray, int]:
+    """Validated stage weights (``Q`` PSD, ``R`` PD, symmetrised) and horizon."""
     Qm = _mat("Q", Q, square=True)
     Rm = _mat("R", R, square=True)
     N = as_int("N", N)
+    if Qm.shape != (n_x, n_x):
+        raise ValueError(f"Q must have shape ({n_x}, {n_x}), got {Qm.shape}")
+    if Rm.shape != (n_u, n_u):
+        raise ValueError(f"R must have shape ({n_u}, {n_u}), got {Rm.shape}")
     if np.min(np.linalg.eigvalsh(0.5 * (Qm + Qm.T))) < -1e-12:
         raise ValueError("Q must be positive semidefinite")
     if np.min(np.linalg.eigvalsh(0.5 * (Rm + Rm.T))) <= 0:
         raise ValueError("R must be positive definite")
     return 0.5 * (Qm + Qm.T), 0.5 * (Rm + Rm.T), int(N)
+
+
+#: Old keyword names of NonlinearMPC, accepted with a DeprecationWarning.
+_NMPC_ALIASES = {"P": "terminal_cost", "state_bounds": "state_constraints",
+                 "input_bounds": "input_constraints", "terminal_polytope": "terminal_set",
+                 "ipopt_options": "options"}
+
+
+def _renamed(kwargs: dict[str, Any], aliases: dict[str, str], given: dict[str, Any]) -> None:
+    """Move deprecated keyword ``kwargs`` onto their new names in ``given`` (in place)."""
+    for old, value in kwargs.items():
+        if old not in aliases:
+            raise TypeError(f"unexpected keyword argument {old!r}")
+        new = aliases[old]
+        if given.get(new) is not None:
+            raise TypeError(f"both {old!r} and its new name {new!r} given")
+        warnings.warn(f"{old!r} is deprecated, use {new!r}", DeprecationWarning, stacklevel=3)
+        given[new] = value
 
 
 # ------------------------------------------------------------------------- linear MPC
@@ -197,22 +133,24 @@ class LinearMPC(Controller):
         Horizon.
     state_constraints, input_constraints, terminal_set
         ``(H, h)`` pairs or objects with ``.A``/``.b`` (or boxes), see :func:`halfspaces`.
-    mixed_constraints
-        ``(F, G)`` of ``F x + G u <= 1`` (3.2), optional.
     terminal_cost
         ``P``; default: the DARE solution of :func:`dare_terminal`.
+    mixed_constraints
+        ``(F, G)`` of ``F x + G u <= 1`` (3.2), optional.
     terminal_gain
         ``K`` of the fallback terminal law ``u = K x``; default: the LQR gain.
     solver
-        ``"osqp"`` (the only QP backend here).
-    eps_abs, eps_rel, max_iter, polish
-        OSQP settings (tight by default so that the constraints hold to ~1e-6).
+        QP backend, one of :data:`~ampc.control.ocp.QP_SOLVERS`.
+    residual_tol
+        Largest primal residual of a solution reported optimal.
+    settings
+        Backend settings (over the layer's tight defaults).
     name
         Name in tables.
 
     Notes
     -----
-    Variables ``z = [x_0, ..., x_N, u_0, ..., u_{N-1}]``; OSQP minimises
+    Variables ``z = [x_0, ..., x_N, u_0, ..., u_{N-1}]``; the QP minimises
     ``0.5 z'Hz`` with ``H = 2 blkdiag(Q, ..., Q, P, R, ..., R)``, so its objective value
     is the MPC cost ``J_N`` itself.
     """
@@ -231,43 +169,25 @@ class LinearMPC(Controller):
         *,
         mixed_constraints: tuple[Any, Any] | None = None,
         terminal_gain: Any = None,
-        solver: str = "osqp",
-        eps_abs: float = 1e-7,
-        eps_rel: float = 1e-7,
-        max_iter: int = 20000,
-        polish: bool = True,
-        feas_tol: float = 1e-6,
+        solver: str = DEFAULT_QP_SOLVER,
+        residual_tol: float = 1e-7,
+        settings: dict[str, Any] | None = None,
         name: str = "MPC",
     ) -> None:
-        if solver != "osqp":
-            raise ValueError(f"solver must be 'osqp', got {solver!r}")
+        if solver not in QP_SOLVERS:
+            raise ValueError(f"solver must be one of {QP_SOLVERS}, got {solver!r}")
         Am = _mat("A", A, square=True)
         n_x = Am.shape[0]
-        Bm = as_array("B", B)
-        if Bm.ndim == 1:
-            Bm = Bm[:, None]
-        Bm = _mat("B", Bm)
-        if Bm.shape[0] != n_x:
-            raise ValueError(f"B must have {n_x} rows (as A), got {Bm.shape}")
+        Bm = self._input_matrix(B, n_x)
         n_u = Bm.shape[1]
-        Qm, Rm, N = _common_args(Q, R, N)
-        if Qm.shape != (n_x, n_x):
-            raise ValueError(f"Q must have shape ({n_x}, {n_x}), got {Qm.shape}")
-        if Rm.shape != (n_u, n_u):
-            raise ValueError(f"R must have shape ({n_u}, {n_u}), got {Rm.shape}")
-        self.n_x, self.n_u, self.N, self.name = n_x, n_u, N, name
-        self.Q, self.R = Qm, Rm
-        self.feas_tol = float(feas_tol)
+        self.n_x, self.n_u, self.name = n_x, n_u, name
+        self.Q, self.R, self.N = _common_args(Q, R, N, n_x, n_u)
         if terminal_cost is None or terminal_gain is None:
-            P_dare, K_dare = dare_terminal(Am, Bm, Qm, Rm)
-        self.P = (
-            P_dare if terminal_cost is None
-            else _mat("terminal_cost", terminal_cost, (n_x, n_x))
-        )
-        self.K = (
-            K_dare if terminal_gain is None
-            else _mat("terminal_gain", terminal_gain, (n_u, n_x))
-        )
+            P_dare, K_dare = dare_terminal(Am, Bm, self.Q, self.R)
+        self.P = P_dare if terminal_cost is None else _mat("terminal_cost", terminal_cost,
+                                                           (n_x, n_x))
+        self.K = K_dare if terminal_gain is None else _mat("terminal_gain", terminal_gain,
+                                                           (n_u, n_x))
         self.state_hs = halfspaces("state_constraints", state_constraints, n_x)
         self.input_hs = halfspaces("input_constraints", input_constraints, n_u)
         self.terminal_hs = halfspaces("terminal_set", terminal_set, n_x)
@@ -281,117 +201,103 @@ class LinearMPC(Controller):
                     f"got {Fm.shape}, {Gm.shape}"
                 )
             self.mixed = (Fm, Gm)
-        u_box = _box_of(self.input_hs, n_u)
-        self._fallback = _Fallback(self.K, u_box)
-        self._build(Am, Bm, eps_abs, eps_rel, max_iter, polish)
+        K = self.K
+        self._fallback = FallbackPolicy(*box_of(self.input_hs, n_u), lambda x: K @ x)
+        self.qp = self._build(Am, Bm, solver, residual_tol, settings)
+        self.A_model, self.B_model = Am.copy(), Bm.copy()
         self._z: np.ndarray | None = None
         self._y: np.ndarray | None = None
 
+    @staticmethod
+    def _input_matrix(B: Any, n_x: int) -> np.ndarray:
+        Bm = as_array("B", B)
+        if Bm.ndim == 1:
+            Bm = Bm[:, None]
+        Bm = _mat("B", Bm)
+        if Bm.shape[0] != n_x:
+            raise ValueError(f"B must have {n_x} rows (as A), got {Bm.shape}")
+        return Bm
+
     # -- construction --------------------------------------------------------------
     def _build(
-        self, A: np.ndarray, B: np.ndarray, eps_abs: float, eps_rel: float, max_iter: int,
-        polish: bool,
-    ) -> None:
+        self, A: np.ndarray, B: np.ndarray, solver: str, residual_tol: float,
+        settings: dict[str, Any] | None,
+    ) -> ParametricQP:
         n_x, n_u, N = self.n_x, self.n_u, self.N
         nX, nU = n_x * (N + 1), n_u * N
-        self._nz = nX + nU
-
         H = sp.block_diag(
             [sp.kron(sp.eye(N), 2 * self.Q), 2 * self.P, sp.kron(sp.eye(N), 2 * self.R)],
             format="csc",
         )
         # Equality rows: x_{k+1} - A x_k - B u_k = 0 (k < N), then x_0 = x (bounds updated)
-        rows, cols, vals, tags = [], [], [], []
-        self._model_tags: list[tuple[str, int, int, int]] = []  # (kind, k, i, j) per tag
+        rows: list[int] = []
+        cols: list[int] = []
+        vals: list[float] = []
+        self._model_tags: list[tuple[str, int, int]] = []  # (kind, i, j) per model entry
+        model_rc: list[tuple[int, int]] = []
 
-        def add(r: int, c: int, v: float, model: tuple[str, int, int, int] | None = None) -> None:
+        def add(r: int, c: int, v: float) -> None:
             rows.append(r)
             cols.append(c)
             vals.append(v)
-            tags.append(model)
 
-        r0 = 0
+        def add_model(r: int, c: int, kind: str, i: int, j: int, v: float) -> None:
+            add(r, c, -v)  # structural even where the entry is zero now
+            model_rc.append((r, c))
+            self._model_tags.append((kind, i, j))
+
         for k in range(N):
             for i in range(n_x):
-                add(r0 + k * n_x + i, (k + 1) * n_x + i, 1.0)
+                r = k * n_x + i
+                add(r, (k + 1) * n_x + i, 1.0)
                 for j in range(n_x):
-                    add(r0 + k * n_x + i, k * n_x + j, -A[i, j], ("A", k, i, j))
+                    add_model(r, k * n_x + j, "A", i, j, A[i, j])
                 for j in range(n_u):
-                    add(r0 + k * n_x + i, nX + k * n_u + j, -B[i, j], ("B", k, i, j))
-        r0 += N * n_x
-        self._row_x0 = slice(r0, r0 + n_x)
+                    add_model(r, nX + k * n_u + j, "B", i, j, B[i, j])
+        r0 = N * n_x
+        row_x0 = np.arange(r0, r0 + n_x)
         for i in range(n_x):
             add(r0 + i, i, 1.0)
         r0 += n_x
         lower: list[np.ndarray] = [np.zeros(N * n_x), np.zeros(n_x)]
         upper: list[np.ndarray] = [np.zeros(N * n_x), np.zeros(n_x)]
 
-        def add_block(Hm: np.ndarray, h: np.ndarray, col0: int) -> None:
+        def add_rows(blocks: list[tuple[np.ndarray, int]], h: np.ndarray) -> None:
             nonlocal r0
-            for i in range(Hm.shape[0]):
-                for j in np.flatnonzero(Hm[i]):
-                    add(r0 + i, col0 + j, Hm[i, j])
-            lower.append(np.full(Hm.shape[0], -np.inf))
+            for M, col0 in blocks:
+                for i in range(M.shape[0]):
+                    for j in np.flatnonzero(M[i]):
+                        add(r0 + i, col0 + j, M[i, j])
+            lower.append(np.full(h.size, -np.inf))
             upper.append(np.asarray(h, dtype=float))
-            r0 += Hm.shape[0]
+            r0 += h.size
 
         for k in range(N):
             if self.state_hs is not None:
-                add_block(self.state_hs[0], self.state_hs[1], k * n_x)
+                add_rows([(self.state_hs[0], k * n_x)], self.state_hs[1])
             if self.input_hs is not None:
-                add_block(self.input_hs[0], self.input_hs[1], nX + k * n_u)
+                add_rows([(self.input_hs[0], nX + k * n_u)], self.input_hs[1])
             if self.mixed is not None:
                 F, G = self.mixed
-                m = F.shape[0]
-                for i in range(m):
-                    for j in np.flatnonzero(F[i]):
-                        add(r0 + i, k * n_x + j, F[i, j])
-                    for j in np.flatnonzero(G[i]):
-                        add(r0 + i, nX + k * n_u + j, G[i, j])
-                lower.append(np.full(m, -np.inf))
-                upper.append(np.ones(m))
-                r0 += m
+                add_rows([(F, k * n_x), (G, nX + k * n_u)], np.ones(F.shape[0]))
         if self.terminal_hs is not None:
-            add_block(self.terminal_hs[0], self.terminal_hs[1], N * n_x)
-        self._m = r0
-        # Map every COO entry to its CSC data position (ids survive the conversion since
-        # there are no duplicates and the ids are non-zero), so the model entries can be
-        # overwritten in place later even where A or B is currently zero.
-        ids = np.arange(1, len(vals) + 1, dtype=float)
-        Cid = sp.csc_matrix((ids, (rows, cols)), shape=(self._m, self._nz))
-        Cid.sort_indices()  # OSQP sorts unsorted indices, which would permute .data
-        perm = Cid.data.astype(int) - 1
-        self._csc_data_order = perm
-        self._vals = np.asarray(vals, dtype=float)
-        self._tag_of = tags
-        self._model_pos = np.array([p for p, t in enumerate(tags) if t is not None], dtype=int)
-        Cmat = sp.csc_matrix((self._vals[perm], Cid.indices.copy(), Cid.indptr.copy()),
-                             shape=(self._m, self._nz))
-        self._l = np.concatenate(lower)
-        self._u = np.concatenate(upper)
-        self._Cmat = Cmat
-        self._solver = osqp.OSQP()
-        self._solver.setup(
-            sp.triu(H, format="csc"), np.zeros(self._nz), Cmat, self._l, self._u,
-            verbose=False, eps_abs=eps_abs, eps_rel=eps_rel, max_iter=max_iter,
-            polishing=polish, warm_starting=True, eps_prim_inf=1e-6, eps_dual_inf=1e-6,
-        )
-        self.A_model, self.B_model = A.copy(), B.copy()
+            add_rows([(self.terminal_hs[0], N * n_x)], self.terminal_hs[1])
+        C = sp.csc_matrix((vals, (rows, cols)), shape=(r0, nX + nU))
+        qp = ParametricQP(H, np.zeros(nX + nU), C, np.concatenate(lower),
+                          np.concatenate(upper), solver=solver, residual_tol=residual_tol,
+                          settings=settings, name=self.name)
+        qp.add_parameter("x0", "bounds", row_x0)
+        r_m, c_m = (np.array(a, dtype=int) for a in zip(*model_rc, strict=True))
+        qp.add_parameter("model", "A", (r_m, c_m))
+        return qp
 
     # -- interface -----------------------------------------------------------------
     def update_model(self, A: Any, B: Any) -> None:
         """Replace the prediction model's ``A``, ``B`` in place (same QP sparsity)."""
         Am = _mat("A", A, (self.n_x, self.n_x))
-        Bm = as_array("B", B)
-        if Bm.ndim == 1:
-            Bm = Bm[:, None]
-        Bm = _mat("B", Bm, (self.n_x, self.n_u))
-        for p in self._model_pos:
-            kind, _, i, j = self._tag_of[p]
-            self._vals[p] = -(Am[i, j] if kind == "A" else Bm[i, j])
-        data = self._vals[self._csc_data_order]
-        self._Cmat.data[:] = data
-        self._solver.update(Ax=data)
+        Bm = _mat("B", self._input_matrix(B, self.n_x), (self.n_x, self.n_u))
+        values = [-(Am[i, j] if kind == "A" else Bm[i, j]) for kind, i, j in self._model_tags]
+        self.qp.set_parameters(model=np.array(values))
         self.A_model, self.B_model = Am.copy(), Bm.copy()
 
     def reset(self, x0: np.ndarray) -> None:
@@ -413,38 +319,17 @@ class LinearMPC(Controller):
         """Solve (2.12) at ``x``: ``(U*, info)`` with ``U*`` ``(N, n_u)`` or ``None`` if failed."""
         xv = as_vector("x", x, self.n_x, allow_scalar=True)
         t0 = time.perf_counter()
-        self._l[self._row_x0] = xv
-        self._u[self._row_x0] = xv
-        self._solver.update(l=self._l, u=self._u)
+        self.qp.set_parameters(x0=xv)
         if self._z is not None:
-            self._solver.warm_start(x=self._shift(self._z), y=self._y)
-        res = self._solver.solve(raise_error=False)
+            self.qp.warm_start(z=self._shift(self._z), y=self._y)
+        sol = self.qp.solve()
         elapsed = time.perf_counter() - t0
-        st = str(res.info.status)
-        z = None if res.x is None else np.asarray(res.x, dtype=float)
-        ok = z is not None and np.all(np.isfinite(z))
-        viol = np.inf
-        if ok:
-            Cz = self._Cmat @ z
-            viol = float(max(np.max(Cz - self._u), np.max(self._l - Cz), 0.0))
-        if ok and st == "solved" and viol <= self.feas_tol:
-            status = SolveStatus.OPTIMAL
-        elif ok and st in ("solved", "solved inaccurate", "maximum iterations reached") and (
-            viol <= self.feas_tol
-        ):
-            status = SolveStatus.SUBOPTIMAL
-        else:
-            status = SolveStatus.FALLBACK
-        extra = {"iterations": int(res.info.iter), "max_violation": viol,
-                 "polish": int(res.info.status_polish)}
-        if status == SolveStatus.FALLBACK:
-            return None, SolveInfo(status, st, elapsed, float("nan"), extra=extra)
-        assert z is not None
-        self._z, self._y = z, np.asarray(res.y, dtype=float)
-        X = z[: self.n_x * (self.N + 1)].reshape(self.N + 1, self.n_x)
-        U = z[self.n_x * (self.N + 1):].reshape(self.N, self.n_u)
-        extra.update({"x_pred": X, "u_pred": U})
-        return U, SolveInfo(status, st, elapsed, float(res.info.obj_val), extra=extra)
+        if sol.status not in USABLE:
+            return None, solve_info(sol, solve_time=elapsed)
+        self._z, self._y = sol.z, sol.y
+        X = sol.z[: self.n_x * (self.N + 1)].reshape(self.N + 1, self.n_x)
+        U = sol.z[self.n_x * (self.N + 1):].reshape(self.N, self.n_u)
+        return U, solve_info(sol, solve_time=elapsed, extra={"x_pred": X, "u_pred": U})
 
     def act(
         self, x: np.ndarray, k: int, estimate: ParameterEstimate | None = None
@@ -452,27 +337,22 @@ class LinearMPC(Controller):
         """Solve (2.12) at ``x`` and return ``u_{0|k}`` (or the declared fallback)."""
         xv = as_vector("x", x, self.n_x, allow_scalar=True)
         U, info = self.solve(xv)
-        return self._fallback.action(U, info, xv, k, self.name, self.n_u)
+        return self._fallback.action(U, info, xv, k, self.name)
 
 
 # ---------------------------------------------------------------------- nonlinear MPC
 
-
-def _shift_blocks(v: np.ndarray, sizes: list[tuple[int, int]]) -> np.ndarray:
-    """Shift each stage-structured block ``(stages, width)`` of ``v`` by one stage."""
-    out, p = [], 0
-    for stages, width in sizes:
-        blk = v[p: p + stages * width].reshape(stages, width) if width else np.zeros((stages, 0))
-        if stages > 1:
-            blk = np.vstack([blk[1:], blk[-1:]])
-        out.append(blk.ravel())
-        p += stages * width
-    out.append(v[p:])
-    return np.concatenate(out)
+#: A reference: ``k -> (x_ref (N+1, n_x), u_ref (N, n_u))``, or an array of reference
+#: states ``(T, n_x)`` (held at its last row beyond ``T``; ``u_ref = 0``).
+Reference = Callable[[int], tuple[np.ndarray, np.ndarray]] | np.ndarray | None
 
 
 class NonlinearMPC(Controller):
-    """Nominal nonlinear MPC, problem (2.12), multiple shooting with CasADi / IPOPT.
+    """Nominal nonlinear MPC, problem (2.12), multiple shooting with CasADi.
+
+    ``min sum_{l<N} ||x_l - r_l||_Q^2 + ||u_l - v_l||_R^2 + ||x_N - r_N||_P^2`` with the
+    reference ``(r, v)`` (zero: regulation, (2.12) itself) subject to the model, the
+    constraints (2.12c) at ``l = 0..N-1`` and the terminal set (2.12d) on ``x_N - r_N``.
 
     Parameters
     ----------
@@ -484,26 +364,33 @@ class NonlinearMPC(Controller):
         length and ``v_nominal`` its value).
     Q, R, N
         Stage weights and horizon.
-    P
-        Terminal weight ``l_f(x) = x'Px``.
-    state_bounds, input_bounds
+    terminal_cost
+        Terminal weight ``P`` of ``l_f(x) = x'Px``.
+    state_constraints, input_constraints
         Constraints on ``x_l`` (``l = 0..N-1``) and ``u_l``: ``(H, h)``, polytope or box
         (see :func:`halfspaces`); box rows become variable bounds, the rest linear rows.
     terminal_level
         ``c`` of the ellipsoidal terminal set ``X_f = {x : x' P_f x <= c}`` (2.12d)
         (``None``: no terminal constraint).
     terminal_matrix
-        ``P_f`` (default ``P``).
-    terminal_polytope
-        Polyhedral terminal set, alternatively.
+        ``P_f`` (default ``terminal_cost``).
+    terminal_set
+        Polyhedral terminal set, alternatively (or in addition).
     path_constraint
         ``casadi.Function`` ``h(x, u) <= 0`` imposed at ``l = 0..N-1``.
     terminal_gain
-        ``K`` of the fallback terminal law ``u = K x`` (default: zero input).
+        ``K`` of the fallback terminal law ``u = v_0 + K (x - r_0)`` (default: ``v_0``).
+    reference
+        Time-varying reference (see :data:`Reference`); ``None``: regulation to 0.
     v_nominal
         Nominal parameter (default zero).
-    ipopt_options
-        Extra IPOPT options (``"ipopt."`` prefix added).
+    solver
+        ``"ipopt"`` (reference) or ``"sqp"`` (SQP + ``qrqp``, the fast path).
+    jit
+        Compile the NLP's functions to C when a compiler is present.
+    tol, max_iter, feas_tol, options
+        Solver tolerance and iteration limit, the violation accepted for an optimal
+        result, extra ``nlpsol`` options.
     """
 
     def __init__(
@@ -512,41 +399,46 @@ class NonlinearMPC(Controller):
         Q: Any,
         R: Any,
         N: int,
-        P: Any,
-        state_bounds: Any = None,
-        input_bounds: Any = None,
+        terminal_cost: Any = None,
+        state_constraints: Any = None,
+        input_constraints: Any = None,
         terminal_level: float | None = None,
         *,
         terminal_matrix: Any = None,
-        terminal_polytope: Any = None,
+        terminal_set: Any = None,
         path_constraint: ca.Function | None = None,
         terminal_gain: Any = None,
+        reference: Reference = None,
         v_nominal: Any = None,
+        solver: str = "ipopt",
+        jit: bool = False,
         tol: float = 1e-8,
         max_iter: int = 500,
         feas_tol: float = 1e-6,
-        ipopt_options: dict[str, Any] | None = None,
+        options: dict[str, Any] | None = None,
         name: str = "NMPC",
+        **deprecated: Any,
     ) -> None:
+        given = {"terminal_cost": terminal_cost, "state_constraints": state_constraints,
+                 "input_constraints": input_constraints, "terminal_set": terminal_set,
+                 "options": options}
+        _renamed(deprecated, _NMPC_ALIASES, given)
+        if given["terminal_cost"] is None:
+            raise TypeError("NonlinearMPC needs terminal_cost (the weight P of l_f)")
         F_fun, n_x, n_u, n_p = self._model_function(model)
-        Qm, Rm, N = _common_args(Q, R, N)
-        if Qm.shape != (n_x, n_x):
-            raise ValueError(f"Q must have shape ({n_x}, {n_x}), got {Qm.shape}")
-        if Rm.shape != (n_u, n_u):
-            raise ValueError(f"R must have shape ({n_u}, {n_u}), got {Rm.shape}")
-        Pm = _mat("P", P, (n_x, n_x))
+        Qm, Rm, N = _common_args(Q, R, N, n_x, n_u)
+        Pm = _mat("terminal_cost", given["terminal_cost"], (n_x, n_x))
         self.n_x, self.n_u, self.n_p, self.N, self.name = n_x, n_u, n_p, N, name
         self.Q, self.R, self.P = Qm, Rm, Pm
         self.F = F_fun
-        self.feas_tol = float(feas_tol)
         self.v_nominal = (
             np.zeros(n_p)
             if v_nominal is None
             else as_vector("v_nominal", v_nominal, n_p, allow_scalar=True)
         )
-        x_hs = halfspaces("state_bounds", state_bounds, n_x)
-        u_hs = halfspaces("input_bounds", input_bounds, n_u)
-        f_hs = halfspaces("terminal_polytope", terminal_polytope, n_x)
+        x_hs = halfspaces("state_constraints", given["state_constraints"], n_x)
+        u_hs = halfspaces("input_constraints", given["input_constraints"], n_u)
+        f_hs = halfspaces("terminal_set", given["terminal_set"], n_x)
         if terminal_level is not None:
             as_scalar("terminal_level", terminal_level, positive=True)
         Pf = Pm if terminal_matrix is None else _mat("terminal_matrix", terminal_matrix, (n_x, n_x))
@@ -555,71 +447,87 @@ class NonlinearMPC(Controller):
             if not isinstance(path_constraint, ca.Function) or path_constraint.n_in() != 2:
                 raise TypeError("path_constraint must be a casadi.Function h(x, u)")
         self.K = K
-        self._fallback = _Fallback(K, _box_of(u_hs, n_u))
+        self.reference = self._check_reference(reference)
+        self._fallback = FallbackPolicy(*box_of(u_hs, n_u))
+        self._w_sizes = [(N + 1, n_x), (N, n_u)]
+        self.nlp = self._build(F_fun, x_hs, u_hs, f_hs, Pf, terminal_level, path_constraint,
+                               solver, jit, tol, max_iter, feas_tol, given["options"])
+        self._prev: dict[str, np.ndarray] | None = None
 
+    def _check_reference(self, reference: Reference) -> Reference:
+        if reference is None or callable(reference):
+            return reference
+        R = as_array("reference", reference)
+        if R.ndim != 2 or R.shape[1] != self.n_x or R.shape[0] < 1:
+            raise ValueError(f"reference must be (T, {self.n_x}) states or a callable, "
+                             f"got shape {R.shape}")
+        return R
+
+    def _build(
+        self, F_fun: ca.Function, x_hs: Any, u_hs: Any, f_hs: Any, Pf: np.ndarray,
+        terminal_level: float | None, path_constraint: ca.Function | None, solver: str,
+        jit: bool, tol: float, max_iter: int, feas_tol: float,
+        options: dict[str, Any] | None,
+    ) -> ParametricNLP:
+        n_x, n_u, n_p, N = self.n_x, self.n_u, self.n_p, self.N
         X = ca.MX.sym("X", n_x, N + 1)
         U = ca.MX.sym("U", n_u, N)
         x0 = ca.MX.sym("x0", n_x)
         pv = ca.MX.sym("p", n_p)
-        Qd, Rd, Pd = ca.DM(Qm), ca.DM(Rm), ca.DM(Pm)
+        Xr = ca.MX.sym("x_ref", n_x, N + 1)
+        Ur = ca.MX.sym("u_ref", n_u, N)
+        Qd, Rd, Pd = ca.DM(self.Q), ca.DM(self.R), ca.DM(self.P)
         J = 0
         g_dyn, g_path = [X[:, 0] - x0], []
         for k in range(N):
             xk, uk = X[:, k], U[:, k]
-            J = J + ca.bilin(Qd, xk, xk) + ca.bilin(Rd, uk, uk)
+            ex, eu = xk - Xr[:, k], uk - Ur[:, k]
+            J = J + ca.bilin(Qd, ex, ex) + ca.bilin(Rd, eu, eu)
             xn = F_fun(xk, uk, pv) if n_p else F_fun(xk, uk)
             g_dyn.append(X[:, k + 1] - xn)
             row = []
-            if x_hs is not None and not _is_box(x_hs):
+            if x_hs is not None and not is_box(x_hs):
                 row.append(ca.mtimes(ca.DM(x_hs[0]), xk) - ca.DM(x_hs[1]))
-            if u_hs is not None and not _is_box(u_hs):
+            if u_hs is not None and not is_box(u_hs):
                 row.append(ca.mtimes(ca.DM(u_hs[0]), uk) - ca.DM(u_hs[1]))
             if path_constraint is not None:
                 row.append(ca.vec(path_constraint(xk, uk)))
             g_path.append(ca.vertcat(*row) if row else ca.MX(0, 1))
-        xN = X[:, N]
-        J = J + ca.bilin(Pd, xN, xN)
+        eN = X[:, N] - Xr[:, N]
+        J = J + ca.bilin(Pd, eN, eN)
         g_term = []
         if terminal_level is not None:
-            g_term.append(ca.bilin(ca.DM(Pf), xN, xN) - float(terminal_level))
+            g_term.append(ca.bilin(ca.DM(Pf), eN, eN) - float(terminal_level))
         if f_hs is not None:
-            g_term.append(ca.mtimes(ca.DM(f_hs[0]), xN) - ca.DM(f_hs[1]))
-        self._n_path = int(g_path[0].numel()) if g_path else 0
+            g_term.append(ca.mtimes(ca.DM(f_hs[0]), eN) - ca.DM(f_hs[1]))
+        n_path = int(g_path[0].numel()) if g_path else 0
+        self._g_sizes = [(1, n_x), (N, n_x), (N, n_path)]
         g = ca.vertcat(*g_dyn, *g_path, *g_term)
-        w = ca.vertcat(ca.vec(X), ca.vec(U))
         n_eq = n_x * (N + 1)
-        n_in = g.numel() - n_eq
-        self._lbg = np.concatenate([np.zeros(n_eq), np.full(n_in, -np.inf)])
-        self._ubg = np.zeros(n_eq + n_in)
-        xlo, xhi = _box_of(x_hs if _is_box(x_hs) else None, n_x)
-        ulo, uhi = _box_of(u_hs if _is_box(u_hs) else None, n_u)
+        n_in = int(g.numel()) - n_eq
+        xlo, xhi = box_of(x_hs if is_box(x_hs) else None, n_x)
+        ulo, uhi = box_of(u_hs if is_box(u_hs) else None, n_u)
         # x_N is bounded only by the terminal set, as in (2.12c)-(2.12d)
         lbX = np.hstack([np.tile(xlo[:, None], (1, N)), np.full((n_x, 1), -np.inf)])
         ubX = np.hstack([np.tile(xhi[:, None], (1, N)), np.full((n_x, 1), np.inf)])
-        self._lbw = np.concatenate([lbX.ravel(order="F"), np.tile(ulo, N)])
-        self._ubw = np.concatenate([ubX.ravel(order="F"), np.tile(uhi, N)])
-        self._x_hs, self._u_hs, self._f_hs = x_hs, u_hs, f_hs
-        self._terminal = (Pf, terminal_level)
-        self._path = path_constraint
-        nlp = {"x": w, "f": J, "g": g, "p": ca.vertcat(x0, pv)}
-        base = {"ipopt.print_level": 0, "ipopt.sb": "yes", "print_time": False,
-                "ipopt.tol": tol, "ipopt.max_iter": max_iter,
-                "ipopt.constr_viol_tol": min(1e-8, feas_tol)}
-        for key, val in (ipopt_options or {}).items():
-            base[key if key.startswith(("ipopt.", "print_time")) else f"ipopt.{key}"] = val
-        warm = dict(base)
-        warm.update({"ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-4,
-                     "ipopt.warm_start_bound_push": 1e-6,
-                     "ipopt.warm_start_mult_bound_push": 1e-6})
-        # Two solvers over one NLP, both built once: IPOPT's warm-start options are fixed
-        # at creation, and a cold first solve needs the default barrier start.
-        self._cold = ca.nlpsol(f"{name}_cold", "ipopt", nlp, base)
-        self._warm = ca.nlpsol(f"{name}_warm", "ipopt", nlp, warm)
-        self._n_w = int(w.numel())
-        self._g_sizes = [(1, n_x), (N, n_x), (N, self._n_path)]
-        self._w_sizes = [(N + 1, n_x), (N, n_u)]
-        self._prev: dict[str, np.ndarray] | None = None
-        self._x_init: np.ndarray | None = None
+        opts = default_options(solver, tol, max_iter)
+        warm = None
+        if solver == "ipopt":
+            opts["ipopt.constr_viol_tol"] = min(1e-8, feas_tol)
+            # IPOPT's warm-start settings are fixed at creation: a second solver
+            warm = {"ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-4,
+                    "ipopt.warm_start_bound_push": 1e-6,
+                    "ipopt.warm_start_mult_bound_push": 1e-6}
+        opts.update(options or {})
+        return ParametricNLP(
+            ca.vertcat(ca.vec(X), ca.vec(U)), J, g,
+            {"x0": x0, "p": pv, "x_ref": Xr, "u_ref": Ur},
+            lbw=np.concatenate([lbX.ravel(order="F"), np.tile(ulo, N)]),
+            ubw=np.concatenate([ubX.ravel(order="F"), np.tile(uhi, N)]),
+            lbg=np.concatenate([np.zeros(n_eq), np.full(n_in, -np.inf)]),
+            ubg=np.zeros(n_eq + n_in), solver=solver, jit=jit, options=opts,
+            warm_options=warm, feas_tol=feas_tol, name=self.name,
+        )
 
     @staticmethod
     def _model_function(model: Any) -> tuple[ca.Function, int, int, int]:
@@ -647,14 +555,32 @@ class NonlinearMPC(Controller):
         self._prev = None
         self._fallback.reset()
 
-    def _initial_guess(self, x: np.ndarray, p: np.ndarray) -> np.ndarray:
-        # Cold start: roll the model forward under the terminal law (or zero input)
+    def reference_window(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """``(x_ref (N+1, n_x), u_ref (N, n_u))`` for the prediction made at instant ``k``."""
+        N = self.N
+        if self.reference is None:
+            return np.zeros((N + 1, self.n_x)), np.zeros((N, self.n_u))
+        if callable(self.reference):
+            xr, ur = self.reference(k)
+            xr = as_matrix("reference x_ref", np.atleast_2d(xr), (N + 1, self.n_x))
+            ur = as_matrix("reference u_ref", np.atleast_2d(ur), (N, self.n_u))
+            return xr, ur
+        R = self.reference
+        idx = np.minimum(np.arange(k, k + N + 1), R.shape[0] - 1)
+        return R[idx], np.zeros((N, self.n_u))
+
+    def _terminal_law(self, xr: np.ndarray, ur: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
+        K = self.K
+        return lambda x: ur[0] + (K @ (x - xr[0]) if K is not None else 0.0)
+
+    def _initial_guess(self, x: np.ndarray, p: np.ndarray, xr: np.ndarray,
+                       ur: np.ndarray) -> np.ndarray:
+        # Cold start: roll the model forward under the terminal law around the reference
         X = np.zeros((self.N + 1, self.n_x))
         U = np.zeros((self.N, self.n_u))
         X[0] = x
-        ulo, uhi = self._fallback.u_box
         for k in range(self.N):
-            U[k] = np.clip(self.K @ X[k], ulo, uhi) if self.K is not None else 0.0
+            U[k] = self._fallback.clip(self._terminal_law(xr[k:], ur[k:])(X[k]))
             nxt = self.F(X[k], U[k], p) if self.n_p else self.F(X[k], U[k])
             X[k + 1] = np.asarray(nxt).ravel()
             if not np.all(np.isfinite(X[k + 1])) or np.max(np.abs(X[k + 1])) > 1e6:
@@ -662,59 +588,40 @@ class NonlinearMPC(Controller):
                 break
         return np.concatenate([X.ravel(), U.ravel()])
 
-    def _violation(self, wv: np.ndarray, gv: np.ndarray) -> float:
-        v = max(np.max(self._lbw - wv, initial=0.0), np.max(wv - self._ubw, initial=0.0),
-                np.max(self._lbg - gv, initial=0.0), np.max(gv - self._ubg, initial=0.0))
-        return float(v)
-
     def solve(
-        self, x: Any, p: Any = None
+        self, x: Any, p: Any = None, x_ref: Any = None, u_ref: Any = None
     ) -> tuple[np.ndarray | None, SolveInfo]:
-        """Solve (2.12) at ``x`` (with model parameter ``p``): ``(U*, info)``."""
+        """Solve (2.12) at ``x`` (model parameter ``p``, reference window): ``(U*, info)``.
+
+        ``x_ref`` ``(N+1, n_x)`` and ``u_ref`` ``(N, n_u)`` default to zero (regulation).
+        """
         xv = as_vector("x", x, self.n_x, allow_scalar=True)
         pv = self.v_nominal if p is None else as_vector("p", p, self.n_p, allow_scalar=True)
+        N = self.N
+        xr = (np.zeros((N + 1, self.n_x)) if x_ref is None
+              else as_matrix("x_ref", np.atleast_2d(x_ref), (N + 1, self.n_x)))
+        ur = (np.zeros((N, self.n_u)) if u_ref is None
+              else as_matrix("u_ref", np.atleast_2d(u_ref), (N, self.n_u)))
         t0 = time.perf_counter()
-        args: dict[str, Any] = {"p": np.concatenate([xv, pv]), "lbx": self._lbw,
-                                "ubx": self._ubw, "lbg": self._lbg, "ubg": self._ubg}
+        params = {"x0": xv, "p": pv, "x_ref": xr.T, "u_ref": ur.T}
         if self._prev is None:
-            solver = self._cold
-            args["x0"] = self._initial_guess(xv, pv)
+            res = self.nlp.solve(params, w0=self._initial_guess(xv, pv, xr, ur))
         else:
-            solver = self._warm
-            args["x0"] = _shift_blocks(self._prev["x"], self._w_sizes)
-            args["lam_x0"] = _shift_blocks(self._prev["lam_x"], self._w_sizes)
-            args["lam_g0"] = _shift_blocks(self._prev["lam_g"], self._g_sizes)
+            w0 = shift_stages(self._prev["w"], self._w_sizes)
             # the shifted guess starts from the predicted state, replace it by the measured one
-            args["x0"][: self.n_x] = xv
-        try:
-            sol = solver(**args)
-            stats = solver.stats()
-            st = str(stats.get("return_status", ""))
-            wv = np.asarray(sol["x"]).ravel()
-            gv = np.asarray(sol["g"]).ravel()
-            viol = self._violation(wv, gv) if np.all(np.isfinite(wv)) else np.inf
-            iters = int(stats.get("iter_count", -1))
-        except RuntimeError as err:  # IPOPT can throw on evaluation errors
-            st, viol, iters, sol, wv = f"exception: {err}", np.inf, -1, None, None
+            w0[: self.n_x] = xv
+            res = self.nlp.solve(params, w0=w0,
+                                 lam_w0=shift_stages(self._prev["lam_w"], self._w_sizes),
+                                 lam_g0=shift_stages(self._prev["lam_g"], self._g_sizes))
         elapsed = time.perf_counter() - t0
-        if st == "Solve_Succeeded" and viol <= self.feas_tol:
-            status = SolveStatus.OPTIMAL
-        elif st in ("Solved_To_Acceptable_Level", "Solve_Succeeded",
-                    "Maximum_Iterations_Exceeded") and viol <= self.feas_tol:
-            status = SolveStatus.SUBOPTIMAL
-        else:
-            status = SolveStatus.FALLBACK
-        extra: dict[str, Any] = {"iterations": iters, "max_violation": viol}
-        if status == SolveStatus.FALLBACK or sol is None or wv is None:
+        if res.status not in USABLE:
             self._prev = None  # the duals of a failed solve are no warm start
-            return None, SolveInfo(SolveStatus.FALLBACK, st, elapsed, float("nan"), extra=extra)
-        self._prev = {"x": wv, "lam_x": np.asarray(sol["lam_x"]).ravel(),
-                      "lam_g": np.asarray(sol["lam_g"]).ravel()}
-        nX = self.n_x * (self.N + 1)
-        Xp = wv[:nX].reshape(self.N + 1, self.n_x)
-        Up = wv[nX:].reshape(self.N, self.n_u)
-        extra.update({"x_pred": Xp, "u_pred": Up})
-        return Up, SolveInfo(status, st, elapsed, float(sol["f"]), extra=extra)
+            return None, solve_info(res, solve_time=elapsed)
+        self._prev = {"w": res.w, "lam_w": res.lam_w, "lam_g": res.lam_g}
+        nX = self.n_x * (N + 1)
+        Xp = res.w[:nX].reshape(N + 1, self.n_x)
+        Up = res.w[nX:].reshape(N, self.n_u)
+        return Up, solve_info(res, solve_time=elapsed, extra={"x_pred": Xp, "u_pred": Up})
 
     def act(
         self, x: np.ndarray, k: int, estimate: ParameterEstimate | None = None
@@ -722,13 +629,13 @@ class NonlinearMPC(Controller):
         """Solve (2.12) at ``x`` and return ``u_{0|k}`` (or the declared fallback).
 
         With an estimate and a parametric model (``n_p > 0``), ``estimate.theta_hat`` is
-        the prediction model's parameter.
+        the prediction model's parameter; the reference window is the one of instant ``k``.
         """
         xv = as_vector("x", x, self.n_x, allow_scalar=True)
         p = None
         if estimate is not None and self.n_p:
             p = as_vector("estimate.theta_hat", estimate.theta_hat, self.n_p, allow_scalar=True)
-        U, info = self.solve(xv, p)
-        return self._fallback.action(U, info, xv, k, self.name, self.n_u)
-
+        xr, ur = self.reference_window(as_int("k", k, minimum=0))
+        U, info = self.solve(xv, p, xr, ur)
+        return self._fallback.action(U, info, xv, k, self.name, self._terminal_law(xr, ur))
 
