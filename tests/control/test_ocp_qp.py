@@ -105,6 +105,19 @@ def test_named_parameter_updates_equal_a_fresh_build(solver: str) -> None:
 
 
 @pytest.mark.parametrize("solver", QP_SOLVERS)
+def test_returned_solutions_are_not_overwritten_by_the_next_solve(solver: str) -> None:
+    P, q, A, l, u = random_qp(13)
+    qp = ParametricQP(P, q, A, l, u, solver=solver)
+    qp.add_parameter("cost", "q", np.arange(qp.n))
+    first = qp.solve()
+    z1 = first.z.copy()
+    qp.set_parameters(cost=-q)
+    second = qp.solve()
+    np.testing.assert_array_equal(first.z, z1)
+    assert not np.allclose(second.z, z1)
+
+
+@pytest.mark.parametrize("solver", QP_SOLVERS)
 def test_changing_which_rows_are_equalities_is_handled(solver: str) -> None:
     P, q, A, l, u = random_qp(11)
     qp = ParametricQP(P, q, A, l, u, solver=solver)

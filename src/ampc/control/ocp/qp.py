@@ -28,8 +28,11 @@ from ampc.control.base import SolveStatus
 __all__ = ["DEFAULT_QP_SOLVER", "QP_SOLVERS", "ParametricQP", "QPSolution", "primal_residual"]
 
 QP_SOLVERS = ("osqp", "daqp", "clarabel", "piqp", "highs")
-#: Chosen by ``benchmarks/qp.py``: the fastest backend whose solutions meet the 1e-7
-#: residual of the tube MPCs on every measured problem (see docs/benchmarks).
+#: Chosen by ``benchmarks/qp.py``: the fastest backend whose solutions met the 1e-7
+#: residual of the tube MPCs on every measured problem. Measured (2 cores under load):
+#: median ms over the LinearMPC N = 10/20/40 loops and random N = 20 QPs -- daqp 0.10,
+#: osqp (tight, polished) 0.21, piqp 0.47, clarabel 1.0, highs 1.5 (and highs fails the
+#: residual check near the origin); osqp at library tolerances 0.16 with residual 4e-3.
 DEFAULT_QP_SOLVER = "daqp"
 
 _BIG = 1e30  # what "infinite" bound becomes for backends that take no inf
@@ -541,7 +544,7 @@ class ParametricQP:
     ) -> None:
         if solver not in QP_SOLVERS:
             raise ValueError(f"solver must be one of {QP_SOLVERS}, got {solver!r}")
-        if not (np.isfinite(residual_tol) and residual_tol > 0):
+        if not residual_tol > 0:  # inf accepted: every point the backend calls solved
             raise ValueError(f"residual_tol must be positive, got {residual_tol!r}")
         if settings is not None and not isinstance(settings, dict):
             raise TypeError("settings must be a dict of backend options")
@@ -703,8 +706,10 @@ class ParametricQP:
         except (ValueError, RuntimeError, ArithmeticError) as err:
             z, y, st, raw, iters = None, None, "failed", f"exception: {err}", -1
         elapsed = time.perf_counter() - t0
-        zv = np.full(self.n, np.nan) if z is None else np.asarray(z, dtype=float).ravel()
-        yv = np.full(self.m, np.nan) if y is None else np.asarray(y, dtype=float).ravel()
+        # copies: some backends return views of their workspace, which the next solve
+        # overwrites
+        zv = np.full(self.n, np.nan) if z is None else np.array(z, dtype=float).ravel()
+        yv = np.full(self.m, np.nan) if y is None else np.array(y, dtype=float).ravel()
         res = primal_residual(self.A, zv, self.l, self.u)
         if st == "solved" and res <= self.residual_tol:
             status = SolveStatus.OPTIMAL
