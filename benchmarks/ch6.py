@@ -2,15 +2,21 @@
 
 In one run:
 
-* ``almpc_sqp`` -- ALMPC closed loop with our fastest exact solver: CasADi
-  ``sqpmethod`` + ``qrqp`` (exact Hessian, eigen-clip convexification) on the
-  single-shooting problem (10 inputs + 6 slacks), built once, warm started;
+* ``almpc_sqp`` -- ALMPC closed loop on the fastest exact path of
+  :class:`ampc.control.ocp.ParametricNLP`: CasADi ``sqpmethod`` + ``qrqp`` (exact
+  Hessian, eigen-clip convexification) on the single-shooting problem (10 inputs + 6
+  slacks), its functions JIT-compiled to C (``-O2``; plain CasADi VM when no compiler),
+  built once, warm started from the solver's own DM outputs (no numpy round trip);
+* ``almpc_sqp_nojit`` -- the same without JIT (what JIT buys);
 * ``almpc_ipopt`` -- the same closed loop with IPOPT (same NLP, same tolerance 1e-10);
 * ``do_mpc`` -- do-mpc's NMPC (``do_mpc.model.Model("discrete")`` with the nominal model
   (6.7), the cost (6.12), ``T = 5``, input bounds (6.16e), the robustness constraint
   (6.15) as a soft ``nl_cons`` with the same L1 penalty, ``r_hat(k)`` and the radii as
   time-varying parameters; IPOPT, print_level 0), ``make_step`` called at the states of
   the ``almpc_ipopt`` closed loop (same trajectory, same ``r_hat(k)``, ``alpha(k)``).
+
+The two ``almpc_sqp`` loops and the do-mpc replay advance in lockstep (one step of each
+per instant), so a load spike of the machine falls on all three alike.
 
 The ALMPC per-step time includes the estimator update (6.11) and the parameter updates
 (reference window, ``alpha(k)``, radii) -- everything Alg. 6.1 does in a step. do-mpc
@@ -20,8 +26,10 @@ against IPOPT's for information only.
 
 Printed: median and p95 per-step time of each, ``max |u_sqp - u_ipopt|`` over the run
 (must be <= 1e-5: the fast solver is exact), the ratios; the last line is one JSON
-object with ``median_ms``, ``p95_ms`` per solver, ``max_du_vs_ipopt`` and
-``ratio_vs_do_mpc`` (ALMPC-sqp median / do-mpc median).
+object with ``median_ms``, ``p95_ms`` per solver, ``max_du_vs_ipopt``, ``jit`` (whether
+JIT was in effect) and ``ratio_vs_do_mpc`` (ALMPC-sqp median / do-mpc median, target
+<= 0.10). Timings are of a machine possibly loaded by other work: compare same-run
+ratios.
 
 Run: ``.venv/bin/python benchmarks/ch6.py [steps]`` (default 1300, the Table 6.1 run).
 """
@@ -53,42 +61,61 @@ X0 = np.array([0.2, -0.2, math.pi / 2])
 SEED = 0
 
 
-def almpc_loop(solver: str, steps: int) -> dict[str, np.ndarray]:
-    """Alg. 6.1 closed loop; per-step time = estimator update + controller.act."""
-    cfg = ALMPCConfig(solver=solver)
-    ref = lemniscate_reference()
-    ctl = ALMPC(cfg, ref)
-    est = DeadZoneRLS(0.7, 0.25, 0.004, functools.partial(agv_regression, dt=cfg.dt))
-    plant = AGVPlant(0.47, dt=cfg.dt)
-    plant.reset(SEED)
-    ctl.reset(X0)
-    est.reset()
-    ref.window(steps, cfg.T, cfg.dt)  # extend the reference's heading table before timing
-    X = np.empty((steps + 1, 3))
-    U = np.empty((steps, 2))
-    X[0] = X0
-    t_step = np.empty(steps)
-    r_hat = np.empty(steps)
-    bounds = np.empty((steps, cfg.T + 1))
-    failures = 0
-    for k in range(steps):
+class AlmpcLoop:
+    """Alg. 6.1 closed loop, one :meth:`step` at a time (time = estimator update + act)."""
+
+    def __init__(self, solver: str, steps: int, jit: bool = False) -> None:
+        self.solver = solver
+        self.cfg = cfg = ALMPCConfig(solver=solver, jit=jit)
+        ref = lemniscate_reference()
+        self.ctl = ALMPC(cfg, ref)
+        self.est = DeadZoneRLS(0.7, 0.25, 0.004, functools.partial(agv_regression, dt=cfg.dt))
+        self.plant = AGVPlant(0.47, dt=cfg.dt)
+        self.plant.reset(SEED)
+        self.ctl.reset(X0)
+        self.est.reset()
+        ref.window(steps, cfg.T, cfg.dt)  # extend the reference's heading table before timing
+        self.X = np.empty((steps + 1, 3))
+        self.U = np.empty((steps, 2))
+        self.X[0] = X0
+        self.t = np.empty(steps)
+        self.r_hat = np.empty(steps)
+        self.bounds = np.empty((steps, cfg.T + 1))
+        self.failures = 0
+
+    def step(self, k: int) -> None:
+        X, U = self.X, self.U
         t0 = time.perf_counter()
         if k > 0:
-            est.update(X[k - 1], U[k - 1 : k], X[k])
-        act = ctl.act(X[k], k, est.estimate)
-        t_step[k] = time.perf_counter() - t0
-        failures += int(act.info.failed)
+            self.est.update(X[k - 1], U[k - 1 : k], X[k])
+        act = self.ctl.act(X[k], k, self.est.estimate)
+        self.t[k] = time.perf_counter() - t0
+        self.failures += int(act.info.failed)
         U[k] = act.inputs[0]
-        r_hat[k] = act.info.extra["r_hat"]
-        bounds[k] = act.info.extra["bounds"]
-        X[k + 1] = plant.step(X[k], U[k], k)
-    if failures:
-        raise RuntimeError(f"{solver}: {failures} failed solves")
-    return {"X": X, "U": U, "t": t_step, "r_hat": r_hat, "bounds": bounds}
+        self.r_hat[k] = act.info.extra["r_hat"]
+        self.bounds[k] = act.info.extra["bounds"]
+        X[k + 1] = self.plant.step(X[k], U[k], k)
+
+    def result(self) -> dict[str, np.ndarray]:
+        if self.failures:
+            raise RuntimeError(f"{self.solver}: {self.failures} failed solves")
+        return {"X": self.X, "U": self.U, "t": self.t, "r_hat": self.r_hat,
+                "bounds": self.bounds, "jit": self.ctl.nlp._solver.jit}
 
 
-def do_mpc_replay(run: dict[str, np.ndarray], steps: int) -> dict[str, np.ndarray]:
-    """do-mpc NMPC make_step at the states of ``run`` (same r_hat(k), radii, reference)."""
+def almpc_loop(solver: str, steps: int, jit: bool = False) -> dict[str, np.ndarray]:
+    """The whole closed loop of :class:`AlmpcLoop`."""
+    loop = AlmpcLoop(solver, steps, jit)
+    for k in range(steps):
+        loop.step(k)
+    return loop.result()
+
+
+def do_mpc_replay(run: dict[str, np.ndarray], steps: int):
+    """do-mpc NMPC ``make_step`` at the states of ``run`` (same r_hat(k), radii, reference).
+
+    Returns ``(step, out)``: ``step(k)`` times one ``make_step``; ``out`` holds ``U``, ``t``.
+    """
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         import do_mpc
@@ -137,14 +164,15 @@ def do_mpc_replay(run: dict[str, np.ndarray], steps: int) -> dict[str, np.ndarra
     mpc.setup()
     mpc.x0 = run["X"][0]
     mpc.set_initial_guess()
-    t_step = np.empty(steps)
-    U = np.empty((steps, 2))
-    for k in range(steps):
+    out = {"U": np.empty((steps, 2)), "t": np.empty(steps)}
+
+    def step(k: int) -> None:
         state["k"] = k
         t0 = time.perf_counter()
-        U[k] = np.asarray(mpc.make_step(run["X"][k].reshape(3, 1))).reshape(-1)
-        t_step[k] = time.perf_counter() - t0
-    return {"U": U, "t": t_step}
+        out["U"][k] = np.asarray(mpc.make_step(run["X"][k].reshape(3, 1))).reshape(-1)
+        out["t"][k] = time.perf_counter() - t0
+
+    return step, out
 
 
 def _stats(t: np.ndarray) -> tuple[float, float]:
@@ -153,29 +181,44 @@ def _stats(t: np.ndarray) -> tuple[float, float]:
 
 
 def main(steps: int = 1300) -> dict[str, object]:
-    sqp = almpc_loop("sqp", steps)
     ipopt = almpc_loop("ipopt", steps)
-    dompc = do_mpc_replay(ipopt, steps)
+    # The fast loops and do-mpc advance in lockstep, one step each per instant, so that
+    # the load of the machine at that moment falls on all of them alike.
+    fast, nojit = AlmpcLoop("sqp", steps, jit=True), AlmpcLoop("sqp", steps)
+    dompc_step, dompc = do_mpc_replay(ipopt, steps)
+    for k in range(steps):
+        fast.step(k)
+        nojit.step(k)
+        dompc_step(k)
+    sqp, sqp_nojit = fast.result(), nojit.result()
     du = float(np.max(np.abs(sqp["U"] - ipopt["U"])))
+    du_nojit = float(np.max(np.abs(sqp["U"] - sqp_nojit["U"])))
     du_dompc = float(np.max(np.abs(dompc["U"] - ipopt["U"])))
     med, p95 = {}, {}
-    for name, run in (("almpc_sqp", sqp), ("almpc_ipopt", ipopt), ("do_mpc", dompc)):
+    for name, run in (("almpc_sqp", sqp), ("almpc_sqp_nojit", sqp_nojit),
+                      ("almpc_ipopt", ipopt), ("do_mpc", dompc)):
         med[name], p95[name] = _stats(run["t"])
     out = {
         "steps": steps,
+        "jit": bool(sqp["jit"]),
         "median_ms": med,
         "p95_ms": p95,
         "max_du_vs_ipopt": du,
+        "max_du_jit_vs_nojit": du_nojit,
         "ratio_vs_do_mpc": med["almpc_sqp"] / med["do_mpc"],
+        "ratio_nojit_vs_do_mpc": med["almpc_sqp_nojit"] / med["do_mpc"],
         "ratio_ipopt_vs_do_mpc": med["almpc_ipopt"] / med["do_mpc"],
         "max_du_do_mpc_vs_ipopt": du_dompc,
     }
-    print(f"Ch.6 ALMPC benchmark, {steps} steps, r* = 0.47, seed {SEED}")
+    print(f"Ch.6 ALMPC benchmark, {steps} steps, r* = 0.47, seed {SEED} "
+          f"(JIT {'on' if out['jit'] else 'unavailable'}; machine possibly under load)")
     for name in med:
-        print(f"  {name:12s} median {med[name]:8.3f} ms   p95 {p95[name]:8.3f} ms")
+        print(f"  {name:16s} median {med[name]:8.3f} ms   p95 {p95[name]:8.3f} ms")
     print(f"  max |u_sqp - u_ipopt| over the run = {du:.3e} (exactness target <= 1e-5)")
+    print(f"  max |u_sqp(jit) - u_sqp(no jit)| = {du_nojit:.3e}")
     print(f"  max |u_do-mpc - u_ipopt| (no l = T constraint in do-mpc) = {du_dompc:.3e}")
-    print(f"  ALMPC-sqp / do-mpc median = {out['ratio_vs_do_mpc']:.3f} (target <= 0.15)")
+    print(f"  ALMPC-sqp / do-mpc median = {out['ratio_vs_do_mpc']:.3f} (target <= 0.10)")
+    print(f"  ALMPC-sqp without JIT / do-mpc median = {out['ratio_nojit_vs_do_mpc']:.3f}")
     print(f"  ALMPC-ipopt / do-mpc median = {out['ratio_ipopt_vs_do_mpc']:.3f}")
     print(json.dumps(out))
     return out

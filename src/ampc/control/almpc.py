@@ -48,9 +48,9 @@ import numpy as np
 
 from ampc._validation import as_array, as_int, as_matrix, as_scalar, as_spd, as_vector
 from ampc.control.base import ControlAction, Controller, SolveInfo, SolveStatus
-from ampc.control.ocp import FallbackPolicy, NLPResult, ParametricNLP, shift_stages, solve_info
+from ampc.control.ocp import FallbackPolicy, NLPResult, ParametricNLP, solve_info
 from ampc.control.ocp.nlp import default_options
-from ampc.control.ocp.solve_policy import USABLE
+from ampc.control.ocp.solve_policy import USABLE, shift_matrix
 from ampc.estimation.base import ParameterEstimate
 from ampc.models.agv import (
     PathReference,
@@ -173,7 +173,12 @@ def shrinkage_rate(sigma: float, xi_e: float, xi_alpha: float, sigma_max: float)
     xe = as_scalar("xi_e", xi_e, nonnegative=True)
     xa = as_scalar("xi_alpha", xi_alpha, positive=True)
     sm = as_scalar("sigma_max", sigma_max, nonnegative=True)
-    return math.exp(xe * (sm - s)) / xa
+    return _shrinkage(s, xe, xa, sm)
+
+
+def _shrinkage(sigma: float, xi_e: float, xi_alpha: float, sigma_max: float) -> float:
+    """(6.14) on validated numbers (the controller's per-step path)."""
+    return math.exp(xi_e * (sigma_max - sigma)) / xi_alpha
 
 
 def robustness_bound(l: int, T: int, alpha: float, epsilon: float, xi_x: float) -> float:
@@ -189,7 +194,12 @@ def robustness_bound(l: int, T: int, alpha: float, epsilon: float, xi_x: float) 
 
 def robustness_bounds(T: int, alpha: float, epsilon: float, xi_x: float) -> np.ndarray:
     """``[b_0, ..., b_T]`` of (6.15) (see :func:`robustness_bound`)."""
-    return np.array([robustness_bound(l, T, alpha, epsilon, xi_x) for l in range(T + 1)])
+    as_int("T", T)
+    a = as_scalar("alpha", alpha, positive=True)
+    e = as_scalar("epsilon", epsilon, positive=True)
+    x = as_scalar("xi_x", xi_x, positive=True)
+    l = np.arange(T + 1)
+    return a * e * ((T - l) * x + l) / T
 
 
 @dataclass(frozen=True)
@@ -309,9 +319,17 @@ class RobustnessConstraintNLP:
         self._ipopt = self._solver if solver == "ipopt" else self._make_solver(problem, "ipopt")
         self._hard = {id(self._solver): False, id(self._ipopt): False}
         p = ca.vertcat(*(ca.vec(v) for v in problem[3].values()))
-        self._predict = ca.Function(
-            "predict", [w, p], [J, ca.horzcat(*etas).T, ca.horzcat(*pes).T]
-        )
+        # The prediction at the solver's point clipped onto U (IPOPT relaxes bounds by
+        # ~1e-8, bound_relax_factor) and s >= 0, as one stacked output
+        # [u_clipped; s; J; vec(eta'); vec(p_e')]: it takes the solver's DM outputs as they
+        # are (a numpy -> DM conversion costs more than this evaluation).
+        wc = ca.vertcat(ca.fmin(ca.fmax(ca.vec(u), ca.DM(self._lbx[:2 * T])),
+                                ca.DM(self._ubx_hard[:2 * T])), ca.fmax(s, 0))
+        pred = ca.Function("pred", [w, p], [ca.vertcat(
+            J, ca.vec(ca.horzcat(*etas)), ca.vec(ca.horzcat(*pes)))])
+        self._predict = ca.Function("predict", [w, p], [ca.vertcat(wc, pred(wc, p))])
+        # the warm-start shift (u and s by one stage, last repeated) as a 0/1 matrix
+        self._shift = ca.DM(shift_matrix([(T, 2), (T + 1, 1)], 3 * T + 1))
 
     def _make_solver(self, problem: tuple[Any, ...], solver: str) -> ParametricNLP:
         c = self.config
@@ -360,8 +378,20 @@ class RobustnessConstraintNLP:
     ) -> tuple[float, np.ndarray, np.ndarray]:
         """``(J_T, eta(0..T|k), p_e(0..T|k))`` for an input sequence ``(T, 2)``."""
         w = np.concatenate([np.asarray(inputs, dtype=float).reshape(-1), np.zeros(self.T + 1)])
-        J, eta, pe = self._predict(w, params)
-        return float(J), np.asarray(eta), np.asarray(pe)
+        _, _, J, eta, pe = self._prediction(w, params)
+        return J, eta, pe
+
+    def _prediction(self, w: Any, params: Any) -> tuple[np.ndarray, ...]:
+        """``(u (T, 2) clipped onto U, s >= 0, J_T, eta (T+1, 3), p_e (T+1, 2))`` at ``w``."""
+        out = np.array(self._predict(w, params).nonzeros())
+        T, n = self.T, self.T + 1
+        o = 3 * T + 1
+        return (out[: 2 * T].reshape(T, 2), out[2 * T: o], float(out[o]),
+                out[o + 1: o + 1 + 3 * n].reshape(n, 3), out[o + 1 + 3 * n:].reshape(n, 2))
+
+    def shift(self, w: Any) -> ca.DM:
+        """The warm start: ``u`` and ``s`` of ``w`` shifted by one stage (last repeated)."""
+        return ca.mtimes(self._shift, w)
 
     def solve(
         self,
@@ -380,19 +410,14 @@ class RobustnessConstraintNLP:
         if self._hard[id(nlp)] != hard:
             nlp.set_bounds(ubw=self._ubx_hard if hard else self._ubx_soft)
             self._hard[id(nlp)] = hard
-        res = nlp.solve(params, w0, lam_x0, lam_g0)
-        T = self.T
-        # IPOPT relaxes bounds by ~1e-8 (bound_relax_factor): clip onto U so the applied
-        # input is admissible exactly; the prediction is made with the clipped inputs.
-        u = np.clip(res.w[: 2 * T], self._lbx[: 2 * T], self._ubx_hard[: 2 * T]).reshape(T, 2)
-        s = np.maximum(res.w[2 * T:], 0.0)
-        J, eta, pe = self._predict(np.concatenate([u.reshape(-1), s]), params)
-        out = NLPSolution(
-            result=res, inputs=u, slack=s, cost=float(J),
-            penalty=float(self.config.penalty * s.sum()), eta=np.asarray(eta),
-            p_e=np.asarray(pe),
-        )
-        return out, {"x": res.w, "lam_x": res.lam_w, "lam_g": res.lam_g}
+        p_dm = ca.DM(params)  # converted once for the solver and the prediction
+        res = nlp.solve(p_dm, w0, lam_x0, lam_g0)
+        # clip onto U so the applied input is admissible exactly; the prediction is made
+        # with the clipped inputs
+        u, s, J, eta, pe = self._prediction(res.raw.get("x", res.w), p_dm)
+        out = NLPSolution(result=res, inputs=u, slack=s, cost=J,
+                          penalty=float(self.config.penalty * s.sum()), eta=eta, p_e=pe)
+        return out, dict(res.raw)
 
 
 class ALMPC(Controller):
@@ -470,7 +495,7 @@ class ALMPC(Controller):
                     "|r* - r_hat| <= sigma(k)); this estimator gives none"
                 )
             sigma = as_scalar("estimate.radius", estimate.scalar_radius(), nonnegative=True)
-        alpha = shrinkage_rate(sigma, c.xi_e, c.xi_alpha, c.sigma_max)
+        alpha = _shrinkage(sigma, c.xi_e, c.xi_alpha, c.sigma_max)  # config validated
         return r_hat, sigma, alpha
 
     def act(
@@ -522,9 +547,7 @@ class ALMPC(Controller):
         """Shifted previous primal solution and previous duals (None at the first solve)."""
         if self._warm is None:
             return None, None, None
-        T = self.config.T
-        w = shift_stages(self._warm["x"], [(T, 2), (T + 1, 1)])
-        return w, self._warm["lam_x"], self._warm["lam_g"]
+        return self.nlp.shift(self._warm["x"]), self._warm["lam_x"], self._warm["lam_g"]
 
 
 class RMPC(ALMPC):

@@ -21,7 +21,7 @@ from ampc.control.ocp.qp import (
     QPSolution,
     primal_residual,
 )
-from ampc.control.ocp.solve_policy import FallbackPolicy, shift_stages, solve_info
+from ampc.control.ocp.solve_policy import FallbackPolicy, shift_matrix, shift_stages, solve_info
 
 __all__ = [
     "DEFAULT_QP_SOLVER",
@@ -37,6 +37,7 @@ __all__ = [
     "is_box",
     "jit_available",
     "primal_residual",
+    "shift_matrix",
     "shift_stages",
     "solve_info",
 ]

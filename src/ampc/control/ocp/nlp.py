@@ -23,7 +23,7 @@ import logging
 import shutil
 import time
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import casadi as ca
@@ -49,11 +49,13 @@ def jit_available() -> bool:
 
 def default_options(solver: str, tol: float = 1e-8, max_iter: int = 500) -> dict[str, Any]:
     """Quiet, tight defaults for ``ipopt`` or ``sqp`` (``qrqp`` QPs, exact Hessian)."""
+    # calc_lam_p: the parameters' multipliers are never used, and cost a Jacobian per solve
     if solver == "ipopt":
-        return {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes",
-                "ipopt.tol": tol, "ipopt.max_iter": max_iter}
+        return {"print_time": False, "calc_lam_p": False, "ipopt.print_level": 0,
+                "ipopt.sb": "yes", "ipopt.tol": tol, "ipopt.max_iter": max_iter}
     return {
-        "print_time": False, "print_header": False, "print_iteration": False,
+        "print_time": False, "calc_lam_p": False, "print_header": False,
+        "print_iteration": False,
         "print_status": False, "qpsol": "qrqp",
         "qpsol_options": {"print_iter": False, "print_header": False, "print_info": False,
                           "error_on_fail": False},
@@ -98,6 +100,8 @@ class NLPResult:
     iterations: int
     max_violation: float
     solve_time: float
+    #: the solver's own ``x``, ``lam_x``, ``lam_g`` (``casadi.DM``) for a warm start
+    raw: Mapping[str, Any] = field(default_factory=dict, repr=False, compare=False)
 
     @property
     def ok(self) -> bool:
@@ -258,6 +262,9 @@ class ParametricNLP:
                 raise ValueError(f"{self.name}: {lo} > {hi} at {bad}")
         for key, v in new.items():
             setattr(self, key, v)
+        # converted once: the solver call then takes them without a per-solve conversion
+        self._bounds_dm = {"lbx": ca.DM(self.lbw), "ubx": ca.DM(self.ubw),
+                           "lbg": ca.DM(self.lbg), "ubg": ca.DM(self.ubg)}
 
     def stack_parameters(self, params: Mapping[str, Any]) -> np.ndarray:
         """The parameter vector from ``name -> value`` (every declared name, finite)."""
@@ -281,27 +288,32 @@ class ParametricNLP:
 
     def violation(self, w: np.ndarray, g: np.ndarray) -> float:
         """``max(lbw - w, w - ubw, lbg - g, g - ubg, 0)`` (``inf`` if not finite)."""
-        if not (np.all(np.isfinite(w)) and np.all(np.isfinite(g))):
-            return float("inf")
-        return float(max(np.max(self.lbw - w, initial=0.0), np.max(w - self.ubw, initial=0.0),
-                         np.max(self.lbg - g, initial=0.0), np.max(g - self.ubg, initial=0.0)))
+        with np.errstate(invalid="ignore"):  # inf - inf: nan, reported as inf below
+            v = float(np.concatenate((self.lbw - w, w - self.ubw, self.lbg - g,
+                                      g - self.ubg)).max(initial=0.0))
+        return v if np.isfinite(v) and np.all(np.isfinite(w)) else float("inf")
 
     # -- solve --------------------------------------------------------------------------
-    def solve(self, params: Mapping[str, Any] | np.ndarray, w0: Any = None,
+    def solve(self, params: Mapping[str, Any] | np.ndarray | ca.DM, w0: Any = None,
               lam_w0: Any = None, lam_g0: Any = None) -> NLPResult:
         """Solve with the given parameters (a dict by name, or the stacked vector).
 
         ``w0`` is the primal start (default: zeros); with ``lam_w0``/``lam_g0`` the solve
-        is warm started (and uses the ``warm_options`` solver when there is one).
+        is warm started (and uses the ``warm_options`` solver when there is one). Vectors
+        may be ``casadi.DM`` (e.g. ``NLPResult.raw`` of the previous solve): they are
+        passed on without a conversion, which costs more than the solve on small problems.
         """
         if isinstance(params, Mapping):
-            p = self.stack_parameters(params)
+            p: Any = self.stack_parameters(params)
+        elif isinstance(params, ca.DM):
+            p = params
+            if p.numel() != self.n_p:
+                raise ValueError(f"parameter vector must have {self.n_p} entries")
         else:
             p = np.asarray(params, dtype=float).ravel()
             if p.shape != (self.n_p,):
                 raise ValueError(f"parameter vector must have {self.n_p} entries")
-        args: dict[str, Any] = {"p": p, "lbx": self.lbw, "ubx": self.ubw, "lbg": self.lbg,
-                                "ubg": self.ubg}
+        args: dict[str, Any] = {"p": p, **self._bounds_dm}
         if w0 is not None:
             args["x0"] = w0
         warm = lam_w0 is not None or lam_g0 is not None
@@ -311,16 +323,16 @@ class ParametricNLP:
             args["lam_g0"] = lam_g0
         fun = self._warm if warm else self._solver
         t0 = time.perf_counter()
+        raw_dm: dict[str, ca.DM] = {}
         try:
             sol = fun(**args)
             stats = fun.stats()
             raw = str(stats.get("return_status", ""))
             converged = bool(stats.get("success", False))
             iters = int(stats.get("iter_count", -1))
-            w = np.asarray(sol["x"]).ravel()
-            g = np.asarray(sol["g"]).ravel()
-            out = (w, np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel(),
-                   float(sol["f"]), g)
+            raw_dm = {k: sol[k] for k in ("x", "lam_x", "lam_g")}
+            out = (_vector(sol["x"]), _vector(sol["lam_x"]), _vector(sol["lam_g"]),
+                   float(sol["f"]), _vector(sol["g"]))
         except RuntimeError as err:  # evaluation errors (NaN in a function, ...)
             raw, converged, iters = f"exception: {err}", False, -1
             nan_w, nan_g = np.full(self.n_w, np.nan), np.full(self.n_g, np.nan)
@@ -334,5 +346,10 @@ class ParametricNLP:
         else:
             status = SolveStatus.FAILED
         self.last = NLPResult(*out, status=status, solver_status=raw, iterations=iters,
-                              max_violation=viol, solve_time=elapsed)
+                              max_violation=viol, solve_time=elapsed, raw=raw_dm)
         return self.last
+
+
+def _vector(d: ca.DM) -> np.ndarray:
+    """A dense DM as a 1-D array (``nonzeros`` is several times faster than ``np.asarray``)."""
+    return np.array(d.nonzeros()) if d.is_dense() else np.asarray(d.full()).ravel(order="F")
