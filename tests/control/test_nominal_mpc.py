@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from ampc.control import LinearMPC, NonlinearMPC, SolveStatus, dare_terminal, halfspaces
+from ampc.control.ocp import QP_SOLVERS
 from ampc.models import (
     AffineNonlinearSystem,
     LinearParametricPlant,
@@ -55,10 +56,12 @@ def cvxpy_reference(A, B, Q, R, N, P, x0, hx, hu, hf, mixed=None):
     return prob.value, U.value
 
 
+@pytest.mark.parametrize("solver", QP_SOLVERS)
 @pytest.mark.parametrize("x0", [[8.0, 8.0], [-5.0, 10.0], [12.0, -3.0], [0.5, 0.1]])
-def test_qp_matches_cvxpy(x0):
+def test_qp_matches_cvxpy(x0, solver):
     P, _ = dare_terminal(A_STAR, B_STAR, EX.Q, EX.R)
-    mpc = LinearMPC(A_STAR, B_STAR, EX.Q, EX.R, EX.N, EX.state_constraints, U_TIGHT, XF)
+    mpc = LinearMPC(A_STAR, B_STAR, EX.Q, EX.R, EX.N, EX.state_constraints, U_TIGHT, XF,
+                    solver=solver)
     U, info = mpc.solve(np.array(x0))
     ref_cost, ref_U = cvxpy_reference(
         A_STAR, B_STAR, EX.Q, EX.R, EX.N, P, np.array(x0), EX.state_constraints, U_TIGHT, XF
@@ -297,3 +300,40 @@ def test_nmpc_validation():
     nl = NonlinearMPC(model, EX.Q, EX.R, 3, P)
     with pytest.raises(ValueError, match="x must have shape"):
         nl.act(np.ones(1), 0)
+
+
+def test_nmpc_old_keyword_names_still_work_with_a_deprecation_warning():
+    P, _ = dare_terminal(A_STAR, B_STAR, EX.Q, EX.R)
+    model = AffineNonlinearSystem.from_linear(A_STAR, B_STAR)
+    new = NonlinearMPC(model, EX.Q, EX.R, 4, terminal_cost=P, input_constraints=U_TIGHT,
+                       terminal_set=XF)
+    with pytest.warns(DeprecationWarning, match="input_bounds"):
+        old = NonlinearMPC(model, EX.Q, EX.R, 4, P=P, input_bounds=U_TIGHT,
+                           terminal_polytope=XF)
+    x0 = np.array([2.0, 1.0])
+    np.testing.assert_allclose(old.solve(x0)[0], new.solve(x0)[0], atol=1e-9)
+    with pytest.raises(TypeError, match="both"):
+        NonlinearMPC(model, EX.Q, EX.R, 4, P, input_constraints=U_TIGHT, input_bounds=U_TIGHT)
+    with pytest.raises(TypeError, match="unexpected"):
+        NonlinearMPC(model, EX.Q, EX.R, 4, P, horizon=3)
+
+
+def test_nmpc_tracks_a_constant_reference_given_as_states():
+    """A reference array (T, n_x): the linear model is steered to a set point."""
+    P, K = dare_terminal(A_STAR, B_STAR, EX.Q, EX.R)
+    u_s = np.array([1.0])  # the set point is the equilibrium x = A x + B u_s
+    target = np.linalg.solve(np.eye(2) - A_STAR, B_STAR @ u_s)
+    ref = lambda k: (np.tile(target, (7, 1)), np.tile(u_s, (6, 1)))  # noqa: E731
+    nl = NonlinearMPC(AffineNonlinearSystem.from_linear(A_STAR, B_STAR), EX.Q, EX.R, 6, P,
+                      terminal_gain=K, reference=ref, solver="sqp")
+    plant = LinearParametricPlant(EX.system, EX.theta_true)
+    res = simulate(plant, nl, np.array([-2.0, 3.0]), 40)
+    np.testing.assert_allclose(res.state[-1], target, atol=1e-6)
+    arr = NonlinearMPC(AffineNonlinearSystem.from_linear(A_STAR, B_STAR), EX.Q, EX.R, 6, P,
+                       reference=np.tile(target, (3, 1)))
+    xr, ur = arr.reference_window(10)  # beyond the array: its last row is held
+    np.testing.assert_array_equal(xr, np.tile(target, (7, 1)))
+    assert np.all(ur == 0)
+    with pytest.raises(ValueError, match="reference"):
+        NonlinearMPC(AffineNonlinearSystem.from_linear(A_STAR, B_STAR), EX.Q, EX.R, 6, P,
+                     reference=np.ones((3, 5)))
