@@ -211,9 +211,7 @@ class LinearMPC(Controller):
     @staticmethod
     def _input_matrix(B: Any, n_x: int) -> np.ndarray:
         Bm = as_array("B", B)
-        if Bm.ndim == 1:
-            Bm = Bm[:, None]
-        Bm = _mat("B", Bm)
+        Bm = _mat("B", Bm[:, None] if Bm.ndim == 1 else Bm)  # a vector B is one input
         if Bm.shape[0] != n_x:
             raise ValueError(f"B must have {n_x} rows (as A), got {Bm.shape}")
         return Bm

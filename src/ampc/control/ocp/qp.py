@@ -248,21 +248,59 @@ class _RowSplit:
         return y
 
 
-class _Clarabel(_Backend):
-    defaults: dict[str, Any] = {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10,
-                                "tol_feas": 1e-10, "tol_ktratio": 1e-8, "max_iter": 200,
-                                "presolve_enable": False}
+class _SplitRowsBackend(_Backend):
+    """A backend fed ``A_eq z = b`` and one-sided rows (:class:`_RowSplit`): the interior
+    point methods. Subclasses give ``_setup`` (which sets ``self.rows`` and ``self.s``),
+    ``_P`` and ``_rows`` (vector and matrix data by the backend's keyword names)."""
+
+    q_name = "q"
 
     def __init__(self, qp: ParametricQP, settings: dict[str, Any]) -> None:
         super().__init__(qp, settings)
         self._setup()
 
-    def _stack(self) -> tuple[sp.csc_matrix, np.ndarray]:
+    def _setup(self) -> None:
+        raise NotImplementedError
+
+    def _P(self) -> sp.csc_matrix:
+        raise NotImplementedError
+
+    def _rows(self) -> tuple[dict[str, np.ndarray], dict[str, sp.csc_matrix]]:
+        raise NotImplementedError
+
+    def update(self, *, q: bool, bounds: bool, P: bool, A: bool) -> None:
+        qp = self.qp
+        if bounds and _RowSplit.classify(qp.l, qp.u) != self.rows.key:
+            self._setup()  # a row changed kind (equality / one-sided / free): new structure
+            return
+        kw: dict[str, Any] = {}
+        if q:
+            kw[self.q_name] = qp.q
+        if P:
+            kw["P"] = self._P()
+        if A or bounds:
+            vectors, matrices = self._rows()
+            kw.update(vectors)
+            if A:
+                kw.update(matrices)
+        if kw:
+            self.s.update(**kw)
+
+
+class _Clarabel(_SplitRowsBackend):
+    defaults: dict[str, Any] = {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10,
+                                "tol_feas": 1e-10, "tol_ktratio": 1e-8, "max_iter": 200,
+                                "presolve_enable": False}
+
+    def _P(self) -> sp.csc_matrix:
+        return self.qp.P
+
+    def _rows(self) -> tuple[dict[str, np.ndarray], dict[str, sp.csc_matrix]]:
         qp, r = self.qp, self.rows
         A = qp.A.tocsr()
         M = sp.vstack([A[r.eq], A[r.up], -A[r.lo]], format="csc")
         b = np.concatenate([qp.u[r.eq], qp.u[r.up], -qp.l[r.lo]])
-        return M, b
+        return {"b": b}, {"A": M}
 
     def _setup(self) -> None:
         import clarabel
@@ -273,32 +311,14 @@ class _Clarabel(_Backend):
         st.verbose = False
         for k, v in {**self.defaults, **self.settings}.items():
             setattr(st, k, v)
-        M, b = self._stack()
+        vectors, matrices = self._rows()
         cones = []
         if self.rows.eq.size:
             cones.append(clarabel.ZeroConeT(self.rows.eq.size))
         n_in = self.rows.up.size + self.rows.lo.size
         if n_in:
             cones.append(clarabel.NonnegativeConeT(n_in))
-        self.s = clarabel.DefaultSolver(qp.P, qp.q, M, b, cones, st)
-
-    def update(self, *, q: bool, bounds: bool, P: bool, A: bool) -> None:
-        qp = self.qp
-        if bounds and _RowSplit.classify(qp.l, qp.u) != self.rows.key:
-            self._setup()
-            return
-        kw: dict[str, Any] = {}
-        if q:
-            kw["q"] = qp.q
-        if P:
-            kw["P"] = qp.P
-        if A or bounds:
-            M, b = self._stack()
-            if A:
-                kw["A"] = M
-            kw["b"] = b
-        if kw:
-            self.s.update(**kw)
+        self.s = clarabel.DefaultSolver(qp.P, qp.q, matrices["A"], vectors["b"], cones, st)
 
     def solve(self) -> tuple[np.ndarray | None, np.ndarray | None, str, str, int]:
         sol = self.s.solve()
@@ -312,19 +332,19 @@ class _Clarabel(_Backend):
         return np.asarray(sol.x), y, st, raw, int(sol.iterations)
 
 
-class _PIQP(_Backend):
+class _PIQP(_SplitRowsBackend):
     defaults: dict[str, Any] = {"eps_abs": 1e-10, "eps_rel": 1e-10, "max_iter": 250}
+    q_name = "c"
 
-    def __init__(self, qp: ParametricQP, settings: dict[str, Any]) -> None:
-        super().__init__(qp, settings)
-        self._setup()
+    def _P(self) -> sp.csc_matrix:
+        return self.qp.P_full
 
-    def _data(self) -> dict[str, Any]:
+    def _rows(self) -> tuple[dict[str, np.ndarray], dict[str, sp.csc_matrix]]:
         qp, r = self.qp, self.rows
         A = qp.A.tocsr()
-        h_l = np.where(np.isfinite(qp.l[r.ineq]), qp.l[r.ineq], -np.inf)
-        return {"A": sp.csc_matrix(A[r.eq]), "b": qp.u[r.eq].copy(),
-                "G": sp.csc_matrix(A[r.ineq]), "h_l": h_l, "h_u": qp.u[r.ineq].copy()}
+        vectors = {"b": qp.u[r.eq].copy(), "h_l": qp.l[r.ineq].copy(),
+                   "h_u": qp.u[r.ineq].copy()}
+        return vectors, {"A": sp.csc_matrix(A[r.eq]), "G": sp.csc_matrix(A[r.ineq])}
 
     def _setup(self) -> None:
         import piqp
@@ -335,25 +355,8 @@ class _PIQP(_Backend):
         self.s.settings.verbose = False
         for k, v in {**self.defaults, **self.settings}.items():
             setattr(self.s.settings, k, v)
-        self.s.setup(qp.P_full, qp.q, **self._data())
-
-    def update(self, *, q: bool, bounds: bool, P: bool, A: bool) -> None:
-        qp = self.qp
-        if bounds and _RowSplit.classify(qp.l, qp.u) != self.rows.key:
-            self._setup()
-            return
-        kw: dict[str, Any] = {}
-        if q:
-            kw["c"] = qp.q
-        if P:
-            kw["P"] = qp.P_full
-        if A or bounds:
-            d = self._data()
-            kw.update({k: d[k] for k in ("b", "h_l", "h_u")})
-            if A:
-                kw.update({"A": d["A"], "G": d["G"]})
-        if kw:
-            self.s.update(**kw)
+        vectors, matrices = self._rows()
+        self.s.setup(qp.P_full, qp.q, **vectors, **matrices)
 
     def solve(self) -> tuple[np.ndarray | None, np.ndarray | None, str, str, int]:
         import piqp
