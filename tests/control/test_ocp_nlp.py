@@ -10,6 +10,7 @@ import pytest
 
 from ampc.control.base import SolveInfo, SolveStatus
 from ampc.control.ocp import (
+    BufferedFunction,
     FallbackPolicy,
     ParametricNLP,
     jit_available,
@@ -159,3 +160,19 @@ def test_solve_info_maps_results() -> None:
     nlp.set_bounds(lbw=[1.5, -np.inf], ubw=[2.0, np.inf])
     failed = solve_info(nlp.solve(PARAMS))
     assert failed.status == SolveStatus.FAILED and np.isnan(failed.cost)
+
+
+def test_buffered_function_equals_the_plain_call() -> None:
+    x, y = ca.SX.sym("x", 3), ca.SX.sym("y", 2)
+    f = ca.Function("f", [x, y], [ca.sin(x) * y[0], ca.sumsqr(y)], ["x", "y"], ["a", "b"])
+    fb = BufferedFunction(f)
+    xv, yv = np.array([0.1, 0.2, 0.3]), np.array([2.0, -1.0])
+    ret, out = fb(x=xv, y=yv)
+    assert ret == 0
+    np.testing.assert_array_equal(out["a"], np.asarray(f(xv, yv)[0]).ravel())
+    assert out["b"][0] == 5.0
+    first = out["a"]
+    fb(x=2 * xv, y=yv)
+    np.testing.assert_array_equal(first, np.asarray(f(xv, yv)[0]).ravel())  # not overwritten
+    with pytest.raises(KeyError, match="needed"):
+        fb(x=xv)

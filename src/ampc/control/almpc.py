@@ -48,9 +48,16 @@ import numpy as np
 
 from ampc._validation import as_array, as_int, as_matrix, as_scalar, as_spd, as_vector
 from ampc.control.base import ControlAction, Controller, SolveInfo, SolveStatus
-from ampc.control.ocp import FallbackPolicy, NLPResult, ParametricNLP, solve_info
+from ampc.control.ocp import (
+    BufferedFunction,
+    FallbackPolicy,
+    NLPResult,
+    ParametricNLP,
+    shift_stages,
+    solve_info,
+)
 from ampc.control.ocp.nlp import default_options
-from ampc.control.ocp.solve_policy import USABLE, shift_matrix
+from ampc.control.ocp.solve_policy import USABLE
 from ampc.estimation.base import ParameterEstimate
 from ampc.models.agv import (
     PathReference,
@@ -321,15 +328,13 @@ class RobustnessConstraintNLP:
         p = ca.vertcat(*(ca.vec(v) for v in problem[3].values()))
         # The prediction at the solver's point clipped onto U (IPOPT relaxes bounds by
         # ~1e-8, bound_relax_factor) and s >= 0, as one stacked output
-        # [u_clipped; s; J; vec(eta'); vec(p_e')]: it takes the solver's DM outputs as they
-        # are (a numpy -> DM conversion costs more than this evaluation).
+        # [u_clipped; s; J; vec(eta'); vec(p_e')], evaluated on numpy buffers
         wc = ca.vertcat(ca.fmin(ca.fmax(ca.vec(u), ca.DM(self._lbx[:2 * T])),
                                 ca.DM(self._ubx_hard[:2 * T])), ca.fmax(s, 0))
         pred = ca.Function("pred", [w, p], [ca.vertcat(
             J, ca.vec(ca.horzcat(*etas)), ca.vec(ca.horzcat(*pes)))])
-        self._predict = ca.Function("predict", [w, p], [ca.vertcat(wc, pred(wc, p))])
-        # the warm-start shift (u and s by one stage, last repeated) as a 0/1 matrix
-        self._shift = ca.DM(shift_matrix([(T, 2), (T + 1, 1)], 3 * T + 1))
+        self._predict = BufferedFunction(
+            ca.Function("predict", [w, p], [ca.vertcat(wc, pred(wc, p))], ["w", "p"], ["out"]))
 
     def _make_solver(self, problem: tuple[Any, ...], solver: str) -> ParametricNLP:
         c = self.config
@@ -383,15 +388,15 @@ class RobustnessConstraintNLP:
 
     def _prediction(self, w: Any, params: Any) -> tuple[np.ndarray, ...]:
         """``(u (T, 2) clipped onto U, s >= 0, J_T, eta (T+1, 3), p_e (T+1, 2))`` at ``w``."""
-        out = np.array(self._predict(w, params).nonzeros())
+        out = self._predict(w=w, p=params)[1]["out"]
         T, n = self.T, self.T + 1
         o = 3 * T + 1
         return (out[: 2 * T].reshape(T, 2), out[2 * T: o], float(out[o]),
                 out[o + 1: o + 1 + 3 * n].reshape(n, 3), out[o + 1 + 3 * n:].reshape(n, 2))
 
-    def shift(self, w: Any) -> ca.DM:
+    def shift(self, w: np.ndarray) -> np.ndarray:
         """The warm start: ``u`` and ``s`` of ``w`` shifted by one stage (last repeated)."""
-        return ca.mtimes(self._shift, w)
+        return shift_stages(w, [(self.T, 2), (self.T + 1, 1)])
 
     def solve(
         self,
@@ -410,14 +415,13 @@ class RobustnessConstraintNLP:
         if self._hard[id(nlp)] != hard:
             nlp.set_bounds(ubw=self._ubx_hard if hard else self._ubx_soft)
             self._hard[id(nlp)] = hard
-        p_dm = ca.DM(params)  # converted once for the solver and the prediction
-        res = nlp.solve(p_dm, w0, lam_x0, lam_g0)
+        res = nlp.solve(params, w0, lam_x0, lam_g0)
         # clip onto U so the applied input is admissible exactly; the prediction is made
         # with the clipped inputs
-        u, s, J, eta, pe = self._prediction(res.raw.get("x", res.w), p_dm)
+        u, s, J, eta, pe = self._prediction(res.w, params)
         out = NLPSolution(result=res, inputs=u, slack=s, cost=J,
                           penalty=float(self.config.penalty * s.sum()), eta=eta, p_e=pe)
-        return out, dict(res.raw)
+        return out, {"x": res.w, "lam_x": res.lam_w, "lam_g": res.lam_g}
 
 
 class ALMPC(Controller):

@@ -13,7 +13,13 @@
 """
 
 from ampc.control.ocp.constraints import box_of, halfspaces, is_box
-from ampc.control.ocp.nlp import NLP_SOLVERS, NLPResult, ParametricNLP, jit_available
+from ampc.control.ocp.nlp import (
+    NLP_SOLVERS,
+    BufferedFunction,
+    NLPResult,
+    ParametricNLP,
+    jit_available,
+)
 from ampc.control.ocp.qp import (
     DEFAULT_QP_SOLVER,
     QP_SOLVERS,
@@ -21,12 +27,13 @@ from ampc.control.ocp.qp import (
     QPSolution,
     primal_residual,
 )
-from ampc.control.ocp.solve_policy import FallbackPolicy, shift_matrix, shift_stages, solve_info
+from ampc.control.ocp.solve_policy import FallbackPolicy, shift_stages, solve_info
 
 __all__ = [
     "DEFAULT_QP_SOLVER",
     "NLP_SOLVERS",
     "QP_SOLVERS",
+    "BufferedFunction",
     "FallbackPolicy",
     "NLPResult",
     "ParametricNLP",
@@ -37,7 +44,6 @@ __all__ = [
     "is_box",
     "jit_available",
     "primal_residual",
-    "shift_matrix",
     "shift_stages",
     "solve_info",
 ]

@@ -23,7 +23,7 @@ import logging
 import shutil
 import time
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import casadi as ca
@@ -31,7 +31,7 @@ import numpy as np
 
 from ampc.control.base import SolveStatus
 
-__all__ = ["NLP_SOLVERS", "NLPResult", "ParametricNLP", "jit_available"]
+__all__ = ["NLP_SOLVERS", "BufferedFunction", "NLPResult", "ParametricNLP", "jit_available"]
 
 log = logging.getLogger(__name__)
 
@@ -100,8 +100,6 @@ class NLPResult:
     iterations: int
     max_violation: float
     solve_time: float
-    #: the solver's own ``x``, ``lam_x``, ``lam_g`` (``casadi.DM``) for a warm start
-    raw: Mapping[str, Any] = field(default_factory=dict, repr=False, compare=False)
 
     @property
     def ok(self) -> bool:
@@ -190,9 +188,10 @@ class ParametricNLP:
         self._problem = {"x": w, "f": f, "g": g, "p": p}
         opts = self._merge(default_options(solver), options)
         self.jit = bool(jit) and self._jit_usable()
-        self._solver = self._build(f"{name}_{solver}", opts, expand)
-        self._warm = (self._build(f"{name}_{solver}_warm", self._merge(opts, warm_options),
-                                  expand) if warm_options else self._solver)
+        self._solver = BufferedFunction(self._build(f"{name}_{solver}", opts, expand))
+        self._warm = (BufferedFunction(self._build(f"{name}_{solver}_warm",
+                                                   self._merge(opts, warm_options), expand))
+                      if warm_options else self._solver)
         self.last: NLPResult | None = None
 
     # -- construction -------------------------------------------------------------------
@@ -262,9 +261,6 @@ class ParametricNLP:
                 raise ValueError(f"{self.name}: {lo} > {hi} at {bad}")
         for key, v in new.items():
             setattr(self, key, v)
-        # converted once: the solver call then takes them without a per-solve conversion
-        self._bounds_dm = {"lbx": ca.DM(self.lbw), "ubx": ca.DM(self.ubw),
-                           "lbg": ca.DM(self.lbg), "ubg": ca.DM(self.ubg)}
 
     def stack_parameters(self, params: Mapping[str, Any]) -> np.ndarray:
         """The parameter vector from ``name -> value`` (every declared name, finite)."""
@@ -294,45 +290,33 @@ class ParametricNLP:
         return v if np.isfinite(v) and np.all(np.isfinite(w)) else float("inf")
 
     # -- solve --------------------------------------------------------------------------
-    def solve(self, params: Mapping[str, Any] | np.ndarray | ca.DM, w0: Any = None,
+    def solve(self, params: Mapping[str, Any] | np.ndarray, w0: Any = None,
               lam_w0: Any = None, lam_g0: Any = None) -> NLPResult:
         """Solve with the given parameters (a dict by name, or the stacked vector).
 
         ``w0`` is the primal start (default: zeros); with ``lam_w0``/``lam_g0`` the solve
-        is warm started (and uses the ``warm_options`` solver when there is one). Vectors
-        may be ``casadi.DM`` (e.g. ``NLPResult.raw`` of the previous solve): they are
-        passed on without a conversion, which costs more than the solve on small problems.
+        is warm started (and uses the ``warm_options`` solver when there is one).
         """
         if isinstance(params, Mapping):
-            p: Any = self.stack_parameters(params)
-        elif isinstance(params, ca.DM):
-            p = params
-            if p.numel() != self.n_p:
-                raise ValueError(f"parameter vector must have {self.n_p} entries")
+            p = self.stack_parameters(params)
         else:
             p = np.asarray(params, dtype=float).ravel()
             if p.shape != (self.n_p,):
                 raise ValueError(f"parameter vector must have {self.n_p} entries")
-        args: dict[str, Any] = {"p": p, **self._bounds_dm}
-        if w0 is not None:
-            args["x0"] = w0
         warm = lam_w0 is not None or lam_g0 is not None
-        if lam_w0 is not None:
-            args["lam_x0"] = lam_w0
-        if lam_g0 is not None:
-            args["lam_g0"] = lam_g0
         fun = self._warm if warm else self._solver
         t0 = time.perf_counter()
-        raw_dm: dict[str, ca.DM] = {}
         try:
-            sol = fun(**args)
+            ret, out_d = fun(p=p, lbx=self.lbw, ubx=self.ubw, lbg=self.lbg, ubg=self.ubg,
+                             x0=0.0 if w0 is None else w0,
+                             lam_x0=0.0 if lam_w0 is None else lam_w0,
+                             lam_g0=0.0 if lam_g0 is None else lam_g0)
             stats = fun.stats()
             raw = str(stats.get("return_status", ""))
-            converged = bool(stats.get("success", False))
+            converged = bool(stats.get("success", False)) and ret == 0
             iters = int(stats.get("iter_count", -1))
-            raw_dm = {k: sol[k] for k in ("x", "lam_x", "lam_g")}
-            out = (_vector(sol["x"]), _vector(sol["lam_x"]), _vector(sol["lam_g"]),
-                   float(sol["f"]), _vector(sol["g"]))
+            out = (out_d["x"], out_d["lam_x"], out_d["lam_g"], float(out_d["f"][0]),
+                   out_d["g"])
         except RuntimeError as err:  # evaluation errors (NaN in a function, ...)
             raw, converged, iters = f"exception: {err}", False, -1
             nan_w, nan_g = np.full(self.n_w, np.nan), np.full(self.n_g, np.nan)
@@ -346,10 +330,40 @@ class ParametricNLP:
         else:
             status = SolveStatus.FAILED
         self.last = NLPResult(*out, status=status, solver_status=raw, iterations=iters,
-                              max_violation=viol, solve_time=elapsed, raw=raw_dm)
+                              max_violation=viol, solve_time=elapsed)
         return self.last
 
 
-def _vector(d: ca.DM) -> np.ndarray:
-    """A dense DM as a 1-D array (``nonzeros`` is several times faster than ``np.asarray``)."""
-    return np.array(d.nonzeros()) if d.is_dense() else np.asarray(d.full()).ravel(order="F")
+class BufferedFunction:
+    """A ``casadi.Function`` evaluated in place on numpy buffers.
+
+    Calling a CasADi function from Python converts every numpy argument to a ``DM`` and
+    every result back, which on a small MPC problem costs more than the solve itself;
+    :meth:`casadi.Function.buffer` evaluates on preallocated memory instead. Inputs are
+    given by name (every input must be given: the buffers keep old values), results are
+    returned as fresh arrays (the buffers are reused by the next call).
+    """
+
+    def __init__(self, f: ca.Function) -> None:
+        self.f = f
+        self._buf, self._eval = f.buffer()
+        self._in = {f.name_in(i): np.zeros(f.nnz_in(i)) for i in range(f.n_in())}
+        self._out = {f.name_out(i): np.zeros(f.nnz_out(i)) for i in range(f.n_out())}
+        for i, a in enumerate(self._in.values()):
+            self._buf.set_arg(i, memoryview(a))
+        for i, r in enumerate(self._out.values()):
+            self._buf.set_res(i, memoryview(r))
+
+    def __call__(self, **inputs: Any) -> tuple[int, dict[str, np.ndarray]]:
+        """``(return code, results by name)``; ``inputs``: arrays (ravelled) or scalars."""
+        if inputs.keys() != self._in.keys():
+            raise KeyError(f"{self.f.name()}: inputs {sorted(self._in)} needed, "
+                           f"got {sorted(inputs)}")
+        for name, v in inputs.items():
+            self._in[name][:] = np.ravel(v) if np.ndim(v) else v
+        self._eval()
+        return int(self._buf.ret()), {k: r.copy() for k, r in self._out.items()}
+
+    def stats(self) -> dict[str, Any]:
+        """The solver statistics of the last evaluation."""
+        return self._buf.stats()

@@ -19,11 +19,10 @@ from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
-import scipy.sparse as sp
 
 from ampc.control.base import ControlAction, SolveInfo, SolveStatus
 
-__all__ = ["FallbackPolicy", "shift_matrix", "shift_stages", "solve_info"]
+__all__ = ["FallbackPolicy", "shift_stages", "solve_info"]
 
 log = logging.getLogger(__name__)
 
@@ -50,14 +49,6 @@ def shift_stages(v: np.ndarray, sizes: Sequence[tuple[int, int]]) -> np.ndarray:
         p += stages * width
     out.append(v[p:])
     return np.concatenate(out)
-
-
-def shift_matrix(sizes: Sequence[tuple[int, int]], n: int) -> sp.csc_matrix:
-    """The 0/1 matrix ``S`` with ``S @ v == shift_stages(v, sizes)`` for ``v`` of length ``n``.
-
-    For warm starts evaluated where the vector already lives (e.g. a ``casadi.DM``).
-    """
-    return sp.csc_matrix(np.array([shift_stages(e, sizes) for e in np.eye(n)]).T)
 
 
 def solve_info(
