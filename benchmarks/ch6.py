@@ -27,8 +27,9 @@ against IPOPT's for information only.
 Printed: median and p95 per-step time of each, ``max |u_sqp - u_ipopt|`` over the run
 (must be <= 1e-5: the fast solver is exact), the ratios; the last line is one JSON
 object with ``median_ms``, ``p95_ms`` per solver, ``max_du_vs_ipopt``, ``jit`` (whether
-JIT was in effect) and ``ratio_vs_do_mpc`` (ALMPC-sqp median / do-mpc median, target
-<= 0.10). Timings are of a machine possibly loaded by other work: compare same-run
+JIT was in effect), ``ratio_vs_do_mpc`` (ALMPC-sqp median / do-mpc median, target
+<= 0.10) and the same from CPU time (``cpu_ratio_vs_do_mpc``: process time per step, which
+preemption by other jobs inflates less than wall time). Timings are of a machine possibly loaded by other work: compare same-run
 ratios.
 
 Run: ``.venv/bin/python benchmarks/ch6.py [steps]`` (default 1300, the Table 6.1 run).
@@ -79,17 +80,18 @@ class AlmpcLoop:
         self.U = np.empty((steps, 2))
         self.X[0] = X0
         self.t = np.empty(steps)
+        self.cpu = np.empty(steps)
         self.r_hat = np.empty(steps)
         self.bounds = np.empty((steps, cfg.T + 1))
         self.failures = 0
 
     def step(self, k: int) -> None:
         X, U = self.X, self.U
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         if k > 0:
             self.est.update(X[k - 1], U[k - 1 : k], X[k])
         act = self.ctl.act(X[k], k, self.est.estimate)
-        self.t[k] = time.perf_counter() - t0
+        self.t[k], self.cpu[k] = time.perf_counter() - t0, time.process_time() - c0
         self.failures += int(act.info.failed)
         U[k] = act.inputs[0]
         self.r_hat[k] = act.info.extra["r_hat"]
@@ -99,7 +101,7 @@ class AlmpcLoop:
     def result(self) -> dict[str, np.ndarray]:
         if self.failures:
             raise RuntimeError(f"{self.solver}: {self.failures} failed solves")
-        return {"X": self.X, "U": self.U, "t": self.t, "r_hat": self.r_hat,
+        return {"X": self.X, "U": self.U, "t": self.t, "cpu": self.cpu, "r_hat": self.r_hat,
                 "bounds": self.bounds, "jit": self.ctl.nlp._solver.jit}
 
 
@@ -164,13 +166,13 @@ def do_mpc_replay(run: dict[str, np.ndarray], steps: int):
     mpc.setup()
     mpc.x0 = run["X"][0]
     mpc.set_initial_guess()
-    out = {"U": np.empty((steps, 2)), "t": np.empty(steps)}
+    out = {"U": np.empty((steps, 2)), "t": np.empty(steps), "cpu": np.empty(steps)}
 
     def step(k: int) -> None:
         state["k"] = k
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out["U"][k] = np.asarray(mpc.make_step(run["X"][k].reshape(3, 1))).reshape(-1)
-        out["t"][k] = time.perf_counter() - t0
+        out["t"][k], out["cpu"][k] = time.perf_counter() - t0, time.process_time() - c0
 
     return step, out
 
@@ -187,17 +189,19 @@ def main(steps: int = 1300) -> dict[str, object]:
     fast, nojit = AlmpcLoop("sqp", steps, jit=True), AlmpcLoop("sqp", steps)
     dompc_step, dompc = do_mpc_replay(ipopt, steps)
     for k in range(steps):
-        fast.step(k)
-        nojit.step(k)
+        # alternate which ALMPC loop runs right after do-mpc (cold caches)
+        for loop in (fast, nojit) if k % 2 else (nojit, fast):
+            loop.step(k)
         dompc_step(k)
     sqp, sqp_nojit = fast.result(), nojit.result()
     du = float(np.max(np.abs(sqp["U"] - ipopt["U"])))
     du_nojit = float(np.max(np.abs(sqp["U"] - sqp_nojit["U"])))
     du_dompc = float(np.max(np.abs(dompc["U"] - ipopt["U"])))
-    med, p95 = {}, {}
+    med, p95, cpu = {}, {}, {}
     for name, run in (("almpc_sqp", sqp), ("almpc_sqp_nojit", sqp_nojit),
                       ("almpc_ipopt", ipopt), ("do_mpc", dompc)):
         med[name], p95[name] = _stats(run["t"])
+        cpu[name] = _stats(run["cpu"])[0]
     out = {
         "steps": steps,
         "jit": bool(sqp["jit"]),
@@ -205,7 +209,9 @@ def main(steps: int = 1300) -> dict[str, object]:
         "p95_ms": p95,
         "max_du_vs_ipopt": du,
         "max_du_jit_vs_nojit": du_nojit,
+        "cpu_median_ms": cpu,
         "ratio_vs_do_mpc": med["almpc_sqp"] / med["do_mpc"],
+        "cpu_ratio_vs_do_mpc": cpu["almpc_sqp"] / cpu["do_mpc"],
         "ratio_nojit_vs_do_mpc": med["almpc_sqp_nojit"] / med["do_mpc"],
         "ratio_ipopt_vs_do_mpc": med["almpc_ipopt"] / med["do_mpc"],
         "max_du_do_mpc_vs_ipopt": du_dompc,
@@ -213,11 +219,13 @@ def main(steps: int = 1300) -> dict[str, object]:
     print(f"Ch.6 ALMPC benchmark, {steps} steps, r* = 0.47, seed {SEED} "
           f"(JIT {'on' if out['jit'] else 'unavailable'}; machine possibly under load)")
     for name in med:
-        print(f"  {name:16s} median {med[name]:8.3f} ms   p95 {p95[name]:8.3f} ms")
+        print(f"  {name:16s} median {med[name]:8.3f} ms   p95 {p95[name]:8.3f} ms   "
+              f"CPU-time median {cpu[name]:8.3f} ms")
     print(f"  max |u_sqp - u_ipopt| over the run = {du:.3e} (exactness target <= 1e-5)")
     print(f"  max |u_sqp(jit) - u_sqp(no jit)| = {du_nojit:.3e}")
     print(f"  max |u_do-mpc - u_ipopt| (no l = T constraint in do-mpc) = {du_dompc:.3e}")
     print(f"  ALMPC-sqp / do-mpc median = {out['ratio_vs_do_mpc']:.3f} (target <= 0.10)")
+    print(f"  same, CPU time (less sensitive to load) = {out['cpu_ratio_vs_do_mpc']:.3f}")
     print(f"  ALMPC-sqp without JIT / do-mpc median = {out['ratio_nojit_vs_do_mpc']:.3f}")
     print(f"  ALMPC-ipopt / do-mpc median = {out['ratio_ipopt_vs_do_mpc']:.3f}")
     print(json.dumps(out))

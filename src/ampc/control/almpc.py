@@ -372,11 +372,17 @@ class RobustnessConstraintNLP:
         if b.shape != (T + 1,) or np.any(b <= 0):
             raise ValueError(f"bounds must be {T + 1} positive radii, got {b}")
         r = as_scalar("r_hat", r_hat, positive=True)
-        # the stacking order of the NLP's named parameters (eta0, eta_s, u_s, r_hat, b)
-        arr = np.concatenate([e0, es.reshape(-1), us[:T].reshape(-1), [r], b])
+        arr = self.stack(e0, es, us, r, b)
         if not np.all(np.isfinite(arr)):
             raise ValueError("NLP parameters contain non-finite values")
         return arr
+
+    def stack(self, eta0: np.ndarray, eta_s: np.ndarray, u_s: np.ndarray, r_hat: float,
+              bounds: np.ndarray) -> np.ndarray:
+        """The parameter vector from validated data (:meth:`parameters` validates)."""
+        # the stacking order of the NLP's named parameters (eta0, eta_s, u_s, r_hat, b)
+        return np.concatenate([eta0, eta_s.reshape(-1), u_s[: self.T].reshape(-1), [r_hat],
+                               bounds])
 
     def predict(
         self, inputs: np.ndarray, params: np.ndarray
@@ -467,6 +473,8 @@ class ALMPC(Controller):
         self._fallback = FallbackPolicy(-u_max, u_max)
         self._warm: dict[str, np.ndarray] | None = None
         self._warned_no_estimate = False
+        l = np.arange(config.T + 1)
+        self._bound_shape = (config.T - l) * config.xi_x + l  # of (6.15), see act
 
     # -- Controller interface -------------------------------------------------------
     def reset(self, x0: np.ndarray) -> None:
@@ -498,7 +506,9 @@ class ALMPC(Controller):
                     "estimate.radius must hold sigma(k) of Sec. 6.3.2 (the bound "
                     "|r* - r_hat| <= sigma(k)); this estimator gives none"
                 )
-            sigma = as_scalar("estimate.radius", estimate.scalar_radius(), nonnegative=True)
+            sigma = float(estimate.scalar_radius())
+            if not (math.isfinite(sigma) and sigma >= 0):
+                raise ValueError(f"estimate.radius = sigma(k) must be >= 0, got {sigma}")
         alpha = _shrinkage(sigma, c.xi_e, c.xi_alpha, c.sigma_max)  # config validated
         return r_hat, sigma, alpha
 
@@ -511,9 +521,12 @@ class ALMPC(Controller):
         as_int("k", k, minimum=0)
         c = self.config
         r_hat, sigma, alpha = self.model_parameters(estimate)
-        bounds = robustness_bounds(c.T, alpha, c.epsilon, c.xi_x)
+        # (6.15) as robustness_bounds computes it, on the validated config
+        bounds = alpha * c.epsilon * self._bound_shape / c.T
         eta_s, u_s = self.reference.window(int(k), c.T, c.dt)
-        params = self.nlp.parameters(eta, eta_s, u_s, r_hat, bounds)
+        params = self.nlp.stack(eta, eta_s, u_s, r_hat, bounds)
+        if not np.all(np.isfinite(params)):
+            raise ValueError(f"{self.name}: non-finite NLP parameters at k={k}")
         w0, lx, lg = self._warm_start()
         sol: NLPSolution | None = None
         try:

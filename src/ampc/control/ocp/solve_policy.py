@@ -14,6 +14,7 @@ with :attr:`SolveStatus.FALLBACK`.
 
 from __future__ import annotations
 
+import functools
 import logging
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
@@ -37,18 +38,26 @@ def shift_stages(v: np.ndarray, sizes: Sequence[tuple[int, int]]) -> np.ndarray:
     the order of ``sizes``, followed by any unstructured tail (kept as it is).
     """
     v = np.asarray(v, dtype=float).ravel()
+    return v[_shift_index(tuple((int(s), int(w)) for s, w in sizes), v.size)]
+
+
+@functools.lru_cache(maxsize=128)
+def _shift_index(sizes: tuple[tuple[int, int], ...], n: int) -> np.ndarray:
+    """Gather index of :func:`shift_stages` (built once per layout: it runs every step)."""
     need = sum(stages * width for stages, width in sizes)
-    if need > v.size:
-        raise ValueError(f"shift_stages: blocks {list(sizes)} need {need} entries, v has {v.size}")
-    out, p = [], 0
+    if need > n:
+        raise ValueError(f"shift_stages: blocks {list(sizes)} need {need} entries, v has {n}")
+    idx, p = [], 0
     for stages, width in sizes:
-        blk = v[p: p + stages * width].reshape(stages, width)
+        blk = np.arange(p, p + stages * width).reshape(stages, width)
         if stages > 1:
             blk = np.vstack([blk[1:], blk[-1:]])
-        out.append(blk.ravel())
+        idx.append(blk.ravel())
         p += stages * width
-    out.append(v[p:])
-    return np.concatenate(out)
+    idx.append(np.arange(p, n))
+    out = np.concatenate(idx)
+    out.setflags(write=False)
+    return out
 
 
 def solve_info(
