@@ -15,8 +15,8 @@ In one run:
   time-varying parameters; IPOPT, print_level 0), ``make_step`` called at the states of
   the ``almpc_ipopt`` closed loop (same trajectory, same ``r_hat(k)``, ``alpha(k)``).
 
-The two ``almpc_sqp`` loops and the do-mpc replay advance in lockstep (one step of each
-per instant), so a load spike of the machine falls on all three alike.
+The two ``almpc_sqp`` loops and the do-mpc replay advance in turn in blocks of ``BLOCK``
+steps, so a change of the machine's load falls on all three alike.
 
 The ALMPC per-step time includes the estimator update (6.11) and the parameter updates
 (reference window, ``alpha(k)``, radii) -- everything Alg. 6.1 does in a step. do-mpc
@@ -29,8 +29,8 @@ Printed: median and p95 per-step time of each, ``max |u_sqp - u_ipopt|`` over th
 object with ``median_ms``, ``p95_ms`` per solver, ``max_du_vs_ipopt``, ``jit`` (whether
 JIT was in effect), ``ratio_vs_do_mpc`` (ALMPC-sqp median / do-mpc median, target
 <= 0.10) and the same from CPU time (``cpu_ratio_vs_do_mpc``: process time per step, which
-preemption by other jobs inflates less than wall time). Timings are of a machine possibly loaded by other work: compare same-run
-ratios.
+preemption by other jobs inflates less than wall time). Timings are of a machine
+possibly loaded by other work: compare same-run ratios.
 
 Run: ``.venv/bin/python benchmarks/ch6.py [steps]`` (default 1300, the Table 6.1 run).
 """
@@ -38,6 +38,7 @@ Run: ``.venv/bin/python benchmarks/ch6.py [steps]`` (default 1300, the Table 6.1
 from __future__ import annotations
 
 import functools
+import gc
 import json
 import math
 import sys
@@ -60,6 +61,7 @@ from ampc.models.agv import (
 
 X0 = np.array([0.2, -0.2, math.pi / 2])
 SEED = 0
+BLOCK = 50
 
 
 class AlmpcLoop:
@@ -184,15 +186,17 @@ def _stats(t: np.ndarray) -> tuple[float, float]:
 
 def main(steps: int = 1300) -> dict[str, object]:
     ipopt = almpc_loop("ipopt", steps)
-    # The fast loops and do-mpc advance in lockstep, one step each per instant, so that
-    # the load of the machine at that moment falls on all of them alike.
+    # The fast loops and do-mpc advance in blocks of BLOCK steps in turn, so that a change
+    # of the machine's load falls on all of them alike, while each runs as it would alone
+    # within a block (stepping them one by one in lockstep would charge each with the
+    # others' cache misses and garbage collections).
     fast, nojit = AlmpcLoop("sqp", steps, jit=True), AlmpcLoop("sqp", steps)
     dompc_step, dompc = do_mpc_replay(ipopt, steps)
-    for k in range(steps):
-        # alternate which ALMPC loop runs right after do-mpc (cold caches)
-        for loop in (fast, nojit) if k % 2 else (nojit, fast):
-            loop.step(k)
-        dompc_step(k)
+    for start in range(0, steps, BLOCK):
+        for step in (fast.step, nojit.step, dompc_step):
+            gc.collect()
+            for k in range(start, min(start + BLOCK, steps)):
+                step(k)
     sqp, sqp_nojit = fast.result(), nojit.result()
     du = float(np.max(np.abs(sqp["U"] - ipopt["U"])))
     du_nojit = float(np.max(np.abs(sqp["U"] - sqp_nojit["U"])))
