@@ -3,10 +3,11 @@
 Measures the per-decision solve time (median and 95th percentile over a closed loop of
 ``STEPS`` steps) of
 
-* :class:`ampc.control.LinearMPC` (OSQP, built once, bounds updated in place) for
-  ``N = 10, 20, 40``;
-* :class:`ampc.control.NonlinearMPC` (CasADi / IPOPT, built once) on the same linear
-  model for ``N = 10``;
+* :class:`ampc.control.LinearMPC` (a :class:`~ampc.control.ocp.ParametricQP` with the
+  default backend ``DEFAULT_QP_SOLVER``, built once, the initial-state parameter updated
+  in place) for ``N = 10, 20, 40`` (every backend: ``benchmarks/qp.py``);
+* :class:`ampc.control.NonlinearMPC` (a :class:`~ampc.control.ocp.ParametricNLP`,
+  IPOPT, built once) on the same linear model for ``N = 10``;
 * the same-run baseline: the same ``N = 10`` QP written in CVXPY with a ``Parameter``
   for ``x0`` and re-solved (OSQP through CVXPY, same tolerances) at the same states.
 
