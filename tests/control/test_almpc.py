@@ -235,3 +235,9 @@ def test_almpc_without_estimate_warns_once_and_uses_the_prior():
     assert first.info.extra["r_hat"] == cfg.r_nominal
     np.testing.assert_allclose(first.inputs, ALMPC(cfg, REF).act(X0, 0, PRIOR).inputs,
                                atol=1e-12)
+
+
+def test_config_names_terminal_ingredients_like_the_other_controllers():
+    cfg = ALMPCConfig()
+    np.testing.assert_array_equal(cfg.terminal_cost, cfg.P)
+    np.testing.assert_array_equal(cfg.terminal_gain, cfg.K)

@@ -163,6 +163,16 @@ class ALMPCConfig:
         if self.solver not in SOLVERS:
             raise ValueError(f"solver must be one of {SOLVERS}, got {self.solver!r}")
 
+    @property
+    def terminal_cost(self) -> np.ndarray:
+        """``P`` of (6.12), by the name the other controllers use."""
+        return self.P
+
+    @property
+    def terminal_gain(self) -> np.ndarray:
+        """``K`` of (6.13), by the name the other controllers use."""
+        return self.K
+
 
 def shrinkage_rate(sigma: float, xi_e: float, xi_alpha: float, sigma_max: float) -> float:
     """Dynamic shrinkage rate ``alpha(k) = exp(xi_e (sigma_check - sigma(k))) / xi_alpha``, (6.14).
