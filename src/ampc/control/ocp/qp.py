@@ -180,10 +180,9 @@ class _DAQP(_Backend):
 
         super().__init__(qp, settings)
         self.s = daqp.Model()
-        self.sense0 = self._sense()
-        self.s.setup(self._H(), qp.q.copy(), qp.A.toarray(), *self._b(), self.sense0)
+        self.s_eq = self._sense()  # equality rows (sense 5) of the current data
+        self.s.setup(self._H(), qp.q.copy(), qp.A.toarray(), *self._b(), self.s_eq)
         self.s.settings = {**self.defaults, **settings}
-        self.s_eq = self.sense0
 
     def _H(self) -> np.ndarray:
         return np.ascontiguousarray(self.qp.P_full.toarray())
