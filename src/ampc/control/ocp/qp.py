@@ -332,7 +332,11 @@ class _Clarabel(_SplitRowsBackend):
 
 
 class _PIQP(_SplitRowsBackend):
-    defaults: dict[str, Any] = {"eps_abs": 1e-10, "eps_rel": 1e-10, "max_iter": 250}
+    # the duality-gap test (default 1e-8) stops PIQP with objective errors ~1e-9, i.e.
+    # |dz| ~ 1e-4 along weakly curved directions: as tight as Clarabel's gap
+    defaults: dict[str, Any] = {"eps_abs": 1e-10, "eps_rel": 1e-10,
+                                "eps_duality_gap_abs": 1e-10, "eps_duality_gap_rel": 1e-10,
+                                "max_iter": 250}
     q_name = "c"
 
     def _P(self) -> sp.csc_matrix:
