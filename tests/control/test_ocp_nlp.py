@@ -176,3 +176,11 @@ def test_buffered_function_equals_the_plain_call() -> None:
     np.testing.assert_array_equal(first, np.asarray(f(xv, yv)[0]).ravel())  # not overwritten
     with pytest.raises(KeyError, match="needed"):
         fb(x=xv)
+
+
+@pytest.mark.parametrize("solver", ["ipopt", "sqp"])
+def test_evaluation_errors_are_a_failed_result_not_an_exception(solver: str) -> None:
+    w, p = ca.SX.sym("w"), ca.SX.sym("p")
+    nlp = ParametricNLP(w, ca.log(w - p), None, {"p": p}, solver=solver)
+    res = nlp.solve({"p": 1.0}, w0=[0.0])  # log of a negative number at the start
+    assert res.status == SolveStatus.FAILED and not res.ok
