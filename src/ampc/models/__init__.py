@@ -8,11 +8,16 @@
 * :mod:`ampc.models.discretisation` -- RK4 / Euler discretisation to CasADi Functions;
 * :mod:`ampc.models.examples` -- the examples of Sec. 3.5 and Sec. 4.4;
 * :mod:`ampc.models.agv` -- the differential-drive vehicle of Ch.6 (head-point kinematics
-  (6.2), error frame (6.4)-(6.8), path references (6.3), the plant (6.6)).
+  (6.2), error frame (6.4)-(6.8), path references (6.3), the plant (6.6));
+* :mod:`ampc.models.camera` -- pinhole camera (5.2), virtual camera frame, image moments
+  (5.3) and the field-of-view check of Ch.5;
+* :mod:`ampc.models.quadrotor` -- quadrotor rigid body (5.1), inner attitude/thrust loop,
+  IBVS model (5.4)-(5.6) and the IBVS plant of Sec. 5.4.1.
 """
 
 from ampc.models.agv import AGVPlant, PathReference, lemniscate_reference
 from ampc.models.base import Plant, seed_rule
+from ampc.models.camera import PinholeCamera, image_moments
 from ampc.models.discretisation import as_casadi_function, discretise_euler, discretise_rk4
 from ampc.models.examples import (
     Ch3LinearExample,
@@ -22,10 +27,21 @@ from ampc.models.examples import (
 )
 from ampc.models.linear import LazySequence, LinearParametricPlant, LinearParametricSystem
 from ampc.models.nonlinear import AffineNonlinearSystem, NonlinearPlant
+from ampc.models.quadrotor import (
+    IBVSStudy,
+    QuadrotorIBVSPlant,
+    QuadrotorParameters,
+    ibvs_dynamics,
+    ibvs_study,
+)
 
 __all__ = [
     "AGVPlant",
     "AffineNonlinearSystem",
+    "IBVSStudy",
+    "PinholeCamera",
+    "QuadrotorIBVSPlant",
+    "QuadrotorParameters",
     "Ch3LinearExample",
     "Ch4NonlinearExample",
     "LazySequence",
@@ -39,6 +55,9 @@ __all__ = [
     "ch4_nonlinear_example",
     "discretise_euler",
     "discretise_rk4",
+    "ibvs_dynamics",
+    "ibvs_study",
+    "image_moments",
     "lemniscate_reference",
     "seed_rule",
 ]
