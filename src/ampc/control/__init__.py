@@ -5,11 +5,14 @@
 * :mod:`ampc.control.nominal` -- nominal MPC (2.12): :class:`LinearMPC` and
   :class:`NonlinearMPC`;
 * :mod:`ampc.control.almpc_design`, :mod:`ampc.control.almpc` -- Ch.6 robustness-constraint
-  MPC: terminal ingredients (Lemma 6.2), feasibility conditions (6.20), ALMPC / RMPC.
+  MPC: terminal ingredients (Lemma 6.2), feasibility conditions (6.20), ALMPC / RMPC;
+* :mod:`ampc.control.lipschitz_nmpc` -- Ch.5 Lipschitz-tightened dual-mode robust NMPC
+  (Alg. 5.1, problem (5.9)), terminal ingredients (Remark 5.1), conditions (5.12), (5.15).
 """
 
 from ampc.control.almpc import ALMPC, RMPC, ALMPCConfig
 from ampc.control.base import ControlAction, Controller, SolveInfo, SolveStatus
+from ampc.control.lipschitz_nmpc import LipschitzNMPCConfig, LipschitzRobustNMPC
 from ampc.control.nominal import LinearMPC, NonlinearMPC, dare_terminal, halfspaces
 
 __all__ = [
@@ -18,6 +21,8 @@ __all__ = [
     "ControlAction",
     "Controller",
     "LinearMPC",
+    "LipschitzNMPCConfig",
+    "LipschitzRobustNMPC",
     "NonlinearMPC",
     "RMPC",
     "SolveInfo",

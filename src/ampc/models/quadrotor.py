@@ -52,6 +52,8 @@ __all__ = [
     "QuadrotorParameters",
     "desired_attitude",
     "ibvs_dynamics",
+    "ibvs_rhs_bound",
+    "ibvs_state_jacobian",
     "ibvs_study",
     "inner_loop_command",
     "rigid_body_derivative",
@@ -245,9 +247,9 @@ class InnerLoopGains:
     desired velocity ``v_d`` of Sec. 5.2.3 back into the commanded acceleration.
     """
 
-    attitude_bandwidth: float = 20.0
+    attitude_bandwidth: float = 40.0
     attitude_damping: float = 0.9
-    velocity_gain: float = 2.0
+    velocity_gain: float = 4.0
 
     def __post_init__(self) -> None:
         as_scalar("attitude_bandwidth", self.attitude_bandwidth, positive=True)
@@ -309,6 +311,40 @@ def ibvs_dynamics(x: Any, u: Any, desired_depth: float) -> Any:
     if isinstance(x, ca.SX | ca.MX | ca.DM) or isinstance(u, ca.SX | ca.MX | ca.DM):
         return ca.vertcat(*rows)
     return np.array([float(v) for v in rows])
+
+
+def ibvs_rhs_bound(x_max: np.ndarray, u_max: np.ndarray, desired_depth: float) -> np.ndarray:
+    """Componentwise ``max |f_i(x, u)|`` of (5.6) over the boxes ``|x| <= x_max``, ``|u| <= u_max``.
+
+    Each component is a sum of terms linear or bilinear in independent box variables, so
+    the bound (triangle inequality) is attained at a vertex: it is the exact maximum.
+    """
+    xm = as_vector("x_max", x_max, 7)
+    um = as_vector("u_max", u_max, 4)
+    zb = as_scalar("desired_depth", desired_depth, positive=True)
+    r = um[3]
+    return np.array(
+        [
+            xm[4] / zb + xm[1] * r,
+            xm[5] / zb + xm[0] * r,
+            xm[6] / zb,
+            r,
+            r * xm[5] + um[0],
+            r * xm[4] + um[1],
+            um[2],
+        ]
+    )
+
+
+def ibvs_state_jacobian(psi_dot: float, desired_depth: float) -> np.ndarray:
+    """``df/dx`` of (5.6); it depends on the input ``psi_dot`` only (affinely)."""
+    zb = as_scalar("desired_depth", desired_depth, positive=True)
+    r = float(psi_dot)
+    J = np.zeros((7, 7))
+    J[0, 1], J[1, 0] = r, -r
+    J[0, 4] = J[1, 5] = J[2, 6] = -1.0 / zb
+    J[4, 5], J[5, 4] = r, -r
+    return J
 
 
 # ------------------------------------------------------------------- disturbance
