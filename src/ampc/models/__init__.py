@@ -12,7 +12,9 @@
 * :mod:`ampc.models.camera` -- pinhole camera (5.2), virtual camera frame, image moments
   (5.3) and the field-of-view check of Ch.5;
 * :mod:`ampc.models.quadrotor` -- quadrotor rigid body (5.1), inner attitude/thrust loop,
-  IBVS model (5.4)-(5.6) and the IBVS plant of Sec. 5.4.1.
+  IBVS model (5.4)-(5.6) and the IBVS plant of Sec. 5.4.1;
+* :mod:`ampc.models.vision` -- the camera front end of Ch.5: rendered image, OpenCV
+  extraction of the target points, moments from the extracted points.
 """
 
 from ampc.models.agv import AGVPlant, PathReference, lemniscate_reference
