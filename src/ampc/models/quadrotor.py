@@ -247,9 +247,9 @@ class InnerLoopGains:
     desired velocity ``v_d`` of Sec. 5.2.3 back into the commanded acceleration.
     """
 
-    attitude_bandwidth: float = 40.0
+    attitude_bandwidth: float = 50.0
     attitude_damping: float = 0.9
-    velocity_gain: float = 4.0
+    velocity_gain: float = 10.0
 
     def __post_init__(self) -> None:
         as_scalar("attitude_bandwidth", self.attitude_bandwidth, positive=True)

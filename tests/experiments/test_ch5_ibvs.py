@@ -1,0 +1,135 @@
+"""Experiments ``ch5-ibvs`` and ``ch5-ibvs-vision`` (Sec. 5.4.1): guarantees and reports."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from ampc.experiments import ch5_ibvs
+from ampc.experiments.registry import RunSpec, get
+from ampc.experiments.results import write_run
+
+XMAX = np.array(ch5_ibvs.ibvs_study().x_max)
+UMAX = np.array(ch5_ibvs.ibvs_study().u_max)
+
+
+@pytest.fixture(scope="module")
+def quick_output():
+    return get("ch5-ibvs").run(RunSpec(seed=0, quick=True))
+
+
+def _check_loop(out, pos_tol: float, yaw_tol: float) -> None:
+    m = out.metrics["RNMPC"]
+    a = out.audit["RNMPC"]
+    res = out.results["RNMPC"]
+    assert a["constraint_violations"] == 0 and a["true_state_violations"] == 0
+    assert a["solver_failures"] == 0 and a["fov_violations"] == 0
+    assert np.all(np.abs(res.input) <= UMAX + 1e-9)
+    assert np.all(np.abs(out.extra["true_x"]) <= XMAX + 1e-6)  # true state, every sample
+    assert m["min_pixel_margin"] > 0  # every target point inside the image, every 0.1 delta
+    assert m["final_position_error"] <= pos_tol
+    assert m["final_yaw_error"] <= yaw_tol
+    cl = out.details["closed_loop"]
+    assert np.isfinite(m["steps_to_terminal_region"])
+    assert cl["fraction_in_terminal_region_after_entry"] == 1.0  # enters and stays
+    # softened steps are counted decisions of the NMPC phase, never failures
+    assert 0 <= m["softened_steps"] <= cl["nmpc_steps"] == m["steps_to_terminal_region"]
+
+
+def test_quick_run_guarantees(quick_output):
+    out = quick_output
+    assert set(out.metrics["RNMPC"]) == set(ch5_ibvs.METRICS)
+    _check_loop(out, 0.05, 0.02)
+    np.testing.assert_allclose(np.round(out.metrics["RNMPC"]["s0"], 3), [0.881, 0.764, 3, 0.174])
+    assert out.metrics["RNMPC"]["a_star"] == pytest.approx(3.2144e-6)
+
+
+def test_design_report_checks_the_premises(quick_output):
+    d = quick_output.details["design"]
+    assert not d["remark_5_1"]["printed_form_has_pd_solution"]
+    assert d["remark_5_1"]["printed_form_max_eigenvalue"] < 0
+    assert d["assumption_5_2"]["epsilon_input"] >= 1.4702
+    assert d["assumption_5_2"]["max_lf_dot_plus_l_on_Omega"] <= 0
+    assert not d["terminal_region_reachable_within_T"]["reachable"]  # P infeasible at t = 0
+    assert d["lipschitz"]["P_norm_over_XxU"] > d["lipschitz"]["printed"]
+    cond = quick_output.details["conditions"]
+    assert set(cond) == {"5.12a", "5.12b", "5.12c", "5.15"}
+    for c in cond.values():
+        assert c["margin"] == pytest.approx(c["rhs"] - c["lhs"])
+
+
+def test_run_folder_and_figures(quick_output, tmp_path):
+    folder = write_run(get("ch5-ibvs"), RunSpec(seed=0, quick=True), quick_output, tmp_path)
+    summary = json.loads((folder / "summary.json").read_text())
+    assert summary["metrics"]["RNMPC"]["softened_steps"] >= 0
+    details = json.loads((folder / "details.json").read_text())
+    assert "conditions" in details and "5.12c" in details["conditions"]
+    for name in summary["figures"]:
+        assert (folder / name).stat().st_size > 1000
+    assert len(summary["figures"]) == 3
+
+
+def test_unknown_parameter_refused():
+    with pytest.raises(ValueError, match="unknown parameter"):
+        get("ch5-ibvs").run(RunSpec(quick=True, parameters={"horizon": 1}))
+
+
+def test_printed_pose_gives_the_other_s0():
+    st = ch5_ibvs._study_from({"printed_pose": 1})
+    s0 = st.moments_at(np.array(st.initial_position), st.initial_yaw)
+    np.testing.assert_allclose(s0, [-1.087, 0.422, 3.0, 0.17], atol=1e-3)
+
+
+def test_vision_loop_on_rendered_images():
+    out = get("ch5-ibvs-vision").run(RunSpec(seed=3, quick=True))
+    _check_loop(out, 0.1, 0.05)
+    m = out.metrics["RNMPC"]
+    assert m["lost_target_events"] == 0
+    assert 0 < m["feature_error_median_px"] <= m["feature_error_max_px"] < 3.0
+
+
+def test_vision_occlusion_is_declared_and_audited():
+    out = get("ch5-ibvs-vision").run(
+        RunSpec(
+            seed=1, parameters={"duration": 2.0, "occlusion_start": 0.55, "occlusion_end": 0.85}
+        )
+    )
+    events = out.details["vision"]["lost_target_events"]
+    assert [round(t, 1) for t, _ in events] == [0.6, 0.7, 0.8]
+    assert all(r.startswith("occluded") for _, r in events)
+    assert out.audit["RNMPC"]["lost_target_events"] == 3
+    assert out.audit["RNMPC"]["true_state_violations"] == 0
+
+
+@pytest.mark.slow
+def test_campaign_of_20_seeded_disturbances_and_initial_poses():
+    """20 seeds: disturbance sequences and initial poses; zero constraint violations.
+
+    Reduced in length (4 s: the NMPC phase, where the velocity and visibility bounds are
+    active); the full-length runs are ``ampc campaign ch5-ibvs``. The thesis's constraints
+    (X, U, on the true state at every sample) hold in every run. The real-image field of
+    view is not one of them: the visibility constraint |s| <= s_max lives in the virtual
+    image, and the roll/pitch needed to translate can move the target out of the real
+    image when |s2(0)| is close to its bound (seed 5: s2(0) = 0.936, depth 2.6 m) -- a
+    limitation of (5.9) we report, counted in ``fov_violations``.
+    """
+    e = get("ch5-ibvs")
+    rng = np.random.default_rng(2021)
+    fov_lost = []
+    for seed in range(20):
+        params = {
+            **e.sample_parameters(rng),
+            "duration": 4.0,
+            "disturbance": "constant" if seed % 4 == 3 else "random",
+        }
+        out = e.run(RunSpec(seed=seed, parameters=params))
+        a = out.audit["RNMPC"]
+        assert a["constraint_violations"] == 0, (seed, params)
+        assert a["true_state_violations"] == 0, (seed, params)
+        assert a["solver_failures"] == 0, (seed, params)
+        if a["fov_violations"]:
+            fov_lost.append(seed)
+            assert np.max(np.abs(out.results["RNMPC"].state[0, :2])) > 0.9
+    assert len(fov_lost) <= 2, fov_lost
