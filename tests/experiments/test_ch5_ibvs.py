@@ -44,6 +44,12 @@ def test_quick_run_guarantees(quick_output):
     _check_loop(out, 0.05, 0.02)
     np.testing.assert_allclose(np.round(out.metrics["RNMPC"]["s0"], 3), [0.881, 0.764, 3, 0.174])
     assert out.metrics["RNMPC"]["a_star"] == pytest.approx(3.2144e-6)
+    # the exact penalty is zero whenever the hard problem is solved: some NMPC steps had a
+    # positive soft slack but a feasible hard problem, and were applied unsoftened
+    infos = [i for i in out.results["RNMPC"].infos if i.extra.get("mode") == "nmpc"]
+    rescued = [i for i in infos if i.extra["hard_tried"] and not i.slack_active]
+    assert rescued and all(i.extra["sigma"] == 0.0 for i in rescued)
+    assert sum(i.slack_active for i in infos) == out.metrics["RNMPC"]["softened_steps"]
 
 
 def test_design_report_checks_the_premises(quick_output):

@@ -374,6 +374,9 @@ class LipschitzNMPCConfig:
         Compile the NLP functions to C (falls back cleanly without a compiler).
     max_iter
         Iteration cap of each solve.
+    hard_max_iter
+        Iteration cap of the hard re-solve (warm started from the soft solution); a hard
+        problem not solved within it counts as softened (conservative count).
     time_limit
         CPU-time cap of one IPOPT solve in seconds (``None``: half the sampling interval,
         so that a soft solve plus the hard re-solve stay within ``delta``); the SQP path is
@@ -393,6 +396,7 @@ class LipschitzNMPCConfig:
     solver: str = "sqp"
     jit: bool = False
     max_iter: int = 50
+    hard_max_iter: int = 15
     time_limit: float | None = None
     latch: bool = True
     slack_tol: float = 1e-6
@@ -536,33 +540,45 @@ class LipschitzRobustNMPC(Controller):
         )
         lbg = np.concatenate([np.zeros(n * N), [-np.inf]])
         ubg = np.zeros(n * N + 1)
-        opts = dict(self.cfg.options)
-        if self.cfg.solver == "ipopt":
-            limit = 0.5 * self.delta if self.cfg.time_limit is None else self.cfg.time_limit
-            opts.setdefault("max_cpu_time", float(limit))
-            opts.setdefault("max_iter", int(self.cfg.max_iter))
-            opts.setdefault("tol", 1e-10)
-            opts.setdefault("acceptable_tol", 1e-8)
-        else:
-            opts.setdefault("max_iter", int(self.cfg.max_iter))
+
+        def options(max_iter: int) -> dict[str, Any]:
+            opts = dict(self.cfg.options)
+            if self.cfg.solver == "ipopt":
+                limit = 0.5 * self.delta if self.cfg.time_limit is None else self.cfg.time_limit
+                opts.setdefault("max_cpu_time", float(limit))
+                opts.setdefault("max_wall_time", float(limit))
+                opts.setdefault("tol", 1e-10)
+                opts.setdefault("acceptable_tol", 1e-8)
+            opts.setdefault("max_iter", int(max_iter))
+            return opts
+
+        problem = (w, J, ca.vertcat(*g), {"x0": x0})
+        bounds = {"lbw": lbw, "lbg": lbg, "ubg": ubg}
+        common = {"solver": self.cfg.solver, "jit": self.cfg.jit}
         self.nlp = ParametricNLP(
-            w,
-            J,
-            ca.vertcat(*g),
-            {"x0": x0},
-            lbw=lbw,
+            *problem,
             ubw=ubw,
-            lbg=lbg,
-            ubg=ubg,
-            solver=self.cfg.solver,
-            jit=self.cfg.jit,
-            options=opts,
+            **bounds,
+            **common,
+            options=options(self.cfg.max_iter),
             name=f"{self.name}_P",
+        )
+        # the hard problem (sigma = 0), its own solver: capped iterations for the re-solve
+        self._ubw_hard = np.concatenate([ubw[:-1], [0.0]])
+        self.nlp_hard = (
+            ParametricNLP(
+                *problem,
+                ubw=self._ubw_hard,
+                **bounds,
+                **common,
+                options=options(self.cfg.hard_max_iter),
+                name=f"{self.name}_P_hard",
+            )
+            if soft and self.cfg.exact_check
+            else self.nlp
         )
         self._n_uw = m * N
         self._soft = soft
-        self._ubw_soft = ubw
-        self._ubw_hard = np.concatenate([ubw[:-1], [0.0]])
 
     # -- Algorithm 5.1 -------------------------------------------------------------------
     def terminal_law(self, x: np.ndarray) -> np.ndarray:
@@ -603,9 +619,9 @@ class LipschitzRobustNMPC(Controller):
 
         Returns ``(NLPResult, U (N, n_u), sigma)``.
         """
-        self.nlp.set_bounds(ubw=self._ubw_hard if hard or not self._soft else self._ubw_soft)
+        nlp = self.nlp_hard if hard else self.nlp
         start = self._w if w0 is None else w0
-        res = self.nlp.solve(
+        res = nlp.solve(
             {"x0": x},
             w0=start,
             lam_w0=self._lam_w if warm else None,
