@@ -396,7 +396,7 @@ class LipschitzNMPCConfig:
     solver: str = "sqp"
     jit: bool = False
     max_iter: int = 50
-    hard_max_iter: int = 15
+    hard_max_iter: int = 50
     time_limit: float | None = None
     latch: bool = True
     slack_tol: float = 1e-6
