@@ -139,3 +139,39 @@ def test_campaign_of_20_seeded_disturbances_and_initial_poses():
             fov_lost.append(seed)
             assert np.max(np.abs(out.results["RNMPC"].state[0, :2])) > 0.9
     assert len(fov_lost) <= 2, fov_lost
+
+
+def test_depth_certificate_is_sound_and_saves_hard_solves(quick_output):
+    """Where the s3-reachability certificate says P is infeasible, the hard problem has no
+    solution (IPOPT, 200 iterations); and it never fires at a step the hard solve rescued."""
+    st = ch5_ibvs.ibvs_study()
+    ctl, _ = ch5_ibvs.build_controller(st, solver="ipopt", max_iter=200, time_limit=5.0)
+    res = quick_output.results["RNMPC"]
+    nmpc = [(k, i) for k, i in enumerate(res.infos) if i.extra.get("mode") == "nmpc"]
+    certified = [k for k, i in nmpc if i.extra["certified_infeasible"]]
+    assert certified  # it does skip re-solves
+    for _, i in nmpc:
+        if not i.slack_active:
+            assert not i.extra["certified_infeasible"]
+    for k in certified[:: max(1, len(certified) // 6)]:
+        x = res.state[k]
+        ctl.reset(x)
+        rh, _, _ = ctl.solve(x, warm=False, hard=True)
+        assert not rh.ok, k
+
+
+def test_depth_moment_reach_bounds_the_discrete_model():
+    from ampc.models.quadrotor import depth_moment_reach
+
+    st = ch5_ibvs.ibvs_study()
+    ctl, _ = ch5_ibvs.build_controller(st, solver="ipopt")
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        x = rng.uniform(-XMAX, XMAX)
+        x0 = x.copy()
+        ok = True
+        for _ in range(4):
+            x = np.asarray(ctl.F(x, rng.choice([-1, 1], 4) * UMAX)[0]).ravel()
+            ok &= abs(x[6]) <= XMAX[6]
+        if ok:  # a trajectory whose nodes respect the velocity bound
+            assert abs(x[2] - x0[2]) <= depth_moment_reach(x0[6], XMAX[6], 0.1, 4, 1.0) + 1e-12

@@ -36,6 +36,7 @@ feasible (``sigma = 0``); a decision with ``sigma > 0`` is reported as ``slack_a
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -426,6 +427,10 @@ class LipschitzRobustNMPC(Controller):
         :class:`LipschitzNMPCConfig`.
     name
         Name in tables and figures.
+    infeasibility_certificate
+        Optional ``x -> bool``: ``True`` only when the *hard* problem P at ``x`` is
+        provably infeasible (a sound certificate, e.g. a reachability bound). The hard
+        re-solve is skipped at such states; the step is softened either way.
     """
 
     def __init__(
@@ -446,6 +451,7 @@ class LipschitzRobustNMPC(Controller):
         delta: float,
         horizon_steps: int,
         config: LipschitzNMPCConfig | None = None,
+        infeasibility_certificate: Callable[[np.ndarray], bool] | None = None,
         name: str = "RNMPC",
     ) -> None:
         if not isinstance(f, ca.Function):
@@ -455,6 +461,9 @@ class LipschitzRobustNMPC(Controller):
         self.n_x, self.n_u = int(f.size1_in(0)), int(f.size1_in(1))
         n, m = self.n_x, self.n_u
         self.cfg = config or LipschitzNMPCConfig()
+        if infeasibility_certificate is not None and not callable(infeasibility_certificate):
+            raise TypeError("infeasibility_certificate must be callable or None")
+        self.certificate = infeasibility_certificate
         self.name = name
         self.x_r = as_vector("x_r", x_r, n)
         self.u_r = as_vector("u_r", u_r, m)
@@ -660,9 +669,14 @@ class LipschitzRobustNMPC(Controller):
             return ControlAction(u[None, :], info)
         t0 = time.perf_counter()
         res, U, sigma = self.solve(x)
-        solves, hard_tried = 1, False
+        solves, hard_tried, certified = 1, False, False
         usable = res.status in (SolveStatus.OPTIMAL, SolveStatus.SUBOPTIMAL)
-        if self._soft and self.cfg.exact_check and (sigma > self.cfg.slack_tol or not usable):
+        need_hard = (
+            self._soft and self.cfg.exact_check and (sigma > self.cfg.slack_tol or not usable)
+        )
+        if need_hard and self.certificate is not None and usable:
+            certified = bool(self.certificate(x))
+        if need_hard and not certified:
             hard_tried = True
             w0 = res.w.copy() if usable else self._w.copy()
             w0[-1] = 0.0
@@ -682,6 +696,7 @@ class LipschitzRobustNMPC(Controller):
                 "sigma": sigma,
                 "solves": solves,
                 "hard_tried": hard_tried,
+                "certified_infeasible": certified,
                 "overrun": bool(elapsed > self.delta),
             },
         )

@@ -62,6 +62,7 @@ from ampc.models.quadrotor import (
     AccelerationDisturbance,
     IBVSStudy,
     QuadrotorIBVSPlant,
+    depth_moment_reach,
     ibvs_dynamics,
     ibvs_rhs_bound,
     ibvs_state_jacobian,
@@ -161,6 +162,7 @@ def build_controller(
     solver: str = "sqp",
     kappa: float = 0.1,
     terminal_penalty: float | None = 1.0,
+    certificate: bool = True,
     **config: Any,
 ) -> tuple[LipschitzRobustNMPC, TerminalIngredients]:
     """The robust NMPC of Sec. 5.3 on the Sec. 5.4.1 data (problem built once)."""
@@ -168,6 +170,15 @@ def build_controller(
     xr, ur = _reference(study)
     xb, ub = _boxes(study)
     N = int(round(study.horizon / study.delta))
+    # sound certificate that the hard P is infeasible: s3 cannot reach Omega(eps) in T
+    # (||e||_P >= |e3| / sqrt((P^-1)_33)); skips the hard re-solve where it holds
+    d3 = math.sqrt(np.linalg.inv(ti.P)[2, 2])
+    v_hi = float(xb[1][6])  # nodes j >= 1 satisfy |v_z| <= tightened bound <= v_max
+
+    def depth_certificate(x: np.ndarray) -> bool:
+        reach = depth_moment_reach(x[6], v_hi, study.delta, N, study.desired_depth)
+        return abs(x[2] - xr[2]) - reach > study.epsilon * d3 * (1 + 1e-9)
+
     ctl = LipschitzRobustNMPC(
         nominal_model(study),
         x_r=xr,
@@ -184,6 +195,7 @@ def build_controller(
         delta=study.delta,
         horizon_steps=N,
         config=LipschitzNMPCConfig(solver=solver, terminal_penalty=terminal_penalty, **config),
+        infeasibility_certificate=depth_certificate if certificate else None,
         name="RNMPC",
     )
     return ctl, ti

@@ -51,6 +51,7 @@ __all__ = [
     "QuadrotorIBVSPlant",
     "QuadrotorParameters",
     "desired_attitude",
+    "depth_moment_reach",
     "ibvs_dynamics",
     "ibvs_rhs_bound",
     "ibvs_state_jacobian",
@@ -334,6 +335,23 @@ def ibvs_rhs_bound(x_max: np.ndarray, u_max: np.ndarray, desired_depth: float) -
             um[2],
         ]
     )
+
+
+def depth_moment_reach(
+    vz0: float, v_max: float, delta: float, steps: int, desired_depth: float
+) -> float:
+    """Largest ``|s3(N delta) - s3(0)|`` of (5.6) with ``|v_z| <= v_max`` at the nodes.
+
+    ``s3' = -v_z / zbar`` and ``v_z' = h3`` do not couple to the rest of (5.6), so over
+    an interval with constant ``h3`` the change is exactly the trapezoid
+    ``-(v_z,j + v_z,j+1) delta / (2 zbar)`` (RK4 is exact on this double integrator): the
+    first interval starts at the measured ``v_z0``, the others at nodes within the bound.
+    """
+    zb = as_scalar("desired_depth", desired_depth, positive=True)
+    vm = as_scalar("v_max", v_max, nonnegative=True)
+    d = as_scalar("delta", delta, positive=True)
+    n = as_int("steps", steps)
+    return (max(abs(float(vz0)), vm) + vm) * d / (2 * zb) + (n - 1) * d * vm / zb
 
 
 def ibvs_state_jacobian(psi_dot: float, desired_depth: float) -> np.ndarray:
