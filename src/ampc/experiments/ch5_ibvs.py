@@ -170,6 +170,13 @@ def build_controller(
     xr, ur = _reference(study)
     xb, ub = _boxes(study)
     N = int(round(study.horizon / study.delta))
+    if solver == "sqp":
+        # exact Hessian without convexification: eigen-clipping the (indefinite, bilinear)
+        # Lagrangian Hessian turns SQP's local convergence linear here (50 iterations from
+        # the start state instead of 5); the QPs stay solvable along every run we made
+        # (no failed solve in the tests' loops and campaign)
+        config = {**config, "options": {"convexify_strategy": "none",
+                                        **dict(config.get("options", {}))}}
     # sound certificate that the hard P is infeasible: s3 cannot reach Omega(eps) in T
     # (||e||_P >= |e3| / sqrt((P^-1)_33)); skips the hard re-solve where it holds
     d3 = math.sqrt(np.linalg.inv(ti.P)[2, 2])
