@@ -177,6 +177,10 @@ def build_controller(
         # (no failed solve in the tests' loops and campaign)
         config = {**config, "options": {"convexify_strategy": "none",
                                         **dict(config.get("options", {}))}}
+        # SQP has no time cap: bound the hard re-solve by iterations (an infeasible hard
+        # problem otherwise runs all 50, ~80 ms); a hard problem needing more than 10
+        # iterations from the soft solution counts as softened (a conservative count)
+        config.setdefault("hard_max_iter", 10)
     # sound certificate that the hard P is infeasible: s3 cannot reach Omega(eps) in T
     # (||e||_P >= |e3| / sqrt((P^-1)_33)); skips the hard re-solve where it holds
     d3 = math.sqrt(np.linalg.inv(ti.P)[2, 2])
