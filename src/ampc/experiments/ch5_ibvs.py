@@ -451,6 +451,9 @@ def run_ibvs(
         "steps_to_terminal_region": float("nan") if entered is None else float(entered),
         "softened_steps": int(res.audit.slack_steps),
         "nmpc_steps": int(sum(1 for x in mode if x == "nmpc")),
+        "certified_infeasible_steps": int(
+            sum(bool(i.extra.get("certified_infeasible", False)) for i in infos)
+        ),
         "terminal_law_steps": int(sum(1 for x in mode if x == "terminal")),
         "terminal_law_clipped_steps": int(sum(bool(i.extra.get("clipped", False)) for i in infos)),
         "fraction_in_terminal_region_after_entry": (
