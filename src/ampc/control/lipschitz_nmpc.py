@@ -27,10 +27,14 @@ sampled-data loop applies ``u*(.|t)`` on ``[t, t + delta)``); the dynamics (5.9c
 integral of the stage cost are integrated together by RK4 with ``rk4_steps`` substeps per
 interval (the cost as an extra quadrature state), so ``J_T`` is the RK4 value of the
 continuous cost. The tightened constraint (5.9d) is imposed at the nodes ``j = 1..N``
-with ``X_{j delta}``, the terminal constraint (5.9e) at ``j = N``. The terminal constraint
-is softened with an exact (l1) penalty ``rho * sigma``, ``sigma >= 0``: for ``rho`` above
-its multiplier the soft problem has the hard problem's solution whenever the hard one is
-feasible (``sigma = 0``); a decision with ``sigma > 0`` is reported as ``slack_active``.
+with ``X_{j delta}``, the terminal constraint (5.9e) at ``j = N``, scaled:
+``||x_hat_N||_P^2 / eps^2 - 1 <= sigma``, ``sigma >= 0``, with the l1 penalty
+``rho * sigma`` in the cost (exact for ``rho`` above the hard multiplier). A moderate
+``rho`` keeps the approach smooth while P is infeasible; exactness for any ``rho`` comes
+from the hard re-solve: when the soft solve ends with ``sigma > 0``, the hard problem
+(``sigma = 0``, its own solver, warm started from the soft solution) is solved unless an
+optional sound certificate says it is infeasible, and used when solved. Only a decision
+whose hard problem was not solved is reported as ``slack_active`` (softened).
 """
 
 from __future__ import annotations
