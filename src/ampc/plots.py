@@ -5,7 +5,7 @@ Inside
 * :func:`state_input_figure`: states and inputs of several closed-loop results over time,
   one panel per state and per input, with input bounds.
 * :func:`time_series_figure`: any set of labelled curves in one panel.
-* :func:`save_figure`: writes a figure as PNG atomically (temporary file + replace) and
+* :func:`save_figure`: writes a figure as PNG atomically (:func:`ampc._files.atomic_write`) and
   releases it.
 
 Figures are built with :class:`matplotlib.figure.Figure` directly, never through
@@ -18,13 +18,13 @@ from __future__ import annotations
 
 import io
 import os
-import uuid
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 from matplotlib.figure import Figure
 
+from ampc._files import atomic_write_bytes
 from ampc.sim.result import SimulationResult
 
 __all__ = ["save_figure", "state_input_figure", "time_series_figure"]
@@ -40,15 +40,7 @@ def save_figure(fig: Figure, path: str | os.PathLike[str]) -> Path:
     path = Path(path)
     buffer = io.BytesIO()
     fig.savefig(buffer, format="png", dpi=_DPI)
-    tmp = path.with_name(f".{path.name}.tmp-{uuid.uuid4().hex[:8]}")
-    try:
-        with open(tmp, "xb") as handle:
-            handle.write(buffer.getvalue())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    return path
+    return atomic_write_bytes(path, buffer.getvalue())
 
 
 def _labels(labels: Sequence[str] | None, n: int, stem: str) -> list[str]:

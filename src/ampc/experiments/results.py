@@ -7,9 +7,10 @@ Inside
 * :func:`load_summary` reads a ``summary.json`` back (and checks its keys).
 * :func:`build_summary`, :func:`timing_stats`: the pieces of ``summary.json``.
 * :func:`to_jsonable`, :func:`dumps_strict`: strict JSON (``NaN``/``inf`` become ``null``).
-* :func:`atomic_write_bytes`, :func:`atomic_write_text`, :func:`atomic_write_json`: a file is
-  written to a temporary name in its own folder and moved into place with
-  :func:`os.replace`, so readers see either the old or the new file, never a partial one.
+* :func:`atomic_write_json`, and :func:`atomic_write_bytes`, :func:`atomic_write_text`
+  re-exported from :mod:`ampc._files`: every file is written through the one helper
+  :func:`ampc._files.atomic_write` (temporary name in its own folder, ``fsync``,
+  :func:`os.replace`), so readers see either the old or the new file, never a partial one.
 
 Atomicity of a run folder
 -------------------------
@@ -44,6 +45,7 @@ from typing import Any
 
 import numpy as np
 
+from ampc._files import atomic_write, atomic_write_bytes, atomic_write_text
 from ampc.experiments.registry import Experiment, ExperimentOutput, RunSpec
 from ampc.sim.result import SimulationResult
 
@@ -144,28 +146,6 @@ def dumps_strict(obj: Any, indent: int | None = 2) -> str:
 # ------------------------------------------------------------------------- atomic files
 
 
-def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> Path:
-    """Write ``data`` to ``path`` atomically (temporary file in the same folder + replace)."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp-{uuid.uuid4().hex[:8]}")
-    try:
-        # "xb": the temporary name is new; the umask gives ordinary permissions.
-        with open(tmp, "xb") as handle:
-            handle.write(data)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    return path
-
-
-def atomic_write_text(path: str | os.PathLike[str], text: str) -> Path:
-    """Write UTF-8 ``text`` to ``path`` atomically."""
-    return atomic_write_bytes(path, text.encode("utf-8"))
-
-
 def atomic_write_json(path: str | os.PathLike[str], obj: Any) -> Path:
     """Write ``obj`` as strict, indented JSON to ``path`` atomically."""
     return atomic_write_text(path, dumps_strict(obj) + "\n")
@@ -259,16 +239,7 @@ def trajectory_arrays(results: Mapping[str, SimulationResult]) -> dict[str, np.n
 
 
 def _save_npz(path: Path, arrays: Mapping[str, np.ndarray]) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{uuid.uuid4().hex[:8]}")
-    try:
-        with open(tmp, "xb") as handle:
-            np.savez_compressed(handle, **arrays)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    atomic_write(path, lambda handle: np.savez_compressed(handle, **arrays))
 
 
 def _remove_leftovers(out_dir: Path, name: str) -> None:
