@@ -9,18 +9,31 @@ by ``python -m ampc`` subprocesses and by Dask workers, through the environment 
 * ``toy-fail``: like ``toy-ok`` but raises for odd seeds.
 * ``toy-slow``: like ``toy-ok`` but sleeps ``TOY_SLOW_SECONDS`` per run (for the kill test).
 * ``toy-nan``: a metric that is NaN (strict JSON check).
+* ``toy-audit``: like ``toy-ok`` but its audit reports constraint violations (exit 3).
+
+Every toy declares its parameter ``a`` (a float in [0, 1.5]) through
+:class:`ToyParameters`, except ``toy-nan``, which keeps the older ``parameter_names``
+form (names checked, values passed on).
 """
 
 from __future__ import annotations
 
 import os
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from ampc.control import ControlAction, Controller, SolveInfo, SolveStatus
-from ampc.experiments.registry import Experiment, ExperimentOutput, RunSpec, register
+from ampc.experiments.registry import (
+    Experiment,
+    ExperimentOutput,
+    ExperimentParameters,
+    RunSpec,
+    parameter,
+    register,
+)
 from ampc.models import Plant
 from ampc.plots import state_input_figure
 from ampc.sim.result import Audit, SimulationResult
@@ -93,6 +106,13 @@ def toy_result(seed: int, steps: int, a: float = 0.9, gain: float = 0.5) -> Simu
     )
 
 
+@dataclass(frozen=True)
+class ToyParameters(ExperimentParameters):
+    """The toy's pole ``a``."""
+
+    a: float = parameter(0.9, ge=0.0, le=1.5, doc="pole of the toy plant")
+
+
 def _output(spec: RunSpec) -> ExperimentOutput:
     steps = 5 if spec.quick else 12
     a = float(spec.parameters.get("a", 0.9))
@@ -123,6 +143,12 @@ def _run_nan(spec: RunSpec) -> ExperimentOutput:
     return ExperimentOutput(results=out.results, metrics=metrics, audit={})
 
 
+def _run_audit(spec: RunSpec) -> ExperimentOutput:
+    out = _output(spec)
+    audit = {"P": {"constraint_violations": 2, "solver_failures": 1}}
+    return ExperimentOutput(results=out.results, metrics=out.metrics, audit=audit)
+
+
 def _figures(output: ExperimentOutput, out_dir: Path) -> list[str]:
     state_input_figure(
         output.results, out_dir / "toy_state_input.png", ["x"], ["u"], [(-1.0, 1.0)]
@@ -134,7 +160,7 @@ def _sample(rng: np.random.Generator) -> dict[str, float]:
     return {"a": float(rng.uniform(0.5, 0.95))}
 
 
-def _register(name: str, run, title: str) -> Experiment:
+def _register(name: str, run, title: str, declared: bool = True) -> Experiment:
     return register(
         Experiment(
             name=name,
@@ -146,7 +172,8 @@ def _register(name: str, run, title: str) -> Experiment:
             run=run,
             figures=_figures,
             sample_parameters=_sample,
-            parameter_names=("a",),
+            parameters=ToyParameters if declared else None,
+            parameter_names=() if declared else ("a",),
         )
     )
 
@@ -154,4 +181,5 @@ def _register(name: str, run, title: str) -> Experiment:
 TOY_OK = _register("toy-ok", _run_ok, "toy closed loop")
 TOY_FAIL = _register("toy-fail", _run_fail, "toy that fails on odd seeds")
 TOY_SLOW = _register("toy-slow", _run_slow, "toy that sleeps")
-TOY_NAN = _register("toy-nan", _run_nan, "toy with non-finite metrics")
+TOY_NAN = _register("toy-nan", _run_nan, "toy with non-finite metrics", declared=False)
+TOY_AUDIT = _register("toy-audit", _run_audit, "toy whose audit is not clean")

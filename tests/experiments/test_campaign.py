@@ -72,7 +72,8 @@ def test_six_runs_are_recorded_once_each_with_seed_and_parameters(
         assert run["metrics"]["P"]["J"] == pytest.approx(_j(seed, expected["a"]))
         assert run["audit"] == {
             "P": {"constraint_violations": 0, "solver_failures": 0,
-                  "estimator_excluded_truth": 0}
+                  "estimator_excluded_truth": 0,
+        "slack_steps": 0, "set_growth_steps": 0}
         }
         assert run["duration"] >= 0
     stats = json.loads((tmp_path / "campaign.json").read_text())

@@ -61,7 +61,8 @@ def test_run_folder_has_exactly_the_summary_keys_and_files(tmp_path: Path) -> No
     assert summary["thesis"] == {"P": {"J": 1.0}}
     assert set(summary["metrics"]["P"]) == {"J", "seed", "a"}
     assert summary["audit"] == {
-        "P": {"constraint_violations": 0, "solver_failures": 0, "estimator_excluded_truth": 0}
+        "P": {"constraint_violations": 0, "solver_failures": 0, "estimator_excluded_truth": 0,
+        "slack_steps": 0, "set_growth_steps": 0}
     }
     assert set(summary["timing"]["P"]) == {"median_ms", "p95_ms", "max_ms"}
     assert summary["timing"]["P"]["median_ms"] <= summary["timing"]["P"]["max_ms"]

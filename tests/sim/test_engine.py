@@ -152,6 +152,20 @@ def test_input_violation_is_counted():
     assert res.audit.tolerances["constraint"] == cons.tol
 
 
+def test_without_constraints_the_constraint_audit_is_not_checked_rather_than_zero():
+    # u = -2 x breaks |u| <= 1.5 at every step: unchecked, that must not read as "0 violations".
+    res = simulate(ScalarPlant(a=1.0), Gain(g=2.0), [1.0], 4)
+    assert res.audit.constraint_violations is None
+    assert res.audit.as_dict()["constraint_violations"] is None
+    assert count_constraint_violations(res.state, res.input, None) is None
+    assert res.audit.clean  # nothing checked failed; "not checked" is reported as such
+    counts = res.audit.as_dict()
+    assert all(isinstance(counts[k], int) for k in counts if k != "constraint_violations")
+    checked = simulate(ScalarPlant(a=1.0), Gain(g=2.0), [1.0], 4,
+                       constraints=ConstraintSpec(input=Box([-1.5], [1.5])))
+    assert checked.audit.constraint_violations == 4 and not checked.audit.clean
+
+
 def test_final_state_and_mixed_constraints_are_checked():
     x = np.array([[0.0], [0.0], [5.0]])
     u = np.array([[0.0], [0.0]])

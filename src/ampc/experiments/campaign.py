@@ -175,16 +175,6 @@ class CampaignSummary:
 # ------------------------------------------------------------------ executed on workers
 
 
-def _full_audit(output: registry.ExperimentOutput) -> dict[str, dict[str, int]]:
-    """The summary's audit counts plus every further count the experiment reports
-    (``slack_steps``, ``set_growth_steps``, ...): a campaign keeps them all."""
-    audit = audit_counts(output)
-    for name, counts in output.audit.items():
-        extra = {k: int(v) for k, v in counts.items() if k not in audit.get(name, {})}
-        audit.setdefault(name, {}).update(extra)
-    return audit
-
-
 def execute_run(
     name: str,
     index: int,
@@ -227,7 +217,7 @@ def execute_run(
             "error": None,
             "traceback": None,
             "metrics": to_jsonable(output.metrics),
-            "audit": _full_audit(output),
+            "audit": audit_counts(output),
             "duration": time.perf_counter() - start,
         }
     except Exception as exc:  # a failing run is data, not the end of the campaign
@@ -350,7 +340,7 @@ def aggregate(runs: Iterable[Mapping[str, Any]]) -> dict[str, Any]:
     which the metric had a finite value.
     """
     values: dict[str, dict[str, list[float]]] = {}
-    audit: dict[str, dict[str, int]] = {}
+    audit: dict[str, dict[str, int | None]] = {}
     failures = []
     ok = failed = 0
     for run in runs:
@@ -368,7 +358,11 @@ def aggregate(runs: Iterable[Mapping[str, Any]]) -> dict[str, Any]:
         for controller, counts in run["audit"].items():
             totals = audit.setdefault(controller, {})
             for key, count in counts.items():
-                totals[key] = totals.get(key, 0) + int(count)
+                # None (not checked) adds nothing; a total stays None only if no run checked.
+                if count is None:
+                    totals.setdefault(key, None)
+                else:
+                    totals[key] = (totals.get(key) or 0) + int(count)
     metrics: dict[str, dict[str, dict[str, float | int | None]]] = {}
     for controller, per in values.items():
         metrics[controller] = {}

@@ -20,7 +20,8 @@ Choices where the thesis is silent (documented in ``docs/reproduction.md``):
 * The RMPC reports ``r_hat_final = r0_bar`` and ``sigma_final = sigma_check`` (what it
   uses; it does not estimate).
 
-Run parameters (``RunSpec.parameters``): ``r_star``, ``disturbance``, ``M``, ``solver``.
+Run parameters (``RunSpec.parameters``, declared and checked by :class:`AGVParameters`):
+``r_star``, ``disturbance``, ``M``, ``solver``.
 """
 
 from __future__ import annotations
@@ -29,12 +30,13 @@ import copy
 import functools
 import math
 from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
-from ampc.control.almpc import ALMPC, RMPC, ALMPCConfig, robustness_bounds
+from ampc.control.almpc import ALMPC, RMPC, SOLVERS, ALMPCConfig, robustness_bounds
 from ampc.control.almpc_design import (
     check_terminal_ingredients,
     choose_robustness_parameters,
@@ -42,8 +44,17 @@ from ampc.control.almpc_design import (
     terminal_ingredients,
 )
 from ampc.estimation.deadzone_rls import DeadZoneRLS
-from ampc.experiments.registry import Experiment, ExperimentOutput, RunSpec, register
+from ampc.experiments.registry import (
+    Claim,
+    Experiment,
+    ExperimentOutput,
+    ExperimentParameters,
+    RunSpec,
+    parameter,
+    register,
+)
 from ampc.models.agv import (
+    DISTURBANCE_KINDS,
     AGVPlant,
     agv_regression,
     input_error,
@@ -55,6 +66,7 @@ from ampc.sim import ConstraintSpec, simulate
 from ampc.sim.result import SimulationResult
 
 __all__ = [
+    "AGVParameters",
     "CONTROLLERS",
     "DEFAULTS",
     "EXPERIMENT",
@@ -234,22 +246,44 @@ def run_controller(
     return res, m
 
 
-#: What RunSpec.parameters may set: the true offset, the disturbance kind
-#: ("uniform_disc", "boundary", "none"), the run length and the NLP solver.
-PARAMETER_NAMES = ("r_star", "disturbance", "M", "solver")
+@dataclass(frozen=True)
+class AGVParameters(ExperimentParameters):
+    """What ``RunSpec.parameters`` may set: the true offset, the disturbance, M, the solver."""
+
+    r_star: float = parameter(
+        DEFAULTS["r_star"],
+        ge=DEFAULTS["r_nominal"] - DEFAULTS["r_radius"],
+        le=DEFAULTS["r_nominal"] + DEFAULTS["r_radius"],
+        doc="true wheel offset r* [m]; in R0 = [0.45, 0.95] (Assumption 6.1)",
+    )
+    disturbance: str = parameter(
+        DEFAULTS["disturbance"], choices=DISTURBANCE_KINDS,
+        doc="disturbance d_p: uniform in the disc ||d|| <= 0.004, its boundary, or none",
+    )
+    M: int | None = parameter(
+        None, ge=1, le=1_000_000,
+        doc=f"closed-loop steps (default {DEFAULTS['M']}; quick {DEFAULTS['M_quick']})",
+    )
+    solver: str = parameter(
+        DEFAULTS["solver"], choices=SOLVERS,
+        doc="NLP solver of (6.16): sqp (CasADi SQP + qrqp) or ipopt",
+    )
+
+
+#: The parameter names (the fields of AGVParameters).
+PARAMETER_NAMES = AGVParameters.names()
 
 
 def run(spec: RunSpec) -> ExperimentOutput:
     """Both controllers on the same plant data (same seed, same ``r*``)."""
-    p = dict(spec.parameters)
-    EXPERIMENT.check_parameters(p)
-    r_star = float(p.get("r_star", DEFAULTS["r_star"]))
-    M = int(p.get("M", DEFAULTS["M_quick"] if spec.quick else DEFAULTS["M"]))
-    dist = str(p.get("disturbance", DEFAULTS["disturbance"]))
-    solver = str(p.get("solver", DEFAULTS["solver"]))
+    p = cast(AGVParameters, EXPERIMENT.resolve_parameters(spec.parameters))
+    r_star = p.r_star
+    M = p.M if p.M is not None else (DEFAULTS["M_quick"] if spec.quick else DEFAULTS["M"])
+    dist = p.disturbance
+    solver = p.solver
     results: dict[str, SimulationResult] = {}
     metrics: dict[str, dict[str, float]] = {}
-    audit: dict[str, dict[str, int]] = {}
+    audit: dict[str, dict[str, int | None]] = {}
     traces: dict[str, dict[str, Any]] = {}
     for name in CONTROLLERS:
         res, m = run_controller(name, r_star, M, spec.seed, dist, solver, spec.progress)
@@ -260,13 +294,7 @@ def run(spec: RunSpec) -> ExperimentOutput:
             "r_hat_final": float(m["r_hat"][-1]), "sigma_final": float(m["sigma"][-1]),
             "slack_steps": float(m["slack_steps"]), "M": float(M),
         }
-        audit[name] = {
-            "constraint_violations": int(res.audit.constraint_violations),
-            "solver_failures": int(res.audit.solver_failures),
-            "estimator_excluded_truth": int(res.audit.estimator_excluded_truth),
-            "slack_steps": int(res.audit.slack_steps),
-            "set_growth_steps": int(res.audit.set_growth_steps),
-        }
+        audit[name] = res.audit.as_dict()
     a, r = metrics["ALMPC"], metrics["RMPC"]
     details = {
         "r_star": r_star,
@@ -384,6 +412,16 @@ EXPERIMENT = register(
         run=run,
         figures=figures,
         sample_parameters=sample_parameters,
-        parameter_names=PARAMETER_NAMES,
+        parameters=AGVParameters,
+        claims=(
+            Claim("J_p", better="ALMPC", baseline="RMPC", source="Table 6.1"),
+            Claim("MSE_x", better="ALMPC", baseline="RMPC", source="Table 6.1"),
+        ),
+        difference_note=(
+            "our absolute J_p, MSE_x, MSE_u, V_bar are 3-9x below the printed ones; "
+            "disturbance law, p_e sign, atan2 order, regression indices, u_e with r_hat, "
+            "3x the disturbance bound and M were checked and do not explain it"
+        ),
+        reproduction_section="Chapter 6 (Section 6.5, experiment `ch6-agv`)",
     )
 )

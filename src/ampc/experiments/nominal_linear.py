@@ -33,15 +33,25 @@ use the sampled ``theta`` (the nominal MPC has the exact model).
 from __future__ import annotations
 
 import importlib
-from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
-from ampc.experiments.registry import Experiment, ExperimentOutput, RunSpec, register
+from ampc.experiments.registry import (
+    Experiment,
+    ExperimentOutput,
+    ExperimentParameters,
+    ParameterError,
+    RunSpec,
+    parameter,
+    register,
+)
 
-__all__ = ["EXPERIMENT", "design", "run", "sample_parameters", "warm_up"]
+__all__ = [
+    "EXPERIMENT", "NominalLinearParameters", "design", "run", "sample_parameters", "warm_up",
+]
 
 #: The solver stack, imported on first use so that ``ampc list`` stays fast (CVXPY and
 #: CasADi take seconds to import); campaign workers import it early through warm_up().
@@ -85,15 +95,38 @@ def design(theta: np.ndarray) -> dict[str, Any]:
             "terminal_set": terminal}
 
 
-def _parameters(spec: RunSpec) -> tuple[np.ndarray, np.ndarray]:
-    from ampc.models import ch3_linear_example
+#: The data of Sec. 3.5 the parameters default to and are bounded by (the values of
+#: ``ampc.models.ch3_linear_example``, repeated here so that declaring them imports no
+#: solver stack; a test checks that they agree).
+THETA_TRUE = (-0.2, 0.5)
+X0 = (8.0, 8.0)
+X_MAX = 17.0
 
-    ex = ch3_linear_example()
-    p: Mapping[str, float] = spec.parameters
-    EXPERIMENT.check_parameters(p)
-    theta = np.array([p.get("theta_1", ex.theta_true[0]), p.get("theta_2", ex.theta_true[1])])
-    x0 = np.array([p.get("x0_1", ex.x0[0]), p.get("x0_2", ex.x0[1])])
-    return theta.astype(float), x0.astype(float)
+
+@dataclass(frozen=True)
+class NominalLinearParameters(ExperimentParameters):
+    """The true parameter (in ``Theta_0``, the unit disc) and the initial state (in ``X``)."""
+
+    theta_1: float = parameter(THETA_TRUE[0], ge=-1.0, le=1.0,
+                               doc="theta*_1; (theta_1, theta_2) in the unit disc Theta_0")
+    theta_2: float = parameter(THETA_TRUE[1], ge=-1.0, le=1.0,
+                               doc="theta*_2; (theta_1, theta_2) in the unit disc Theta_0")
+    x0_1: float = parameter(X0[0], ge=-X_MAX, le=X_MAX, doc="x0_1, in X = {|x|_inf <= 17}")
+    x0_2: float = parameter(X0[1], ge=-X_MAX, le=X_MAX, doc="x0_2, in X = {|x|_inf <= 17}")
+
+    def check(self) -> None:
+        """``theta*`` lies in ``Theta_0`` (the set the thesis's parameter is known to be in)."""
+        norm = float(np.hypot(self.theta_1, self.theta_2))
+        if norm > 1.0:
+            raise ParameterError(
+                f"parameters theta_1, theta_2: expected a point of the unit disc Theta_0, "
+                f"got ({self.theta_1:g}, {self.theta_2:g}) of norm {norm:.4g}"
+            )
+
+
+def _parameters(spec: RunSpec) -> tuple[np.ndarray, np.ndarray]:
+    p = cast(NominalLinearParameters, EXPERIMENT.resolve_parameters(spec.parameters))
+    return np.array([p.theta_1, p.theta_2]), np.array([p.x0_1, p.x0_2])
 
 
 def run(spec: RunSpec) -> ExperimentOutput:
@@ -187,6 +220,6 @@ EXPERIMENT = register(
         run=run,
         figures=figures,
         sample_parameters=sample_parameters,
-        parameter_names=("theta_1", "theta_2", "x0_1", "x0_2"),
+        parameters=NominalLinearParameters,
     )
 )

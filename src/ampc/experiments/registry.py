@@ -1,8 +1,33 @@
 """Registry of named experiments: each thesis study is one :class:`Experiment`.
 
-An experiment module defines its run function and figures and registers itself::
+An experiment module declares its parameters, defines its run function and figures and
+registers itself::
 
-    EXPERIMENT = register(Experiment(name="ch6-agv", ...))
+    @dataclass(frozen=True)
+    class Ch3Parameters(ExperimentParameters):
+        disturbance: float = parameter(0.0, ge=0.0, le=0.1, doc="bound of |w|")
+        steps: int | None = parameter(None, ge=1, doc="closed-loop steps (default 30)")
+
+    def run(spec: RunSpec) -> ExperimentOutput:
+        p = EXPERIMENT.resolve_parameters(spec.parameters)   # a validated Ch3Parameters
+        ...
+
+    EXPERIMENT = register(Experiment(name="ch3-...", parameters=Ch3Parameters, ...))
+
+Declared parameters
+-------------------
+The fields of an :class:`ExperimentParameters` dataclass are the experiment's parameter
+names; their type hints (``int``, ``float``, ``str``, ``bool``, each optionally
+``| None``) and the bounds and choices given to :func:`parameter` are checked when the
+dataclass is built, so every entry point (``ampc run --set``, campaigns, a library call
+of ``run``) validates every value before any work, with a one-line
+:class:`ParameterError` naming the key and what was expected. Command-line text is
+converted by the declared type (``"2.5"`` is not an integer; ``"abc"`` is not a number;
+non-finite numbers are refused). ``ampc show NAME`` lists the declared parameters with
+types, defaults and ranges (:meth:`ExperimentParameters.describe`).
+
+An experiment that declares only ``parameter_names`` (the older form) still works: its
+keys are checked, its values are passed on as given (number-like text as floats).
 
 :func:`load_all` imports the experiment modules listed in :data:`EXPERIMENT_MODULES` so
 that the registry is complete; the command line, ``ampc reproduce`` and campaigns use
@@ -16,28 +41,38 @@ too, and campaigns pass them on to their Dask workers (:func:`extra_modules`).
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
+import math
 import os
+import types
+import typing
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 
+from ampc.errors import AmpcError
 from ampc.sim.result import SimulationResult
 
 __all__ = [
     "EXPERIMENT_MODULES",
     "EXTRA_MODULES_ENV",
+    "Claim",
     "Experiment",
     "ExperimentOutput",
+    "ExperimentParameters",
+    "ParameterError",
+    "ParameterInfo",
     "RunSpec",
     "UnknownExperimentError",
     "extra_modules",
     "get",
     "load_all",
     "names",
+    "parameter",
     "register",
 ]
 
@@ -53,6 +88,275 @@ class UnknownExperimentError(KeyError):
 
     def __str__(self) -> str:  # KeyError quotes its message; keep it one clean line
         return str(self.args[0]) if self.args else "unknown experiment"
+
+
+class ParameterError(AmpcError, ValueError):
+    """A run parameter has an unknown name, a wrong type or a value out of its range."""
+
+
+#: The value types a declared parameter may have (optionally ``| None``).
+_KINDS = (bool, int, float, str)
+_KIND_WORDS = {bool: "true or false", int: "an integer", float: "a finite number", str: "text"}
+_TRUE, _FALSE = ("true", "yes", "1"), ("false", "no", "0")
+
+
+def parameter(
+    default: Any,
+    *,
+    ge: float | None = None,
+    gt: float | None = None,
+    le: float | None = None,
+    lt: float | None = None,
+    choices: tuple[Any, ...] | None = None,
+    doc: str = "",
+) -> Any:
+    """A field of an :class:`ExperimentParameters` dataclass with its range and meaning.
+
+    Parameters
+    ----------
+    default
+        The value when the parameter is not set (``None`` for an ``X | None`` field whose
+        default the run derives, e.g. from ``quick``).
+    ge, gt, le, lt
+        Bounds of a number: ``>=``, ``>``, ``<=``, ``<``.
+    choices
+        The admissible values (typically of a ``str`` field).
+    doc
+        One line: what the parameter is, with its unit (shown by ``ampc show``).
+    """
+    metadata = {"ge": ge, "gt": gt, "le": le, "lt": lt, "choices": choices, "doc": doc}
+    return field(default=default, metadata=metadata)
+
+
+@dataclass(frozen=True)
+class ParameterInfo:
+    """One declared parameter, as ``ampc show`` lists it."""
+
+    name: str
+    type: str
+    default: Any
+    range: str
+    doc: str
+
+
+def _field_kind(cls: type, f: dataclasses.Field) -> tuple[type, bool]:
+    """``(kind, optional)`` of a field from its type hint (``int | None`` -> ``(int, True)``)."""
+    hint = typing.get_type_hints(cls)[f.name]
+    args = typing.get_args(hint)
+    optional = False
+    if typing.get_origin(hint) in (typing.Union, types.UnionType):
+        kinds = [a for a in args if a is not type(None)]
+        optional = len(kinds) < len(args)
+        hint = kinds[0] if len(kinds) == 1 else hint
+    if hint not in _KINDS:
+        raise TypeError(
+            f"{cls.__name__}.{f.name}: a parameter is bool, int, float or str (optionally "
+            f"| None), got {hint!r}"
+        )
+    return hint, optional
+
+
+def _range_text(kind: type, meta: Mapping[str, Any]) -> str:
+    parts = [f"{op} {meta[key]:g}" for key, op in
+             (("ge", ">="), ("gt", ">"), ("le", "<="), ("lt", "<")) if meta.get(key) is not None]
+    if meta.get("choices"):
+        parts.append("one of " + ", ".join(str(c) for c in meta["choices"]))
+    return " and ".join(parts)
+
+
+def _convert(name: str, kind: type, optional: bool, meta: Mapping[str, Any], value: Any) -> Any:
+    """``value`` (a Python value or command-line text) as ``kind``, checked; or raise."""
+    if meta.get("choices"):
+        what = "one of " + ", ".join(str(c) for c in meta["choices"])
+    else:
+        bounds = _range_text(kind, meta)
+        what = _KIND_WORDS[kind] + (f" {bounds}" if bounds else "")
+    if optional:
+        what += " (or none)"
+
+    def refuse() -> ParameterError:
+        shown = repr(value)
+        shown = shown if len(shown) <= 60 else shown[:57] + "..."
+        return ParameterError(f"parameter {name}: expected {what}, got {shown}")
+
+    text = value.strip() if isinstance(value, str) else None
+    if optional and (value is None or (text is not None and text.lower() in ("none", "null"))):
+        return None
+    if kind is bool:
+        if isinstance(value, bool | np.bool_):
+            return bool(value)
+        if text is not None and text.lower() in (*_TRUE, *_FALSE):
+            return text.lower() in _TRUE
+        raise refuse()
+    if kind is str:
+        if text is None:
+            raise refuse()
+        converted: Any = text
+    elif isinstance(value, bool | np.bool_) or not (
+        text is not None or isinstance(value, int | float | np.integer | np.floating)
+    ):
+        raise refuse()
+    else:
+        try:
+            number = float(text) if text is not None else float(value)
+        except (ValueError, OverflowError):
+            raise refuse() from None
+        if not math.isfinite(number):
+            raise refuse()
+        if kind is int:
+            if text is not None:
+                try:
+                    converted = int(text)
+                except ValueError:
+                    if not number.is_integer():
+                        raise refuse() from None
+                    converted = int(number)
+            elif isinstance(value, int | np.integer):
+                converted = int(value)
+            elif number.is_integer():
+                converted = int(number)
+            else:
+                raise refuse()
+        else:
+            converted = number
+        bounds = (("ge", lambda v, b: v >= b), ("gt", lambda v, b: v > b),
+                  ("le", lambda v, b: v <= b), ("lt", lambda v, b: v < b))
+        for key, holds in bounds:
+            if meta.get(key) is not None and not holds(converted, meta[key]):
+                raise refuse()
+    if meta.get("choices") and converted not in meta["choices"]:
+        raise refuse()
+    return converted
+
+
+_P = TypeVar("_P", bound="ExperimentParameters")
+
+
+@dataclass(frozen=True)
+class ExperimentParameters:
+    """Base of an experiment's declared parameters: a frozen dataclass, checked when built.
+
+    Subclass it as a ``@dataclass(frozen=True)`` whose fields (made with
+    :func:`parameter`) are the parameter names. Building an instance converts and checks
+    every field (type, integer-ness, bounds, choices) and then calls :meth:`check` for
+    conditions between fields; any failure is a :class:`ParameterError` naming the key.
+    """
+
+    #: Cache of (kind, optional) per field name, filled on first use per subclass.
+    _kinds: ClassVar[dict[type, dict[str, tuple[type, bool]]]] = {}
+
+    def __post_init__(self) -> None:
+        cls = type(self)
+        for f in dataclasses.fields(self):
+            kind, optional = cls._kind(f)
+            value = _convert(f.name, kind, optional, f.metadata, getattr(self, f.name))
+            object.__setattr__(self, f.name, value)
+        self.check()
+
+    def check(self) -> None:
+        """Conditions between parameters; raise :class:`ParameterError` (override)."""
+
+    @classmethod
+    def _kind(cls, f: dataclasses.Field) -> tuple[type, bool]:
+        per = ExperimentParameters._kinds.setdefault(cls, {})
+        if f.name not in per:
+            per[f.name] = _field_kind(cls, f)
+        return per[f.name]
+
+    @classmethod
+    def names(cls) -> tuple[str, ...]:
+        """The parameter names (the fields), in declaration order."""
+        return tuple(f.name for f in dataclasses.fields(cls))
+
+    @classmethod
+    def from_mapping(cls: type[_P], values: Mapping[str, Any]) -> _P:
+        """The parameters with ``values`` (Python values or command-line text) set.
+
+        Raises
+        ------
+        ParameterError
+            For an unknown name (listing the known ones) or an invalid value.
+        """
+        unknown = sorted(set(values) - set(cls.names()))
+        if unknown:
+            raise ParameterError(
+                f"unknown parameter(s) {', '.join(unknown)} (known: {', '.join(cls.names())})"
+            )
+        return cls(**dict(values))
+
+    def overrides(self, keys: typing.Iterable[str]) -> dict[str, Any]:
+        """The values of ``keys`` (the parameters a user set), converted."""
+        return {key: getattr(self, key) for key in keys}
+
+    @classmethod
+    def describe(cls) -> list[ParameterInfo]:
+        """Name, type, default, range and meaning of every parameter."""
+        infos = []
+        for f in dataclasses.fields(cls):
+            kind, optional = cls._kind(f)
+            infos.append(ParameterInfo(
+                name=f.name,
+                type=kind.__name__ + (" | None" if optional else ""),
+                default=f.default,
+                range=_range_text(kind, f.metadata) or "any",
+                doc=str(f.metadata.get("doc", "")),
+            ))
+        return infos
+
+
+@dataclass(frozen=True)
+class Claim:
+    """A comparative claim of the thesis: ``better`` has less ``metric`` than ``baseline``.
+
+    The size of the claim is the reduction ``1 - better / baseline`` of the metric, from
+    the thesis's table and from ours. The report shows the two in the same words and a
+    verdict (:meth:`verdict`).
+
+    Attributes
+    ----------
+    metric
+        Metric name (a column of the experiment's table).
+    better, baseline
+        Controller names.
+    source
+        Where the thesis states it (``"Table 6.1"``).
+    """
+
+    metric: str
+    better: str
+    baseline: str
+    source: str = ""
+
+    def reduction(self, table: Mapping[str, Mapping[str, Any]]) -> float | None:
+        """``1 - table[better][metric] / table[baseline][metric]`` (``None`` if undefined)."""
+        try:
+            a = float(table[self.better][self.metric])
+            b = float(table[self.baseline][self.metric])
+        except (KeyError, TypeError, ValueError):
+            return None
+        if not (math.isfinite(a) and math.isfinite(b)) or b == 0:
+            return None
+        return 1.0 - a / b
+
+    def sentence(self, reduction: float | None) -> str:
+        """``"ALMPC 32 % less J_p than RMPC"`` (``"more"`` for a negative reduction)."""
+        if reduction is None:
+            return f"{self.better} vs {self.baseline} on {self.metric}: not available"
+        word = "less" if reduction >= 0 else "more"
+        size = f"{100 * abs(reduction):.0f} %"
+        return f"{self.better} {size} {word} {self.metric} than {self.baseline}"
+
+    def verdict(self, ours: float | None, thesis: float | None, quick: bool) -> str:
+        """Whether our run shows the claim: same direction, and at least the printed size."""
+        if quick:
+            return "not comparable (quick run: shorter than the thesis's study)"
+        if ours is None or thesis is None:
+            return "not checked (a value is missing)"
+        if thesis > 0 and ours <= 0 or thesis < 0 and ours >= 0:
+            return "not reproduced (the advantage is absent or reversed in our run)"
+        if abs(ours) >= abs(thesis):
+            return "holds (our advantage is at least the printed one)"
+        return "holds in direction only (our advantage is smaller than the printed one)"
 
 
 @dataclass(frozen=True)
@@ -90,7 +394,8 @@ class ExperimentOutput:
         ``{controller: {metric: value}}``, the metrics the thesis table reports (and ours).
     audit
         ``{controller: {constraint_violations, solver_failures, estimator_excluded_truth,
-        ...}}``.
+        slack_steps, set_growth_steps, ...}}`` (integers; ``None``: not checked), usually
+        ``result.audit.as_dict()``.
     extra
         Anything else the figures need (traces, offline data); not written to disk.
     details
@@ -101,7 +406,7 @@ class ExperimentOutput:
 
     results: Mapping[str, SimulationResult]
     metrics: Mapping[str, Mapping[str, float]]
-    audit: Mapping[str, Mapping[str, int]]
+    audit: Mapping[str, Mapping[str, int | None]]
     extra: Mapping[str, Any] = field(default_factory=dict)
     details: Mapping[str, Any] = field(default_factory=dict)
 
@@ -131,9 +436,21 @@ class Experiment:
     sample_parameters
         For campaigns: ``sample_parameters(rng) -> parameters`` of one Monte Carlo run
         (``None``: campaigns vary the seed only).
+    parameters
+        The declared parameters: an :class:`ExperimentParameters` dataclass whose fields
+        are the names :attr:`RunSpec.parameters` may use, with types and ranges checked
+        before any work (:meth:`check_parameters`, :meth:`resolve_parameters`).
     parameter_names
-        The names :attr:`RunSpec.parameters` may use; anything else is refused by
-        :meth:`check_parameters` (before a campaign starts, and by ``run``).
+        The names :attr:`RunSpec.parameters` may use; derived from ``parameters`` when it
+        is given. Without ``parameters`` (the older form) only the names are checked.
+    claims
+        The thesis's comparative claims (:class:`Claim`), which the report leads with.
+    difference_note
+        One line: why our values differ from the printed table by more than 10 % (shown
+        beside every such difference in the report, with a link to
+        ``docs/reproduction.md``); empty when there is no explanation yet.
+    reproduction_section
+        The heading of this study's section in ``docs/reproduction.md``.
     """
 
     name: str
@@ -146,16 +463,77 @@ class Experiment:
     figures: Callable[[ExperimentOutput, Path], list[str]]
     sample_parameters: Callable[[np.random.Generator], dict[str, float]] | None = None
     parameter_names: tuple[str, ...] = ()
+    parameters: type[ExperimentParameters] | None = None
+    claims: tuple[Claim, ...] = ()
+    difference_note: str = ""
+    reproduction_section: str = ""
 
-    def check_parameters(self, parameters: Mapping[str, Any]) -> None:
-        """Raise ``ValueError`` naming every parameter this experiment does not know."""
+    def __post_init__(self) -> None:
+        if self.parameters is None:
+            return
+        if not (isinstance(self.parameters, type)
+                and issubclass(self.parameters, ExperimentParameters)
+                and dataclasses.is_dataclass(self.parameters)):
+            raise TypeError(
+                f"experiment {self.name!r}: parameters must be an ExperimentParameters "
+                "dataclass"
+            )
+        declared = self.parameters.names()
+        for f in dataclasses.fields(self.parameters):  # a bad type hint fails at import
+            self.parameters._kind(f)
+        if self.parameter_names and tuple(self.parameter_names) != declared:
+            raise ValueError(
+                f"experiment {self.name!r}: parameter_names {self.parameter_names} differ "
+                f"from the fields of {self.parameters.__name__} {declared}"
+            )
+        object.__setattr__(self, "parameter_names", declared)
+
+    def check_parameters(self, parameters: Mapping[str, Any]) -> dict[str, Any]:
+        """Check ``parameters`` (values or command-line text); the converted values.
+
+        With declared :attr:`parameters` every value is converted to its type and checked
+        against its range (the result holds only the keys given); otherwise only the
+        names are checked and number-like text becomes a float.
+
+        Raises
+        ------
+        ParameterError
+            (a ``ValueError``) naming the unknown parameter or the invalid value.
+        """
         unknown = sorted(set(parameters) - set(self.parameter_names))
         if unknown:
             known = ", ".join(self.parameter_names) or "none"
-            raise ValueError(
+            raise ParameterError(
                 f"unknown parameter(s) {', '.join(unknown)} for experiment {self.name!r} "
                 f"(known: {known})"
             )
+        if self.parameters is None:
+            return {key: _legacy_value(value) for key, value in parameters.items()}
+        declared = self.parameters.from_mapping(parameters)
+        return declared.overrides(parameters)
+
+    def resolve_parameters(self, parameters: Mapping[str, Any]) -> ExperimentParameters:
+        """The full, checked parameters of a run: the defaults with ``parameters`` set."""
+        if self.parameters is None:
+            raise TypeError(f"experiment {self.name!r} declares no parameters dataclass")
+        self.check_parameters(parameters)  # the unknown-name message names the experiment
+        return self.parameters.from_mapping(parameters)
+
+    def describe_parameters(self) -> list[ParameterInfo]:
+        """The parameters ``ampc show`` lists (names only for the older form)."""
+        if self.parameters is not None:
+            return self.parameters.describe()
+        return [ParameterInfo(n, "float | str", None, "any", "") for n in self.parameter_names]
+
+
+def _legacy_value(value: Any) -> Any:
+    """Command-line text of an undeclared parameter: a float when it reads as one."""
+    if not isinstance(value, str):
+        return value
+    try:
+        return float(value)
+    except ValueError:
+        return value.strip()
 
 
 _REGISTRY: dict[str, Experiment] = {}

@@ -47,7 +47,7 @@ import numpy as np
 
 from ampc._files import atomic_write, atomic_write_bytes, atomic_write_text
 from ampc.experiments.registry import Experiment, ExperimentOutput, RunSpec
-from ampc.sim.result import SimulationResult
+from ampc.sim.result import UNCLEAN_KEYS, SimulationResult
 
 __all__ = [
     "AUDIT_KEYS",
@@ -59,6 +59,7 @@ __all__ = [
     "atomic_write_json",
     "atomic_write_text",
     "audit_counts",
+    "audit_problems",
     "build_summary",
     "dumps_strict",
     "load_summary",
@@ -83,11 +84,13 @@ SUMMARY_KEYS: tuple[str, ...] = (
     "timing",
     "figures",
 )
-#: The audit counts reported per controller.
+#: The audit counts reported per controller (integers; ``null``: not checked).
 AUDIT_KEYS: tuple[str, ...] = (
     "constraint_violations",
     "solver_failures",
     "estimator_excluded_truth",
+    "slack_steps",
+    "set_growth_steps",
 )
 #: The array fields of :class:`~ampc.sim.result.SimulationResult` saved per controller.
 _ARRAY_FIELDS: tuple[str, ...] = (
@@ -179,22 +182,40 @@ def _controllers(output: ExperimentOutput) -> list[str]:
     return list(seen)
 
 
-def audit_counts(output: ExperimentOutput) -> dict[str, dict[str, int]]:
-    """``{controller: {AUDIT_KEYS...}}`` of an output.
+def audit_counts(output: ExperimentOutput) -> dict[str, dict[str, int | None]]:
+    """``{controller: {AUDIT_KEYS..., further counts}}`` of an output, as integers.
 
     The experiment's own ``output.audit`` counts come first; a count it does not report is
-    taken from the controller's :class:`~ampc.sim.result.SimulationResult` audit (0 when
-    there is neither).
+    taken from the controller's :class:`~ampc.sim.result.SimulationResult` audit. A count
+    that neither reports is ``None`` (not checked), as is ``constraint_violations`` of a
+    run simulated without constraints. Further counts an experiment reports are kept.
     """
-    audit: dict[str, dict[str, int]] = {}
+    audit: dict[str, dict[str, int | None]] = {}
     for name in _controllers(output):
-        counts = dict(output.audit.get(name, {}))
+        counts: dict[str, Any] = dict(output.audit.get(name, {}))
         result = output.results.get(name)
         if result is not None:
             for key, value in result.audit.as_dict().items():
                 counts.setdefault(key, value)
-        audit[name] = {key: int(counts.get(key, 0)) for key in AUDIT_KEYS}
+        ordered = {key: counts.get(key) for key in AUDIT_KEYS}
+        ordered.update({k: v for k, v in counts.items() if k not in ordered})
+        audit[name] = {k: None if v is None else int(v) for k, v in ordered.items()}
     return audit
+
+
+def audit_problems(audit: Mapping[str, Mapping[str, int | None]]) -> list[str]:
+    """What breaks a guarantee in an audit: ``["MPC: 3 solver failures", ...]`` (empty: clean).
+
+    A count in :data:`ampc.sim.result.UNCLEAN_KEYS` above zero is a problem; ``None``
+    (not checked) and slack steps are not.
+    """
+    problems = []
+    for controller, counts in audit.items():
+        for key in UNCLEAN_KEYS:
+            value = counts.get(key)
+            if value:
+                problems.append(f"{controller}: {int(value)} {key.replace('_', ' ')}")
+    return problems
 
 
 def build_summary(

@@ -71,14 +71,15 @@ def count_set_growth(set_size: np.ndarray, rtol: float = SET_GROWTH_RTOL) -> int
 
 def count_constraint_violations(
     state: np.ndarray, inputs: np.ndarray, constraints: ConstraintSpec | None
-) -> int:
+) -> int | None:
     """Number of steps ``k`` at which ``x_k``, ``u_k`` or ``(x_k, u_k)`` break a constraint.
 
     ``state`` has ``K + 1`` rows and ``inputs`` ``K`` rows; the final state ``x_K`` is
-    checked against the state constraint alone (it counts as one more step).
+    checked against the state constraint alone (it counts as one more step). ``None``
+    without constraints: nothing was checked (not "no violation").
     """
     if constraints is None:
-        return 0
+        return None
     x = np.asarray(state, dtype=float)
     u = np.asarray(inputs, dtype=float)
     if x.ndim != 2 or u.ndim != 2 or x.shape[0] != u.shape[0] + 1:
@@ -117,7 +118,8 @@ def simulate(
         Optional; reset first, updated at every sampling instant ``k > 0`` and once more
         at the final instant ``K`` (so the log holds ``S + 1`` estimates).
     constraints
-        What the audit checks (``None``: no constraint audit).
+        What the audit checks (``None``: no constraint audit; the audit's
+        ``constraint_violations`` is then ``None``, "not checked").
     seed
         Seed of the plant's disturbance / parameter generators.
     progress

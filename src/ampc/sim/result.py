@@ -12,7 +12,16 @@ from typing import Any, Protocol
 
 import numpy as np
 
-__all__ = ["Audit", "ConstraintSpec", "SimulationResult", "SupportsContains"]
+__all__ = ["UNCLEAN_KEYS", "Audit", "ConstraintSpec", "SimulationResult", "SupportsContains"]
+
+#: The audit counts of which any non-zero value breaks a guarantee (an unclean audit).
+#: ``slack_steps`` are not among them: an active exact-penalty slack is designed behaviour.
+UNCLEAN_KEYS: tuple[str, ...] = (
+    "constraint_violations",
+    "solver_failures",
+    "estimator_excluded_truth",
+    "set_growth_steps",
+)
 
 
 class SupportsContains(Protocol):
@@ -52,7 +61,9 @@ class Audit:
     ----------
     constraint_violations
         Steps ``k`` at which ``x_k``, ``u_k`` or ``(x_k, u_k)`` broke a constraint of the
-        :class:`ConstraintSpec` by more than its tolerance.
+        :class:`ConstraintSpec` by more than its tolerance; ``None`` when the run was not
+        checked against constraints (:func:`ampc.sim.simulate` without ``constraints``),
+        which is not the same as zero violations.
     solver_failures
         Decisions whose solve failed and a fallback was applied.
     estimator_excluded_truth
@@ -66,20 +77,28 @@ class Audit:
         The tolerances used, by name.
     """
 
-    constraint_violations: int = 0
+    constraint_violations: int | None = 0
     solver_failures: int = 0
     estimator_excluded_truth: int = 0
     slack_steps: int = 0
     set_growth_steps: int = 0
     tolerances: Mapping[str, float] = field(default_factory=dict)
 
-    def as_dict(self) -> dict[str, int]:
-        """The three counts that go into ``summary.json``."""
+    def as_dict(self) -> dict[str, int | None]:
+        """Every count, as it goes into ``summary.json`` (``None``: not checked)."""
+        cv = self.constraint_violations
         return {
-            "constraint_violations": int(self.constraint_violations),
+            "constraint_violations": None if cv is None else int(cv),
             "solver_failures": int(self.solver_failures),
             "estimator_excluded_truth": int(self.estimator_excluded_truth),
+            "slack_steps": int(self.slack_steps),
+            "set_growth_steps": int(self.set_growth_steps),
         }
+
+    @property
+    def clean(self) -> bool:
+        """No violation, failure, excluded truth or set growth (slack steps are allowed)."""
+        return not any(self.as_dict()[key] for key in UNCLEAN_KEYS)
 
 
 @dataclass(frozen=True)
