@@ -4,21 +4,33 @@ Sub-commands
 ------------
 ``ampc list``
     Registered experiments with their titles and thesis references.
+``ampc show NAME``
+    An experiment's thesis reference, claims and parameters (types, defaults, ranges);
+    ``ampc run NAME --help`` shows the parameters too.
 ``ampc run NAME [--quick] [--seed S] [--set KEY=VALUE ...] [--out DIR]``
     One run of experiment ``NAME``, written to ``DIR/NAME/`` (``summary.json``,
-    ``trajectories.npz``, figures; see :mod:`ampc.experiments.results`).
+    ``trajectories.npz``, figures; see :mod:`ampc.experiments.results`), then its
+    metrics and guarantee audit.
 ``ampc reproduce [--quick] [--seed S] [--out DIR]``
     Every registered experiment in turn, then ``DIR/report.md``. A failing experiment is
-    reported and the others still run; the exit code is then 1.
+    reported and the others still run.
 ``ampc campaign NAME --runs N [--workers W] [--scheduler ADDR] [--quick] [--seed S]
-[--set KEY=VALUE ...] [--no-sample] [--out DIR]``
+[--set KEY=VALUE ...] [--no-sample] [--retry-failed] [--out DIR]``
     A Monte Carlo campaign on dask.distributed, resumable
     (:mod:`ampc.experiments.campaign`).
 
-Exit codes: 0 success, 1 an experiment or run failed, 2 a usage error (unknown experiment,
-bad option, unwritable folder), 130 interrupted. User errors are one line
-``ampc: error: ...`` on stderr, never a traceback (``--debug`` shows tracebacks of
-failures). ``ampc`` (console script) and ``python -m ampc`` both call :func:`main`.
+Everything the command line says is checked before any work starts: options, the seed,
+and every ``--set`` value against the experiment's declared parameters (type,
+integer-ness, range). A refused command writes nothing (no folder, no database row).
+
+Exit codes (:data:`EXIT_CODES`): 0 success with a clean audit; 1 an experiment or run
+failed; 2 a usage error (unknown experiment, bad option or parameter value, unwritable
+folder, a folder or database of something else); 3 the runs finished and their results
+are written, but the guarantee audit is not clean (constraint violations, solver
+failures, the true parameter outside the estimated set, a set that grew); 130
+interrupted. User errors are one line ``ampc: error: ...`` on stderr, never a traceback
+(``--debug`` shows tracebacks of failures). ``ampc`` (console script) and
+``python -m ampc`` both call :func:`main`.
 """
 
 from __future__ import annotations
@@ -27,18 +39,60 @@ import argparse
 import os
 import sys
 import traceback
+import typing
 from collections.abc import Sequence
 from pathlib import Path
 
 from ampc import __version__
 
-__all__ = ["build_parser", "main"]
+__all__ = ["EXIT_AUDIT", "EXIT_CODES", "build_parser", "main"]
 
 _DEFAULT_OUT = "results"
+
+EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_AUDIT, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+#: What each exit code of ``ampc`` means.
+EXIT_CODES: dict[int, str] = {
+    EXIT_OK: "success, guarantee audit clean",
+    EXIT_FAILED: "an experiment or run failed",
+    EXIT_USAGE: "usage error (bad option or parameter value, unknown experiment, "
+    "unwritable or foreign folder); nothing written",
+    EXIT_AUDIT: "finished and written, but the guarantee audit is not clean",
+    EXIT_INTERRUPTED: "interrupted (Ctrl-C); finished results are kept",
+}
+
+#: Largest seed accepted (run i of a campaign has seed S + i, stored as a 64-bit integer).
+_MAX_SEED = 2**62
+_MAX_RUNS = 10**7
 
 
 class UsageError(Exception):
     """A mistake in the command line or its arguments (exit code 2)."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors: ``ampc run: error: ... (see 'ampc run --help')``."""
+
+    def error(self, message: str) -> typing.NoReturn:
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+
+
+def _integer(name: str, low: int, high: int) -> typing.Callable[[str], int]:
+    """An argparse type: an integer in ``[low, high]``, refused with a message naming it."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text.strip())
+        except ValueError:
+            value = None
+        if value is None or not low <= value <= high:
+            what = "a non-negative integer" if low == 0 else f"an integer >= {low}"
+            if value is not None and value > high:
+                what += f" of at most {high}"
+            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}")
+        return value
+
+    parse.__name__ = name  # argparse names the type in some messages
+    return parse
 
 
 def _add_set(parser: argparse.ArgumentParser, help_text: str) -> None:
@@ -49,15 +103,19 @@ def _add_set(parser: argparse.ArgumentParser, help_text: str) -> None:
 
 def _add_common(parser: argparse.ArgumentParser, out_help: str) -> None:
     parser.add_argument("--quick", action="store_true", help="short horizon, for a fast check")
-    parser.add_argument("--seed", type=int, default=0, metavar="S", help="random seed (default 0)")
+    parser.add_argument("--seed", type=_integer("seed", 0, _MAX_SEED), default=0, metavar="S",
+                        help="random seed, a non-negative integer (default 0)")
     parser.add_argument("--out", metavar="DIR", default=None, help=out_help)
 
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``ampc`` with its sub-commands."""
-    parser = argparse.ArgumentParser(
+    codes = "\n".join(f"  {code:<4} {meaning}" for code, meaning in EXIT_CODES.items())
+    parser = _Parser(
         prog="ampc",
         description="Adaptive and robust MPC of uncertain systems: run the thesis studies.",
+        epilog=f"exit codes:\n{codes}",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--version", action="version", version=f"ampc {__version__}")
     parser.add_argument(
@@ -66,23 +124,34 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
     sub.add_parser("list", help="list the experiments", description="List the experiments.")
+    show = sub.add_parser(
+        "show", help="an experiment's claims and parameters",
+        description="Show an experiment's thesis reference, claims and parameters (types, "
+        "defaults, ranges).",
+    )
+    show.add_argument("name", metavar="NAME", help="experiment name (see 'ampc list')")
 
     run = sub.add_parser(
         "run",
         help="run one experiment",
         description="Run one experiment and write DIR/NAME/ (summary.json, trajectories.npz, "
-        "figures).",
+        "figures); print its metrics and guarantee audit. Exit code 3 when the audit is not "
+        "clean (results are still written). 'ampc run NAME --help' lists NAME's "
+        "parameters.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     run.add_argument("name", metavar="NAME", help="experiment name (see 'ampc list')")
     _add_common(run, f"results folder (default {_DEFAULT_OUT}/)")
     _add_set(run, "set a parameter of the run, e.g. --set disturbance=boundary "
-             "(repeatable; numbers are read as numbers; recorded in details.json)")
+             "(repeatable; checked against the experiment's declared type and range, see "
+             "'ampc show NAME'; recorded in details.json)")
 
     reproduce = sub.add_parser(
         "reproduce",
         help="run every experiment and write the report",
         description="Run every registered experiment, then write DIR/report.md. A failing "
-        "experiment is reported and the others still run (exit code 1).",
+        "experiment is reported and the others still run (exit code 1; 3 when all finished "
+        "but an audit is not clean).",
     )
     _add_common(reproduce, f"results folder (default {_DEFAULT_OUT}/)")
 
@@ -90,13 +159,17 @@ def build_parser() -> argparse.ArgumentParser:
         "campaign",
         help="Monte Carlo campaign on Dask",
         description="Run N seeded runs of an experiment on dask.distributed; each finished "
-        "run is recorded in DIR/campaign.sqlite, statistics in DIR/campaign.json. Running "
-        "again into the same folder resumes (finished runs are skipped).",
+        "run is recorded in DIR/campaign.sqlite, statistics of runs 0..N-1 in "
+        "DIR/campaign.json. Running again into the same folder resumes (recorded runs are "
+        "skipped; --retry-failed runs the failed ones again). Exit code 1 when a run "
+        "failed, 3 when the audit totals are not clean.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     campaign.add_argument("name", metavar="NAME", help="experiment name (see 'ampc list')")
-    campaign.add_argument("--runs", type=int, required=True, metavar="N", help="number of runs")
+    campaign.add_argument("--runs", type=_integer("runs", 1, _MAX_RUNS), required=True,
+                          metavar="N", help="number of runs: the run indices 0..N-1")
     campaign.add_argument(
-        "--workers", type=int, default=2, metavar="W",
+        "--workers", type=_integer("workers", 1, 1024), default=2, metavar="W",
         help="worker processes of the local cluster (default 2)",
     )
     campaign.add_argument(
@@ -105,13 +178,18 @@ def build_parser() -> argparse.ArgumentParser:
     )
     campaign.add_argument("--quick", action="store_true", help="quick variant of the runs")
     campaign.add_argument(
-        "--seed", type=int, default=0, metavar="S", help="seed of run 0; run i has S+i"
+        "--seed", type=_integer("seed", 0, _MAX_SEED), default=0, metavar="S",
+        help="seed of run 0, a non-negative integer; run i has S+i",
     )
     _add_set(campaign, "fix a parameter in every run, e.g. --set r_star=0.47 (repeatable; "
-             "numbers are read as numbers); one campaign per value makes a parameter sweep")
+             "checked like 'ampc run --set'); one campaign per value makes a parameter sweep")
     campaign.add_argument(
         "--no-sample", dest="sample", action="store_false",
         help="do not draw the experiment's random parameters: runs differ by seed only",
+    )
+    campaign.add_argument(
+        "--retry-failed", action="store_true",
+        help="run the recorded failed runs again (the new result replaces the failed row)",
     )
     campaign.add_argument(
         "--out", metavar="DIR", default=None,
@@ -120,19 +198,32 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _parse_fixed(items: Sequence[str]) -> dict[str, float | str]:
-    """``["r_star=0.47", "disturbance=boundary"]`` -> ``{"r_star": 0.47, ...}``."""
-    fixed: dict[str, float | str] = {}
+def _parse_set(items: Sequence[str]) -> dict[str, str]:
+    """``["r_star=0.47", "disturbance=boundary"]`` -> ``{"r_star": "0.47", ...}`` (text)."""
+    fixed: dict[str, str] = {}
     for item in items:
         key, sep, raw = item.partition("=")
-        if not sep or not key.strip() or not raw.strip():
-            raise UsageError(f"--set expects KEY=VALUE, got {item!r}")
-        try:
-            value: float | str = float(raw)
-        except ValueError:
-            value = raw.strip()
-        fixed[key.strip()] = value
+        key = key.strip()
+        if not sep or not key or not raw.strip():
+            raise UsageError(f"--set expects KEY=VALUE, got {_shown(item)}")
+        if key in fixed:
+            raise UsageError(f"--set {key} is given twice")
+        fixed[key] = raw.strip()
     return fixed
+
+
+def _shown(text: str, limit: int = 60) -> str:
+    shown = repr(text)
+    return shown if len(shown) <= limit else shown[: limit - 3] + "..."
+
+
+def _checked_parameters(experiment, items: Sequence[str]) -> dict[str, typing.Any]:
+    """The ``--set`` values converted and checked against the experiment's parameters."""
+    raw = _parse_set(items)
+    try:
+        return experiment.check_parameters(raw)
+    except ValueError as exc:
+        raise UsageError(f"{exc} (see 'ampc show {experiment.name}')") from None
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -147,31 +238,65 @@ def _experiment(name: str):  # -> Experiment
         raise UsageError(str(exc)) from None
 
 
-def _writable_dir(path: str | os.PathLike[str]) -> Path:
-    """Create ``path`` if needed and check that files can be written in it."""
-    path = Path(path)
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-        probe = path / f".ampc-write-test-{os.getpid()}"
-        probe.write_bytes(b"")
-        probe.unlink()
-    except OSError as exc:
-        reason = exc.strerror or str(exc)
-        raise UsageError(f"cannot write to {path}: {reason}") from None
-    return path
+class _OutputFolder:
+    """A results folder, created if needed; what this command created is removed again
+    (when still empty) if the command ends without writing results."""
+
+    def __init__(self, path: str | os.PathLike[str]) -> None:
+        self.path = Path(path)
+        self.created: list[Path] = []
+        missing = []
+        probe_dir = self.path
+        while not probe_dir.exists() and probe_dir != probe_dir.parent:
+            missing.append(probe_dir)
+            probe_dir = probe_dir.parent
+        try:
+            self.path.mkdir(parents=True, exist_ok=True)
+            self.created = [m for m in missing if m.is_dir()]  # deepest first
+            probe = self.path / f".ampc-write-test-{os.getpid()}"
+            probe.write_bytes(b"")
+            probe.unlink()
+        except OSError as exc:
+            self.discard()
+            reason = exc.strerror or str(exc)
+            raise UsageError(f"cannot write to {self.path}: {reason}") from None
+
+    def discard(self) -> None:
+        """Remove the folders this command created, if they are (still) empty."""
+        for folder in self.created:
+            try:
+                folder.rmdir()
+            except OSError:
+                break
 
 
-def _print_metrics(metrics: dict) -> None:
-    for controller, values in metrics.items():
-        cells = ", ".join(
-            f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in values.items()
-        )
-        print(f"  {controller}: {cells}")
+def _cell(value: typing.Any) -> str:
+    if value is None:
+        return "not checked"
+    return f"{value:.4g}" if isinstance(value, float) else str(value)
+
+
+def _print_table(rows: typing.Mapping[str, typing.Mapping[str, typing.Any]], indent: str) -> None:
+    for controller, values in rows.items():
+        cells = ", ".join(f"{k}={_cell(v)}" for k, v in values.items())
+        print(f"{indent}{controller}: {cells}")
 
 
 def _one_line(exc: BaseException) -> str:
     text = " ".join(str(exc).split())
     return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+
+
+def _audit_verdict(audit: typing.Mapping[str, typing.Mapping[str, typing.Any]], what: str) -> int:
+    """Print whether ``audit`` is clean; the exit code (0 or :data:`EXIT_AUDIT`)."""
+    from ampc.experiments.results import audit_problems
+
+    problems = audit_problems(audit)
+    if not problems:
+        return EXIT_OK
+    print(f"ampc: audit not clean ({what}): {'; '.join(problems)} "
+          f"(exit code {EXIT_AUDIT})", file=sys.stderr)
+    return EXIT_AUDIT
 
 
 # ---------------------------------------------------------------------------- commands
@@ -191,14 +316,42 @@ def _cmd_list(args: argparse.Namespace) -> int:
     return 0
 
 
+def _parameter_lines(experiment) -> list[str]:
+    infos = experiment.describe_parameters()
+    if not infos:
+        return ["parameters: none"]
+    rows = [("name", "type", "default", "range", "meaning")]
+    rows += [(i.name, i.type, "none" if i.default is None else str(i.default), i.range, i.doc)
+             for i in infos]
+    widths = [max(len(r[c]) for r in rows) for c in range(4)]
+    lines = ["parameters (--set NAME=VALUE):"]
+    for row in rows:
+        cells = "  ".join(cell.ljust(widths[c]) for c, cell in enumerate(row[:4]))
+        lines.append(f"  {cells}  {row[4]}".rstrip())
+    return lines
+
+
+def _cmd_show(args: argparse.Namespace) -> int:
+    experiment = _experiment(args.name)
+    print(f"{experiment.name}: {experiment.title}")
+    print(f"thesis: {experiment.thesis_reference}")
+    for claim in experiment.claims:
+        reduction = claim.reduction(experiment.thesis)
+        print(f"claim ({claim.source or 'thesis'}): {claim.sentence(reduction)}")
+    print(f"controllers: {', '.join(experiment.controllers)}")
+    print(f"metrics: {', '.join(experiment.metrics)}")
+    for line in _parameter_lines(experiment):
+        print(line)
+    return 0
+
+
 def _run_one(
-    name: str, seed: int, quick: bool, out: Path, progress: bool,
-    parameters: dict[str, float | str] | None = None,
+    experiment, seed: int, quick: bool, out: Path, progress: bool,
+    parameters: dict[str, typing.Any] | None = None,
 ) -> Path:
     from ampc.experiments.registry import RunSpec
     from ampc.experiments.results import write_run
 
-    experiment = _experiment(name)
     spec = RunSpec(seed=seed, quick=quick, parameters=parameters or {}, progress=progress)
     output = experiment.run(spec)
     return write_run(experiment, spec, output, out)
@@ -207,28 +360,30 @@ def _run_one(
 def _cmd_run(args: argparse.Namespace) -> int:
     from ampc.experiments.results import load_summary
 
-    fixed = _parse_fixed(args.fixed)
     experiment = _experiment(args.name)  # unknown name: usage error before any work
-    try:
-        experiment.check_parameters(fixed)
-    except ValueError as exc:
-        raise UsageError(str(exc)) from None
-    out = _writable_dir(args.out or _DEFAULT_OUT)
+    parameters = _checked_parameters(experiment, args.fixed)
+    out = _OutputFolder(args.out or _DEFAULT_OUT)
     try:
         folder = _run_one(
-            args.name, args.seed, args.quick, out, progress=sys.stderr.isatty(),
-            parameters=fixed,
+            experiment, args.seed, args.quick, out.path, progress=sys.stderr.isatty(),
+            parameters=parameters,
         )
     except (UsageError, KeyboardInterrupt):
+        out.discard()
         raise
     except Exception as exc:
+        out.discard()
         if args.debug:
             traceback.print_exc()
         print(f"ampc: error: experiment {args.name!r} failed: {_one_line(exc)}", file=sys.stderr)
-        return 1
-    print(f"{args.name}: wrote {folder}")
-    _print_metrics(load_summary(folder)["metrics"])
-    return 0
+        return EXIT_FAILED
+    summary = load_summary(folder)
+    print(f"{args.name}: wrote {folder}" + (" (quick run)" if args.quick else ""))
+    print("  metrics:")
+    _print_table(summary["metrics"], "    ")
+    print("  audit (steps):")
+    _print_table(summary["audit"], "    ")
+    return _audit_verdict(summary["audit"], args.name)
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
@@ -236,16 +391,17 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
     from ampc.experiments import registry
     from ampc.experiments.report import write_report
-    from ampc.experiments.results import load_summary
+    from ampc.experiments.results import audit_problems, load_summary
 
-    out = _writable_dir(args.out or _DEFAULT_OUT)
+    out = _OutputFolder(args.out or _DEFAULT_OUT)
     names = registry.names()
     summaries, failures = [], {}
     bar = tqdm(names, desc="reproduce", unit="experiment", file=sys.stderr)
     for name in bar:
         bar.set_postfix_str(name)
         try:
-            folder = _run_one(name, args.seed, args.quick, out, progress=False)
+            folder = _run_one(registry.get(name), args.seed, args.quick, out.path,
+                              progress=False)
             summaries.append(load_summary(folder))
             tqdm.write(f"{name}: wrote {folder}", file=sys.stdout)
         except KeyboardInterrupt:
@@ -257,81 +413,113 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
             tqdm.write(f"ampc: error: experiment {name!r} failed: {failures[name]}",
                        file=sys.stderr)
     bar.close()
-    report = write_report(out, summaries, failures)
+    report = write_report(out.path, summaries, failures)
     print(f"report: {report}")
     if failures:
         print(f"ampc: error: {len(failures)} of {len(names)} experiments failed: "
               f"{', '.join(failures)}", file=sys.stderr)
-        return 1
-    return 0
+        return EXIT_FAILED
+    unclean = [s["experiment"] for s in summaries if audit_problems(s["audit"])]
+    if unclean:
+        print(f"ampc: audit not clean in {', '.join(unclean)} (see {report}; exit code "
+              f"{EXIT_AUDIT})", file=sys.stderr)
+        return EXIT_AUDIT
+    return EXIT_OK
 
 
 def _cmd_campaign(args: argparse.Namespace) -> int:
-    if args.runs < 1:
-        raise UsageError("--runs must be >= 1")
-    if args.workers < 1:
-        raise UsageError("--workers must be >= 1")
-    fixed = _parse_fixed(args.fixed)
-    _experiment(args.name)
-    out = _writable_dir(args.out or Path(_DEFAULT_OUT) / "campaigns" / args.name)
+    experiment = _experiment(args.name)
+    fixed = _checked_parameters(experiment, args.fixed)
 
     from ampc.experiments.campaign import CampaignError, run_campaign
 
+    out = _OutputFolder(args.out or Path(_DEFAULT_OUT) / "campaigns" / args.name)
     try:
         summary = run_campaign(
-            args.name, args.runs, out, workers=args.workers, scheduler=args.scheduler,
+            args.name, args.runs, out.path, workers=args.workers, scheduler=args.scheduler,
             quick=args.quick, base_seed=args.seed, progress=True, fixed=fixed,
-            sample=args.sample,
+            sample=args.sample, retry_failed=args.retry_failed,
         )
     except CampaignError as exc:
+        out.discard()
         raise UsageError(str(exc)) from None
-    print(
-        f"{args.name}: {summary.runs} runs ({summary.executed} executed, {summary.skipped} "
-        f"already recorded), {summary.ok} ok, {summary.failed} failed; wrote "
-        f"{summary.campaign_file}"
-    )
+    except BaseException:
+        out.discard()  # only if nothing was recorded (the folder is then empty)
+        raise
+    last = f"runs 0-{summary.runs - 1}" if summary.runs > 1 else "run 0"
+    line = (f"{args.name}: {summary.runs} runs ({last}): {summary.executed} executed now, "
+            f"{summary.skipped} already recorded; {summary.ok} ok, {summary.failed} failed")
+    if summary.beyond:
+        line += f"; the folder holds {summary.beyond} more runs, not in these statistics"
+    print(f"{line}; wrote {summary.campaign_file}")
     for controller, metrics in summary.statistics.get("metrics", {}).items():
         cells = ", ".join(
             f"{m}={s['mean']:.4g} +/- {s['std']:.2g}" if s["std"] is not None
             else f"{m}={s['mean']}" for m, s in metrics.items()
         )
         print(f"  {controller}: {cells}")
-    return 1 if summary.failed else 0
+    audit = summary.statistics.get("audit", {})
+    if audit:
+        print("  audit totals (steps):")
+        _print_table(audit, "    ")
+    if summary.failed:
+        print(f"ampc: error: {summary.failed} of {summary.runs} runs failed (their errors are "
+              f"in {summary.campaign_file}; --retry-failed runs them again)", file=sys.stderr)
+        return EXIT_FAILED
+    return _audit_verdict(audit, f"campaign {args.name}")
+
+
+def _add_parameters_epilog(parser: argparse.ArgumentParser, argv: Sequence[str]) -> None:
+    """``ampc run NAME --help``: append NAME's parameters to the help of ``run``."""
+    if len(argv) < 3 or argv[0] not in ("run", "campaign", "show"):
+        return
+    if not ({"-h", "--help"} & set(argv)) or argv[1].startswith("-"):
+        return
+    from ampc.experiments import registry
+
+    try:
+        experiment = registry.get(argv[1])
+    except (registry.UnknownExperimentError, ImportError):
+        return
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    sub.choices[argv[0]].epilog = "\n".join(
+        [f"{experiment.name}: {experiment.title}", *_parameter_lines(experiment)]
+    )
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the ``ampc`` command with ``argv`` (default ``sys.argv[1:]``); the exit code."""
+    argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
-    args = parser.parse_args(argv)  # argparse itself exits 2 on malformed options
-    if args.command is None:
-        parser.print_help()
-        return 0
+    debug = "--debug" in argv
     try:
-        if args.command == "list":
-            return _cmd_list(args)
-        if args.command == "run":
-            return _cmd_run(args)
-        if args.command == "reproduce":
-            return _cmd_reproduce(args)
-        return _cmd_campaign(args)
+        _add_parameters_epilog(parser, argv)
+        args = parser.parse_args(argv)  # exits 2 (one line) on malformed options
+        if args.command is None:
+            parser.print_help()
+            return EXIT_OK
+        commands = {"list": _cmd_list, "show": _cmd_show, "run": _cmd_run,
+                    "reproduce": _cmd_reproduce, "campaign": _cmd_campaign}
+        return commands[args.command](args)
     except UsageError as exc:
         print(f"ampc: error: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_USAGE
     except KeyboardInterrupt:
         print("ampc: interrupted (finished results are kept)", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
     except ImportError as exc:  # a module named in AMPC_EXPERIMENT_MODULES is missing
-        if args.debug:
+        if debug:
             traceback.print_exc()
         print(f"ampc: error: {_one_line(exc)}", file=sys.stderr)
-        return 2
+        return EXIT_USAGE
     except OSError as exc:
-        if args.debug:
+        if debug:
             traceback.print_exc()
         print(f"ampc: error: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_USAGE
     except Exception as exc:
-        if args.debug:
+        if debug:
             traceback.print_exc()
-        print(f"ampc: error: {args.command} failed: {_one_line(exc)}", file=sys.stderr)
-        return 1
+        command = argv[0] if argv else "ampc"
+        print(f"ampc: error: {command} failed: {_one_line(exc)}", file=sys.stderr)
+        return EXIT_FAILED

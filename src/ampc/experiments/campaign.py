@@ -39,10 +39,19 @@ The folder ``OUT/`` of a campaign holds
 Resuming: running the same campaign into the same folder skips the runs already in the
 database (finished successfully *or* with an error: a run is deterministic in its seed,
 so an error would repeat) and runs only the missing ones; asking for more runs extends the
-campaign. A folder refuses a campaign with another experiment, ``quick`` setting or base
+campaign. ``retry_failed=True`` (``--retry-failed``) runs the recorded failures among the
+asked runs again; the new result replaces the failed row (a run is recorded once, never
+twice; a successful row is never replaced). ``runs=N`` means the run indices
+``0 .. N-1``: a folder holding more runs reports the statistics of those ``N`` only and
+says how many more it holds.
+
+A folder refuses a campaign with another experiment, ``quick`` setting or base
 seed (:class:`CampaignError`), since the rows would not belong to one study. SQLite's
 journal makes each row's transaction all-or-nothing, so a killed campaign loses at most
-the runs that were still executing.
+the runs that were still executing; an interrupted one (Ctrl-C) also writes
+``campaign.json`` from what is recorded. A ``campaign.sqlite`` that is not an SQLite
+database, fails SQLite's integrity check or holds other tables is refused with one
+:class:`CampaignError` naming the file and what is wrong, before anything is written.
 
 Workers import experiments by name: besides the built-in experiments, the modules named
 in ``AMPC_EXPERIMENT_MODULES`` (:func:`ampc.experiments.registry.extra_modules`) are
@@ -51,17 +60,20 @@ passed to every task and imported on the worker, so they must be importable ther
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import importlib
 import json
 import logging
 import math
 import os
+import signal
 import sqlite3
 import tempfile
+import threading
 import time
 import traceback
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -123,13 +135,15 @@ class CampaignSummary:
     experiment, quick, base_seed
         The campaign's configuration.
     runs
-        Runs requested (indices ``0 .. runs-1``).
+        Runs requested (indices ``0 .. runs-1``): the statistics are over these.
     executed
         Runs executed by this call (the others were already recorded).
     skipped
         Runs found already recorded and not re-run.
     ok, failed
-        Recorded runs (all of the database) that succeeded / raised.
+        Recorded runs among the requested ones that succeeded / raised.
+    beyond
+        Further runs the folder holds (indices ``>= runs``), not in the statistics.
     elapsed
         Wall-clock seconds from the first submission to the last completion of this call
         (cluster start-up excluded; 0 when nothing was executed).
@@ -153,6 +167,7 @@ class CampaignSummary:
     startup: float
     out_dir: Path
     statistics: Mapping[str, Any] = field(default_factory=dict)
+    beyond: int = 0
 
     @property
     def runs_per_second(self) -> float:
@@ -261,9 +276,55 @@ def _one_line(exc: BaseException) -> str:
 # -------------------------------------------------------------------------- database
 
 
+_RUN_COLUMNS = ("run_index", "seed", "parameters", "status", "error", "traceback",
+                "metrics", "audit", "duration", "finished_at")
+_TABLES = {"config": ("key", "value"), "runs": _RUN_COLUMNS}
+
+
+def _not_a_campaign(path: Path, what: str) -> CampaignError:
+    return CampaignError(f"{path} is not an ampc campaign database: {what}")
+
+
+def _check_database(path: Path) -> None:
+    """Refuse an existing ``campaign.sqlite`` that is corrupt or belongs to something else.
+
+    Raises
+    ------
+    CampaignError
+        Naming the file and what is wrong (not SQLite, damaged, other tables or columns).
+    """
+    if not path.exists():
+        return
+    if not path.is_file():
+        raise _not_a_campaign(path, "it is not a file")
+    try:
+        conn = sqlite3.connect(f"file:{path}?mode=ro", uri=True, timeout=30.0)
+        try:
+            check = conn.execute("PRAGMA quick_check").fetchall()
+            tables = {
+                name: tuple(row[1] for row in conn.execute(f"PRAGMA table_info('{name}')"))
+                for (name,) in conn.execute(
+                    "SELECT name FROM sqlite_master WHERE type = 'table'"
+                ).fetchall()
+            }
+        finally:
+            conn.close()
+    except sqlite3.Error as exc:
+        raise _not_a_campaign(path, " ".join(str(exc).split()) or type(exc).__name__) from None
+    if check != [("ok",)]:
+        raise _not_a_campaign(path, f"SQLite integrity check failed ({check[0][0]})")
+    if tables and tables != _TABLES:
+        found = ", ".join(f"{t}({', '.join(c)})" for t, c in sorted(tables.items()))
+        raise _not_a_campaign(path, f"it holds the tables {found}")
+
+
 def _connect(path: Path) -> sqlite3.Connection:
-    conn = sqlite3.connect(path, timeout=30.0)
-    conn.executescript(_SCHEMA)
+    _check_database(path)
+    try:
+        conn = sqlite3.connect(path, timeout=30.0)
+        conn.executescript(_SCHEMA)
+    except sqlite3.Error as exc:
+        raise CampaignError(f"cannot write the campaign database {path}: {exc}") from None
     return conn
 
 
@@ -275,10 +336,14 @@ def _check_config(conn: sqlite3.Connection, config: Mapping[str, str], out_dir: 
     """Store the configuration in a new folder, or refuse one of another campaign."""
     stored = dict(conn.execute("SELECT key, value FROM config").fetchall())
     if not stored:
+        if conn.execute("SELECT COUNT(*) FROM runs").fetchone()[0]:
+            raise _not_a_campaign(out_dir / DATABASE_FILE, "it holds runs but no configuration")
         with conn:
             conn.executemany("INSERT INTO config (key, value) VALUES (?, ?)", config.items())
         return
     # Folders written before a key existed hold its default.
+    if "experiment" not in stored:
+        raise _not_a_campaign(out_dir / DATABASE_FILE, "its configuration names no experiment")
     stored = {**_CONFIG_DEFAULTS, **stored}
     different = [k for k in config if k != "schema" and stored.get(k) != config[k]]
     if different:
@@ -294,9 +359,17 @@ def _insert(conn: sqlite3.Connection, record: Mapping[str, Any], parameters: str
     now = _dt.datetime.now(_dt.UTC).isoformat(timespec="milliseconds")
     duration = record.get("duration")
     with conn:  # one transaction per row
+        # A run is recorded once: a new row, or the retry of a failed one replaces it;
+        # a successful row is never replaced.
         conn.execute(
-            "INSERT OR IGNORE INTO runs (run_index, seed, parameters, status, error, traceback,"
-            " metrics, audit, duration, finished_at) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+            "INSERT INTO runs (run_index, seed, parameters, status, error, traceback,"
+            " metrics, audit, duration, finished_at) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)"
+            " ON CONFLICT(run_index) DO UPDATE SET seed = excluded.seed,"
+            " parameters = excluded.parameters, status = excluded.status,"
+            " error = excluded.error, traceback = excluded.traceback,"
+            " metrics = excluded.metrics, audit = excluded.audit,"
+            " duration = excluded.duration, finished_at = excluded.finished_at"
+            " WHERE runs.status = 'error'",
             (
                 int(record["index"]),
                 int(record["seed"]),
@@ -317,17 +390,26 @@ def read_runs(out_dir: str | os.PathLike[str]) -> list[dict[str, Any]]:
     path = Path(out_dir) / DATABASE_FILE
     if not path.is_file():
         raise FileNotFoundError(f"no campaign database at {path}")
-    conn = sqlite3.connect(path, timeout=30.0)
+    _check_database(path)
     try:
-        conn.row_factory = sqlite3.Row
-        rows = conn.execute("SELECT * FROM runs ORDER BY run_index").fetchall()
-    finally:
-        conn.close()
+        conn = sqlite3.connect(f"file:{path}?mode=ro", uri=True, timeout=30.0)
+        try:
+            conn.row_factory = sqlite3.Row
+            rows = conn.execute("SELECT * FROM runs ORDER BY run_index").fetchall()
+        finally:
+            conn.close()
+    except sqlite3.Error as exc:
+        raise _not_a_campaign(path, " ".join(str(exc).split())) from None
     runs = []
     for row in rows:
         run = dict(row)
-        for key in ("parameters", "metrics", "audit"):
-            run[key] = json.loads(run[key])
+        try:
+            for key in ("parameters", "metrics", "audit"):
+                run[key] = json.loads(run[key])
+        except (TypeError, ValueError):
+            raise _not_a_campaign(
+                path, f"run {run.get('run_index')} holds malformed {key}"
+            ) from None
         runs.append(run)
     return runs
 
@@ -390,6 +472,26 @@ def _progress_bar(total: int, initial: int, name: str, enabled: bool) -> Any:
     )
 
 
+@contextlib.contextmanager
+def _workers_ignore_sigint() -> Iterator[None]:
+    """Start worker processes with SIGINT ignored (restored in this process afterwards).
+
+    Ctrl-C in a terminal sends SIGINT to the whole process group; the worker processes
+    would each die with a traceback. Ignored dispositions survive ``exec``, so workers
+    started here ignore it and the client alone handles Ctrl-C: it stops submitting,
+    closes the cluster (which ends the workers) and keeps every recorded run.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.getsignal(signal.SIGINT)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 def _start_client(workers: int, scheduler: str | None) -> tuple[Any, Any]:
     """A dask.distributed client: to ``scheduler`` or to a new LocalCluster."""
     from distributed import Client, LocalCluster
@@ -399,14 +501,15 @@ def _start_client(workers: int, scheduler: str | None) -> tuple[Any, Any]:
             return Client(scheduler, timeout="10s"), None
         except (OSError, TimeoutError) as exc:
             raise CampaignError(f"cannot connect to scheduler {scheduler}: {exc}") from exc
-    cluster = LocalCluster(
-        n_workers=workers,
-        processes=True,
-        threads_per_worker=1,
-        dashboard_address=":0",  # any free port: never clash with another cluster
-        # Worker logs are not the record (each run's error is); keep shutdown races quiet.
-        silence_logs=logging.CRITICAL,
-    )
+    with _workers_ignore_sigint():
+        cluster = LocalCluster(
+            n_workers=workers,
+            processes=True,
+            threads_per_worker=1,
+            dashboard_address=":0",  # any free port: never clash with another cluster
+            # Worker logs are not the record (each run's error is); keep shutdown quiet.
+            silence_logs=logging.CRITICAL,
+        )
     try:
         return Client(cluster), cluster
     except BaseException:
@@ -425,6 +528,7 @@ def run_campaign(
     progress: bool = False,
     fixed: Mapping[str, Any] | None = None,
     sample: bool = True,
+    retry_failed: bool = False,
 ) -> CampaignSummary:
     """Run (or resume) a Monte Carlo campaign of experiment ``name`` into ``out_dir``.
 
@@ -453,6 +557,9 @@ def run_campaign(
     sample
         Draw each run's parameters with ``experiment.sample_parameters`` (when it has
         one); ``False``: the runs differ by their seed (and ``fixed``) only.
+    retry_failed
+        Run the recorded failed runs among ``0 .. runs-1`` again (the new result
+        replaces the failed row).
 
     Returns
     -------
@@ -463,22 +570,29 @@ def run_campaign(
     ampc.experiments.registry.UnknownExperimentError
         For an unknown experiment name.
     CampaignError
-        For bad arguments, a folder holding another campaign, an unreachable scheduler.
+        For bad arguments or parameters (before anything is written), a folder holding
+        another campaign, a corrupt or foreign ``campaign.sqlite``, an unreachable
+        scheduler.
+    KeyboardInterrupt
+        On Ctrl-C, after the cluster is closed and ``campaign.json`` is written from
+        the runs recorded so far.
     OSError
         When ``out_dir`` cannot be created or written.
     """
-    if runs < 1:
-        raise CampaignError("runs must be >= 1")
-    if workers < 1:
-        raise CampaignError("workers must be >= 1")
+    if isinstance(runs, bool) or not isinstance(runs, int) or runs < 1:
+        raise CampaignError(f"runs must be an integer >= 1, got {runs!r}")
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise CampaignError(f"workers must be an integer >= 1, got {workers!r}")
+    if isinstance(base_seed, bool) or not isinstance(base_seed, int) or base_seed < 0:
+        raise CampaignError(f"base_seed must be a non-negative integer, got {base_seed!r}")
     experiment = registry.get(name)
     try:
-        fixed_params = to_jsonable(dict(fixed or {}))
-        experiment.check_parameters(fixed_params)
+        fixed_params = to_jsonable(experiment.check_parameters(dict(fixed or {})))
     except (TypeError, ValueError) as exc:
         raise CampaignError(f"fixed parameters: {exc}") from None
     modules = registry.extra_modules()
     out_dir = Path(out_dir)
+    _check_database(out_dir / DATABASE_FILE)  # before the folder is touched
     out_dir.mkdir(parents=True, exist_ok=True)
     config = {
         "schema": _SCHEMA_VERSION,
@@ -488,34 +602,30 @@ def run_campaign(
         "fixed": json.dumps(fixed_params, sort_keys=True),
         "sample": json.dumps(bool(sample)),
     }
-    try:
-        conn = _connect(out_dir / DATABASE_FILE)
-    except sqlite3.Error as exc:
-        raise OSError(f"cannot write to {out_dir}: {exc}") from exc
+    conn = _connect(out_dir / DATABASE_FILE)
+    executed, elapsed, startup = 0, 0.0, 0.0
     try:
         _check_config(conn, config, out_dir)
-        done = {row[0] for row in conn.execute("SELECT run_index FROM runs")}
-        pending = [i for i in range(runs) if i not in done]
-        executed, elapsed, startup = 0, 0.0, 0.0
+        read_runs(out_dir)  # a malformed recorded row is refused before any run starts
+        status = dict(conn.execute("SELECT run_index, status FROM runs").fetchall())
+        pending = [
+            i for i in range(runs)
+            if i not in status or (retry_failed and status[i] == "error")
+        ]
         if pending:
             executed, elapsed, startup = _execute(
                 conn, experiment, pending, runs, quick, base_seed, modules, workers,
                 scheduler, progress, fixed_params, sample,
             )
+    except KeyboardInterrupt:
+        conn.close()
+        _write_statistics(out_dir, experiment.name, quick, base_seed, fixed_params, sample,
+                          runs)
+        raise
     finally:
         conn.close()
-    recorded = read_runs(out_dir)
-    statistics = aggregate(recorded)
-    document = {
-        "experiment": experiment.name,
-        "quick": bool(quick),
-        "base_seed": int(base_seed),
-        "fixed": fixed_params,
-        "sample": bool(sample),
-        "runs_recorded": len(recorded),
-        **statistics,
-    }
-    atomic_write_json(out_dir / CAMPAIGN_FILE, document)
+    document = _write_statistics(out_dir, experiment.name, quick, base_seed, fixed_params,
+                                 sample, runs)
     return CampaignSummary(
         experiment=experiment.name,
         quick=bool(quick),
@@ -523,13 +633,35 @@ def run_campaign(
         runs=runs,
         executed=executed,
         skipped=runs - len(pending),
-        ok=statistics["ok"],
-        failed=statistics["failed"],
+        ok=document["ok"],
+        failed=document["failed"],
         elapsed=elapsed,
         startup=startup,
         out_dir=out_dir,
         statistics=to_jsonable(document),
+        beyond=document["runs_recorded"] - document["ok"] - document["failed"],
     )
+
+
+def _write_statistics(
+    out_dir: Path, name: str, quick: bool, base_seed: int, fixed: Mapping[str, Any],
+    sample: bool, runs: int,
+) -> dict[str, Any]:
+    """Write ``campaign.json``: the statistics of the recorded runs ``0 .. runs-1``."""
+    recorded = read_runs(out_dir)
+    asked = [run for run in recorded if run["run_index"] < runs]
+    document = {
+        "experiment": name,
+        "quick": bool(quick),
+        "base_seed": int(base_seed),
+        "fixed": dict(fixed),
+        "sample": bool(sample),
+        "runs": int(runs),
+        "runs_recorded": len(recorded),
+        **aggregate(asked),
+    }
+    atomic_write_json(out_dir / CAMPAIGN_FILE, document)
+    return document
 
 
 def _execute(
@@ -559,7 +691,9 @@ def _execute(
                 if sample and experiment.sample_parameters is not None
                 else {}
             )
-            params = to_jsonable({**params, **fixed})
+            # The sampled values pass the declared checks too (or the run is recorded as
+            # failed with the experiment's error, without starting it).
+            params = to_jsonable(experiment.check_parameters({**params, **fixed}))
         except Exception as exc:
             _insert(conn, _error_record(index, seed, exc, None), "{}")
             continue

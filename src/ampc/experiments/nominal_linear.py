@@ -101,18 +101,27 @@ def design(theta: np.ndarray) -> dict[str, Any]:
 THETA_TRUE = (-0.2, 0.5)
 X0 = (8.0, 8.0)
 X_MAX = 17.0
+#: Bound of the initial state accepted: wider than X, so that a start outside the
+#: constraint set can be studied (the audit then reports the violations and failures).
+X0_MAX = 100.0
 
 
 @dataclass(frozen=True)
 class NominalLinearParameters(ExperimentParameters):
-    """The true parameter (in ``Theta_0``, the unit disc) and the initial state (in ``X``)."""
+    """The true parameter (in ``Theta_0``, the unit disc) and the initial state.
+
+    ``x0`` may start outside ``X = {|x|_inf <= 17}`` (up to ``|x0_i| <= 100``): such a run
+    is meaningful as a study of infeasible starts, and its audit is not clean.
+    """
 
     theta_1: float = parameter(THETA_TRUE[0], ge=-1.0, le=1.0,
                                doc="theta*_1; (theta_1, theta_2) in the unit disc Theta_0")
     theta_2: float = parameter(THETA_TRUE[1], ge=-1.0, le=1.0,
                                doc="theta*_2; (theta_1, theta_2) in the unit disc Theta_0")
-    x0_1: float = parameter(X0[0], ge=-X_MAX, le=X_MAX, doc="x0_1, in X = {|x|_inf <= 17}")
-    x0_2: float = parameter(X0[1], ge=-X_MAX, le=X_MAX, doc="x0_2, in X = {|x|_inf <= 17}")
+    x0_1: float = parameter(X0[0], ge=-X0_MAX, le=X0_MAX,
+                            doc="x0_1 (X is |x|_inf <= 17; outside it the audit is not clean)")
+    x0_2: float = parameter(X0[1], ge=-X0_MAX, le=X0_MAX,
+                            doc="x0_2 (X is |x|_inf <= 17; outside it the audit is not clean)")
 
     def check(self) -> None:
         """``theta*`` lies in ``Theta_0`` (the set the thesis's parameter is known to be in)."""

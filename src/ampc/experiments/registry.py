@@ -156,8 +156,12 @@ def _field_kind(cls: type, f: dataclasses.Field) -> tuple[type, bool]:
     return hint, optional
 
 
+def _number_text(x: float) -> str:
+    return str(int(x)) if float(x).is_integer() and abs(x) < 1e15 else f"{x:g}"
+
+
 def _range_text(kind: type, meta: Mapping[str, Any]) -> str:
-    parts = [f"{op} {meta[key]:g}" for key, op in
+    parts = [f"{op} {_number_text(meta[key])}" for key, op in
              (("ge", ">="), ("gt", ">"), ("le", "<="), ("lt", "<")) if meta.get(key) is not None]
     if meta.get("choices"):
         parts.append("one of " + ", ".join(str(c) for c in meta["choices"]))
