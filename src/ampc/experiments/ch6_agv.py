@@ -418,9 +418,8 @@ EXPERIMENT = register(
             Claim("MSE_x", better="ALMPC", baseline="RMPC", source="Table 6.1"),
         ),
         difference_note=(
-            "our absolute J_p, MSE_x, MSE_u, V_bar are 3-9x below the printed ones; "
-            "disturbance law, p_e sign, atan2 order, regression indices, u_e with r_hat, "
-            "3x the disturbance bound and M were checked and do not explain it"
+            "absolute values 3-9x below the printed ones; seven candidate causes checked, "
+            "none explains it; the ALMPC/RMPC ratios keep the claimed direction"
         ),
         reproduction_section="Chapter 6 (Section 6.5, experiment `ch6-agv`)",
     )

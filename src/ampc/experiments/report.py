@@ -8,13 +8,20 @@ Inside
 
 Per experiment the report has
 
-1. a table *thesis vs ours*: one row per controller and metric with the thesis's value,
+1. the claims first (:class:`ampc.experiments.registry.Claim`): the thesis's claim
+   ("ALMPC 32 % less J_p than RMPC"), ours in the same form, and the verdict; a quick
+   run is marked as not comparable to the printed table;
+2. a table *thesis vs ours*: one row per controller and metric with the thesis's value,
    ours and the relative difference ``(ours - thesis) / |thesis|`` in percent (``—``
    where the thesis reports no value, or the value is zero so the ratio is undefined);
-2. the figures, linked relatively (``NAME/figure.png``) so the folder can be moved;
-3. the guarantee audit (constraint violations, solver failures, steps at which the true
-   parameter was outside the estimated set);
-4. per-solve timing (median, 95th percentile, maximum, in ms).
+   every difference above 10 % carries the experiment's one-line reason
+   (``Experiment.difference_note``) and a link to its section of
+   ``docs/reproduction.md``;
+3. the figures, linked relatively (``NAME/figure.png``) so the folder can be moved;
+4. the guarantee audit (constraint violations, solver failures, steps at which the true
+   parameter was outside the estimated set, slack steps, set growth; "not checked" where
+   the run was not checked), flagged when it is not clean;
+5. per-solve timing (median, 95th percentile, maximum, in ms).
 
 The header names the machine (``os.cpu_count()``, platform, Python) and the date, since
 timings mean nothing without them. Experiments that failed are listed with their error.
@@ -27,17 +34,55 @@ import json
 import math
 import os
 import platform
+import re
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
 from ampc import __version__
-from ampc.experiments.results import AUDIT_KEYS, DETAILS_FILE, atomic_write_text
+from ampc.experiments.results import (
+    AUDIT_KEYS,
+    DETAILS_FILE,
+    atomic_write_text,
+    audit_problems,
+)
 
-__all__ = ["REPORT_FILE", "format_value", "relative_difference", "write_report"]
+__all__ = [
+    "LARGE_DIFFERENCE",
+    "REPORT_FILE",
+    "format_value",
+    "reproduction_link",
+    "relative_difference",
+    "write_report",
+]
 
 REPORT_FILE = "report.md"
+#: A relative difference above this carries its reason and a link in the report.
+LARGE_DIFFERENCE = 0.10
 _DASH = "—"
+_REPRODUCTION = Path("docs") / "reproduction.md"
+
+
+def _slug(heading: str) -> str:
+    """The anchor GitHub and MkDocs give a Markdown heading."""
+    text = re.sub(r"[^\w\- ]", "", heading.strip().lower())
+    return text.replace(" ", "-")
+
+
+def reproduction_link(out_dir: Path, section: str = "") -> str:
+    """Link from ``out_dir/report.md`` to ``docs/reproduction.md`` (and its ``section``).
+
+    Relative to the source checkout the package runs from when it has the file (so the
+    link works in a local ``results/``), else the repository path ``docs/reproduction.md``.
+    """
+    checkout = Path(__file__).resolve().parents[3] / _REPRODUCTION
+    target = _REPRODUCTION.as_posix()
+    if checkout.is_file():
+        try:
+            target = Path(os.path.relpath(checkout, Path(out_dir).resolve())).as_posix()
+        except ValueError:  # another drive (Windows)
+            target = checkout.as_posix()
+    return f"{target}#{_slug(section)}" if section else target
 
 
 def relative_difference(ours: float | None, thesis: float | None) -> float | None:
@@ -72,7 +117,9 @@ def _table(header: list[str], rows: list[list[str]]) -> list[str]:
     return lines
 
 
-def _comparison_rows(summary: Mapping[str, Any]) -> list[list[str]]:
+def _comparison_rows(summary: Mapping[str, Any], note: str = "") -> list[list[str]]:
+    """Rows controller, metric, thesis, ours, rel. diff. and (when ``note``) the note of a
+    difference above :data:`LARGE_DIFFERENCE`."""
     thesis: Mapping[str, Mapping[str, float]] = summary.get("thesis") or {}
     ours: Mapping[str, Mapping[str, float]] = summary.get("metrics") or {}
     controllers = list(dict.fromkeys([*ours, *thesis]))
@@ -83,16 +130,29 @@ def _comparison_rows(summary: Mapping[str, Any]) -> list[list[str]]:
         for metric in dict.fromkeys([*ours_c, *thesis_c]):
             t_value = thesis_c.get(metric)
             o_value = ours_c.get(metric)
-            rows.append(
-                [
-                    controller,
-                    metric,
-                    format_value(t_value),
-                    format_value(o_value),
-                    _percent(relative_difference(o_value, t_value)),
-                ]
-            )
+            diff = relative_difference(o_value, t_value)
+            row = [controller, metric, format_value(t_value), format_value(o_value),
+                   _percent(diff)]
+            if note:
+                row.append(note if diff is not None and abs(diff) > LARGE_DIFFERENCE else "")
+            rows.append(row)
     return rows
+
+
+def _claim_lines(experiment: Any, summary: Mapping[str, Any]) -> list[str]:
+    """The claims first: the thesis's, ours in the same words, the verdict."""
+    lines: list[str] = []
+    for claim in getattr(experiment, "claims", ()):
+        printed = claim.reduction(summary.get("thesis") or {})
+        ours = claim.reduction(summary.get("metrics") or {})
+        source = f" ({claim.source})" if claim.source else ""
+        lines += [
+            f"- **Thesis{source}:** {claim.sentence(printed)}.",
+            f"- **Ours:** {claim.sentence(ours)}.",
+            f"- **Verdict:** {claim.verdict(ours, printed, bool(summary.get('quick')))}.",
+            "",
+        ]
+    return lines
 
 
 def _registered(name: str) -> Any:
@@ -136,19 +196,44 @@ def _experiment_section(
     experiment = _registered(name)
     if experiment is not None:
         lines += [f"{experiment.title}. Thesis: {experiment.thesis_reference}.", ""]
-    lines.append(f"Seed {summary['seed']}, {'quick' if summary['quick'] else 'full'} run.")
+    quick = bool(summary.get("quick"))
+    lines.append(f"Seed {summary['seed']}, {'quick' if quick else 'full'} run.")
     lines.append("")
+    if quick and summary.get("thesis"):
+        lines += [
+            "**Quick run: not comparable to the printed table.** It is shorter than the "
+            "thesis's study (for a check of the machinery); `ampc run "
+            f"{name}` without `--quick` gives the comparable numbers.",
+            "",
+        ]
+    problems = audit_problems(summary.get("audit") or {})
+    if problems:
+        lines += [f"**Guarantee audit not clean:** {'; '.join(problems)}.", ""]
+    if experiment is not None:
+        lines += _claim_lines(experiment, summary)
+    out_dir = run_folder if run_folder is not None else Path(".")
+    section = getattr(experiment, "reproduction_section", "") if experiment else ""
+    link = f"[docs/reproduction.md]({reproduction_link(out_dir, section)})"
     if summary.get("thesis"):
         lines += [
-            "What we checked in the thesis, the consistent readings we implement and the "
-            "investigation of every difference above 10 % are in `docs/reproduction.md`.",
+            f"What we checked in the thesis, the consistent readings we implement and the "
+            f"investigation of every difference above {100 * LARGE_DIFFERENCE:.0f} % are in "
+            f"{link}.",
             "",
         ]
     if not summary.get("thesis"):
         lines += ["The thesis reports no table for this study; our values only.", ""]
-    rows = _comparison_rows(summary)
+    if quick:
+        note = "quick run: not comparable"
+    else:
+        reason = getattr(experiment, "difference_note", "") if experiment else ""
+        note = f"{reason or 'not explained yet'} ([why]({reproduction_link(out_dir, section)}))"
+    rows = _comparison_rows(summary, note if summary.get("thesis") else "")
     if rows:
-        lines += _table(["Controller", "Metric", "Thesis", "Ours", "Rel. diff."], rows)
+        header = ["Controller", "Metric", "Thesis", "Ours", "Rel. diff."]
+        if summary.get("thesis"):
+            header.append(f"Why (> {100 * LARGE_DIFFERENCE:.0f} %)")
+        lines += _table(header, rows)
         lines.append("")
     for figure in summary.get("figures") or []:
         lines += [f"![{name}: {figure}]({name}/{figure})", ""]
@@ -156,8 +241,8 @@ def _experiment_section(
     if audit:
         lines += ["Guarantee audit (counts of steps):", ""]
         header = ["Controller", *(key.replace("_", " ") for key in AUDIT_KEYS)]
-        rows = [[c, *(format_value(counts.get(k)) for k in AUDIT_KEYS)] for c, counts in
-                audit.items()]
+        rows = [[c, *("not checked" if counts.get(k) is None else format_value(counts.get(k))
+                      for k in AUDIT_KEYS)] for c, counts in audit.items()]
         lines += _table(header, rows)
         lines.append("")
     details = _load_details(run_folder, name) if run_folder is not None else None
