@@ -6,24 +6,31 @@ STAMP := $(VENV)/.installed
 
 .PHONY: test reproduce lint bench clean
 
+# pip shows what it downloads and installs (no --quiet): a first install takes minutes.
 $(STAMP): pyproject.toml
+	@echo "==> creating the virtual environment $(VENV) (if missing)"
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e ".[dev]"
+	@echo "==> upgrading pip"
+	$(BIN)/python -m pip install --progress-bar on --upgrade pip
+	@echo "==> installing ampc and its dev tools into $(VENV) (numpy, scipy, casadi, cvxpy, ...)"
+	$(BIN)/python -m pip install --progress-bar on -e ".[dev]"
 	touch $(STAMP)
+	@echo "==> installed"
 
 test: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks
 	$(BIN)/python -m pytest -q -p no:cacheprovider
 
 reproduce: $(STAMP)
+	@echo "==> running every thesis experiment into results/ (report: results/report.md)"
 	$(BIN)/ampc reproduce --out results
 
 lint: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks
 
 bench: $(STAMP)
-	$(BIN)/python -m pip install --quiet -e ".[dev,bench]"
+	@echo "==> installing the benchmark extras"
+	$(BIN)/python -m pip install -e ".[dev,bench]"
 	for b in benchmarks/*.py; do $(BIN)/python $$b || exit 1; done
 
 clean:

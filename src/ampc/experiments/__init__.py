@@ -3,8 +3,9 @@
 Inside
 ------
 * :mod:`~ampc.experiments.registry`: :class:`Experiment`, :class:`RunSpec`,
-  :class:`ExperimentOutput`, :func:`register`, :func:`get`, :func:`names` (re-exported
-  here).
+  :class:`ExperimentOutput`, declared parameters (:class:`ExperimentParameters`,
+  :func:`parameter`, :class:`ParameterError`), :class:`Claim`, :func:`register`,
+  :func:`get`, :func:`names` (re-exported here).
 * :mod:`~ampc.experiments.results`: one run's folder (``summary.json``,
   ``trajectories.npz``, figures), written atomically.
 * :mod:`~ampc.experiments.report`: ``report.md``, thesis tables against ours.
@@ -18,23 +19,31 @@ library users pay only for what they use.
 """
 
 from ampc.experiments.registry import (
+    Claim,
     Experiment,
     ExperimentOutput,
+    ExperimentParameters,
+    ParameterError,
     RunSpec,
     UnknownExperimentError,
     get,
     load_all,
     names,
+    parameter,
     register,
 )
 
 __all__ = [
+    "Claim",
     "Experiment",
     "ExperimentOutput",
+    "ExperimentParameters",
+    "ParameterError",
     "RunSpec",
     "UnknownExperimentError",
     "get",
     "load_all",
     "names",
+    "parameter",
     "register",
 ]

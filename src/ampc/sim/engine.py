@@ -1,6 +1,6 @@
 """The closed-loop engine: :func:`simulate` wires plant, estimator and controller.
 
-It is the only place that knows about time (DESIGN.md, "Interfaces"). At each sampling
+It is the only place that knows about time. At each sampling
 instant ``k`` it
 
 1. updates the estimator with the previous sample, the inputs applied since and ``x_k``
