@@ -494,7 +494,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     debug = "--debug" in argv
     try:
         _add_parameters_epilog(parser, argv)
-        args = parser.parse_args(argv)  # exits 2 (one line) on malformed options
+        try:
+            args = parser.parse_args(argv)  # one line and code 2 on malformed options
+        except SystemExit as exc:  # --help, --version, malformed options
+            return exc.code if isinstance(exc.code, int) else EXIT_USAGE
         if args.command is None:
             parser.print_help()
             return EXIT_OK

@@ -40,10 +40,9 @@ def assert_usage_error(out: subprocess.CompletedProcess[str], message: str) -> N
     assert out.returncode == 2, (out.stdout, out.stderr)
     lines = out.stderr.strip().splitlines()
     assert "Traceback" not in out.stderr
-    assert lines[-1].startswith("ampc") and "error:" in lines[-1], lines
-    assert message in lines[-1]
-    # argparse prints its usage line before the error; ours is a single line.
-    assert all(line.startswith("usage:") or line.startswith(" ") for line in lines[:-1])
+    assert len(lines) == 1, lines  # one line, argparse's errors included
+    assert lines[0].startswith("ampc") and ": error: " in lines[0], lines
+    assert message in lines[0]
 
 
 @pytest.mark.parametrize("command", ["list", "run", "reproduce", "campaign"])
@@ -102,7 +101,7 @@ def test_unknown_experiment_is_a_one_line_error() -> None:
 
 def test_runs_below_one_is_a_one_line_error(tmp_path: Path) -> None:
     out = ampc("campaign", "toy-ok", "--runs", "0", "--out", str(tmp_path / "c"))
-    assert_usage_error(out, "ampc: error: --runs must be >= 1")
+    assert_usage_error(out, "argument --runs: expected an integer >= 1, got '0'")
     assert not (tmp_path / "c").exists()
 
 
@@ -111,7 +110,8 @@ def test_unwritable_out_folder_is_a_one_line_error() -> None:
 
 
 def test_malformed_options_exit_2_without_traceback() -> None:
-    assert_usage_error(ampc("run", "toy-ok", "--seed", "abc"), "invalid int value")
+    assert_usage_error(ampc("run", "toy-ok", "--seed", "abc"),
+                       "argument --seed: expected a non-negative integer, got 'abc'")
     assert_usage_error(ampc("campaign", "toy-ok"), "--runs")
     assert_usage_error(ampc("frobnicate"), "invalid choice")
 
@@ -120,7 +120,8 @@ def test_malformed_options_exit_2_without_traceback() -> None:
     ("argv", "message"),
     [
         (["campaign", "foo", "--runs", "2"], "ampc: error: unknown experiment 'foo' (known: "),
-        (["campaign", "toy-ok", "--runs", "2", "--workers", "0"], "--workers must be >= 1"),
+        (["campaign", "toy-ok", "--runs", "2", "--workers", "0"],
+         "argument --workers: expected an integer >= 1, got '0'"),
         (["campaign", "toy-ok", "--runs", "1", "--out", "/proc/x"], "cannot write to /proc/x"),
         (["campaign", "toy-ok", "--runs", "1", "--set", "a"], "--set expects KEY=VALUE"),
         (["campaign", "toy-ok", "--runs", "1", "--set", "=1"], "--set expects KEY=VALUE"),
@@ -137,7 +138,7 @@ def test_user_errors_of_every_command_are_one_line_exit_2(
     argv = [a.replace("BLOCKED", str(blocker)) for a in argv]
     assert cli.main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("ampc: error: "), err
+    assert len(err) == 1 and err[0].startswith("ampc") and ": error: " in err[0], err
     assert message in err[0]
 
 

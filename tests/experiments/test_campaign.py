@@ -150,10 +150,14 @@ def test_fixed_parameters_override_sampling_and_are_part_of_the_campaign(
 
 
 def test_bad_arguments_are_refused_before_any_work(tmp_path: Path) -> None:
-    with pytest.raises(CampaignError, match="runs must be >= 1"):
+    with pytest.raises(CampaignError, match="runs must be an integer >= 1"):
         run_campaign("toy-ok", 0, tmp_path / "a")
-    with pytest.raises(CampaignError, match="workers must be >= 1"):
+    with pytest.raises(CampaignError, match="workers must be an integer >= 1"):
         run_campaign("toy-ok", 1, tmp_path / "b", workers=0)
+    with pytest.raises(CampaignError, match="base_seed must be a non-negative integer"):
+        run_campaign("toy-ok", 1, tmp_path / "b", base_seed=-4)
+    with pytest.raises(CampaignError, match="parameter a: expected a finite number"):
+        run_campaign("toy-ok", 1, tmp_path / "b", fixed={"a": "abc"})
     with pytest.raises(UnknownExperimentError, match="unknown experiment 'nope'"):
         run_campaign("nope", 1, tmp_path / "c")
     with pytest.raises(CampaignError, match=r"unknown parameter\(s\) bogus .*known: a"):
