@@ -10,6 +10,8 @@ by ``python -m ampc`` subprocesses and by Dask workers, through the environment 
 * ``toy-slow``: like ``toy-ok`` but sleeps ``TOY_SLOW_SECONDS`` per run (for the kill test).
 * ``toy-nan``: a metric that is NaN (strict JSON check).
 * ``toy-audit``: like ``toy-ok`` but its audit reports constraint violations (exit 3).
+* ``toy-flaky``: like ``toy-ok`` but fails while a file ``fail-SEED`` exists in the folder
+  ``TOY_FLAKY_DIR`` (for the retry of failed campaign runs).
 
 Every toy declares its parameter ``a`` (a float in [0, 1.5]) through
 :class:`ToyParameters`, except ``toy-nan``, which keeps the older ``parameter_names``
@@ -143,6 +145,13 @@ def _run_nan(spec: RunSpec) -> ExperimentOutput:
     return ExperimentOutput(results=out.results, metrics=metrics, audit={})
 
 
+def _run_flaky(spec: RunSpec) -> ExperimentOutput:
+    folder = os.environ.get("TOY_FLAKY_DIR")
+    if folder and (Path(folder) / f"fail-{spec.seed}").exists():
+        raise RuntimeError(f"toy failure while fail-{spec.seed} exists")
+    return _output(spec)
+
+
 def _run_audit(spec: RunSpec) -> ExperimentOutput:
     out = _output(spec)
     audit = {"P": {"constraint_violations": 2, "solver_failures": 1}}
@@ -183,3 +192,4 @@ TOY_FAIL = _register("toy-fail", _run_fail, "toy that fails on odd seeds")
 TOY_SLOW = _register("toy-slow", _run_slow, "toy that sleeps")
 TOY_NAN = _register("toy-nan", _run_nan, "toy with non-finite metrics", declared=False)
 TOY_AUDIT = _register("toy-audit", _run_audit, "toy whose audit is not clean")
+TOY_FLAKY = _register("toy-flaky", _run_flaky, "toy that fails while a marker file exists")

@@ -282,7 +282,7 @@ def run(spec: RunSpec) -> ExperimentOutput:
     dist = p.disturbance
     solver = p.solver
     results: dict[str, SimulationResult] = {}
-    metrics: dict[str, dict[str, float]] = {}
+    metrics: dict[str, dict[str, float | int]] = {}
     audit: dict[str, dict[str, int | None]] = {}
     traces: dict[str, dict[str, Any]] = {}
     for name in CONTROLLERS:
@@ -292,7 +292,7 @@ def run(spec: RunSpec) -> ExperimentOutput:
         metrics[name] = {
             "J_p": m["J_p"], "MSE_x": m["MSE_x"], "MSE_u": m["MSE_u"], "V_bar": m["V_bar"],
             "r_hat_final": float(m["r_hat"][-1]), "sigma_final": float(m["sigma"][-1]),
-            "slack_steps": float(m["slack_steps"]), "M": float(M),
+            "slack_steps": int(m["slack_steps"]), "M": int(M),  # counts stay integers
         }
         audit[name] = res.audit.as_dict()
     a, r = metrics["ALMPC"], metrics["RMPC"]

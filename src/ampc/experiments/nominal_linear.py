@@ -172,7 +172,7 @@ def run(spec: RunSpec) -> ExperimentOutput:
         "J_cumulative": m.cumulative_quadratic_cost(result.state, result.input, ex.Q, ex.R),
         "MSE_x": m.mse(result.state),
         "MSE_u": float(np.sum(result.input**2) / T),
-        "solves": float(m.number_of_solves(result.sampled)),
+        "solves": int(m.number_of_solves(result.sampled)),
     }
     return ExperimentOutput(
         results={"MPC": result},
