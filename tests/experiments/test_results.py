@@ -206,3 +206,68 @@ def test_details_are_written_beside_the_summary_and_shown_in_the_report(tmp_path
     assert list(load_summary(folder)) == list(SUMMARY_KEYS)  # the summary keys stay exact
     report = write_report(tmp_path, [load_summary(folder)]).read_text()
     assert "margin_6_20a: -3.83" in report and "holds: false" in report
+
+
+def _ch6_like_summary(quick: bool, audit: dict | None = None) -> dict:
+    """A ch6-agv summary with made-up numbers of ours (the report's logic, not the study)."""
+    from ampc.experiments import ch6_agv
+
+    return {
+        "experiment": "ch6-agv", "quick": quick, "seed": 0, "thesis": ch6_agv.THESIS,
+        "metrics": {"ALMPC": {"J_p": 0.0839, "MSE_x": 0.00048, "MSE_u": 0.00055,
+                              "V_bar": 0.392},
+                    "RMPC": {"J_p": 0.1496, "MSE_x": 0.00271, "MSE_u": 0.00061,
+                             "V_bar": 1.738}},
+        "audit": audit or {"ALMPC": {"constraint_violations": 0, "solver_failures": 0}},
+        "timing": {}, "figures": [],
+    }
+
+
+def test_report_leads_with_the_claim_ours_in_the_same_form_and_the_verdict(
+    tmp_path: Path,
+) -> None:
+    text = write_report(tmp_path, [_ch6_like_summary(quick=False)]).read_text()
+    section = text[text.index("## ch6-agv"):]
+    thesis = section.index("- **Thesis (Table 6.1):** ALMPC 32 % less J_p than RMPC.")
+    ours = section.index("- **Ours:** ALMPC 44 % less J_p than RMPC.")  # 1 - 0.0839/0.1496
+    verdict = section.index("- **Verdict:** holds (our advantage is at least the printed one).")
+    table = section.index("| Controller | Metric | Thesis | Ours |")
+    assert thesis < ours < verdict < table
+    assert "ALMPC 82 % less MSE_x than RMPC" in section
+    # Every difference above 10 % carries the reason and a link to docs/reproduction.md.
+    j_row = next(line for line in section.splitlines() if line.startswith("| ALMPC | J_p |"))
+    assert "3-9x below the printed ones" in j_row
+    assert "reproduction.md#chapter-6-section-65-experiment-ch6-agv)" in j_row
+    assert "Quick run" not in section
+
+
+def test_a_quick_run_is_marked_not_comparable_and_an_unclean_audit_is_flagged(
+    tmp_path: Path,
+) -> None:
+    audit = {"RMPC": {"constraint_violations": None, "solver_failures": 2}}
+    text = write_report(tmp_path, [_ch6_like_summary(quick=True, audit=audit)]).read_text()
+    assert "**Quick run: not comparable to the printed table.**" in text
+    assert "- **Verdict:** not comparable (quick run" in text
+    j_row = next(line for line in text.splitlines() if line.startswith("| ALMPC | J_p |"))
+    assert j_row.endswith("| quick run: not comparable |")
+    assert "**Guarantee audit not clean:** RMPC: 2 solver failures." in text
+    assert "| RMPC | not checked | 2 |" in text  # None is "not checked", not 0
+
+
+def test_summary_keeps_every_audit_count_and_none_for_not_checked(tmp_path: Path) -> None:
+    from ampc.experiments.registry import ExperimentOutput
+    from ampc.experiments.results import audit_counts, audit_problems
+    from ampc.sim.result import Audit
+
+    result = dataclasses.replace(
+        toy.toy_result(0, 4),
+        audit=Audit(constraint_violations=None, slack_steps=np.int64(2), set_growth_steps=1),
+    )
+    output = ExperimentOutput(results={"P": result}, metrics={"P": {}},
+                              audit={"P": {"extra_count": np.int32(4)}})
+    counts = audit_counts(output)["P"]
+    assert counts == {"constraint_violations": None, "solver_failures": 0,
+                      "estimator_excluded_truth": 0, "slack_steps": 2, "set_growth_steps": 1,
+                      "extra_count": 4}
+    assert all(type(v) is int for k, v in counts.items() if k != "constraint_violations")
+    assert audit_problems({"P": counts}) == ["P: 1 set growth steps"]  # slack is not a problem
