@@ -162,6 +162,19 @@ def test_reproduce_runs_everything_reports_a_failure_and_exits_1(
     assert (tmp_path / "ok" / "report.md").is_file()
 
 
+def test_reproduce_with_an_unclean_audit_exits_3_after_writing_everything(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.setattr(registry, "names", lambda: ["toy-audit", "toy-ok"])
+    assert cli.main(["reproduce", "--quick", "--out", str(tmp_path)]) == 3
+    err = capsys.readouterr().err
+    assert "ampc: audit not clean in toy-audit" in err and "Traceback" not in err
+    report = (tmp_path / "report.md").read_text()
+    assert "**Guarantee audit not clean:** P: 2 constraint violations; P: 1 solver failures." \
+        in report
+    assert (tmp_path / "toy-ok" / "summary.json").is_file()
+
+
 def test_a_failing_run_exits_1_with_one_line(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

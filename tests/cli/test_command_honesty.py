@@ -164,12 +164,39 @@ def test_summary_keeps_every_audit_count_as_an_integer(tmp_path: Path) -> None:
 # ------------------------------------------------------------------- campaign accounting
 
 
-def test_runs_n_means_the_first_n_runs_and_the_line_says_so(tmp_path: Path) -> None:
+@pytest.fixture(scope="module")
+def flags(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The marker folder of toy-flaky (fail-SEED files make that run fail)."""
+    return tmp_path_factory.mktemp("flags")
+
+
+@pytest.fixture(scope="module")
+def scheduler(flags: Path):
+    """One cluster for the accounting tests: each command connects to it (--scheduler)
+    instead of starting its own, which keeps these subprocess tests fast."""
+    from distributed import LocalCluster
+
+    with pytest.MonkeyPatch.context() as mp:
+        for key in ("AMPC_EXPERIMENT_MODULES", "PYTHONPATH"):
+            mp.setenv(key, ENV[key])
+        mp.setenv("TOY_FLAKY_DIR", str(flags))
+        mp.syspath_prepend(str(_TOYS))  # spawned workers start with this process's sys.path
+        cluster = LocalCluster(n_workers=1, processes=True, threads_per_worker=1,
+                               dashboard_address=":0")
+        try:
+            yield cluster.scheduler_address
+        finally:
+            cluster.close()
+
+
+def test_runs_n_means_the_first_n_runs_and_the_line_says_so(
+    tmp_path: Path, scheduler: str
+) -> None:
     out_dir = tmp_path / "camp"
-    first = ampc("campaign", "toy-ok", "--runs", "4", "--quick", "--workers", "1",
+    first = ampc("campaign", "toy-ok", "--runs", "4", "--quick", "--scheduler", scheduler,
                  "--out", str(out_dir))
     assert first.returncode == 0, first.stderr
-    again = ampc("campaign", "toy-ok", "--runs", "2", "--quick", "--workers", "1",
+    again = ampc("campaign", "toy-ok", "--runs", "2", "--quick", "--scheduler", scheduler,
                  "--out", str(out_dir))
     assert again.returncode == 0, again.stderr
     line = again.stdout.splitlines()[0]
@@ -181,13 +208,13 @@ def test_runs_n_means_the_first_n_runs_and_the_line_says_so(tmp_path: Path) -> N
     assert len(rows(out_dir / "campaign.sqlite")) == 4  # nothing recorded is dropped
 
 
-def test_failed_runs_are_retried_only_when_asked_and_recorded_once(tmp_path: Path) -> None:
+def test_failed_runs_are_retried_only_when_asked_and_recorded_once(
+    tmp_path: Path, scheduler: str, flags: Path
+) -> None:
     out_dir = tmp_path / "camp"
-    flags = tmp_path / "flags"
-    flags.mkdir()
-    (flags / "fail-1").touch()
+    (flags / "fail-1").touch()  # the cluster's worker sees it: run 1 (seed 1) fails
     env = {**ENV, "TOY_FLAKY_DIR": str(flags)}
-    cmd = ["campaign", "toy-flaky", "--runs", "3", "--quick", "--workers", "1",
+    cmd = ["campaign", "toy-flaky", "--runs", "3", "--quick", "--scheduler", scheduler,
            "--out", str(out_dir)]
     first = ampc(*cmd, env=env)
     assert first.returncode == 1
@@ -310,3 +337,16 @@ def test_a_corrupt_or_foreign_database_is_one_message_with_one_exit_code(
     assert what in out.stderr
     assert db.read_bytes() == content  # untouched
     assert sorted(p.name for p in tmp_path.iterdir()) == ["campaign.sqlite"]
+
+
+def test_a_campaign_with_an_unclean_audit_exits_3(tmp_path: Path, scheduler: str) -> None:
+    out = ampc("campaign", "toy-audit", "--runs", "2", "--quick", "--scheduler", scheduler,
+               "--out", str(tmp_path / "camp"))
+    assert out.returncode == 3, (out.stdout, out.stderr)
+    assert "Traceback" not in out.stderr
+    assert out.stderr.strip().splitlines()[-1] == (
+        "ampc: audit not clean (campaign toy-audit): P: 4 constraint violations; "
+        "P: 2 solver failures (exit code 3)"
+    )
+    stats = json.loads((tmp_path / "camp" / "campaign.json").read_text())
+    assert stats["audit"]["P"]["constraint_violations"] == 4 and stats["ok"] == 2
