@@ -122,7 +122,7 @@ def test_an_experiment_derives_its_names_and_refuses_a_bad_declaration() -> None
 
     with pytest.raises(TypeError, match="a parameter is bool, int, float or str"):
         _experiment(parameters=Listy)
-    with pytest.raises(TypeError, match="must be an ExperimentParameters dataclass"):
+    with pytest.raises(TypeError, match="parameters must be a dataclass"):
         _experiment(parameters=dict)
 
 
@@ -133,6 +133,36 @@ def test_check_parameters_returns_the_converted_overrides_only() -> None:
         experiment.check_parameters({"zz": "1"})
     full = experiment.resolve_parameters({"law": "nominal"})
     assert isinstance(full, Study) and full.law == "nominal" and full.steps is None
+
+
+@dataclasses.dataclass(frozen=True)
+class PlainCh3Parameters:
+    """A plain frozen dataclass (no base class), metadata written by hand."""
+
+    disturbance: float = dataclasses.field(
+        default=0.0, metadata={"min": 0.0, "max": 0.5, "help": "bound of |w|"})
+    horizon: int = 10
+
+    def __post_init__(self) -> None:
+        if self.horizon > 50:
+            raise ValueError("horizon: at most 50")
+
+
+def test_a_plain_frozen_dataclass_is_checked_the_same_way() -> None:
+    experiment = _experiment(parameters=PlainCh3Parameters)
+    assert experiment.parameter_names == ("disturbance", "horizon")
+    assert experiment.check_parameters({"disturbance": "0.25", "horizon": "12"}) == {
+        "disturbance": 0.25, "horizon": 12}
+    with pytest.raises(ParameterError, match=r"parameter disturbance: expected a finite "
+                                             r"number >= 0 and <= 0.5, got '0.75'"):
+        experiment.check_parameters({"disturbance": "0.75"})
+    with pytest.raises(ParameterError, match="parameter horizon: expected an integer"):
+        experiment.check_parameters({"horizon": "2.5"})
+    with pytest.raises(ParameterError, match="horizon: at most 50"):  # its own check
+        experiment.check_parameters({"horizon": "60"})
+    rows = {i.name: i for i in experiment.describe_parameters()}
+    assert rows["disturbance"].doc == "bound of |w|" and rows["horizon"].range == "any"
+    assert isinstance(experiment.resolve_parameters({}), PlainCh3Parameters)
 
 
 def test_the_older_names_only_form_still_checks_names_and_passes_values_on() -> None:

@@ -50,7 +50,7 @@ import typing
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, ClassVar, TypeVar
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -72,7 +72,10 @@ __all__ = [
     "get",
     "load_all",
     "names",
+    "describe_parameters",
     "parameter",
+    "parameter_names",
+    "parameters_from_mapping",
     "register",
 ]
 
@@ -233,7 +236,81 @@ def _convert(name: str, kind: type, optional: bool, meta: Mapping[str, Any], val
     return converted
 
 
-_P = TypeVar("_P", bound="ExperimentParameters")
+_P = TypeVar("_P")
+
+#: Metadata names accepted besides those :func:`parameter` writes (for dataclasses
+#: written with ``field(metadata=...)`` directly).
+_META_ALIASES = {"min": "ge", "max": "le", "low": "ge", "high": "le", "help": "doc",
+                 "description": "doc"}
+_KIND_CACHE: dict[type, dict[str, tuple[type, bool]]] = {}
+
+
+def _meta(f: dataclasses.Field) -> dict[str, Any]:
+    meta = {_META_ALIASES.get(k, k): v for k, v in f.metadata.items()}
+    if meta.get("choices") is not None:
+        meta["choices"] = tuple(meta["choices"])
+    return meta
+
+
+def _kinds(cls: type) -> dict[str, tuple[type, bool]]:
+    """``{field: (kind, optional)}`` of a parameters dataclass (checked once per class)."""
+    if cls not in _KIND_CACHE:
+        _KIND_CACHE[cls] = {f.name: _field_kind(cls, f) for f in dataclasses.fields(cls)}
+    return _KIND_CACHE[cls]
+
+
+def _convert_field(cls: type, f: dataclasses.Field, value: Any) -> Any:
+    kind, optional = _kinds(cls)[f.name]
+    return _convert(f.name, kind, optional, _meta(f), value)
+
+
+def parameter_names(cls: type) -> tuple[str, ...]:
+    """The parameter names of a parameters dataclass (its fields), in declaration order."""
+    return tuple(f.name for f in dataclasses.fields(cls))
+
+
+def parameters_from_mapping(cls: type[_P], values: Mapping[str, Any]) -> _P:
+    """An instance of the parameters dataclass ``cls`` with ``values`` set, checked.
+
+    ``cls`` is an :class:`ExperimentParameters` subclass or any dataclass whose fields
+    have the types :func:`parameter` supports; values may be Python values or
+    command-line text, converted by each field's type and checked against its bounds.
+
+    Raises
+    ------
+    ParameterError
+        For an unknown name (listing the known ones) or an invalid value.
+    """
+    known = parameter_names(cls)
+    unknown = sorted(set(values) - set(known))
+    if unknown:
+        raise ParameterError(
+            f"unknown parameter(s) {', '.join(unknown)} (known: {', '.join(known)})"
+        )
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    converted = {key: _convert_field(cls, fields[key], value) for key, value in values.items()}
+    try:
+        return cls(**converted)
+    except ParameterError:
+        raise
+    except (TypeError, ValueError) as exc:  # a plain dataclass's own __post_init__ check
+        raise ParameterError(" ".join(str(exc).split())) from None
+
+
+def describe_parameters(cls: type) -> list[ParameterInfo]:
+    """Name, type, default, range and meaning of every field of a parameters dataclass."""
+    infos = []
+    for f in dataclasses.fields(cls):
+        kind, optional = _kinds(cls)[f.name]
+        meta = _meta(f)
+        infos.append(ParameterInfo(
+            name=f.name,
+            type=kind.__name__ + (" | None" if optional else ""),
+            default=f.default,
+            range=_range_text(kind, meta) or "any",
+            doc=str(meta.get("doc", "")),
+        ))
+    return infos
 
 
 @dataclass(frozen=True)
@@ -244,33 +321,23 @@ class ExperimentParameters:
     :func:`parameter`) are the parameter names. Building an instance converts and checks
     every field (type, integer-ness, bounds, choices) and then calls :meth:`check` for
     conditions between fields; any failure is a :class:`ParameterError` naming the key.
+    (A plain frozen dataclass works too as ``Experiment.parameters``: its values are
+    converted and checked by :func:`parameters_from_mapping`, its defaults are trusted.)
     """
-
-    #: Cache of (kind, optional) per field name, filled on first use per subclass.
-    _kinds: ClassVar[dict[type, dict[str, tuple[type, bool]]]] = {}
 
     def __post_init__(self) -> None:
         cls = type(self)
         for f in dataclasses.fields(self):
-            kind, optional = cls._kind(f)
-            value = _convert(f.name, kind, optional, f.metadata, getattr(self, f.name))
-            object.__setattr__(self, f.name, value)
+            object.__setattr__(self, f.name, _convert_field(cls, f, getattr(self, f.name)))
         self.check()
 
     def check(self) -> None:
         """Conditions between parameters; raise :class:`ParameterError` (override)."""
 
     @classmethod
-    def _kind(cls, f: dataclasses.Field) -> tuple[type, bool]:
-        per = ExperimentParameters._kinds.setdefault(cls, {})
-        if f.name not in per:
-            per[f.name] = _field_kind(cls, f)
-        return per[f.name]
-
-    @classmethod
     def names(cls) -> tuple[str, ...]:
         """The parameter names (the fields), in declaration order."""
-        return tuple(f.name for f in dataclasses.fields(cls))
+        return parameter_names(cls)
 
     @classmethod
     def from_mapping(cls: type[_P], values: Mapping[str, Any]) -> _P:
@@ -281,31 +348,12 @@ class ExperimentParameters:
         ParameterError
             For an unknown name (listing the known ones) or an invalid value.
         """
-        unknown = sorted(set(values) - set(cls.names()))
-        if unknown:
-            raise ParameterError(
-                f"unknown parameter(s) {', '.join(unknown)} (known: {', '.join(cls.names())})"
-            )
-        return cls(**dict(values))
-
-    def overrides(self, keys: typing.Iterable[str]) -> dict[str, Any]:
-        """The values of ``keys`` (the parameters a user set), converted."""
-        return {key: getattr(self, key) for key in keys}
+        return parameters_from_mapping(cls, values)
 
     @classmethod
     def describe(cls) -> list[ParameterInfo]:
         """Name, type, default, range and meaning of every parameter."""
-        infos = []
-        for f in dataclasses.fields(cls):
-            kind, optional = cls._kind(f)
-            infos.append(ParameterInfo(
-                name=f.name,
-                type=kind.__name__ + (" | None" if optional else ""),
-                default=f.default,
-                range=_range_text(kind, f.metadata) or "any",
-                doc=str(f.metadata.get("doc", "")),
-            ))
-        return infos
+        return describe_parameters(cls)
 
 
 @dataclass(frozen=True)
@@ -467,7 +515,7 @@ class Experiment:
     figures: Callable[[ExperimentOutput, Path], list[str]]
     sample_parameters: Callable[[np.random.Generator], dict[str, float]] | None = None
     parameter_names: tuple[str, ...] = ()
-    parameters: type[ExperimentParameters] | None = None
+    parameters: type | None = None
     claims: tuple[Claim, ...] = ()
     difference_note: str = ""
     reproduction_section: str = ""
@@ -475,16 +523,13 @@ class Experiment:
     def __post_init__(self) -> None:
         if self.parameters is None:
             return
-        if not (isinstance(self.parameters, type)
-                and issubclass(self.parameters, ExperimentParameters)
-                and dataclasses.is_dataclass(self.parameters)):
+        if not (isinstance(self.parameters, type) and dataclasses.is_dataclass(self.parameters)):
             raise TypeError(
-                f"experiment {self.name!r}: parameters must be an ExperimentParameters "
-                "dataclass"
+                f"experiment {self.name!r}: parameters must be a dataclass (an "
+                "ExperimentParameters subclass), got {self.parameters!r}"
             )
-        declared = self.parameters.names()
-        for f in dataclasses.fields(self.parameters):  # a bad type hint fails at import
-            self.parameters._kind(f)
+        declared = parameter_names(self.parameters)
+        _kinds(self.parameters)  # a field of an unsupported type fails at import
         if self.parameter_names and tuple(self.parameter_names) != declared:
             raise ValueError(
                 f"experiment {self.name!r}: parameter_names {self.parameter_names} differ "
@@ -513,20 +558,21 @@ class Experiment:
             )
         if self.parameters is None:
             return {key: _legacy_value(value) for key, value in parameters.items()}
-        declared = self.parameters.from_mapping(parameters)
-        return declared.overrides(parameters)
+        declared = parameters_from_mapping(self.parameters, parameters)
+        return {key: getattr(declared, key) for key in parameters}
 
-    def resolve_parameters(self, parameters: Mapping[str, Any]) -> ExperimentParameters:
-        """The full, checked parameters of a run: the defaults with ``parameters`` set."""
+    def resolve_parameters(self, parameters: Mapping[str, Any]) -> Any:
+        """The full, checked parameters of a run: the defaults with ``parameters`` set
+        (an instance of :attr:`parameters`)."""
         if self.parameters is None:
             raise TypeError(f"experiment {self.name!r} declares no parameters dataclass")
         self.check_parameters(parameters)  # the unknown-name message names the experiment
-        return self.parameters.from_mapping(parameters)
+        return parameters_from_mapping(self.parameters, parameters)
 
     def describe_parameters(self) -> list[ParameterInfo]:
         """The parameters ``ampc show`` lists (names only for the older form)."""
         if self.parameters is not None:
-            return self.parameters.describe()
+            return describe_parameters(self.parameters)
         return [ParameterInfo(n, "float | str", None, "any", "") for n in self.parameter_names]
 
 
