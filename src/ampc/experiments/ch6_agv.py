@@ -254,7 +254,7 @@ class AGVParameters(ExperimentParameters):
         DEFAULTS["r_star"],
         ge=DEFAULTS["r_nominal"] - DEFAULTS["r_radius"],
         le=DEFAULTS["r_nominal"] + DEFAULTS["r_radius"],
-        doc="true wheel offset r* [m]; in R0 = [0.45, 0.95] (Assumption 6.1)",
+        doc="true wheel offset r* [m], in the known set R0 = [0.45, 0.95] of Sec. 6.5",
     )
     disturbance: str = parameter(
         DEFAULTS["disturbance"], choices=DISTURBANCE_KINDS,
