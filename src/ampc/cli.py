@@ -73,6 +73,8 @@ class _Parser(argparse.ArgumentParser):
     """argparse with one-line errors: ``ampc run: error: ... (see 'ampc run --help')``."""
 
     def error(self, message: str) -> typing.NoReturn:
+        # argparse quotes some arguments raw: escape what would break the one line.
+        message = "".join(c if c.isprintable() else repr(c)[1:-1] for c in message)
         self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
 
 
@@ -207,7 +209,7 @@ def _parse_set(items: Sequence[str]) -> dict[str, str]:
         if not sep or not key or not raw.strip():
             raise UsageError(f"--set expects KEY=VALUE, got {_shown(item)}")
         if key in fixed:
-            raise UsageError(f"--set {key} is given twice")
+            raise UsageError(f"--set {_shown(key)} is given twice")
         fixed[key] = raw.strip()
     return fixed
 

@@ -114,6 +114,8 @@ def test_malformed_options_exit_2_without_traceback() -> None:
                        "argument --seed: expected a non-negative integer, got 'abc'")
     assert_usage_error(ampc("campaign", "toy-ok"), "--runs")
     assert_usage_error(ampc("frobnicate"), "invalid choice")
+    assert_usage_error(ampc("run", "toy-ok", "extra\x1eline"),
+                       "unrecognized arguments: extra\\x1eline")
 
 
 @pytest.mark.parametrize(

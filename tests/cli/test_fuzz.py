@@ -81,6 +81,7 @@ def _set_args(settings_: list[str]) -> list[str]:
 @example(name="nominal-linear", items=["theta_1=0.3", "x0_2=-5"])  # accepted, clean
 @example(name="nominal-linear", items=["theta_1=0.9", "theta_2=0.9"])  # outside Theta_0
 @example(name="toy-ok", items=["a=1.5", "a=1"])  # a key given twice
+@example(name="toy-ok", items=["0\x1e0=0.0"])  # a control character that splits lines
 def test_run_with_random_settings_is_clean_audited_or_one_line_refused(
     name: str, items: list[str]
 ) -> None:

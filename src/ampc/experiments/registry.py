@@ -159,6 +159,12 @@ def _field_kind(cls: type, f: dataclasses.Field) -> tuple[type, bool]:
     return hint, optional
 
 
+def _name_text(name: Any) -> str:
+    """A parameter name for a one-line message: as is when printable, else its repr."""
+    text = str(name)
+    return text if text and text.isprintable() and text.strip() == text else repr(text)
+
+
 def _number_text(x: float) -> str:
     return str(int(x)) if float(x).is_integer() and abs(x) < 1e15 else f"{x:g}"
 
@@ -285,7 +291,8 @@ def parameters_from_mapping(cls: type[_P], values: Mapping[str, Any]) -> _P:
     unknown = sorted(set(values) - set(known))
     if unknown:
         raise ParameterError(
-            f"unknown parameter(s) {', '.join(unknown)} (known: {', '.join(known)})"
+            f"unknown parameter(s) {', '.join(map(_name_text, unknown))} "
+            f"(known: {', '.join(known)})"
         )
     fields = {f.name: f for f in dataclasses.fields(cls)}
     converted = {key: _convert_field(cls, fields[key], value) for key, value in values.items()}
@@ -553,8 +560,8 @@ class Experiment:
         if unknown:
             known = ", ".join(self.parameter_names) or "none"
             raise ParameterError(
-                f"unknown parameter(s) {', '.join(unknown)} for experiment {self.name!r} "
-                f"(known: {known})"
+                f"unknown parameter(s) {', '.join(map(_name_text, unknown))} for experiment "
+                f"{self.name!r} (known: {known})"
             )
         if self.parameters is None:
             return {key: _legacy_value(value) for key, value in parameters.items()}
