@@ -40,10 +40,9 @@ def assert_usage_error(out: subprocess.CompletedProcess[str], message: str) -> N
     assert out.returncode == 2, (out.stdout, out.stderr)
     lines = out.stderr.strip().splitlines()
     assert "Traceback" not in out.stderr
-    assert lines[-1].startswith("ampc") and "error:" in lines[-1], lines
-    assert message in lines[-1]
-    # argparse prints its usage line before the error; ours is a single line.
-    assert all(line.startswith("usage:") or line.startswith(" ") for line in lines[:-1])
+    assert len(lines) == 1, lines  # one line, argparse's errors included
+    assert lines[0].startswith("ampc") and ": error: " in lines[0], lines
+    assert message in lines[0]
 
 
 @pytest.mark.parametrize("command", ["list", "run", "reproduce", "campaign"])
@@ -102,7 +101,7 @@ def test_unknown_experiment_is_a_one_line_error() -> None:
 
 def test_runs_below_one_is_a_one_line_error(tmp_path: Path) -> None:
     out = ampc("campaign", "toy-ok", "--runs", "0", "--out", str(tmp_path / "c"))
-    assert_usage_error(out, "ampc: error: --runs must be >= 1")
+    assert_usage_error(out, "argument --runs: expected an integer >= 1, got '0'")
     assert not (tmp_path / "c").exists()
 
 
@@ -111,16 +110,20 @@ def test_unwritable_out_folder_is_a_one_line_error() -> None:
 
 
 def test_malformed_options_exit_2_without_traceback() -> None:
-    assert_usage_error(ampc("run", "toy-ok", "--seed", "abc"), "invalid int value")
+    assert_usage_error(ampc("run", "toy-ok", "--seed", "abc"),
+                       "argument --seed: expected a non-negative integer, got 'abc'")
     assert_usage_error(ampc("campaign", "toy-ok"), "--runs")
     assert_usage_error(ampc("frobnicate"), "invalid choice")
+    assert_usage_error(ampc("run", "toy-ok", "extra\x1eline"),
+                       "unrecognized arguments: extra\\x1eline")
 
 
 @pytest.mark.parametrize(
     ("argv", "message"),
     [
         (["campaign", "foo", "--runs", "2"], "ampc: error: unknown experiment 'foo' (known: "),
-        (["campaign", "toy-ok", "--runs", "2", "--workers", "0"], "--workers must be >= 1"),
+        (["campaign", "toy-ok", "--runs", "2", "--workers", "0"],
+         "argument --workers: expected an integer >= 1, got '0'"),
         (["campaign", "toy-ok", "--runs", "1", "--out", "/proc/x"], "cannot write to /proc/x"),
         (["campaign", "toy-ok", "--runs", "1", "--set", "a"], "--set expects KEY=VALUE"),
         (["campaign", "toy-ok", "--runs", "1", "--set", "=1"], "--set expects KEY=VALUE"),
@@ -137,7 +140,7 @@ def test_user_errors_of_every_command_are_one_line_exit_2(
     argv = [a.replace("BLOCKED", str(blocker)) for a in argv]
     assert cli.main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("ampc: error: "), err
+    assert len(err) == 1 and err[0].startswith("ampc") and ": error: " in err[0], err
     assert message in err[0]
 
 
@@ -159,6 +162,19 @@ def test_reproduce_runs_everything_reports_a_failure_and_exits_1(
     monkeypatch.setattr(registry, "names", lambda: ["toy-ok"])
     assert cli.main(["reproduce", "--quick", "--out", str(tmp_path / "ok")]) == 0
     assert (tmp_path / "ok" / "report.md").is_file()
+
+
+def test_reproduce_with_an_unclean_audit_exits_3_after_writing_everything(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.setattr(registry, "names", lambda: ["toy-audit", "toy-ok"])
+    assert cli.main(["reproduce", "--quick", "--out", str(tmp_path)]) == 3
+    err = capsys.readouterr().err
+    assert "ampc: audit not clean in toy-audit" in err and "Traceback" not in err
+    report = (tmp_path / "report.md").read_text()
+    assert "**Guarantee audit not clean:** P: 2 constraint violations; P: 1 solver failures." \
+        in report
+    assert (tmp_path / "toy-ok" / "summary.json").is_file()
 
 
 def test_a_failing_run_exits_1_with_one_line(
