@@ -72,6 +72,10 @@ def test_run_folder_and_figures(quick_output, tmp_path):
     assert summary["metrics"]["RNMPC"]["softened_steps"] >= 0
     details = json.loads((folder / "details.json").read_text())
     assert "conditions" in details and "5.12c" in details["conditions"]
+    # the acceptance names a top-level "conditions" key of summary.json, both sides each
+    assert set(summary["conditions"]) >= {"5.12a", "5.12b", "5.12c", "5.15"}
+    for c in summary["conditions"].values():
+        assert {"lhs", "rhs", "margin"} <= set(c)
     for name in summary["figures"]:
         assert (folder / name).stat().st_size > 1000
     assert len(summary["figures"]) == 3

@@ -501,10 +501,7 @@ def _output(
     extra_details: dict[str, Any] | None = None,
 ) -> ExperimentOutput:
     audit = {
-        "constraint_violations": int(res.audit.constraint_violations),
-        "solver_failures": int(res.audit.solver_failures),
-        "estimator_excluded_truth": 0,
-        "slack_steps": int(res.audit.slack_steps),
+        **res.audit.as_dict(),
         "true_state_violations": int(m["true_state_violations"]),
         "fov_violations": int(m["fov_violations"]),
         "lost_target_events": int(m["lost_target_events"]),
@@ -538,6 +535,7 @@ def _output(
         audit={"RNMPC": audit},
         extra=extra,
         details=details,
+        summary_extra={"conditions": design["conditions"]},
     )
 
 
@@ -605,6 +603,7 @@ def run_vision(spec: RunSpec) -> ExperimentOutput:
         audit=out.audit,
         extra={**out.extra, "vision": vision},
         details=out.details,
+        summary_extra=out.summary_extra,
     )
 
 

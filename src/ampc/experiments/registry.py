@@ -461,6 +461,10 @@ class ExperimentOutput:
         JSON-ready findings beyond the table that a reader must see (offline design
         margins, derived comparisons): written to ``details.json`` beside
         ``summary.json`` and shown in the report.
+    summary_extra
+        Further top-level keys of ``summary.json`` that a study's acceptance names (e.g.
+        ``"conditions"`` of Ch.5, ``"assumptions"`` of Ch.4); JSON-ready, and none of them
+        may be one of the standard keys (:data:`ampc.experiments.results.SUMMARY_KEYS`).
     """
 
     results: Mapping[str, SimulationResult]
@@ -468,6 +472,7 @@ class ExperimentOutput:
     audit: Mapping[str, Mapping[str, int | None]]
     extra: Mapping[str, Any] = field(default_factory=dict)
     details: Mapping[str, Any] = field(default_factory=dict)
+    summary_extra: Mapping[str, Any] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)

@@ -221,7 +221,10 @@ def audit_problems(audit: Mapping[str, Mapping[str, int | None]]) -> list[str]:
 def build_summary(
     experiment: Experiment, spec: RunSpec, output: ExperimentOutput, figures: Iterable[str]
 ) -> dict[str, Any]:
-    """The content of ``summary.json`` (keys :data:`SUMMARY_KEYS`, strict-JSON ready)."""
+    """The content of ``summary.json``: :data:`SUMMARY_KEYS`, then the study's own keys.
+
+    The study's own top-level keys come from ``output.summary_extra``; strict-JSON ready.
+    """
     audit = audit_counts(output)
     timing = {
         name: timing_stats(result.solve_time) for name, result in output.results.items()
@@ -236,6 +239,12 @@ def build_summary(
         "timing": timing,
         "figures": [str(f) for f in figures],
     }
+    clash = sorted(set(output.summary_extra) & set(SUMMARY_KEYS))
+    if clash:
+        raise ValueError(
+            f"ExperimentOutput.summary_extra must not redefine the standard keys {clash}"
+        )
+    summary.update(output.summary_extra)
     return to_jsonable(summary)
 
 
@@ -362,7 +371,7 @@ def load_summary(path: str | os.PathLike[str]) -> dict[str, Any]:
         path = path / SUMMARY_FILE
     with open(path, encoding="utf-8") as handle:
         summary = json.load(handle)
-    if not isinstance(summary, dict) or set(summary) != set(SUMMARY_KEYS):
+    if not isinstance(summary, dict) or not set(SUMMARY_KEYS) <= set(summary):
         keys = sorted(summary) if isinstance(summary, dict) else type(summary).__name__
         raise ValueError(f"{path} is not an ampc run summary (keys: {keys})")
     return summary
