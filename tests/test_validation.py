@@ -18,6 +18,7 @@ from ampc._validation import (
     as_scalar,
     as_spd,
     as_vector,
+    read_only,
 )
 
 finite = st.floats(-1e6, 1e6, allow_nan=False, allow_infinity=False)
@@ -196,3 +197,18 @@ def test_rng_from_generator_seed_or_none() -> None:
     for bad in ("seed", True, 1.5):
         with pytest.raises(TypeError, match="^rng must be"):
             as_rng(bad)
+
+
+def test_read_only_freezes_a_copy_unless_told_to_freeze_in_place():
+    src = np.arange(3.0)
+    out = read_only(src)
+    assert not out.flags.writeable and src.flags.writeable
+    assert not np.shares_memory(out, src)
+    with pytest.raises(ValueError):
+        out[0] = 1.0
+    own = np.ones(2)
+    assert read_only(own, copy=False) is own and not own.flags.writeable
+    ints = read_only([1, 2], copy=False)  # not float64: converted, still frozen
+    assert ints.dtype == np.float64 and not ints.flags.writeable
+    again = np.array(out)  # a copy of a frozen array is writeable again
+    assert again.flags.writeable

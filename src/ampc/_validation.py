@@ -7,7 +7,8 @@ argument's name and says what is wrong. The ``name`` argument is used verbatim, 
 caller may qualify it (``"Polytope.support: direction"``, ``"A_list[2]"``).
 
 Array results are always fresh ``float64`` arrays (never views of the caller's data),
-so callers may modify or freeze them.
+so callers may modify or freeze them; :func:`read_only` is the one way the library
+freezes an array it stores (immutable sets, states and estimates).
 
 Exceptions
 ----------
@@ -38,6 +39,7 @@ __all__ = [
     "as_scalar",
     "as_spd",
     "as_vector",
+    "read_only",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -349,3 +351,32 @@ def as_rng(rng: np.random.Generator | int | None) -> np.random.Generator:
     if rng is None or (isinstance(rng, int | np.integer) and not isinstance(rng, bool)):
         return np.random.default_rng(rng)
     raise TypeError(f"rng must be a numpy Generator, an int seed or None, got {type(rng).__name__}")
+
+
+def read_only(value: Any, *, copy: bool = True) -> FloatArray:
+    """``value`` as a ``float64`` array with the write flag cleared.
+
+    Immutable values of the library (polytopes, ellipsoids, zonotopes, estimator states,
+    estimates) store their arrays through this function, so that a caller can read but
+    not modify them in place.
+
+    Parameters
+    ----------
+    value
+        Array-like; no shape or finiteness check (validate it first).
+    copy
+        Freeze a copy (default). ``copy=False`` freezes ``value`` itself when it already
+        is a ``float64`` ndarray (for an array the caller has just built and owns), and
+        still copies anything else.
+
+    Returns
+    -------
+    numpy.ndarray
+        A read-only ``float64`` array.
+    """
+    if copy or not (isinstance(value, np.ndarray) and value.dtype == np.float64):
+        arr = np.array(value, dtype=float)
+    else:
+        arr = value
+    arr.setflags(write=False)
+    return arr

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from ampc._validation import read_only
 from ampc.sets import Ellipsoid, Polytope, Zonotope
 
 __all__ = ["Estimator", "ParameterEstimate"]
@@ -26,8 +27,7 @@ def _frozen_vector(name: str, a: Any) -> np.ndarray:
     v = np.array(a, dtype=float).reshape(-1)
     if v.size == 0 or not np.all(np.isfinite(v)):
         raise ValueError(f"ParameterEstimate.{name} must be a finite, non-empty vector")
-    v.setflags(write=False)
-    return v
+    return read_only(v, copy=False)
 
 
 @dataclass(frozen=True)
@@ -75,9 +75,7 @@ class ParameterEstimate:
         if r.ndim == 0:
             object.__setattr__(self, "radius", float(r))
         else:
-            r = np.array(r, dtype=float).reshape(-1)
-            r.setflags(write=False)
-            object.__setattr__(self, "radius", r)
+            object.__setattr__(self, "radius", read_only(r.reshape(-1)))
 
     @property
     def n_theta(self) -> int:

@@ -53,7 +53,7 @@ from typing import Any
 
 import numpy as np
 
-from ampc._validation import as_matrix, as_scalar, as_spd, as_vector
+from ampc._validation import as_matrix, as_scalar, as_spd, as_vector, read_only
 from ampc.errors import EmptySetError
 from ampc.estimation.base import Estimator, ParameterEstimate
 from ampc.sets import Ellipsoid, Polytope
@@ -69,12 +69,6 @@ __all__ = [
 #: Rounding allowance, in units of the machine epsilon times the magnitudes that enter
 #: ``h_tilde = h - g' theta_hat`` (see :func:`residual_rounding`).
 ROUNDING_ULPS = 64.0
-
-
-def _frozen(a: np.ndarray) -> np.ndarray:
-    a = np.array(a, dtype=float)
-    a.setflags(write=False)
-    return a
 
 
 def _parameter_vector(x: Any, name: str) -> np.ndarray:
@@ -124,9 +118,9 @@ class DeadZoneRLSState:
         mats = {name: as_matrix(name, getattr(self, name), (n, n)) for name in ("psi_inv", "psi")}
         s2 = as_scalar("sigma_hat_sq", self.sigma_hat_sq, nonnegative=True)
         lam = as_scalar("lambda_f", self.lambda_f, nonnegative=True)
-        object.__setattr__(self, "theta_hat", _frozen(th))
-        object.__setattr__(self, "psi_inv", _frozen(mats["psi_inv"]))
-        object.__setattr__(self, "psi", _frozen(mats["psi"]))
+        object.__setattr__(self, "theta_hat", read_only(th))
+        object.__setattr__(self, "psi_inv", read_only(mats["psi_inv"]))
+        object.__setattr__(self, "psi", read_only(mats["psi"]))
         object.__setattr__(self, "sigma_hat_sq", s2)
         object.__setattr__(self, "lambda_f", lam)
 

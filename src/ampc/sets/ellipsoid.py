@@ -23,7 +23,16 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import linprog
 from scipy.special import gammaln
 
-from ampc._validation import as_int, as_matrix, as_points, as_rng, as_scalar, as_spd, as_vector
+from ampc._validation import (
+    as_int,
+    as_matrix,
+    as_points,
+    as_rng,
+    as_scalar,
+    as_spd,
+    as_vector,
+    read_only,
+)
 from ampc.errors import UnboundedSetError
 from ampc.sets.polytope import Polytope
 
@@ -53,12 +62,6 @@ def _unit_directions(gen: np.random.Generator, n: int, dim: int) -> FloatArray:
     norms = np.linalg.norm(g, axis=1, keepdims=True)
     norms[norms == 0.0] = 1.0
     return g / norms
-
-
-def _frozen(arr: FloatArray) -> FloatArray:
-    out = np.array(arr, dtype=float, copy=True)
-    out.setflags(write=False)
-    return out
 
 
 # ------------------------------------------------------------------------- directions
@@ -155,9 +158,9 @@ class Ellipsoid:
         if c.shape[0] == 0:
             raise ValueError("center must have at least one entry")
         q, chol = _spd_cholesky(shape, "shape", c.shape[0])
-        object.__setattr__(self, "_center", _frozen(c))
-        object.__setattr__(self, "_shape", _frozen(q))
-        object.__setattr__(self, "_chol", _frozen(chol))
+        object.__setattr__(self, "_center", read_only(c))
+        object.__setattr__(self, "_shape", read_only(q))
+        object.__setattr__(self, "_chol", read_only(chol))
 
     def __setattr__(self, name: str, value: object) -> None:
         raise AttributeError("Ellipsoid is immutable")

@@ -47,7 +47,14 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import ConvexHull, Delaunay, HalfspaceIntersection, QhullError, cKDTree
 
-from ampc._validation import as_int, as_matrix, as_points, as_scalar, as_vector
+from ampc._validation import (
+    as_int,
+    as_matrix,
+    as_points,
+    as_scalar,
+    as_vector,
+    read_only,
+)
 from ampc.errors import EmptySetError, UnboundedSetError
 from ampc.sets._lp import lp_max
 
@@ -71,11 +78,6 @@ def _vector(x: Any, name: str, who: str, n: int | None = None) -> FloatArray:
     arr = as_vector(f"{who}: {name}", x)
     if n is not None and arr.shape[0] != n:
         raise ValueError(f"{who}: {name} has length {arr.shape[0]} but the dimension is {n}")
-    return arr
-
-
-def _readonly(arr: FloatArray) -> FloatArray:
-    arr.flags.writeable = False
     return arr
 
 
@@ -344,8 +346,8 @@ class Polytope:
         self._init(A_, b_)
 
     def _init(self, A: FloatArray, b: FloatArray) -> None:
-        object.__setattr__(self, "_A", _readonly(np.array(A, dtype=float)))
-        object.__setattr__(self, "_b", _readonly(np.array(b, dtype=float)))
+        object.__setattr__(self, "_A", read_only(A))
+        object.__setattr__(self, "_b", read_only(b))
         object.__setattr__(self, "_cache", {})
 
     @classmethod
@@ -438,7 +440,7 @@ class Polytope:
         if k == 0 or n == 0:
             raise ValueError(f"{who}: V must have at least one row and one column, got {V_.shape}")
         A, b, vertices = _facets_of_points(V_)
-        return cls._raw(A, b, empty=False, bounded=True, vertices=_readonly(vertices))
+        return cls._raw(A, b, empty=False, bounded=True, vertices=read_only(vertices, copy=False))
 
     # ----------------------------------------------------------------- basic data
 
@@ -610,7 +612,7 @@ class Polytope:
                 raise UnboundedSetError("Polytope.vertices: the polytope is all of R^n")
             if not self.is_bounded:
                 raise UnboundedSetError("Polytope.vertices: the polytope is unbounded")
-            V = _readonly(_vertices_of_rows(A, b))
+            V = read_only(_vertices_of_rows(A, b), copy=False)
             self._cache["vertices"] = V
             self._cache["bounded"] = True
         return V
@@ -762,7 +764,7 @@ class Polytope:
         v_ = _vector(v, "v", "Polytope.translate", self.dim)
         cache = {k: self._cache[k] for k in ("empty", "bounded", "is_minimal") if k in self._cache}
         if "vertices" in self._cache:
-            cache["vertices"] = _readonly(self._cache["vertices"] + v_)
+            cache["vertices"] = read_only(self._cache["vertices"] + v_, copy=False)
         return Polytope._raw(self._A, self._b + self._A @ v_, **cache)
 
     def linear_map(self, M: ArrayLike) -> Polytope:
@@ -789,7 +791,7 @@ class Polytope:
             A_new = np.linalg.solve(M_.T, self._A.T).T
             cache = {k: self._cache[k] for k in ("empty", "bounded") if k in self._cache}
             if "vertices" in self._cache:
-                cache["vertices"] = _readonly(self._cache["vertices"] @ M_.T)
+                cache["vertices"] = read_only(self._cache["vertices"] @ M_.T, copy=False)
             return Polytope._raw(A_new, self._b, **cache)
         if not self.is_bounded:
             raise UnboundedSetError(f"{who}: a singular or non-square M needs a bounded polytope")
@@ -868,7 +870,7 @@ class Polytope:
         a_ = as_scalar("Polytope.scale: a", a, positive=True)
         cache = {k: self._cache[k] for k in ("empty", "bounded", "is_minimal") if k in self._cache}
         if "vertices" in self._cache:
-            cache["vertices"] = _readonly(self._cache["vertices"] * a_)
+            cache["vertices"] = read_only(self._cache["vertices"] * a_, copy=False)
         return Polytope._raw(self._A, a_ * self._b, **cache)
 
     def sample(self, n_samples: int, rng: np.random.Generator | int | None = None) -> FloatArray:

@@ -23,7 +23,16 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import linprog
 
-from ampc._validation import as_array, as_int, as_matrix, as_points, as_rng, as_scalar, as_vector
+from ampc._validation import (
+    as_array,
+    as_int,
+    as_matrix,
+    as_points,
+    as_rng,
+    as_scalar,
+    as_vector,
+    read_only,
+)
 from ampc.errors import InfeasibleProblemError
 from ampc.sets.polytope import Polytope
 
@@ -41,12 +50,6 @@ MAX_VERTEX_GENERATORS = 16
 
 
 # ----------------------------------------------------------------------------- validation
-
-
-def _frozen(arr: FloatArray) -> FloatArray:
-    out = np.array(arr, dtype=float, copy=True)
-    out.setflags(write=False)
-    return out
 
 
 # ------------------------------------------------------------------------ generator tools
@@ -150,8 +153,8 @@ class Zonotope:
             if g.ndim == 2 and g.shape[1] == 0 and g.shape[0] == c.shape[0]:
                 g = np.zeros((c.shape[0], 0))
             g = as_matrix("generators", g, (c.shape[0], None))
-        object.__setattr__(self, "_center", _frozen(c))
-        object.__setattr__(self, "_generators", _frozen(g))
+        object.__setattr__(self, "_center", read_only(c))
+        object.__setattr__(self, "_generators", read_only(g))
 
     def __setattr__(self, name: str, value: object) -> None:
         raise AttributeError("Zonotope is immutable")
