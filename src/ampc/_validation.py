@@ -37,6 +37,7 @@ __all__ = [
     "as_points",
     "as_rng",
     "as_scalar",
+    "as_seed",
     "as_spd",
     "as_vector",
     "read_only",
@@ -286,6 +287,19 @@ def as_int(name: str, value: Any, *, minimum: int = 1) -> int:
     if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < minimum:
         raise ValueError(f"{name} must be an int >= {minimum}, got {value!r}")
     return int(value)
+
+
+def as_seed(name: str, value: Any) -> int | None:
+    """``value`` as a seed: ``None`` or a Python ``int >= 0`` (numpy integers accepted).
+
+    Raises
+    ------
+    ValueError
+        For a negative integer, a bool, a float or anything else.
+    """
+    if value is None:
+        return None
+    return as_int(name, value, minimum=0)
 
 
 def as_spd(

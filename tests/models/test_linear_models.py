@@ -185,3 +185,30 @@ def test_ch3_prestabilising_gain_is_quadratically_stable():
     for v in verts:
         Phi = _phi(v)
         assert np.max(np.linalg.eigvalsh(Phi.T @ Pv @ Phi - Pv)) < 0
+
+
+def test_linear_plant_is_the_certain_case():
+    """LinearPlant(A, B, w) runs x+ = A x + B u + w_k with the plant's own stream."""
+    from ampc.models import LinearPlant
+
+    A, B = EX.system.A0, EX.system.B0
+    w = np.array([[0.01, -0.02], [0.0, 0.03], [-0.01, 0.0]])
+    plant = LinearPlant(A, B, disturbance=w, dt=0.5)
+    assert isinstance(plant, LinearParametricPlant)
+    assert plant.system.n_theta == 0 and plant.true_parameter(0) is None
+    assert (plant.n_x, plant.n_u, plant.dt) == (2, 1, 0.5)
+    np.testing.assert_array_equal(plant.A, A)
+    np.testing.assert_array_equal(plant.B, B)
+    x, u = np.array([1.0, -0.5]), np.array([0.2])
+    for k in range(3):
+        x_next = plant.step(x, u, k)
+        np.testing.assert_allclose(x_next, A @ x + B @ u + w[k], rtol=0, atol=1e-15)
+        x = x_next
+    # a 1-D B is the column; bad shapes are named
+    np.testing.assert_array_equal(LinearPlant(A, B[:, 0]).B, B)
+    with pytest.raises(ValueError, match="A must be square"):
+        LinearPlant(np.ones((2, 3)), B)
+    with pytest.raises(ValueError, match="B must have shape"):
+        LinearPlant(A, np.ones((3, 1)))
+    with pytest.raises(ValueError, match="disturbance"):
+        LinearPlant(A, B, disturbance=np.ones((4, 3)))

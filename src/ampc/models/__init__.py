@@ -2,7 +2,8 @@
 
 * :mod:`ampc.models.base` -- the :class:`Plant` interface and the seed rule;
 * :mod:`ampc.models.linear` -- :class:`LinearParametricSystem` (eq. (3.1)) and
-  :class:`LinearParametricPlant`;
+  :class:`LinearParametricPlant`,
+  :class:`LinearPlant` (no uncertain parameters);
 * :mod:`ampc.models.nonlinear` -- :class:`AffineNonlinearSystem` (eq. (2.13)) and
   :class:`NonlinearPlant`;
 * :mod:`ampc.models.discretisation` -- RK4 / Euler discretisation to CasADi Functions;
@@ -20,7 +21,12 @@ from ampc.models.examples import (
     ch3_linear_example,
     ch4_nonlinear_example,
 )
-from ampc.models.linear import LazySequence, LinearParametricPlant, LinearParametricSystem
+from ampc.models.linear import (
+    LazySequence,
+    LinearParametricPlant,
+    LinearParametricSystem,
+    LinearPlant,
+)
 from ampc.models.nonlinear import AffineNonlinearSystem, NonlinearPlant
 
 __all__ = [
@@ -31,6 +37,7 @@ __all__ = [
     "LazySequence",
     "LinearParametricPlant",
     "LinearParametricSystem",
+    "LinearPlant",
     "NonlinearPlant",
     "Plant",
     "PathReference",

@@ -44,8 +44,8 @@ import casadi as ca
 import numpy as np
 from scipy.optimize import minimize_scalar
 
-from ampc._validation import as_array, as_int, as_matrix, as_scalar, as_vector
-from ampc.models.base import Plant
+from ampc._validation import as_array, as_int, as_matrix, as_scalar, as_seed, as_vector
+from ampc.models.base import Plant, seed_rule
 
 __all__ = [
     "AGVPlant",
@@ -584,13 +584,13 @@ class AGVPlant(Plant):
                 f"disturbance must be one of {DISTURBANCE_KINDS}, got {disturbance!r}"
             )
         self.disturbance = disturbance
-        self.seed = seed
+        self.seed = as_seed("seed", seed)
         self.last_disturbance: np.ndarray | None = None
-        self._rng = np.random.default_rng(seed)
+        self._rng = np.random.default_rng(self.seed)
 
     def reset(self, seed: int | None = None) -> None:
-        """Re-seed the disturbance generator (``None``: the constructor's seed)."""
-        self._rng = np.random.default_rng(self.seed if seed is None else seed)
+        """Re-seed the disturbance generator (``None``: the construction seed, ``seed_rule``)."""
+        self._rng = np.random.default_rng(seed_rule(seed, self.seed))
         self.last_disturbance = None
 
     def sample_disturbance(self) -> np.ndarray:

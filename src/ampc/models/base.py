@@ -12,6 +12,8 @@ import abc
 
 import numpy as np
 
+from ampc._validation import as_seed
+
 __all__ = ["Plant", "seed_rule"]
 
 
@@ -22,8 +24,13 @@ def seed_rule(seed: int | None, default: int | None) -> int | None:
     with the seed the plant was constructed with (``default``), so that two runs of the
     same plant object give the same disturbance sequence unless a new seed is asked for.
     A plant constructed with ``seed=None`` draws fresh entropy at every ``reset(None)``.
+
+    Raises
+    ------
+    ValueError
+        When ``seed`` is neither ``None`` nor an integer ``>= 0``.
     """
-    return default if seed is None else seed
+    return default if as_seed("seed", seed) is None else int(seed)  # type: ignore[arg-type]
 
 
 class Plant(abc.ABC):

@@ -8,6 +8,8 @@ Inside:
 * :class:`LinearParametricPlant` -- a :class:`~ampc.models.base.Plant` holding the
   true parameter (constant ``theta*``, a given sequence, or a seeded generator) and an
   optional seeded additive disturbance;
+* :class:`LinearPlant` -- the same plant for a system without uncertain parameters,
+  ``x+ = A x + B u + w``;
 * :class:`LazySequence` -- the lazy, seeded parameter / disturbance sequences both
   plant classes (linear and nonlinear) use.
 """
@@ -20,10 +22,10 @@ from typing import Any
 
 import numpy as np
 
-from ampc._validation import as_array, as_matrix, as_scalar, as_vector
-from ampc.models.base import Plant
+from ampc._validation import as_array, as_matrix, as_scalar, as_seed, as_vector
+from ampc.models.base import Plant, seed_rule
 
-__all__ = ["LinearParametricPlant", "LinearParametricSystem", "LazySequence"]
+__all__ = ["LazySequence", "LinearParametricPlant", "LinearParametricSystem", "LinearPlant"]
 
 
 def _matrix(name: str, M: Any, shape: tuple[int, int] | None = None) -> np.ndarray:
@@ -255,6 +257,9 @@ class LinearParametricPlant(Plant):
         ``None`` (no disturbance), a ``(T, n_x)`` array or a generator of ``w_k``.
     dt
         Sampling period reported to the engine.
+    seed
+        Construction seed: ``reset(None)`` re-seeds with it
+        (:func:`~ampc.models.base.seed_rule`); ``None`` draws fresh entropy.
 
     The parameter and the disturbance use independent streams spawned from the seed of
     :meth:`reset`, so the same seed reproduces the same run.
@@ -266,12 +271,14 @@ class LinearParametricPlant(Plant):
         theta_true: Any = None,
         disturbance: Any = None,
         dt: float = 1.0,
+        seed: int | None = None,
     ) -> None:
         if not isinstance(system, LinearParametricSystem):
             raise TypeError("system must be a LinearParametricSystem")
         if theta_true is None and system.n_theta > 0:
             raise ValueError("theta_true is required for a system with uncertain parameters")
         as_scalar("dt", dt, positive=True)
+        self.seed = as_seed("seed", seed)
         self.system = system
         self.n_x, self.n_u, self.dt = system.n_x, system.n_u, float(dt)
         self._theta = LazySequence("theta_true", theta_true, system.n_theta)
@@ -279,8 +286,8 @@ class LinearParametricPlant(Plant):
         self.reset(None)
 
     def reset(self, seed: int | None = None) -> None:
-        """Re-seed the parameter and disturbance streams."""
-        ss = np.random.SeedSequence(seed)
+        """Re-seed the parameter and disturbance streams (``None``: the construction seed)."""
+        ss = np.random.SeedSequence(seed_rule(seed, self.seed))
         s_theta, s_w = ss.spawn(2)
         self._theta.reset(s_theta)
         self._w.reset(s_w)
@@ -309,3 +316,51 @@ class LinearParametricPlant(Plant):
         for k, u in enumerate(U):
             X.append(self.step(X[-1], u, k))
         return np.vstack(X)
+
+
+class LinearPlant(LinearParametricPlant):
+    """True linear plant without uncertain parameters: ``x_{k+1} = A x_k + B u_k + w_k``.
+
+    The certain special case of eq. (3.1) (``n_theta = 0``), e.g. the nominal system of
+    Sec. 2.3.1; it is a :class:`LinearParametricPlant` whose system has empty ``A_list``
+    and ``B_list``, so :meth:`true_parameter` is ``None``.
+
+    Parameters
+    ----------
+    A, B
+        ``(n_x, n_x)`` and ``(n_x, n_u)`` (a 1-D ``B`` of length ``n_x`` is a column).
+    disturbance
+        ``None`` (no disturbance), a ``(T, n_x)`` array or a generator of ``w_k``
+        (``sample(k, rng)`` / ``sequence(steps, rng)``, :mod:`ampc.sim.uncertainty`).
+    dt
+        Sampling period reported to the engine.
+    seed
+        Construction seed (see :func:`~ampc.models.base.seed_rule`).
+    """
+
+    def __init__(
+        self,
+        A: Any,
+        B: Any,
+        disturbance: Any = None,
+        dt: float = 1.0,
+        seed: int | None = None,
+    ) -> None:
+        Am = as_matrix("A", A, square=True)
+        Bm = as_array("B", B)
+        if Bm.ndim == 1 and Bm.size == Am.shape[0]:
+            Bm = Bm[:, None]
+        Bm = as_matrix("B", Bm, (Am.shape[0], None))
+        super().__init__(
+            LinearParametricSystem(Am, (), Bm, ()), None, disturbance=disturbance, dt=dt, seed=seed
+        )
+
+    @property
+    def A(self) -> np.ndarray:
+        """The state matrix."""
+        return self.system.A0
+
+    @property
+    def B(self) -> np.ndarray:
+        """The input matrix."""
+        return self.system.B0

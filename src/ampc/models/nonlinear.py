@@ -18,8 +18,8 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from ampc._validation import as_array, as_int, as_matrix, as_scalar, as_vector
-from ampc.models.base import Plant
+from ampc._validation import as_array, as_int, as_matrix, as_scalar, as_seed, as_vector
+from ampc.models.base import Plant, seed_rule
 from ampc.models.discretisation import as_casadi_function
 from ampc.models.linear import LazySequence
 
@@ -169,6 +169,9 @@ class NonlinearPlant(Plant):
         ``None``, a ``(T, n_x)`` array or a generator of ``d_k``.
     dt
         Sampling period reported to the engine.
+    seed
+        Construction seed: ``reset(None)`` re-seeds with it
+        (:func:`~ampc.models.base.seed_rule`); ``None`` draws fresh entropy.
     """
 
     def __init__(
@@ -177,12 +180,14 @@ class NonlinearPlant(Plant):
         v_true: Any = None,
         disturbance: Any = None,
         dt: float = 1.0,
+        seed: int | None = None,
     ) -> None:
         if not isinstance(system, AffineNonlinearSystem):
             raise TypeError("system must be an AffineNonlinearSystem")
         if v_true is None and system.n_v > 0:
             raise ValueError("v_true is required for a system with n_v > 0")
         as_scalar("dt", dt, positive=True)
+        self.seed = as_seed("seed", seed)
         self.system = system
         self.n_x, self.n_u, self.dt = system.n_x, system.n_u, float(dt)
         self._v = LazySequence("v_true", v_true, system.n_v)
@@ -190,8 +195,8 @@ class NonlinearPlant(Plant):
         self.reset(None)
 
     def reset(self, seed: int | None = None) -> None:
-        """Re-seed the parameter and disturbance streams."""
-        s_v, s_d = np.random.SeedSequence(seed).spawn(2)
+        """Re-seed the parameter and disturbance streams (``None``: the construction seed)."""
+        s_v, s_d = np.random.SeedSequence(seed_rule(seed, self.seed)).spawn(2)
         self._v.reset(s_v)
         self._d.reset(s_d)
 
