@@ -8,6 +8,8 @@ import numpy as np
 import pytest
 
 from ampc.control.almpc_design import (
+    RobustnessTuning,
+    Theorem61Data,
     check_terminal_ingredients,
     choose_robustness_parameters,
     constraint_bound_hf,
@@ -24,6 +26,7 @@ W = math.pi / 8
 VS = math.hypot(0.05, 0.1)  # max |v_s| of the lemniscate, at t = 0
 DESIGN = {"dt": 0.1, "v_max": 0.6, "omega_max": W, "r_min": 0.45, "v_s_max": VS}
 DATA = (5, 0.1, 0.6, W, 0.95, 0.25, 0.004)  # T, dt, v, w, r_check, sigma_check, d_check
+THM61 = Theorem61Data(*DATA, EPS_PR, P_PR, Q, R, K_PR)  # the printed design of Sec. 6.5
 
 
 def test_lmi_reproduces_the_printed_terminal_ingredients():
@@ -70,7 +73,7 @@ def test_terminal_law_keeps_omega_inside_input_bounds_and_decreases_cost():
 
 
 def test_feasibility_margins_match_hand_computation_for_printed_tuning():
-    fc = feasibility_conditions(*DATA, EPS_PR, P_PR, Q, R, K_PR, 2.0823, 0.0346, 1.0457)
+    fc = feasibility_conditions(THM61, RobustnessTuning(2.0823, 0.0346, 1.0457))
     L = 0.1 * math.sqrt(2 * (0.6**2 + W**2 * 0.95**2))
     D = 5 * W * 0.25 + 0.1 * W * 0.25 + 0.004
     assert fc.L_check == pytest.approx(L, rel=1e-12)
@@ -97,12 +100,12 @@ def test_xi_alpha_from_6_20c_makes_it_an_equality():
     qbar = 0.02 + 0.1 * 0.4449**2
     xa = math.sqrt(0.4656 / (0.4656 - qbar))
     assert xa == pytest.approx(1.0457, abs=5e-5)
-    fc = feasibility_conditions(*DATA, EPS_PR, P_PR, Q, R, K_PR, 2.0823, 0.0346, xa)
+    fc = feasibility_conditions(THM61, RobustnessTuning(2.0823, 0.0346, xa))
     assert fc.c.margin == pytest.approx(0.0, abs=1e-12) and fc.c.satisfied
 
 
 def test_choose_parameters_reports_6_20a_unsatisfiable_for_thesis_data():
-    rp = choose_robustness_parameters(*DATA, EPS_PR, P_PR, Q, R, K_PR)
+    rp = choose_robustness_parameters(THM61)
     assert rp.unsatisfiable == ("6.20a",)
     assert rp.delta_admissible < rp.conditions.Delta_check
     assert rp.conditions.b.satisfied and rp.conditions.c.satisfied
@@ -112,7 +115,7 @@ def test_choose_parameters_reports_6_20a_unsatisfiable_for_thesis_data():
 
 def test_choose_parameters_satisfies_all_when_uncertainty_is_small():
     small = (5, 0.1, 0.6, W, 0.95, 0.001, 0.0001)
-    rp = choose_robustness_parameters(*small, EPS_PR, P_PR, Q, R, K_PR)
+    rp = choose_robustness_parameters(Theorem61Data(*small, EPS_PR, P_PR, Q, R, K_PR))
     assert rp.unsatisfiable == ()
     assert rp.conditions.all_satisfied
     assert rp.conditions.Delta_check <= rp.delta_admissible
@@ -126,15 +129,41 @@ def test_choose_parameters_satisfies_all_when_uncertainty_is_small():
         ({"d_max": -1.0}, "d_max"),
         ({"P": np.diag([1.0, -1.0])}, "P"),
         ({"xi_x": float("nan")}, "xi_x"),
+        ({"xi_x": 1.0}, "xi_x"),
+        ({"xi_e": -0.1}, "xi_e"),
+        ({"xi_alpha": 0.0}, "xi_alpha"),
+        ({"epsilon": 0.0}, "epsilon"),
+        ({"K": np.ones((3, 3))}, "K"),
+        ({"P": 0.01 * I2}, "P - Q_bar"),
     ],
 )
-def test_feasibility_conditions_validate_arguments(kwargs, match):
-    args = {"T": 5, "dt": 0.1, "v_max": 0.6, "omega_max": W, "r_max": 0.95,
+def test_design_data_validate_their_fields(kwargs, match):
+    data = {"T": 5, "dt": 0.1, "v_max": 0.6, "omega_max": W, "r_max": 0.95,
             "sigma_max": 0.25, "d_max": 0.004, "epsilon": EPS_PR, "P": P_PR, "Q": Q,
-            "R": R, "K": K_PR, "xi_x": 2.0, "xi_e": 0.01, "xi_alpha": 1.0}
-    args.update(kwargs)
+            "R": R, "K": K_PR}
+    tuning = {"xi_x": 2.0, "xi_e": 0.01, "xi_alpha": 1.0}
+    data.update({k: v for k, v in kwargs.items() if k in data})
+    tuning.update({k: v for k, v in kwargs.items() if k in tuning})
     with pytest.raises(ValueError, match=match):
-        feasibility_conditions(**args)
+        feasibility_conditions(Theorem61Data(**data), RobustnessTuning(**tuning))
+
+
+def test_design_data_are_frozen_and_derive_the_6_19_constants():
+    assert THM61.L_check == pytest.approx(0.1 * math.sqrt(2 * (0.6**2 + W**2 * 0.95**2)))
+    np.testing.assert_allclose(THM61.Q_bar, Q + K_PR.T @ R @ K_PR)
+    assert THM61.lambda_min_P == pytest.approx(0.4656)
+    assert not THM61.P.flags.writeable
+    scalar = Theorem61Data(*DATA, EPS_PR, 0.4656, 0.02, 0.1, -0.4449)  # a means a I
+    assert scalar.lambda_max_P_minus_Q_bar == pytest.approx(THM61.lambda_max_P_minus_Q_bar)
+    with pytest.raises(AttributeError):
+        THM61.T = 3  # type: ignore[misc]
+    with pytest.raises(TypeError, match="data"):
+        feasibility_conditions(DATA, RobustnessTuning(2.0, 0.01, 1.0))  # type: ignore[arg-type]
+    with pytest.raises(TypeError, match="tuning"):
+        feasibility_conditions(THM61, (2.0, 0.01, 1.0))  # type: ignore[arg-type]
+    rp = choose_robustness_parameters(THM61)
+    assert rp.tuning == RobustnessTuning(rp.xi_x, rp.xi_e, rp.xi_alpha)
+    assert feasibility_conditions(THM61, rp.tuning) == rp.conditions
 
 
 def test_design_validation_errors():
@@ -147,4 +176,4 @@ def test_design_validation_errors():
     with pytest.raises(TypeError, match="dt"):
         lipschitz_and_deviation(5, "x", 0.6, W, 0.95, 0.25, 0.004)
     with pytest.raises(ValueError, match="xi_e_fraction"):
-        choose_robustness_parameters(*DATA, EPS_PR, P_PR, Q, R, K_PR, xi_e_fraction=1.0)
+        choose_robustness_parameters(THM61, xi_e_fraction=1.0)

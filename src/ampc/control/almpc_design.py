@@ -5,6 +5,9 @@ Inside
 * :func:`terminal_ingredients` -- ``P``, ``K``, ``epsilon`` of Lemma 6.2 from the LMIs
   (6.18) (cvxpy + CLARABEL), and :func:`check_terminal_ingredients`, the margins of
   (6.18a)-(6.18b) for given (e.g. printed) ``P``, ``K``, ``epsilon``.
+* :class:`Theorem61Data` and :class:`RobustnessTuning` -- the validated data of
+  Theorem 6.1 (horizon, bounds, terminal ingredients) and the tuning ``xi_x``, ``xi_e``,
+  ``xi_alpha`` of the robustness constraint (6.14)-(6.15).
 * :func:`feasibility_conditions` -- both sides and the margin of each recursive
   feasibility condition (6.20a)-(6.20c) of Theorem 6.1, with the constants
   ``L_check`` and ``Delta_check`` of (6.19).
@@ -27,11 +30,11 @@ design is the *boundary* of (6.18b) (the inequality holds with equality, rounded
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from ampc._validation import as_array, as_int, as_matrix, as_scalar, as_spd
+from ampc._validation import as_array, as_int, as_matrix, as_scalar, as_spd, read_only
 from ampc.errors import InfeasibleProblemError
 from ampc.lmi import solve_lmi
 
@@ -39,12 +42,15 @@ __all__ = [
     "FeasibilityConditions",
     "Inequality",
     "RobustnessParameters",
+    "RobustnessTuning",
     "TerminalCheck",
     "TerminalIngredients",
+    "Theorem61Data",
     "check_terminal_ingredients",
     "choose_robustness_parameters",
     "constraint_bound_hf",
     "feasibility_conditions",
+    "lipschitz_and_deviation",
     "terminal_ingredients",
 ]
 
@@ -400,89 +406,141 @@ def _eig_terms(P: np.ndarray, Qbar: np.ndarray) -> tuple[float, float, float]:
 
 
 @dataclass(frozen=True)
-class _DesignTerms:
-    """The validated data of Theorem 6.1 and the quantities (6.20a)-(6.20c) are built of."""
+class Theorem61Data:
+    """The data of Theorem 6.1 that the conditions (6.20a)-(6.20c) are built of.
 
-    n: int
-    L_check: float
-    Delta_check: float
-    eps: float
-    sigma_max: float
-    P: np.ndarray
-    Q: np.ndarray
-    R: np.ndarray
-    K: np.ndarray
-    lmin: float
-    lmax: float
-    lmax_pq: float
-
-
-def _design_terms(
-    T: int, dt: float, v_max: float, omega_max: float, r_max: float, sigma_max: float,
-    d_max: float, epsilon: float, P: object, Q: object, R: object, K: object,
-) -> _DesignTerms:
-    n = as_int("T", T)
-    L_check, Delta_check = lipschitz_and_deviation(
-        T, dt, v_max, omega_max, r_max, sigma_max, d_max
-    )
-    eps = as_scalar("epsilon", epsilon, positive=True)
-    Pm = _matrix2("P", P, spd=True)
-    Qm = _matrix2("Q", Q, spd=True)
-    Rm = _matrix2("R", R, spd=True)
-    Km = _matrix2("K", K)
-    lmin, lmax, lmax_pq = _eig_terms(Pm, Qm + Km.T @ Rm @ Km)
-    return _DesignTerms(n, L_check, Delta_check, eps, float(sigma_max), Pm, Qm, Rm, Km,
-                        lmin, lmax, lmax_pq)
-
-
-def feasibility_conditions(
-    T: int,
-    dt: float,
-    v_max: float,
-    omega_max: float,
-    r_max: float,
-    sigma_max: float,
-    d_max: float,
-    epsilon: float,
-    P: object,
-    Q: object,
-    R: object,
-    K: object,
-    xi_x: float,
-    xi_e: float,
-    xi_alpha: float,
-) -> FeasibilityConditions:
-    """Both sides and the margin of each condition (6.20a)-(6.20c) of Theorem 6.1.
+    Validated in ``__post_init__`` (each error names the field); the derived constants
+    of (6.19) and the eigenvalues the conditions need are computed there once.
 
     Parameters
     ----------
     T, dt
-        Horizon and sampling period.
+        Prediction horizon ``T`` and sampling period ``delta``.
     v_max, omega_max
         Input bounds ``v_check``, ``omega_check``.
     r_max
         ``r_check >= |r|`` on ``R0`` (Assumption 6.1).
     sigma_max
-        ``sigma_check = sigma_hat(0)``.
+        ``sigma_check = sigma_hat(0)``, the initial estimation-error bound (Lemma 6.1).
     d_max
-        ``d_check >= ||d||``.
+        ``d_check >= ||d||`` (Assumption 6.1).
     epsilon, P, Q, R, K
-        Terminal ingredients and weights (``Q_bar = Q + K^T R K``).
-    xi_x, xi_e, xi_alpha
-        Robustness-constraint parameters of (6.14)-(6.15).
+        Terminal level, cost and gain of Lemma 6.2 and the stage weights
+        (``Q_bar = Q + K^T R K``); a scalar ``a`` for a matrix means ``a I``.
+
+    Attributes
+    ----------
+    L_check, Delta_check
+        The constants of (6.19), :func:`lipschitz_and_deviation`.
+    Q_bar
+        ``Q + K^T R K``.
+    lambda_min_P, lambda_max_P, lambda_max_P_minus_Q_bar
+        ``lmin(P)``, ``lmax(P)``, ``lmax(P - Q_bar)`` (the last must be positive).
     """
-    t = _design_terms(T, dt, v_max, omega_max, r_max, sigma_max, d_max, epsilon, P, Q, R, K)
-    n, L_check, Delta_check, eps, s = t.n, t.L_check, t.Delta_check, t.eps, t.sigma_max
-    lmin, lmax, lmax_pq = t.lmin, t.lmax, t.lmax_pq
-    xx = as_scalar("xi_x", xi_x, positive=True)
-    xe = as_scalar("xi_e", xi_e, nonnegative=True)
-    xa = as_scalar("xi_alpha", xi_alpha, positive=True)
+
+    T: int
+    dt: float
+    v_max: float
+    omega_max: float
+    r_max: float
+    sigma_max: float
+    d_max: float
+    epsilon: float
+    P: np.ndarray
+    Q: np.ndarray
+    R: np.ndarray
+    K: np.ndarray
+    L_check: float = field(init=False)
+    Delta_check: float = field(init=False)
+    Q_bar: np.ndarray = field(init=False, repr=False)
+    lambda_min_P: float = field(init=False)
+    lambda_max_P: float = field(init=False)
+    lambda_max_P_minus_Q_bar: float = field(init=False)
+
+    def __post_init__(self) -> None:
+        values: dict[str, object] = {
+            "T": as_int("T", self.T),
+            "dt": as_scalar("dt", self.dt, positive=True),
+            "v_max": as_scalar("v_max", self.v_max, positive=True),
+            "omega_max": as_scalar("omega_max", self.omega_max, positive=True),
+            "r_max": as_scalar("r_max", self.r_max, positive=True),
+            "sigma_max": as_scalar("sigma_max", self.sigma_max, nonnegative=True),
+            "d_max": as_scalar("d_max", self.d_max, nonnegative=True),
+            "epsilon": as_scalar("epsilon", self.epsilon, positive=True),
+            "P": _matrix2("P", self.P, spd=True),
+            "Q": _matrix2("Q", self.Q, spd=True),
+            "R": _matrix2("R", self.R, spd=True),
+            "K": _matrix2("K", self.K),
+        }
+        L_check, Delta_check = lipschitz_and_deviation(
+            *(values[k] for k in ("T", "dt", "v_max", "omega_max", "r_max", "sigma_max", "d_max"))
+        )
+        P, Q, R, K = (values[k] for k in ("P", "Q", "R", "K"))
+        Q_bar = Q + K.T @ R @ K  # type: ignore[operator, union-attr]
+        lmin, lmax, lmax_pq = _eig_terms(P, Q_bar)  # type: ignore[arg-type]
+        values.update(
+            L_check=L_check, Delta_check=Delta_check, Q_bar=read_only(Q_bar),
+            lambda_min_P=lmin, lambda_max_P=lmax, lambda_max_P_minus_Q_bar=lmax_pq,
+        )
+        for key in ("P", "Q", "R", "K"):
+            values[key] = read_only(values[key], copy=False)
+        for key, value in values.items():
+            object.__setattr__(self, key, value)
+
+
+@dataclass(frozen=True)
+class RobustnessTuning:
+    """The tuning parameters ``xi_x``, ``xi_e``, ``xi_alpha`` of the robustness constraint.
+
+    ``alpha(k) = exp(xi_e (sigma_check - sigma(k))) / xi_alpha`` (6.14) and the sets
+    ``X(l|k)`` of (6.15), which need ``xi_x > 1``; ``xi_e >= 0`` and ``xi_alpha > 0``.
+    Validated in ``__post_init__``.
+    """
+
+    xi_x: float
+    xi_e: float
+    xi_alpha: float
+
+    def __post_init__(self) -> None:
+        xi_x = as_scalar("xi_x", self.xi_x)
+        if not xi_x > 1.0:
+            raise ValueError(f"xi_x must be > 1 (the constant of (6.15)), got {self.xi_x!r}")
+        object.__setattr__(self, "xi_x", xi_x)
+        object.__setattr__(self, "xi_e", as_scalar("xi_e", self.xi_e, nonnegative=True))
+        object.__setattr__(self, "xi_alpha", as_scalar("xi_alpha", self.xi_alpha, positive=True))
+
+
+def _require(name: str, value: object, cls: type) -> None:
+    if not isinstance(value, cls):
+        raise TypeError(f"{name} must be a {cls.__name__}, got {type(value).__name__}")
+
+
+def feasibility_conditions(data: Theorem61Data, tuning: RobustnessTuning) -> FeasibilityConditions:
+    """Both sides and the margin of each condition (6.20a)-(6.20c) of Theorem 6.1.
+
+    Parameters
+    ----------
+    data
+        Horizon, bounds and terminal ingredients (:class:`Theorem61Data`).
+    tuning
+        ``xi_x``, ``xi_e``, ``xi_alpha`` of (6.14)-(6.15) (:class:`RobustnessTuning`).
+    """
+    _require("data", data, Theorem61Data)
+    _require("tuning", tuning, RobustnessTuning)
+    n, eps, s = data.T, data.epsilon, data.sigma_max
+    xx, xe, xa = tuning.xi_x, tuning.xi_e, tuning.xi_alpha
     a = Inequality(
-        "6.20a", xa * n * Delta_check * math.exp(L_check * (n - 1)), eps * (xx - 1.0)
+        "6.20a", xa * n * data.Delta_check * math.exp(data.L_check * (n - 1)), eps * (xx - 1.0)
     )
-    b = Inequality("6.20b", math.sqrt(lmax) * math.exp(xe * s) * (n + xx - 1.0), n * xa)
-    c = Inequality("6.20c", xa * math.sqrt(lmax_pq), math.sqrt(lmin))
-    return FeasibilityConditions(a=a, b=b, c=c, L_check=L_check, Delta_check=Delta_check)
+    b = Inequality(
+        "6.20b", math.sqrt(data.lambda_max_P) * math.exp(xe * s) * (n + xx - 1.0), n * xa
+    )
+    c = Inequality(
+        "6.20c", xa * math.sqrt(data.lambda_max_P_minus_Q_bar), math.sqrt(data.lambda_min_P)
+    )
+    return FeasibilityConditions(
+        a=a, b=b, c=c, L_check=data.L_check, Delta_check=data.Delta_check
+    )
 
 
 @dataclass(frozen=True)
@@ -512,21 +570,14 @@ class RobustnessParameters:
     delta_admissible: float
     explanation: str
 
+    @property
+    def tuning(self) -> RobustnessTuning:
+        """The chosen values as a :class:`RobustnessTuning`."""
+        return RobustnessTuning(self.xi_x, self.xi_e, self.xi_alpha)
+
 
 def choose_robustness_parameters(
-    T: int,
-    dt: float,
-    v_max: float,
-    omega_max: float,
-    r_max: float,
-    sigma_max: float,
-    d_max: float,
-    epsilon: float,
-    P: object,
-    Q: object,
-    R: object,
-    K: object,
-    xi_e_fraction: float = 0.5,
+    data: Theorem61Data, xi_e_fraction: float = 0.5
 ) -> RobustnessParameters:
     """Pick ``xi_x``, ``xi_e``, ``xi_alpha`` satisfying (6.20a)-(6.20c) when possible.
 
@@ -538,15 +589,21 @@ def choose_robustness_parameters(
     together even for ``xi_e -> 0``, ``xi_x`` is set to the middle of the range (6.20b)
     admits, ``xi_e`` by the same rule, and ``"6.20a"`` is reported unsatisfiable.
 
-    Parameters are those of :func:`feasibility_conditions`; ``xi_e_fraction`` in (0, 1).
+    Parameters
+    ----------
+    data
+        The data of Theorem 6.1 (:class:`Theorem61Data`).
+    xi_e_fraction
+        In (0, 1).
     """
     frac = as_scalar("xi_e_fraction", xi_e_fraction, positive=True)
     if frac >= 1:
         raise ValueError(f"xi_e_fraction must lie in (0, 1), got {xi_e_fraction}")
-    t = _design_terms(T, dt, v_max, omega_max, r_max, sigma_max, d_max, epsilon, P, Q, R, K)
-    n, L_check, Delta_check, eps, s = t.n, t.L_check, t.Delta_check, t.eps, t.sigma_max
-    lmin, lmax, lmax_pq = t.lmin, t.lmax, t.lmax_pq
-    Pm, Qm, Rm, Km = t.P, t.Q, t.R, t.K
+    _require("data", data, Theorem61Data)
+    n, L_check, Delta_check, eps, s = (
+        data.T, data.L_check, data.Delta_check, data.epsilon, data.sigma_max
+    )
+    lmin, lmax, lmax_pq = data.lambda_min_P, data.lambda_max_P, data.lambda_max_P_minus_Q_bar
     xi_alpha = math.sqrt(lmin / lmax_pq)
     growth = math.exp(L_check * (n - 1))
     xi_x_min = 1.0 + xi_alpha * n * Delta_check * growth / eps  # (6.20a)
@@ -577,15 +634,12 @@ def choose_robustness_parameters(
     ratio = n * xi_alpha / (math.sqrt(lmax) * (n + xi_x - 1.0))
     xi_e_max = math.log(ratio) / s if (s > 0 and ratio > 1.0) else 0.0
     xi_e = frac * xi_e_max if xi_e_max > 0 else 0.0
-    cond = feasibility_conditions(
-        n, dt, v_max, omega_max, r_max, sigma_max, d_max, eps, Pm, Qm, Rm, Km,
-        xi_x, xi_e, xi_alpha,
-    )
+    tuning = RobustnessTuning(xi_x=xi_x, xi_e=xi_e, xi_alpha=xi_alpha)
     return RobustnessParameters(
-        xi_x=float(xi_x),
-        xi_e=float(xi_e),
-        xi_alpha=float(xi_alpha),
-        conditions=cond,
+        xi_x=tuning.xi_x,
+        xi_e=tuning.xi_e,
+        xi_alpha=tuning.xi_alpha,
+        conditions=feasibility_conditions(data, tuning),
         unsatisfiable=tuple(unsat),
         delta_admissible=float(delta_adm),
         explanation="; ".join(notes) if notes else "all of (6.20a)-(6.20c) hold",

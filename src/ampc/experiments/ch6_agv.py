@@ -36,6 +36,8 @@ import numpy as np
 
 from ampc.control.almpc import ALMPC, RMPC, ALMPCConfig, robustness_bounds
 from ampc.control.almpc_design import (
+    RobustnessTuning,
+    Theorem61Data,
     check_terminal_ingredients,
     choose_robustness_parameters,
     feasibility_conditions,
@@ -125,10 +127,10 @@ def _design_report() -> dict[str, Any]:
               "v_s_max": v_s_max, "xi_u": c.xi_u}
     ti = terminal_ingredients(c.Q, c.R, **common)
     chk = check_terminal_ingredients(c.P, c.K, c.epsilon, c.Q, c.R, **common)
-    fargs = (c.T, c.dt, c.v_max, c.omega_max, r_max, DEFAULTS["sigma0"], DEFAULTS["d_max"])
-    fc = feasibility_conditions(*fargs, c.epsilon, c.P, c.Q, c.R, c.K,
-                                c.xi_x, c.xi_e, c.xi_alpha)
-    choice = choose_robustness_parameters(*fargs, c.epsilon, c.P, c.Q, c.R, c.K)
+    data = Theorem61Data(c.T, c.dt, c.v_max, c.omega_max, r_max, DEFAULTS["sigma0"],
+                         DEFAULTS["d_max"], c.epsilon, c.P, c.Q, c.R, c.K)
+    fc = feasibility_conditions(data, RobustnessTuning(c.xi_x, c.xi_e, c.xi_alpha))
+    choice = choose_robustness_parameters(data)
     eta0 = np.asarray(DEFAULTS["x0"], dtype=float)
     pe0 = float(np.linalg.norm(position_error(eta0, ref.state(0.0))))
     b = robustness_bounds(c.T, 1.0 / c.xi_alpha, c.epsilon, c.xi_x)
