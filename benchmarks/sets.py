@@ -1,4 +1,5 @@
-"""Speed of the core set operations (Polytope, Zonotope, Ellipsoid) in dimensions 2, 4, 6.
+"""Speed of the core set operations (Polytope, Zonotope, Ellipsoid) in dimensions 2, 4, 6,
+and of the invariant-set computations of :mod:`ampc.invariance` built on them.
 
 A plain script (not a test): ``python benchmarks/sets.py``.  Each operation runs on
 seeded random data (random polytopes are hulls of ``2 dim + 4`` Gaussian points); every
@@ -10,6 +11,12 @@ ratio column is ``op median / LP median``.
 
 Polytope operations start from fresh objects built from ``(A, b)`` arrays in every call,
 so the cached vertices of one call do not speed up the next ("cold" timings).
+
+Invariant sets (dimension 2: the Sec. 3.5 example of the thesis; dimension 3: seeded
+random data): the maximal PI set of ``x+ = Phi(theta*) x`` and the maximal robust PI set
+for the 8 vertex matrices of the circumscribed octagon, the 0.9-contractive polytope of
+the same family, the maximal RPI set with a box disturbance and the epsilon = 1e-2
+outer mRPI approximation.
 
 The last line printed is one JSON object::
 
@@ -29,11 +36,14 @@ from collections.abc import Callable
 import numpy as np
 from scipy.optimize import linprog
 
+from ampc import invariance
+from ampc.models.examples import ch3_linear_example
 from ampc.sets.ellipsoid import Ellipsoid
 from ampc.sets.polytope import Polytope
 from ampc.sets.zonotope import Zonotope, interval_matrix_zonotope_product
 
 DIMS = (2, 4, 6)
+INVARIANCE_DIMS = (2, 3)
 REPEATS = 7
 SLOW_REPEATS = 3  # for operations whose first call takes longer than SLOW_S
 SLOW_S = 0.2
@@ -118,6 +128,50 @@ def ellipsoid_ops(rng: np.random.Generator, n: int) -> dict[str, Callable[[], ob
     return {"ellipsoid.outer_polytope": lambda: e.outer_polytope()}
 
 
+def invariance_ops(rng: np.random.Generator, n: int) -> dict[str, Callable[[], object]]:
+    """Invariant-set computations: the Sec. 3.5 example in 2-D, seeded random data in 3-D."""
+    if n == 2:
+        ex = ch3_linear_example()
+        sysm = ex.system
+
+        def phi(t: np.ndarray) -> np.ndarray:
+            return sysm.A(t) + sysm.B(t) @ ex.K
+
+        H = np.vstack([np.eye(2), -np.eye(2), ex.K, -ex.K])
+        X = Polytope(H, np.r_[17.0, 17.0, 17.0, 17.0, 4.0, 4.0])
+        ang = 2 * np.pi * np.arange(8) / 8
+        octagon = np.column_stack([np.cos(ang), np.sin(ang)]) / np.cos(np.pi / 8)
+        family = [phi(t) for t in octagon]
+        A = phi(ex.theta_true)
+    else:
+        X = Polytope.box(-rng.uniform(0.5, 3.0, n), rng.uniform(0.5, 3.0, n))
+        family = []
+        for _ in range(3):
+            M = rng.standard_normal((n, n))
+            family.append(0.85 * M / np.linalg.norm(M, 2))
+        A = family[0]
+    W = Polytope.box(-0.02 * np.ones(n), 0.02 * np.ones(n))
+    stable = 0.7 * A / max(1.0, float(np.max(np.abs(np.linalg.eigvals(A)))))
+    Xa, Xb = X.A.copy(), X.b.copy()
+    return {
+        "invariance.maximal_pi": lambda: invariance.maximal_positive_invariant(
+            A, Polytope(Xa, Xb)
+        ),
+        "invariance.maximal_robust_pi": lambda: invariance.maximal_positive_invariant(
+            family, Polytope(Xa, Xb)
+        ),
+        "invariance.contractive_polytope": lambda: invariance.contractive_polytope(
+            family, 0.9, Polytope(Xa, Xb)
+        ),
+        "invariance.maximal_rpi": lambda: invariance.maximal_positive_invariant(
+            A, Polytope(Xa, Xb), W=W
+        ),
+        "invariance.minimal_rpi_outer": lambda: invariance.minimal_rpi_outer(
+            stable, W, 1e-2
+        ),
+    }
+
+
 def lp_baseline(rng: np.random.Generator, n: int) -> float:
     """Median ms of one HiGHS solve of ``max c'x`` over a random polytope like ``P``."""
     P = random_polytope(rng, n, n_points(n))
@@ -137,12 +191,16 @@ def main() -> None:
     medians: dict[str, float] = {}
     ratios: dict[str, float] = {}
     rows: list[tuple[str, int, float, float]] = []
-    for n in DIMS:
+    for n in sorted(set(DIMS) | set(INVARIANCE_DIMS)):
         rng = np.random.default_rng(1000 + n)
         lp_ms = lp_baseline(rng, n)
         medians[f"linprog_highs@{n}"] = round(lp_ms, 4)
         rows.append(("linprog_highs (baseline)", n, lp_ms, 1.0))
-        ops = {**polytope_ops(rng, n), **zonotope_ops(rng, n), **ellipsoid_ops(rng, n)}
+        ops: dict[str, Callable[[], object]] = {}
+        if n in DIMS:
+            ops = {**polytope_ops(rng, n), **zonotope_ops(rng, n), **ellipsoid_ops(rng, n)}
+        if n in INVARIANCE_DIMS:
+            ops.update(invariance_ops(np.random.default_rng(2000 + n), n))
         for name, fn in ops.items():
             ms = median_ms(fn)
             key = f"{name}@{n}"

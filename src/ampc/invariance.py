@@ -16,11 +16,15 @@ Contents
   ``H^j`` and ``D_k`` of Proposition 3.1 and eq. (3.20a)).
 - :func:`is_invariant` -- LP test of ``A_j S (+) W subset lambda S``.
 
-All recursions work on H-representations with row-normalised inequalities; the LPs are
-solved by HiGHS (``scipy.optimize.linprog``) and the convex hulls by Qhull
-(``scipy.spatial.ConvexHull``), both robust on the nearly degenerate data of long
-Minkowski sums (cddlib's float arithmetic was not).
-Only ``ampc.sets`` and ``ampc.errors`` are imported from ampc.
+All recursions work on :class:`~ampc.sets.Polytope` objects and use the set layer's
+kernel: its support function (from the cached vertices, qhull, for bounded sets in up
+to 6 dimensions; otherwise one cddlib LP per direction), its redundancy removal
+(:meth:`Polytope.minimal`), its vertex and facet enumeration (Minkowski sums by exact
+vertex sums) and its one half-space normalisation
+(:func:`ampc.sets.normalise_halfspaces`): every row is scaled to unit norm, so the
+tolerances below are Euclidean distances. The multiplier LPs use
+:func:`ampc.sets.lp_max`. Only ``ampc.sets``, ``ampc._validation`` and ``ampc.errors``
+are imported from ampc.
 """
 
 from __future__ import annotations
@@ -30,12 +34,10 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.optimize
-import scipy.spatial
 
 from ampc._validation import as_int, as_matrix, as_scalar
 from ampc.errors import ConvergenceError, EmptySetError, InfeasibleProblemError
-from ampc.sets.polytope import Polytope
+from ampc.sets import Polytope, lp_max, normalise_halfspaces
 
 __all__ = [
     "InvariantSetResult",
@@ -55,8 +57,11 @@ __all__ = [
 # to that tolerance (the tests check invariance to 1e-7).
 _TOL = 1e-9
 
-# HiGHS's default feasibility tolerance (1e-7) is coarser than the redundancy test.
-_LP_OPTIONS = {"primal_feasibility_tolerance": 1e-10, "dual_feasibility_tolerance": 1e-10}
+# Rows with a smaller norm are zero rows (``0 x <= b``): dropped, or an empty set if b < 0.
+_ZERO_ROW = 1e-14
+
+# Accepted residual of ``V' h = m`` (relative to the data) for a multiplier row.
+_MULTIPLIER_RTOL = 1e-9
 
 # Product length up to which a vertex family is searched for an unstable product.
 _MAX_PRODUCTS = 4096
@@ -94,26 +99,27 @@ def _matrix_family(name: str, A: object) -> list[np.ndarray]:
     return out
 
 
-def _hrep(name: str, P: object, n: int | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """The row-normalised H-representation ``(H, h)`` of a polytope-like object."""
-    if not (hasattr(P, "A") and hasattr(P, "b")):
-        raise TypeError(f"{name} must be a Polytope (an object with H-representation A, b)")
-    H = _finite_matrix(f"{name}.A", P.A)
-    h = np.array(P.b, dtype=float).reshape(-1)
-    if h.shape[0] != H.shape[0] or not np.all(np.isfinite(h)):
-        raise ValueError(f"{name}.b must be a finite vector with one entry per row of {name}.A")
-    if n is not None and H.shape[1] != n:
-        raise ValueError(f"{name} has dimension {H.shape[1]}, expected {n}")
-    norms = np.linalg.norm(H, axis=1)
-    zero = norms <= 1e-14
-    if np.any(h[zero] < 0):
+def _unit_polytope(name: str, P: object, n: int | None = None) -> Polytope:
+    """``P`` (a :class:`Polytope` of dimension ``n``) with unit rows and no zero rows."""
+    if not isinstance(P, Polytope):
+        raise TypeError(f"{name} must be a Polytope, got {type(P).__name__}")
+    if n is not None and P.dim != n:
+        raise ValueError(f"{name} has dimension {P.dim}, expected {n}")
+    if P.n_constraints == 0:
+        raise ValueError(f"{name} must have at least one inequality (it is all of R^n)")
+    unit = normalise_halfspaces(P.A, P.b, zero_tol=_ZERO_ROW)
+    if unit.dropped_min_b < 0:
         raise EmptySetError(f"{name} is empty (a row 0 x <= b with b < 0)")
-    keep = ~zero
-    return H[keep] / norms[keep, None], h[keep] / norms[keep]
+    if unit.A.shape[0] == 0:
+        raise ValueError(f"{name} must have at least one non-zero row (it is all of R^n)")
+    if unit.A.shape[0] == P.n_constraints and np.all(np.abs(unit.norms - 1.0) <= 1e-12):
+        return P  # already unit rows: keep its cached vertices and flags
+    return Polytope(unit.A, unit.b)
 
 
-def _require_origin_interior(name: str, h: np.ndarray) -> None:
-    # Rows are normalised, so h_i is the distance of the origin to facet i.
+def _require_origin_interior(name: str, P: Polytope) -> None:
+    # Rows are normalised, so b_i is the distance of the origin to facet i.
+    h = P.b
     if h.size == 0 or np.min(h) <= 0.0:
         raise ValueError(
             f"{name} must contain the origin in its interior (min b_i/|a_i| = "
@@ -147,91 +153,6 @@ def _check_family_stable(name: str, mats: list[np.ndarray]) -> None:
                     f"{which} is not Schur stable (spectral radius {rho ** (1 / k):.6g} per step"
                     f" >= 1)"
                 )
-
-
-# --------------------------------------------------------------------------- small LPs
-
-
-def _lp_max(c: np.ndarray, H: np.ndarray, h: np.ndarray) -> float:
-    """``max c'x s.t. H x <= h`` (HiGHS); ``inf`` if unbounded; ``EmptySetError`` if infeasible."""
-    if H.shape[0] == 0:
-        return 0.0 if not np.any(c) else float("inf")
-    res = scipy.optimize.linprog(
-        -c, A_ub=H, b_ub=h, bounds=(None, None), method="highs", options=_LP_OPTIONS
-    )
-    if res.status == 0:
-        return float(-res.fun)
-    if res.status == 2:
-        raise EmptySetError("the invariant-set recursion produced an empty set")
-    if res.status == 3:
-        return float("inf")
-    raise RuntimeError(f"support LP failed: {res.message}")  # pragma: no cover
-
-
-def _support(H: np.ndarray, h: np.ndarray, D: np.ndarray) -> np.ndarray:
-    return np.array([_lp_max(d, H, h) for d in D])
-
-
-def _vertices_or_none(H: np.ndarray, h: np.ndarray) -> np.ndarray | None:
-    """Vertices of a bounded, full-dimensional ``{H x <= h}`` (n >= 2) by Qhull, else None.
-
-    Used for support functions of polytopes with many facets, where one LP per direction
-    is slow: a Chebyshev-centre LP gives Qhull its interior point.
-    """
-    n = H.shape[1]
-    if n < 2 or H.shape[0] <= n:
-        return None
-    box = _support(H, h, np.vstack([np.eye(n), -np.eye(n)]))
-    if not np.all(np.isfinite(box)):
-        return None
-    norms = np.linalg.norm(H, axis=1)
-    c = np.zeros(n + 1)
-    c[-1] = -1.0
-    res = scipy.optimize.linprog(
-        c,
-        A_ub=np.hstack([H, norms[:, None]]),
-        b_ub=h,
-        bounds=[(None, None)] * n + [(0, None)],
-        method="highs",
-    )
-    if res.status != 0 or res.x[-1] <= 1e-9 * max(1.0, float(np.max(np.abs(box)))):
-        return None
-    try:
-        hs = scipy.spatial.HalfspaceIntersection(np.hstack([H, -h[:, None]]), res.x[:n])
-    except scipy.spatial.QhullError:
-        return None
-    return hs.intersections
-
-
-def _dedupe(H: np.ndarray, h: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:
-    """Merge (numerically) parallel normalised rows, keeping the tightest bound."""
-    keep_H: list[np.ndarray] = []
-    keep_h: list[float] = []
-    for a, c in zip(H, h, strict=True):
-        for i, a2 in enumerate(keep_H):
-            if np.max(np.abs(a - a2)) <= 1e-10:
-                keep_h[i] = min(keep_h[i], c)
-                break
-        else:
-            keep_H.append(a)
-            keep_h.append(float(c))
-    if not keep_H:
-        return H[:0], h[:0]
-    return np.array(keep_H), np.array(keep_h)
-
-
-def _minimal(H: np.ndarray, h: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:
-    """Remove redundant rows: row i goes if ``max a_i x`` over the others is <= ``h_i + tol``."""
-    H, h = _dedupe(H, h, tol)
-    keep = np.ones(len(h), dtype=bool)
-    for i in range(len(h)):
-        keep[i] = False
-        # Relaxing row i (instead of dropping it) keeps the LP bounded.
-        Hi = np.vstack([H[keep], H[i : i + 1]])
-        hi = np.concatenate([h[keep], [h[i] + 1.0]])
-        if _lp_max(H[i], Hi, hi) > h[i] + tol:
-            keep[i] = True
-    return H[keep], h[keep]
 
 
 # --------------------------------------------------------------------------- MPI / RPI sets
@@ -276,47 +197,41 @@ def invariant_recursion(
     mats = _matrix_family(name, A)
     n = mats[0].shape[0]
     as_int("max_iter", max_iter)
-    H0, h0 = _hrep("X", X, n)
-    _require_origin_interior("X", h0)
+    X_unit = _unit_polytope("X", X, n)
+    _require_origin_interior("X", X_unit)
     _check_family_stable(name, mats)
+    W_unit = None
     if W is not None:
-        HW, hW = _hrep("W", W, n)
-        if np.any(hW < -1e-12):
+        W_unit = _unit_polytope("W", W, n)
+        if np.any(W_unit.b < -1e-12):
             raise ValueError("W must contain the origin (the disturbance-free equilibrium)")
-
-        def w_support(D: np.ndarray) -> np.ndarray:
-            return _support(HW, hW, D)
-    else:
-
-        def w_support(D: np.ndarray) -> np.ndarray:
-            return np.zeros(len(D))
-
-    scale = max(1.0, float(np.max(np.abs(h0))))
-    tol = _TOL * scale
-    H, h = _minimal(H0, h0, tol)
-    for k in range(max_iter + 1):
-        # Pre-set rows of O_k under every vertex matrix (normalised).
-        shift = w_support(H)
-        if np.any(~np.isfinite(shift)):
+        if not W_unit.is_bounded:
             raise ValueError("W must be bounded")
-        cand_H = np.vstack([H @ M for M in mats])
-        cand_h = np.concatenate([h - shift] * len(mats))
-        norms = np.linalg.norm(cand_H, axis=1)
-        zero = norms <= 1e-14
-        if np.any(cand_h[zero] < -tol):
+    tol = _TOL * max(1.0, float(np.max(np.abs(X_unit.b))))
+    O = X_unit.minimal()
+    for k in range(max_iter + 1):
+        # Pre-set rows of O_k under every vertex matrix, tightened by h_W (unit rows).
+        shift = np.zeros(O.n_constraints) if W_unit is None else W_unit.support(O.A)
+        cand = normalise_halfspaces(
+            np.vstack([O.A @ M for M in mats]),
+            np.concatenate([O.b - shift] * len(mats)),
+            zero_tol=_ZERO_ROW,
+        )
+        if cand.dropped_min_b < -tol:
             raise EmptySetError(
                 f"no invariant set exists in X: the disturbance pushes every state out (k={k})"
             )
-        cand_H, cand_h = cand_H[~zero] / norms[~zero, None], cand_h[~zero] / norms[~zero]
-        new = np.array(
-            [_lp_max(a, H, h) > c + tol for a, c in zip(cand_H, cand_h, strict=True)], dtype=bool
-        )
+        new = O.support(cand.A, allow_unbounded=True) > cand.b + tol
         if not np.any(new):
-            return InvariantSetResult(set=Polytope(H, h), iterations=k)
+            return InvariantSetResult(set=O, iterations=k)
         if k == max_iter:
             break
-        H, h = _minimal(np.vstack([H, cand_H[new]]), np.concatenate([h, cand_h[new]]), tol)
-        if H.shape[0] == 0:
+        O = (O & Polytope(cand.A[new], cand.b[new])).minimal()
+        if O.is_empty:
+            raise EmptySetError(
+                f"no invariant set exists in X: the recursion produced an empty set (k={k + 1})"
+            )
+        if O.n_constraints == 0:  # pragma: no cover - X has rows, so O_k has rows
             break
     raise ConvergenceError(
         f"the invariant-set recursion did not converge within max_iter={max_iter} iterations"
@@ -415,8 +330,8 @@ def is_invariant(
     """Whether ``A_j S (+) W subset lam S`` for every matrix ``A_j`` (LP per facet of ``S``).
 
     Checks ``max_{x in S} a_i' A_j x + h_W(a_i) <= lam b_i + tol`` for every normalised row
-    ``a_i' x <= b_i`` of ``S``; the maxima are taken over the vertices of ``S`` (Qhull) when
-    ``S`` is bounded and at least 2-D, else by one LP each.
+    ``a_i' x <= b_i`` of ``S``, with the support function of :class:`~ampc.sets.Polytope`
+    (over the vertices of ``S`` when it is bounded, else by one LP each).
 
     Parameters
     ----------
@@ -432,18 +347,15 @@ def is_invariant(
     """
     mats = _matrix_family("A", A)
     n = mats[0].shape[0]
-    H, h = _hrep("S", S, n)
+    S_unit = _unit_polytope("S", S, n)
     as_scalar("lam", lam, positive=True)
     as_scalar("tol", tol, nonnegative=True)
+    H, h = S_unit.A, S_unit.b
     shift = np.zeros(len(h))
     if W is not None:
-        HW, hW = _hrep("W", W, n)
-        VW = _vertices_or_none(HW, hW)
-        shift = _support(HW, hW, H) if VW is None else np.max(VW @ H.T, axis=0)
-    V = _vertices_or_none(H, h)
+        shift = _unit_polytope("W", W, n).support(H, allow_unbounded=True)
     for M in mats:
-        D = H @ M
-        lhs = (_support(H, h, D) if V is None else np.max(V @ D.T, axis=0)) + shift
+        lhs = S_unit.support(H @ M, allow_unbounded=True) + shift
         if np.any(lhs > lam * h + tol):
             return False
     return True
@@ -487,47 +399,13 @@ class MinimalRPIResult:
         return iter((self.set, self.s, self.alpha))
 
 
-def _hull_vertices(V: np.ndarray) -> np.ndarray:
-    """Extreme points of a point cloud (full-dimensional in n >= 2)."""
-    if V.shape[1] == 1:
-        return np.array([[V.min()], [V.max()]])
-    hull = scipy.spatial.ConvexHull(V)
-    return V[hull.vertices]
-
-
-def _hull_hrep(V: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """H-representation of the convex hull of ``V`` from Qhull's facet equations.
-
-    Qhull triangulates facets, so coplanar triangles give (numerically) equal rows; those
-    are merged, keeping the largest offset (an outer, never inner, representation).
-    """
-    if V.shape[1] == 1:
-        return np.array([[1.0], [-1.0]]), np.array([V.max(), -V.min()])
-    eq = scipy.spatial.ConvexHull(V).equations  # rows [a, c] with a x + c <= 0, |a| = 1
-    H, h = eq[:, :-1], -eq[:, -1]
-    order = np.lexsort(np.round(H, 9).T[::-1])
-    H, h = H[order], h[order]
-    keep_H, keep_h = [H[0]], [h[0]]
-    for a, c in zip(H[1:], h[1:], strict=True):
-        if np.max(np.abs(a - keep_H[-1])) <= 1e-9:
-            keep_h[-1] = max(keep_h[-1], c)
-        else:
-            keep_H.append(a)
-            keep_h.append(c)
-    # The exact vertices must satisfy the rows; lift offsets by any round-off excess.
-    Hk, hk = np.array(keep_H), np.array(keep_h)
-    hk = np.maximum(hk, np.max(V @ Hk.T, axis=0))
-    return Hk, hk
-
-
-def _polytope_vertices(name: str, P: object, n: int) -> np.ndarray:
-    _hrep(name, P, n)
+def _polytope_vertices(name: str, P: Polytope) -> np.ndarray:
     try:
-        V = np.asarray(P.vertices, dtype=float)
+        V = P.vertices
     except Exception as exc:  # any failure (unbounded, empty) means no usable V-rep
         raise ValueError(f"{name} must be a bounded polytope with computable vertices") from exc
-    if V.ndim != 2 or V.shape[1] != n or V.shape[0] == 0:
-        raise ValueError(f"{name} has no vertices of dimension {n}")
+    if V.shape[0] == 0:  # pragma: no cover - a non-empty polytope has a vertex
+        raise ValueError(f"{name} has no vertices")
     return V
 
 
@@ -576,9 +454,10 @@ def minimal_rpi_outer(
         raise ValueError(f"A must be Schur stable (spectral radius {rho:.6g} >= 1)")
     as_scalar("epsilon", epsilon, positive=True)
     as_int("max_s", max_s)
-    F, g = _hrep("W", W, n)
-    _require_origin_interior("W", g)
-    VW = _polytope_vertices("W", W, n)
+    W_unit = _unit_polytope("W", W, n)
+    _require_origin_interior("W", W_unit)
+    F, g = W_unit.A, W_unit.b
+    VW = _polytope_vertices("W", W_unit)
 
     def h_W(D: np.ndarray) -> np.ndarray:
         # Support of a bounded polytope = max over its vertices (exact, no LP needed).
@@ -603,21 +482,19 @@ def minimal_rpi_outer(
         M_s = float(max(sum_pos.max(), sum_neg.max()))
         if alpha < 1.0 and alpha * M_s <= epsilon * (1.0 - alpha):
             break
-    # F_s = sum_{i<s} A^i W by vertex sums, pruned to extreme points at each step.
-    V = np.zeros((1, n))
-    Ai = eye.copy()
-    for _ in range(s):
-        V = _hull_vertices((V[:, None, :] + (VW @ Ai.T)[None, :, :]).reshape(-1, n))
-        Ai = Am @ Ai
-    H, h = _hull_hrep(V)
-    F_s = Polytope(H, h)
-    outer = Polytope(H, h / (1.0 - alpha))
+    # F_s = W (+) A W (+) ... (+) A^{s-1} W: Minkowski sums of the set layer (exact vertex
+    # sums, pruned to extreme points by qhull at each step).
+    term = W_unit  # A^i W; an invertible A maps the H-representation and the vertices
+    F_s = W_unit
+    for _ in range(1, s):
+        term = Am @ term
+        F_s = F_s + term
     return MinimalRPIResult(
-        set=outer,
+        set=F_s.scale(1.0 / (1.0 - alpha)),
         s=s,
         alpha=alpha,
         F_s=F_s,
-        F_s_vertices=V,
+        F_s_vertices=F_s.vertices,
         M_s=M_s,
         error_bound=alpha * M_s / (1.0 - alpha),
     )
@@ -645,15 +522,16 @@ def tube_shape_matrix(S: object) -> np.ndarray:
     ValueError
         ``S`` does not contain the origin in its interior (some ``b_i <= 0``), NaN.
     """
-    H, h = _hrep("S", S)
-    _require_origin_interior("S", h)
-    return H / h[:, None]
+    S_unit = _unit_polytope("S", S)
+    _require_origin_interior("S", S_unit)
+    return S_unit.A / S_unit.b[:, None]
 
 
 def nonnegative_multipliers(V: object, M: object) -> np.ndarray:
     """A non-negative ``H`` with ``H V = M`` (``H``, ``H^j`` of Prop. 3.1, ``D_k`` of (3.20a)).
 
-    Row ``i`` solves the LP ``min 1'h  s.t.  V' h = m_i,  h >= 0`` (HiGHS). By LP duality its
+    Row ``i`` solves the LP ``min 1'h  s.t.  V' h = m_i,  h >= 0`` (cddlib, via
+    :func:`ampc.sets.lp_max`; the returned row is checked against ``V' h = m_i``). By LP duality its
     optimal value is ``max {m_i' e : V e <= 1}``, the support function of
     ``S = {e : V e <= 1}`` in direction ``m_i``, so the returned ``H`` has the smallest
     possible row sums, hence the smallest ``||H||_inf``, among all non-negative solutions:
@@ -682,15 +560,25 @@ def nonnegative_multipliers(V: object, M: object) -> np.ndarray:
         raise ValueError(
             f"V has {Vm.shape[1]} columns and M has {Mm.shape[1]}: they must agree (H V = M)"
         )
-    nv = Vm.shape[0]
+    nv, n = Vm.shape
+    # max -1'h  s.t.  V' h = m_i (equality rows),  -h <= 0
+    G = np.vstack([Vm.T, -np.eye(nv)])
+    equalities = frozenset(range(n))
     rows = []
     for i, m_i in enumerate(Mm):
-        res = scipy.optimize.linprog(
-            np.ones(nv), A_eq=Vm.T, b_eq=m_i, bounds=(0, None), method="highs"
-        )
-        if res.status != 0:
+        res = lp_max(-np.ones(nv), G, np.concatenate([m_i, np.zeros(nv)]), equalities)
+        if res.status != "optimal" or res.x is None:
             raise InfeasibleProblemError(
-                f"no non-negative multiplier row h with V' h = M[{i}]: {res.message}"
+                f"no non-negative multiplier row h with V' h = M[{i}] (LP {res.status})"
             )
-        rows.append(np.maximum(res.x, 0.0))
+        h = np.maximum(res.x, 0.0)
+        # The multipliers certify phi S subset lam S only if V' h = m_i really holds.
+        residual = float(np.max(np.abs(Vm.T @ h - m_i)))
+        scale = max(1.0, float(np.max(np.abs(m_i))), float(np.max(np.abs(Vm))) * float(h.sum()))
+        if residual > _MULTIPLIER_RTOL * scale:
+            raise InfeasibleProblemError(
+                f"multiplier row for M[{i}]: residual |V' h - m| = {residual:.3g} exceeds "
+                f"{_MULTIPLIER_RTOL:g} x {scale:.3g}"
+            )
+        rows.append(h)
     return np.array(rows)

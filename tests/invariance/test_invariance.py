@@ -434,3 +434,65 @@ def test_matrix_family_forms_agree():
     assert from_list == from_stack
     single = maximal_positive_invariant(mats[0].tolist(), X)
     assert single == maximal_positive_invariant(mats[0], X)
+
+
+# --------------------------------------------------------------------------- the set kernel
+
+
+def highs_support(H, h, D):
+    """max d'x over {H x <= h} for each row d of D, by scipy's HiGHS (independent)."""
+    out = []
+    for d in D:
+        res = scipy.optimize.linprog(
+            -d, A_ub=H, b_ub=h, bounds=[(None, None)] * H.shape[1], method="highs"
+        )
+        assert res.status == 0
+        out.append(-res.fun)
+    return np.array(out)
+
+
+@settings(max_examples=10, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), n=st.integers(2, 3))
+def test_mpi_is_the_set_of_its_definition(seed, n):
+    """O_k = {x : A^j x in X, j = 0..k} for the returned k, both inclusions by HiGHS."""
+    rng = np.random.default_rng(seed)
+    A = random_schur(rng, n)
+    X = random_box(rng, n)
+    res = invariant_recursion(A, X)
+    H = np.vstack([X.A @ np.linalg.matrix_power(A, j) for j in range(res.iterations + 1)])
+    h = np.concatenate([X.b] * (res.iterations + 1))
+    O = res.set
+    assert np.all(highs_support(H, h, O.A) <= O.b + 1e-7)  # definition inside O
+    assert np.all(highs_support(O.A, O.b, H) <= h + 1e-7)  # O inside the definition
+
+
+def test_invariance_does_not_depend_on_row_scaling_or_zero_rows():
+    """The recursions see normalised rows only: scaled rows and a 0 x <= 1 row change nothing."""
+    X = thesis_constraints()
+    scale = np.array([1.0, 3.0, 0.5, 7.0, 2.0, 0.1])
+    Xs = Polytope(np.vstack([X.A * scale[:, None], np.zeros((1, 2))]), np.r_[X.b * scale, 1.0])
+    mats = [phi(t) for t in circumscribed_polygon(8)]
+    a, b = invariant_recursion(mats, X), invariant_recursion(mats, Xs)
+    assert a.iterations == b.iterations and a.set == b.set
+    np.testing.assert_allclose(tube_shape_matrix(Xs.minimal()), tube_shape_matrix(X.minimal()))
+    with pytest.raises(EmptySetError, match="0 x <= b"):
+        maximal_positive_invariant(mats, Polytope(np.vstack([X.A, [[0.0, 0.0]]]), np.r_[X.b, -1]))
+
+
+@settings(max_examples=15, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), n=st.integers(2, 3))
+def test_nonnegative_multipliers_are_optimal_by_highs(seed, n):
+    """H >= 0, H V = M and the row sums equal the optimum of HiGHS's LP (same problem)."""
+    rng = np.random.default_rng(seed)
+    pts = rng.standard_normal((2 * n + 3, n))
+    V = tube_shape_matrix(Polytope.from_vertices(pts - pts.mean(axis=0)))  # origin inside
+    M = V @ random_contraction(rng, n)
+    Hm = nonnegative_multipliers(V, M)
+    assert np.all(Hm >= 0.0)
+    np.testing.assert_allclose(Hm @ V, M, rtol=0, atol=1e-9)
+    for i, m_i in enumerate(M):
+        ref = scipy.optimize.linprog(
+            np.ones(V.shape[0]), A_eq=V.T, b_eq=m_i, bounds=(0, None), method="highs"
+        )
+        assert ref.status == 0
+        assert Hm[i].sum() == pytest.approx(ref.fun, rel=1e-7, abs=1e-9)

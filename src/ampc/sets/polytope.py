@@ -19,7 +19,7 @@ Numerics
 - Redundancy removal (:meth:`Polytope.minimal`) is cddlib's LP-based canonicalisation
   (``cdd.matrix_canonicalize``, which also finds implicit equalities).
 - The small LPs (support function, Chebyshev ball, emptiness, boundedness, implicit
-  equalities) use cddlib's dual simplex via :mod:`ampc.sets._lp` (~20-70 µs each in
+  equalities) use cddlib's dual simplex via :mod:`ampc.sets.lp` (~20-70 µs each in
   dimensions 2-6, against ~1.2 ms for ``scipy.optimize.linprog``'s set-up).
 
 Every LP, qhull and cdd call is fed rows normalised to unit Euclidean norm, so the
@@ -40,7 +40,7 @@ vertices and a box is beyond a float convex hull (qhull precision errors, raised
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, NamedTuple
 
 import cdd
 import numpy as np
@@ -56,9 +56,9 @@ from ampc._validation import (
     read_only,
 )
 from ampc.errors import EmptySetError, UnboundedSetError
-from ampc.sets._lp import lp_max
+from ampc.sets.lp import lp_max
 
-__all__ = ["TOL", "Polytope"]
+__all__ = ["TOL", "Polytope", "UnitHalfspaces", "normalise_halfspaces"]
 
 TOL: float = 1e-9
 """Default distance tolerance for emptiness, containment and inclusion tests."""
@@ -79,6 +79,56 @@ def _vector(x: Any, name: str, who: str, n: int | None = None) -> FloatArray:
     if n is not None and arr.shape[0] != n:
         raise ValueError(f"{who}: {name} has length {arr.shape[0]} but the dimension is {n}")
     return arr
+
+
+class UnitHalfspaces(NamedTuple):
+    """Half-spaces ``a_i x <= b_i`` scaled to ``||a_i|| = 1`` (see :func:`normalise_halfspaces`).
+
+    Attributes
+    ----------
+    A, b
+        The kept rows, each divided by its Euclidean norm.
+    norms
+        The norms of *all* input rows (a row was dropped when its norm is ``<= zero_tol``).
+    dropped_min_b
+        ``min b_i`` over the dropped (zero) rows, ``+inf`` when none was dropped: a value
+        below zero means a row ``0 x <= b_i < 0``, i.e. an empty set.
+    """
+
+    A: FloatArray
+    b: FloatArray
+    norms: FloatArray
+    dropped_min_b: float
+
+
+def normalise_halfspaces(A: FloatArray, b: FloatArray, zero_tol: float = 0.0) -> UnitHalfspaces:
+    """Scale each half-space ``a_i x <= b_i`` to unit Euclidean norm; drop zero rows.
+
+    The one normalisation of the set layer: every LP, qhull and cdd call of
+    :class:`Polytope` and the recursions of :mod:`ampc.invariance` see rows of unit
+    norm, so their tolerances are Euclidean distances (``b_i`` is the signed distance of
+    the origin to the hyperplane of row ``i``).
+
+    Parameters
+    ----------
+    A : (m, n) float array, finite
+    b : (m,) float array, finite
+    zero_tol : float >= 0
+        Rows with ``||a_i|| <= zero_tol`` are dropped (``0`` drops exact zeros only).
+
+    Returns
+    -------
+    UnitHalfspaces
+    """
+    norms = np.linalg.norm(A, axis=1)
+    keep = norms > zero_tol
+    dropped = b[~keep]
+    return UnitHalfspaces(
+        A[keep] / norms[keep, None],
+        b[keep] / norms[keep],
+        norms,
+        float(dropped.min()) if dropped.size else float("inf"),
+    )
 
 
 def _same_dim(who: str, p: int, q: int) -> None:
@@ -105,9 +155,8 @@ def _rows_from_cdd(mat: cdd.Matrix, n: int) -> tuple[FloatArray, FloatArray]:
     if lin:
         A = np.vstack([A, -A[lin]])
         b = np.concatenate([b, -b[lin]])
-    norms = np.linalg.norm(A, axis=1)
-    keep = norms > 0.0
-    return A[keep] / norms[keep, None], b[keep] / norms[keep]
+    unit = normalise_halfspaces(A, b)
+    return unit.A, unit.b
 
 
 def _unique_rows(V: FloatArray, tol: float, return_index: bool = False) -> Any:
@@ -174,8 +223,7 @@ def _facets_of_points(V: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray
         rhs.append(-d + a @ (W @ centre))
     A = np.vstack(rows)
     b = np.concatenate(rhs)
-    norms = np.linalg.norm(A, axis=1)
-    A, b = A / norms[:, None], b / norms
+    A, b, _, _ = normalise_halfspaces(A, b)
     # Triangulated pieces of one facet carry (numerically) the same hyperplane.
     _, keep = np.unique(np.round(np.hstack([A, b[:, None]]), 10), axis=0, return_index=True)
     keep = np.sort(keep)
@@ -238,9 +286,7 @@ def _vertices_of_rows(A: FloatArray, b: FloatArray) -> FloatArray:
     others = np.setdiff1d(np.arange(m), eq)
     A_r = A[others] @ Z
     b_r = b[others] - A[others] @ x0
-    norms = np.linalg.norm(A_r, axis=1)
-    nz = norms > 1e-12
-    A_r, b_r = A_r[nz] / norms[nz, None], b_r[nz] / norms[nz]
+    A_r, b_r, _, _ = normalise_halfspaces(A_r, b_r, zero_tol=1e-12)
     Y = _vertices_of_rows(A_r, b_r)
     return x0 + Y @ Z.T
 
@@ -480,11 +526,8 @@ class Polytope:
         """
         cached = self._cache.get("normalised")
         if cached is None:
-            norms = np.linalg.norm(self._A, axis=1)
-            nz = norms > 0.0
-            A = self._A[nz] / norms[nz, None]
-            b = self._b[nz] / norms[nz]
-            if np.any(self._b[~nz] < -TOL):
+            A, b, norms, dropped_min_b = normalise_halfspaces(self._A, self._b)
+            if dropped_min_b < -TOL:
                 A = np.vstack([A, np.zeros((1, self.dim))])
                 b = np.concatenate([b, [-1.0]])
             cached = (A, b, norms)
@@ -515,8 +558,12 @@ class Polytope:
     def is_bounded(self) -> bool:
         """True if the set is bounded (the empty set counts as bounded).
 
-        The rows must positively span R^n: rank A = n and ``A^T y = 0`` for some
-        ``y >= 1`` (Gordan's alternative; one LP).
+        A non-empty ``{A x <= b}`` is bounded iff its recession cone ``{d : A d <= 0}``
+        is ``{0}``, which does not depend on ``b``: the test maximises ``±x_j`` over
+        ``{A x <= 1}`` (unit rows; it contains the origin, so every LP is feasible) and
+        calls the set bounded when all ``2 n`` optima are finite. These LPs have ``n``
+        variables (the equivalent Gordan LP ``A^T y = 0, y >= 1`` has one per row and
+        is far slower for the thousands of rows of long Minkowski sums).
         """
         bounded = self._cache.get("bounded")
         if bounded is None:
@@ -528,12 +575,11 @@ class Polytope:
                 if m <= n or np.linalg.matrix_rank(A) < n:
                     bounded = False
                 else:
-                    # variables y (m): -y <= -1 and A^T y = 0
-                    G = np.vstack([-np.eye(m), A.T])
-                    h = np.concatenate([-np.ones(m), np.zeros(n)])
-                    eq = frozenset(range(m, m + n))
-                    res = lp_max(np.zeros(m), G, h, eq)
-                    bounded = res.status == "optimal"
+                    ones = np.ones(m)
+                    bounded = all(
+                        lp_max(d, A, ones).status == "optimal"
+                        for d in np.vstack([np.eye(n), -np.eye(n)])
+                    )
             self._cache["bounded"] = bounded
         return bool(bounded)
 
@@ -646,12 +692,20 @@ class Polytope:
             out[i] = res.value
         return out
 
-    def support(self, direction: ArrayLike) -> float | FloatArray:
+    def support(
+        self, direction: ArrayLike, *, allow_unbounded: bool = False
+    ) -> float | FloatArray:
         """Support function ``h_P(d) = max_{x ∈ P} d·x`` (thesis Sec. 2.1 set notation).
+
+        Many directions of a bounded polytope in dimension <= 6 are answered from its
+        (cached) vertices, otherwise by one LP each.
 
         Parameters
         ----------
         direction : (n,) or (k, n) array_like
+        allow_unbounded : bool
+            Return ``inf`` in the directions the polytope is unbounded in instead of
+            raising (the invariant-set recursions start from unbounded constraint sets).
 
         Returns
         -------
@@ -662,12 +716,12 @@ class Polytope:
         EmptySetError
             If the polytope is empty.
         UnboundedSetError
-            If it is unbounded in a queried direction.
+            If it is unbounded in a queried direction (unless ``allow_unbounded``).
         """
         D, single = as_points("Polytope.support: direction", direction, self.dim)
         h = self._support_many(D)
         bad = np.flatnonzero(~np.isfinite(h))
-        if bad.size:
+        if bad.size and not allow_unbounded:
             raise UnboundedSetError(
                 f"Polytope.support: the polytope is unbounded in direction {D[bad[0]]}"
             )

@@ -1,4 +1,4 @@
-"""Small dense linear programmes for the set layer (private).
+"""Small dense linear programmes of the set layer (shared with ampc.invariance).
 
 Inside: :func:`lp_max`, a thin wrapper over cddlib's dual simplex (``cdd.linprog_solve``,
 float arithmetic) for the LPs the polytope operations need (support function, Chebyshev
