@@ -1,8 +1,9 @@
 """ampc: adaptive and robust model predictive control of uncertain systems.
 
-The package follows the layers of ``DESIGN.md``: ``sets`` and ``invariance``/``lmi``
-(offline set computation) at the bottom, then ``models``, ``estimation``, ``control``,
-``sim`` (the closed-loop engine), ``experiments`` (the thesis studies) and ``cli``.
+The package follows the layers of ``docs/architecture.md``: ``sets`` and
+``invariance``/``lmi`` (offline set computation) at the bottom, then ``models``,
+``estimation``, ``control``, ``sim`` (the closed-loop engine), ``plots``, ``experiments``
+(the thesis studies) and ``cli``.
 A lower layer never imports a higher one.
 """
 

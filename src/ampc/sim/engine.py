@@ -1,7 +1,7 @@
 """The closed-loop engine: :func:`simulate` wires plant, estimator and controller.
 
-It is the only place that knows about time (DESIGN.md, "Interfaces"). At each sampling
-instant ``k`` it
+It is the only place that knows about time (``docs/architecture.md``, "Interfaces"). At
+each sampling instant ``k`` it
 
 1. updates the estimator with the previous sample, the inputs applied since and ``x_k``
    (for ``k > 0``);
