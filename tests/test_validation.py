@@ -16,7 +16,9 @@ from ampc._validation import (
     as_points,
     as_rng,
     as_scalar,
+    as_seed,
     as_spd,
+    as_state_space,
     as_vector,
     read_only,
 )
@@ -212,3 +214,24 @@ def test_read_only_freezes_a_copy_unless_told_to_freeze_in_place():
     assert ints.dtype == np.float64 and not ints.flags.writeable
     again = np.array(out)  # a copy of a frozen array is writeable again
     assert again.flags.writeable
+
+
+def test_as_state_space_reads_a_1d_b_as_the_column_and_names_the_arguments():
+    A, B = as_state_space(np.eye(2), [1.0, 2.0])
+    assert B.shape == (2, 1) and A.shape == (2, 2)
+    with pytest.raises(ValueError, match="A0 must be square"):
+        as_state_space(np.ones((2, 3)), np.ones((2, 1)), ("A0", "B0"))
+    with pytest.raises(ValueError, match=r"B0 must have 2 rows \(as A0\)"):
+        as_state_space(np.eye(2), np.ones((3, 1)), ("A0", "B0"))
+    with pytest.raises(ValueError, match="B must be 2-D"):
+        as_state_space(np.eye(2), np.ones(3))
+    with pytest.raises(ValueError, match="non-finite"):
+        as_state_space(np.eye(2), [[np.inf], [0.0]])
+
+
+def test_as_seed():
+    assert as_seed("seed", None) is None
+    assert as_seed("seed", np.int32(4)) == 4 and isinstance(as_seed("seed", 0), int)
+    for bad in (-1, 1.0, True, "3"):
+        with pytest.raises(ValueError, match="seed"):
+            as_seed("seed", bad)

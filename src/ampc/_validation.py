@@ -39,6 +39,7 @@ __all__ = [
     "as_scalar",
     "as_seed",
     "as_spd",
+    "as_state_space",
     "as_vector",
     "read_only",
 ]
@@ -300,6 +301,40 @@ def as_seed(name: str, value: Any) -> int | None:
     if value is None:
         return None
     return as_int(name, value, minimum=0)
+
+
+def as_state_space(
+    A: Any, B: Any, names: tuple[str, str] = ("A", "B")
+) -> tuple[FloatArray, FloatArray]:
+    """The pair ``(A, B)`` of ``x+ = A x + B u``: ``A`` finite square ``(n, n)``, ``B`` ``(n, m)``.
+
+    A 1-D ``B`` of length ``n`` is read as the single input column.
+
+    Parameters
+    ----------
+    A, B
+        Array-likes.
+    names
+        Argument names used in the error messages (e.g. ``("A0", "B0")``).
+
+    Raises
+    ------
+    NonNumericError
+        If either is not numeric.
+    ValueError
+        If ``A`` is not a finite square matrix, or ``B`` is not a finite matrix with as
+        many rows as ``A``.
+    """
+    a_name, b_name = names
+    Am = as_matrix(a_name, A, square=True)
+    n = Am.shape[0]
+    Bm = as_array(b_name, B)
+    if Bm.ndim == 1 and Bm.size == n:
+        Bm = Bm[:, None]
+    Bm = as_matrix(b_name, Bm)
+    if Bm.shape[0] != n:
+        raise ValueError(f"{b_name} must have {n} rows (as {a_name}), got shape {Bm.shape}")
+    return Am, Bm
 
 
 def as_spd(

@@ -208,7 +208,7 @@ def test_linear_plant_is_the_certain_case():
     np.testing.assert_array_equal(LinearPlant(A, B[:, 0]).B, B)
     with pytest.raises(ValueError, match="A must be square"):
         LinearPlant(np.ones((2, 3)), B)
-    with pytest.raises(ValueError, match="B must have shape"):
+    with pytest.raises(ValueError, match="B must have 2 rows"):
         LinearPlant(A, np.ones((3, 1)))
     with pytest.raises(ValueError, match="disturbance"):
         LinearPlant(A, B, disturbance=np.ones((4, 3)))

@@ -10,8 +10,9 @@ Inside:
   optional seeded additive disturbance;
 * :class:`LinearPlant` -- the same plant for a system without uncertain parameters,
   ``x+ = A x + B u + w``;
-* :class:`LazySequence` -- the lazy, seeded parameter / disturbance sequences both
-  plant classes (linear and nonlinear) use.
+* :class:`SequencePlant` -- the part both plant classes (linear and nonlinear) share: a
+  seeded parameter and disturbance stream following the seed rule;
+* :class:`LazySequence` -- the lazy, seeded sequences those streams are.
 """
 
 from __future__ import annotations
@@ -22,10 +23,16 @@ from typing import Any
 
 import numpy as np
 
-from ampc._validation import as_array, as_matrix, as_scalar, as_seed, as_vector
+from ampc._validation import as_array, as_matrix, as_scalar, as_seed, as_state_space, as_vector
 from ampc.models.base import Plant, seed_rule
 
-__all__ = ["LazySequence", "LinearParametricPlant", "LinearParametricSystem", "LinearPlant"]
+__all__ = [
+    "LazySequence",
+    "LinearParametricPlant",
+    "LinearParametricSystem",
+    "LinearPlant",
+    "SequencePlant",
+]
 
 
 def _matrix(name: str, M: Any, shape: tuple[int, int] | None = None) -> np.ndarray:
@@ -54,15 +61,8 @@ class LinearParametricSystem:
     B_list: tuple[np.ndarray, ...]
 
     def __post_init__(self) -> None:
-        A0 = as_matrix("A0", self.A0, square=True)
-        n_x = A0.shape[0]
-        B0 = as_array("B0", self.B0)
-        if B0.ndim == 1 and B0.size == n_x:
-            B0 = B0[:, None]
-        B0 = as_matrix("B0", B0)
-        if B0.shape[0] != n_x:
-            raise ValueError(f"B0 must have {n_x} rows (as A0), got shape {B0.shape}")
-        n_u = B0.shape[1]
+        A0, B0 = as_state_space(self.A0, self.B0, ("A0", "B0"))
+        n_x, n_u = B0.shape
         A_list = tuple(
             _matrix(f"A_list[{i}]", A, (n_x, n_x)) for i, A in enumerate(self.A_list)
         )
@@ -242,7 +242,62 @@ class LazySequence:
         return self._values[k].copy()
 
 
-class LinearParametricPlant(Plant):
+class SequencePlant(Plant):
+    """A plant driven by a seeded parameter sequence and an additive disturbance sequence.
+
+    The common part of :class:`LinearParametricPlant` and
+    :class:`~ampc.models.nonlinear.NonlinearPlant`: both streams are
+    :class:`LazySequence` objects re-seeded together by :meth:`reset`, each from its own
+    child of ``SeedSequence(seed_rule(seed, construction seed))``, so the parameter and
+    the disturbance are independent and the same seed reproduces the same run.
+    Subclasses call :meth:`_init_sequences` and implement :meth:`Plant.step` with
+    :meth:`_parameter` and :meth:`disturbance`.
+    """
+
+    seed: int | None
+
+    def _init_sequences(
+        self,
+        parameter_name: str,
+        parameter: Any,
+        n_parameter: int,
+        disturbance: Any,
+        n_x: int,
+        n_u: int,
+        dt: float,
+        seed: int | None,
+    ) -> None:
+        if parameter is None and n_parameter > 0:
+            raise ValueError(
+                f"{parameter_name} is required for a system with uncertain parameters"
+            )
+        as_scalar("dt", dt, positive=True)
+        self.seed = as_seed("seed", seed)
+        self.n_x, self.n_u, self.dt = n_x, n_u, float(dt)
+        self._n_parameter = n_parameter
+        self._parameters = LazySequence(parameter_name, parameter, n_parameter)
+        self._disturbances = LazySequence("disturbance", disturbance, n_x)
+        self.reset(None)
+
+    def reset(self, seed: int | None = None) -> None:
+        """Re-seed the parameter and disturbance streams (``None``: the construction seed)."""
+        s_parameter, s_disturbance = np.random.SeedSequence(seed_rule(seed, self.seed)).spawn(2)
+        self._parameters.reset(s_parameter)
+        self._disturbances.reset(s_disturbance)
+
+    def _parameter(self, k: int) -> np.ndarray | None:
+        return self._parameters[k] if self._n_parameter else None
+
+    def true_parameter(self, k: int) -> np.ndarray | None:
+        """The true parameter at step ``k`` (``None`` for a system without parameters)."""
+        return self._parameter(k)
+
+    def disturbance(self, k: int) -> np.ndarray:
+        """The additive disturbance at step ``k``."""
+        return self._disturbances[k]
+
+
+class LinearParametricPlant(SequencePlant):
     """True linear plant ``x_{k+1} = A(theta_k) x_k + B(theta_k) u_k + w_k`` (eq. (3.1)).
 
     Parameters
@@ -275,37 +330,15 @@ class LinearParametricPlant(Plant):
     ) -> None:
         if not isinstance(system, LinearParametricSystem):
             raise TypeError("system must be a LinearParametricSystem")
-        if theta_true is None and system.n_theta > 0:
-            raise ValueError("theta_true is required for a system with uncertain parameters")
-        as_scalar("dt", dt, positive=True)
-        self.seed = as_seed("seed", seed)
         self.system = system
-        self.n_x, self.n_u, self.dt = system.n_x, system.n_u, float(dt)
-        self._theta = LazySequence("theta_true", theta_true, system.n_theta)
-        self._w = LazySequence("disturbance", disturbance, system.n_x)
-        self.reset(None)
-
-    def reset(self, seed: int | None = None) -> None:
-        """Re-seed the parameter and disturbance streams (``None``: the construction seed)."""
-        ss = np.random.SeedSequence(seed_rule(seed, self.seed))
-        s_theta, s_w = ss.spawn(2)
-        self._theta.reset(s_theta)
-        self._w.reset(s_w)
-
-    def true_parameter(self, k: int) -> np.ndarray | None:
-        """``theta_k`` (``None`` for a certain system)."""
-        if self.system.n_theta == 0:
-            return None
-        return self._theta[k]
-
-    def disturbance(self, k: int) -> np.ndarray:
-        """``w_k``."""
-        return self._w[k]
+        self._init_sequences(
+            "theta_true", theta_true, system.n_theta, disturbance,
+            system.n_x, system.n_u, dt, seed,
+        )
 
     def step(self, x: np.ndarray, u: np.ndarray, k: int) -> np.ndarray:
         """``A(theta_k) x + B(theta_k) u + w_k``."""
-        theta = self._theta[k] if self.system.n_theta else None
-        return self.system.step(x, u, theta, self._w[k])
+        return self.system.step(x, u, self._parameter(k), self.disturbance(k))
 
     def trajectory(self, x0: Sequence[float], inputs: np.ndarray) -> np.ndarray:
         """Open-loop states under ``inputs`` ``(K, n_u)`` from ``x0`` (does not re-seed)."""
@@ -346,11 +379,7 @@ class LinearPlant(LinearParametricPlant):
         dt: float = 1.0,
         seed: int | None = None,
     ) -> None:
-        Am = as_matrix("A", A, square=True)
-        Bm = as_array("B", B)
-        if Bm.ndim == 1 and Bm.size == Am.shape[0]:
-            Bm = Bm[:, None]
-        Bm = as_matrix("B", Bm, (Am.shape[0], None))
+        Am, Bm = as_state_space(A, B)
         super().__init__(
             LinearParametricSystem(Am, (), Bm, ()), None, disturbance=disturbance, dt=dt, seed=seed
         )

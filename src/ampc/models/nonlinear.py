@@ -18,10 +18,9 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from ampc._validation import as_array, as_int, as_matrix, as_scalar, as_seed, as_vector
-from ampc.models.base import Plant, seed_rule
+from ampc._validation import as_int, as_matrix, as_state_space, as_vector
 from ampc.models.discretisation import as_casadi_function
-from ampc.models.linear import LazySequence
+from ampc.models.linear import SequencePlant
 
 __all__ = ["AffineNonlinearSystem", "NonlinearPlant"]
 
@@ -103,14 +102,8 @@ class AffineNonlinearSystem:
         cls, A: Any, B: Any, G: Any = None
     ) -> AffineNonlinearSystem:
         """The linear system ``x+ = A x + B u + G v + d`` in the form (2.13)."""
-        Am = as_matrix("A", A, square=True)
+        Am, Bm = as_state_space(A, B)
         n_x = Am.shape[0]
-        Bm = as_array("B", B)
-        if Bm.ndim == 1:
-            Bm = Bm[:, None]
-        Bm = as_matrix("B", Bm)
-        if Bm.shape[0] != n_x:
-            raise ValueError(f"B must have {n_x} rows, got {Bm.shape}")
         Gm = None if G is None else as_matrix("G", G)
         if Gm is not None and Gm.shape[0] != n_x:
             raise ValueError(f"G must have {n_x} rows, got {Gm.shape}")
@@ -154,7 +147,7 @@ class AffineNonlinearSystem:
         return out
 
 
-class NonlinearPlant(Plant):
+class NonlinearPlant(SequencePlant):
     """True plant ``x_{k+1} = f(x_k, u_k) + g(x_k, u_k) v_k + d_k`` (eq. (2.13)).
 
     Parameters
@@ -184,31 +177,11 @@ class NonlinearPlant(Plant):
     ) -> None:
         if not isinstance(system, AffineNonlinearSystem):
             raise TypeError("system must be an AffineNonlinearSystem")
-        if v_true is None and system.n_v > 0:
-            raise ValueError("v_true is required for a system with n_v > 0")
-        as_scalar("dt", dt, positive=True)
-        self.seed = as_seed("seed", seed)
         self.system = system
-        self.n_x, self.n_u, self.dt = system.n_x, system.n_u, float(dt)
-        self._v = LazySequence("v_true", v_true, system.n_v)
-        self._d = LazySequence("disturbance", disturbance, system.n_x)
-        self.reset(None)
-
-    def reset(self, seed: int | None = None) -> None:
-        """Re-seed the parameter and disturbance streams (``None``: the construction seed)."""
-        s_v, s_d = np.random.SeedSequence(seed_rule(seed, self.seed)).spawn(2)
-        self._v.reset(s_v)
-        self._d.reset(s_d)
-
-    def true_parameter(self, k: int) -> np.ndarray | None:
-        """``v_k`` (``None`` when ``n_v == 0``)."""
-        return self._v[k] if self.system.n_v else None
-
-    def disturbance(self, k: int) -> np.ndarray:
-        """``d_k``."""
-        return self._d[k]
+        self._init_sequences(
+            "v_true", v_true, system.n_v, disturbance, system.n_x, system.n_u, dt, seed
+        )
 
     def step(self, x: np.ndarray, u: np.ndarray, k: int) -> np.ndarray:
         """``f(x, u) + g(x, u) v_k + d_k``."""
-        v = self._v[k] if self.system.n_v else None
-        return self.system.step(x, u, v, self._d[k])
+        return self.system.step(x, u, self._parameter(k), self.disturbance(k))
