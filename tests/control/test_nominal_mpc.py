@@ -1,4 +1,4 @@
-"""Tests of the nominal MPCs (2.12): :class:`LinearMPC` (OSQP) and :class:`NonlinearMPC`."""
+"""Tests of the nominal MPCs (2.12): :class:`LinearMPC` (ParametricQP) and :class:`NonlinearMPC`."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from ampc.control import LinearMPC, NonlinearMPC, SolveStatus, dare_terminal, halfspaces
+from ampc.control.ocp import QP_SOLVERS
 from ampc.models import (
     AffineNonlinearSystem,
     LinearParametricPlant,
@@ -55,10 +56,12 @@ def cvxpy_reference(A, B, Q, R, N, P, x0, hx, hu, hf, mixed=None):
     return prob.value, U.value
 
 
+@pytest.mark.parametrize("solver", QP_SOLVERS)
 @pytest.mark.parametrize("x0", [[8.0, 8.0], [-5.0, 10.0], [12.0, -3.0], [0.5, 0.1]])
-def test_qp_matches_cvxpy(x0):
+def test_qp_matches_cvxpy(x0, solver):
     P, _ = dare_terminal(A_STAR, B_STAR, EX.Q, EX.R)
-    mpc = LinearMPC(A_STAR, B_STAR, EX.Q, EX.R, EX.N, EX.state_constraints, U_TIGHT, XF)
+    mpc = LinearMPC(A_STAR, B_STAR, EX.Q, EX.R, EX.N, EX.state_constraints, U_TIGHT, XF,
+                    solver=solver)
     U, info = mpc.solve(np.array(x0))
     ref_cost, ref_U = cvxpy_reference(
         A_STAR, B_STAR, EX.Q, EX.R, EX.N, P, np.array(x0), EX.state_constraints, U_TIGHT, XF
@@ -125,7 +128,7 @@ def test_infeasible_initial_state_gives_fallback_and_is_audited():
     # N = 2 from x0 = [8, 8] with |u| <= 1.5 cannot reach the terminal box |x| <= 3
     mpc = LinearMPC(A_STAR, B_STAR, EX.Q, EX.R, 2, EX.state_constraints, U_TIGHT, XF)
     _, info = mpc.solve(EX.x0)
-    assert info.status == SolveStatus.FALLBACK and info.failed
+    assert info.status == SolveStatus.FAILED and info.failed
     assert "infeasible" in info.solver_status
     plant = LinearParametricPlant(EX.system, EX.theta_true)
     cons = ConstraintSpec(state=Box(-EX.x_max, EX.x_max), input=Box([-1.5], [1.5]))
@@ -218,7 +221,7 @@ def test_nmpc_on_linear_model_equals_linear_mpc_along_closed_loop():
     lin = LinearMPC(A_STAR, B_STAR, EX.Q, EX.R, EX.N, EX.state_constraints, U_TIGHT, XF)
     nl = NonlinearMPC(
         AffineNonlinearSystem.from_linear(A_STAR, B_STAR), EX.Q, EX.R, EX.N, P,
-        EX.state_constraints, U_TIGHT, terminal_polytope=XF, terminal_gain=K,
+        EX.state_constraints, U_TIGHT, terminal_set=XF, terminal_gain=K,
     )
     plant = LinearParametricPlant(EX.system, EX.theta_true)
     res_l = simulate(plant, lin, EX.x0, 12)
@@ -236,7 +239,7 @@ def test_nmpc_casadi_function_model_and_parameter():
     x, u, p = ca.SX.sym("x", 2), ca.SX.sym("u", 1), ca.SX.sym("p", 2)
     F = ca.Function("F", [x, u, p], [ca.mtimes(ca.DM(A_STAR), x) + ca.mtimes(ca.DM(B_STAR), u) + p])
     P, _ = dare_terminal(A_STAR, B_STAR, EX.Q, EX.R)
-    nl = NonlinearMPC(F, EX.Q, EX.R, 5, P, input_bounds=U_TIGHT)
+    nl = NonlinearMPC(F, EX.Q, EX.R, 5, P, input_constraints=U_TIGHT)
     assert nl.n_p == 2
     U0, i0 = nl.solve(np.array([1.0, 1.0]))
     U1, i1 = nl.solve(np.array([1.0, 1.0]), p=np.array([0.5, 0.0]))
@@ -288,7 +291,7 @@ def test_nmpc_validation():
     model = AffineNonlinearSystem.from_linear(A_STAR, B_STAR)
     with pytest.raises(TypeError, match="model"):
         NonlinearMPC(object(), EX.Q, EX.R, 5, P)
-    with pytest.raises(ValueError, match="P must have shape"):
+    with pytest.raises(ValueError, match="terminal_cost must have shape"):
         NonlinearMPC(model, EX.Q, EX.R, 5, np.eye(3))
     with pytest.raises(ValueError, match="terminal_level"):
         NonlinearMPC(model, EX.Q, EX.R, 5, P, terminal_level=-1.0)
@@ -297,3 +300,42 @@ def test_nmpc_validation():
     nl = NonlinearMPC(model, EX.Q, EX.R, 3, P)
     with pytest.raises(ValueError, match="x must have shape"):
         nl.act(np.ones(1), 0)
+
+
+def test_nmpc_old_keyword_names_still_work_with_a_deprecation_warning():
+    P, _ = dare_terminal(A_STAR, B_STAR, EX.Q, EX.R)
+    model = AffineNonlinearSystem.from_linear(A_STAR, B_STAR)
+    new = NonlinearMPC(model, EX.Q, EX.R, 4, terminal_cost=P, input_constraints=U_TIGHT,
+                       terminal_set=XF)
+    with pytest.warns(DeprecationWarning) as record:
+        old = NonlinearMPC(model, EX.Q, EX.R, 4, P=P, input_bounds=U_TIGHT,
+                           terminal_polytope=XF)
+    assert sorted(str(w.message).split("'")[1] for w in record) == [
+        "P", "input_bounds", "terminal_polytope"]
+    x0 = np.array([2.0, 1.0])
+    np.testing.assert_allclose(old.solve(x0)[0], new.solve(x0)[0], atol=1e-9)
+    with pytest.raises(TypeError, match="both"):
+        NonlinearMPC(model, EX.Q, EX.R, 4, P, input_constraints=U_TIGHT, input_bounds=U_TIGHT)
+    with pytest.raises(TypeError, match="unexpected"):
+        NonlinearMPC(model, EX.Q, EX.R, 4, P, horizon=3)
+
+
+def test_nmpc_tracks_a_constant_reference_given_as_states():
+    """A reference array (T, n_x): the linear model is steered to a set point."""
+    P, K = dare_terminal(A_STAR, B_STAR, EX.Q, EX.R)
+    u_s = np.array([1.0])  # the set point is the equilibrium x = A x + B u_s
+    target = np.linalg.solve(np.eye(2) - A_STAR, B_STAR @ u_s)
+    ref = lambda k: (np.tile(target, (7, 1)), np.tile(u_s, (6, 1)))  # noqa: E731
+    nl = NonlinearMPC(AffineNonlinearSystem.from_linear(A_STAR, B_STAR), EX.Q, EX.R, 6, P,
+                      terminal_gain=K, reference=ref, solver="sqp")
+    plant = LinearParametricPlant(EX.system, EX.theta_true)
+    res = simulate(plant, nl, np.array([-2.0, 3.0]), 40)
+    np.testing.assert_allclose(res.state[-1], target, atol=1e-6)
+    arr = NonlinearMPC(AffineNonlinearSystem.from_linear(A_STAR, B_STAR), EX.Q, EX.R, 6, P,
+                       reference=np.tile(target, (3, 1)))
+    xr, ur = arr.reference_window(10)  # beyond the array: its last row is held
+    np.testing.assert_array_equal(xr, np.tile(target, (7, 1)))
+    assert np.all(ur == 0)
+    with pytest.raises(ValueError, match="reference"):
+        NonlinearMPC(AffineNonlinearSystem.from_linear(A_STAR, B_STAR), EX.Q, EX.R, 6, P,
+                     reference=np.ones((3, 5)))

@@ -36,6 +36,9 @@ class SolveStatus:
     SUBOPTIMAL = "suboptimal"  #: solver stopped early with a usable, feasible point
     FALLBACK = "fallback"  #: solve failed; a declared fallback input was applied
     NO_SOLVE = "no_solve"  #: no optimisation at this instant (e.g. an explicit law)
+    #: a solver result that is no usable solution (``QPSolution`` / ``NLPResult`` only:
+    #: a controller turns it into ``FALLBACK``)
+    FAILED = "failed"
 
 
 @dataclass(frozen=True)
@@ -73,7 +76,7 @@ class SolveInfo:
     @property
     def failed(self) -> bool:
         """True when the optimisation did not deliver a usable solution."""
-        return self.status == SolveStatus.FALLBACK
+        return self.status in (SolveStatus.FALLBACK, SolveStatus.FAILED)
 
 
 @dataclass(frozen=True)
