@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from ampc.control.almpc_design import (
+    Lemma62Data,
     RobustnessTuning,
     Theorem61Data,
     check_terminal_ingredients,
@@ -25,12 +26,13 @@ P_PR, K_PR, EPS_PR = 0.4656 * I2, -0.4449 * I2, 0.0996
 W = math.pi / 8
 VS = math.hypot(0.05, 0.1)  # max |v_s| of the lemniscate, at t = 0
 DESIGN = {"dt": 0.1, "v_max": 0.6, "omega_max": W, "r_min": 0.45, "v_s_max": VS}
+LEMMA62 = Lemma62Data(Q, R, **DESIGN)
 DATA = (5, 0.1, 0.6, W, 0.95, 0.25, 0.004)  # T, dt, v, w, r_check, sigma_check, d_check
 THM61 = Theorem61Data(*DATA, EPS_PR, P_PR, Q, R, K_PR)  # the printed design of Sec. 6.5
 
 
 def test_lmi_reproduces_the_printed_terminal_ingredients():
-    ti = terminal_ingredients(Q, R, **DESIGN)
+    ti = terminal_ingredients(LEMMA62)
     # printed to 4 digits: P = 0.4656 I, K = -0.4449 I, epsilon = 0.0996
     np.testing.assert_allclose(ti.P, P_PR, atol=6e-5)
     np.testing.assert_allclose(ti.K, K_PR, atol=6e-5)
@@ -39,7 +41,7 @@ def test_lmi_reproduces_the_printed_terminal_ingredients():
 
 
 def test_printed_design_is_on_the_boundary_of_6_18b():
-    chk = check_terminal_ingredients(P_PR, K_PR, EPS_PR, Q, R, **DESIGN)
+    chk = check_terminal_ingredients(LEMMA62, P_PR, K_PR, EPS_PR)
     # by hand for scalar P = p I, K = -k I: p((1 - dt k)^2 + (dt w)^2 - 1) + q + r_w k^2
     by_hand = 0.4656 * ((1 - 0.04449) ** 2 + (0.1 * W) ** 2 - 1) + 0.02 + 0.1 * 0.4449**2
     assert chk.decrease_margin == pytest.approx(-by_hand, rel=1e-9)
@@ -55,7 +57,7 @@ def test_terminal_law_keeps_omega_inside_input_bounds_and_decreases_cost():
     """Lemma 6.2 on samples: tau_f in U and the cost decrease for p_e in Omega."""
     from ampc.models.agv import error_dynamics, terminal_control_law
 
-    ti = terminal_ingredients(Q, R, **DESIGN)
+    ti = terminal_ingredients(LEMMA62)
     rng = np.random.default_rng(3)
     Pinv_half = np.linalg.cholesky(np.linalg.inv(ti.P))
     for _ in range(300):
@@ -172,7 +174,14 @@ def test_design_validation_errors():
     with pytest.raises(InfeasibleProblemError, match="h_f"):
         constraint_bound_hf(0.6, W, 0.45, 0.5)
     with pytest.raises(ValueError, match="Q"):
-        terminal_ingredients(np.ones((3, 3)), R, **DESIGN)
+        Lemma62Data(np.ones((3, 3)), R, **DESIGN)
+    with pytest.raises(ValueError, match="xi_u"):
+        Lemma62Data(Q, R, **DESIGN, xi_u=0.0)
+    with pytest.raises(InfeasibleProblemError, match="h_f"):
+        Lemma62Data(Q, R, **{**DESIGN, "v_s_max": 0.5})
+    with pytest.raises(TypeError, match="data"):
+        terminal_ingredients(Q)  # type: ignore[arg-type]
+    assert LEMMA62.omega_vertex == W and not LEMMA62.h_f.flags.writeable
     with pytest.raises(TypeError, match="dt"):
         lipschitz_and_deviation(5, "x", 0.6, W, 0.95, 0.25, 0.004)
     with pytest.raises(ValueError, match="xi_e_fraction"):

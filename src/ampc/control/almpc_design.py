@@ -2,6 +2,8 @@
 
 Inside
 ------
+* :class:`Lemma62Data` -- the validated data of Lemma 6.2 (weights, sampling period,
+  input bounds, reference speed, ``xi_u``) and ``h_f``.
 * :func:`terminal_ingredients` -- ``P``, ``K``, ``epsilon`` of Lemma 6.2 from the LMIs
   (6.18) (cvxpy + CLARABEL), and :func:`check_terminal_ingredients`, the margins of
   (6.18a)-(6.18b) for given (e.g. printed) ``P``, ``K``, ``epsilon``.
@@ -41,6 +43,7 @@ from ampc.lmi import solve_lmi
 __all__ = [
     "FeasibilityConditions",
     "Inequality",
+    "Lemma62Data",
     "RobustnessParameters",
     "RobustnessTuning",
     "TerminalCheck",
@@ -62,6 +65,11 @@ def _matrix2(name: str, M: object, *, spd: bool = False) -> np.ndarray:
     if a.ndim == 0:
         a = float(a) * np.eye(2)
     return as_spd(name, a, 2) if spd else as_matrix(name, a, (2, 2))
+
+
+def _require(name: str, value: object, cls: type) -> None:
+    if not isinstance(value, cls):
+        raise TypeError(f"{name} must be a {cls.__name__}, got {type(value).__name__}")
 
 
 def _A(omega: float, dt: float) -> np.ndarray:
@@ -108,6 +116,62 @@ def constraint_bound_hf(
 
 
 # --------------------------------------------------------------------------- Lemma 6.2
+@dataclass(frozen=True)
+class Lemma62Data:
+    """The data of Lemma 6.2 (terminal ingredients (6.12), (6.13), (6.18)).
+
+    Validated in ``__post_init__`` (each error names the field).
+
+    Parameters
+    ----------
+    Q, R
+        Stage weights (2x2, SPD; a scalar ``a`` means ``a I``).
+    dt
+        Sampling period ``delta``.
+    v_max, omega_max
+        Input bounds ``v_check``, ``omega_check``.
+    r_min
+        ``r_underbar = min_{r in R0} |r|``.
+    v_s_max
+        ``v_s_check = max_k |v_s(k)|`` of the reference.
+    xi_u
+        Input scaling in ``(0, 1]``.
+
+    Attributes
+    ----------
+    h_f
+        Right-hand side of ``X_U`` in (6.18a), :func:`constraint_bound_hf`.
+    omega_vertex
+        ``xi_u omega_max``: (6.18b) is imposed at ``omega = +-omega_vertex``.
+    """
+
+    Q: np.ndarray
+    R: np.ndarray
+    dt: float
+    v_max: float
+    omega_max: float
+    r_min: float
+    v_s_max: float
+    xi_u: float = 1.0
+    h_f: np.ndarray = field(init=False, repr=False)
+    omega_vertex: float = field(init=False)
+
+    def __post_init__(self) -> None:
+        values: dict[str, object] = {
+            "Q": read_only(_matrix2("Q", self.Q, spd=True), copy=False),
+            "R": read_only(_matrix2("R", self.R, spd=True), copy=False),
+            "dt": as_scalar("dt", self.dt, positive=True),
+        }
+        h_f = constraint_bound_hf(self.v_max, self.omega_max, self.r_min, self.v_s_max, self.xi_u)
+        values.update(
+            v_max=float(self.v_max), omega_max=float(self.omega_max), r_min=float(self.r_min),
+            v_s_max=float(self.v_s_max), xi_u=float(self.xi_u), h_f=read_only(h_f, copy=False),
+            omega_vertex=float(self.xi_u) * float(self.omega_max),
+        )
+        for key, value in values.items():
+            object.__setattr__(self, key, value)
+
+
 @dataclass(frozen=True)
 class TerminalIngredients:
     """Terminal cost, gain and set of Lemma 6.2 (eqs. (6.12), (6.13), (6.18)).
@@ -181,53 +245,34 @@ def _epsilon_max(P: np.ndarray, K: np.ndarray, h_f: np.ndarray) -> float:
 
 
 def check_terminal_ingredients(
-    P: object,
-    K: object,
-    epsilon: float,
-    Q: object,
-    R: object,
-    dt: float,
-    v_max: float,
-    omega_max: float,
-    r_min: float,
-    v_s_max: float,
-    xi_u: float = 1.0,
+    data: Lemma62Data, P: object, K: object, epsilon: float
 ) -> TerminalCheck:
     """Margins of the conditions (6.18a)-(6.18b) of Lemma 6.2 for given ingredients.
 
-    Parameters are those of :func:`terminal_ingredients`, plus the ``P``, ``K`` and
-    ``epsilon`` to check (e.g. the printed ``0.4656 I``, ``-0.4449 I``, ``0.0996``).
+    Parameters
+    ----------
+    data
+        The data of Lemma 6.2 (:class:`Lemma62Data`).
+    P, K, epsilon
+        The ingredients to check (e.g. the printed ``0.4656 I``, ``-0.4449 I``,
+        ``0.0996``).
     """
+    _require("data", data, Lemma62Data)
     Pm = _matrix2("P", P, spd=True)
     Km = _matrix2("K", K)
-    Qm = _matrix2("Q", Q, spd=True)
-    Rm = _matrix2("R", R, spd=True)
     eps = as_scalar("epsilon", epsilon, positive=True)
-    d = as_scalar("dt", dt, positive=True)
-    h_f = constraint_bound_hf(v_max, omega_max, r_min, v_s_max, xi_u)
-    Qbar = Qm + Km.T @ Rm @ Km
-    w = float(xi_u) * float(omega_max)
-    eps_max = _epsilon_max(Pm, Km, h_f)
+    Qbar = data.Q + Km.T @ data.R @ Km
     HK = np.vstack([Km, -Km])
     support = np.sqrt(np.einsum("ij,jk,ik->i", HK, np.linalg.inv(Pm), HK))
     return TerminalCheck(
-        decrease_margin=_decrease_margin(Pm, Km, Qbar, d, w),
-        containment_margin=float(np.min(h_f - eps * support)),
-        epsilon_max=eps_max,
-        h_f=h_f,
+        decrease_margin=_decrease_margin(Pm, Km, Qbar, data.dt, data.omega_vertex),
+        containment_margin=float(np.min(data.h_f - eps * support)),
+        epsilon_max=_epsilon_max(Pm, Km, data.h_f),
+        h_f=data.h_f,
     )
 
 
-def terminal_ingredients(
-    Q: object,
-    R: object,
-    dt: float,
-    v_max: float,
-    omega_max: float,
-    r_min: float,
-    v_s_max: float,
-    xi_u: float = 1.0,
-) -> TerminalIngredients:
+def terminal_ingredients(data: Lemma62Data) -> TerminalIngredients:
     """``P``, ``K``, ``epsilon`` of Lemma 6.2 by the LMIs (6.18).
 
     (6.18b), ``(A(w) + dt K)^T P (A(w) + dt K) - P + Q + K^T R K <= 0`` for all
@@ -245,31 +290,19 @@ def terminal_ingredients(
 
     Parameters
     ----------
-    Q, R
-        Stage weights (2x2).
-    dt
-        Sampling period ``delta``.
-    v_max, omega_max
-        Input bounds.
-    r_min
-        ``min_{r in R0} |r|``.
-    v_s_max
-        ``max |v_s|`` of the reference.
-    xi_u
-        Input scaling in ``(0, 1]``.
+    data
+        Stage weights, sampling period, input bounds, ``r_min``, ``v_s_max`` and
+        ``xi_u`` (:class:`Lemma62Data`; ``h_f`` is validated positive there).
 
     Raises
     ------
     InfeasibleProblemError
-        When the LMI has no solution or ``h_f`` is not positive.
+        When the LMI has no solution.
     """
     import cvxpy as cp
 
-    Qm = _matrix2("Q", Q, spd=True)
-    Rm = _matrix2("R", R, spd=True)
-    d = as_scalar("dt", dt, positive=True)
-    h_f = constraint_bound_hf(v_max, omega_max, r_min, v_s_max, xi_u)
-    w = float(xi_u) * float(omega_max)
+    _require("data", data, Lemma62Data)
+    Qm, Rm, d, h_f, w = data.Q, data.R, data.dt, data.h_f, data.omega_vertex
     Qh = np.real(_sqrtm_spd(Qm))
     Rh = np.real(_sqrtm_spd(Rm))
 
@@ -301,7 +334,7 @@ def terminal_ingredients(
         P=P,
         K=K,
         epsilon=eps,
-        xi_u=float(xi_u),
+        xi_u=data.xi_u,
         h_f=h_f,
         Q_bar=Qbar,
         lmi_margin=_decrease_margin(P, K, Qbar, d, w),
@@ -508,11 +541,6 @@ class RobustnessTuning:
         object.__setattr__(self, "xi_x", xi_x)
         object.__setattr__(self, "xi_e", as_scalar("xi_e", self.xi_e, nonnegative=True))
         object.__setattr__(self, "xi_alpha", as_scalar("xi_alpha", self.xi_alpha, positive=True))
-
-
-def _require(name: str, value: object, cls: type) -> None:
-    if not isinstance(value, cls):
-        raise TypeError(f"{name} must be a {cls.__name__}, got {type(value).__name__}")
 
 
 def feasibility_conditions(data: Theorem61Data, tuning: RobustnessTuning) -> FeasibilityConditions:

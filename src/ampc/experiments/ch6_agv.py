@@ -36,6 +36,7 @@ import numpy as np
 
 from ampc.control.almpc import ALMPC, RMPC, ALMPCConfig, robustness_bounds
 from ampc.control.almpc_design import (
+    Lemma62Data,
     RobustnessTuning,
     Theorem61Data,
     check_terminal_ingredients,
@@ -125,8 +126,9 @@ def _design_report() -> dict[str, Any]:
     v_s_max = ref.max_speed(DEFAULTS["M"] * c.dt)
     common = {"dt": c.dt, "v_max": c.v_max, "omega_max": c.omega_max, "r_min": r_min,
               "v_s_max": v_s_max, "xi_u": c.xi_u}
-    ti = terminal_ingredients(c.Q, c.R, **common)
-    chk = check_terminal_ingredients(c.P, c.K, c.epsilon, c.Q, c.R, **common)
+    lemma = Lemma62Data(c.Q, c.R, **common)
+    ti = terminal_ingredients(lemma)
+    chk = check_terminal_ingredients(lemma, c.P, c.K, c.epsilon)
     data = Theorem61Data(c.T, c.dt, c.v_max, c.omega_max, r_max, DEFAULTS["sigma0"],
                          DEFAULTS["d_max"], c.epsilon, c.P, c.Q, c.R, c.K)
     fc = feasibility_conditions(data, RobustnessTuning(c.xi_x, c.xi_e, c.xi_alpha))
