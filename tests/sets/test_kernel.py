@@ -53,9 +53,12 @@ def test_normalise_halfspaces_zero_tol():
 
 
 @settings(max_examples=40, deadline=None)
-@given(seed=st.integers(0, 2**31 - 1), n=st.integers(1, 4), m=st.integers(1, 30))
+@given(seed=st.integers(0, 2**31 - 1), n=st.integers(1, 4), m=st.integers(1, 60))
 def test_is_bounded_agrees_with_highs(seed: int, n: int, m: int) -> None:
-    """Bounded iff max/min of every coordinate is finite (HiGHS, independently)."""
+    """Bounded iff max/min of every coordinate is finite (HiGHS, independently).
+
+    ``m`` up to 60 rows covers both of ``is_bounded``'s LPs (Gordan's for ``m <= 6 n``).
+    """
     rng = np.random.default_rng(seed)
     A = rng.standard_normal((m, n))
     if rng.uniform() < 0.5:  # half the draws: rows in a half-space of directions only
