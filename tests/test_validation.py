@@ -16,8 +16,11 @@ from ampc._validation import (
     as_points,
     as_rng,
     as_scalar,
+    as_seed,
     as_spd,
+    as_state_space,
     as_vector,
+    read_only,
 )
 
 finite = st.floats(-1e6, 1e6, allow_nan=False, allow_infinity=False)
@@ -196,3 +199,39 @@ def test_rng_from_generator_seed_or_none() -> None:
     for bad in ("seed", True, 1.5):
         with pytest.raises(TypeError, match="^rng must be"):
             as_rng(bad)
+
+
+def test_read_only_freezes_a_copy_unless_told_to_freeze_in_place():
+    src = np.arange(3.0)
+    out = read_only(src)
+    assert not out.flags.writeable and src.flags.writeable
+    assert not np.shares_memory(out, src)
+    with pytest.raises(ValueError):
+        out[0] = 1.0
+    own = np.ones(2)
+    assert read_only(own, copy=False) is own and not own.flags.writeable
+    ints = read_only([1, 2], copy=False)  # not float64: converted, still frozen
+    assert ints.dtype == np.float64 and not ints.flags.writeable
+    again = np.array(out)  # a copy of a frozen array is writeable again
+    assert again.flags.writeable
+
+
+def test_as_state_space_reads_a_1d_b_as_the_column_and_names_the_arguments():
+    A, B = as_state_space(np.eye(2), [1.0, 2.0])
+    assert B.shape == (2, 1) and A.shape == (2, 2)
+    with pytest.raises(ValueError, match="A0 must be square"):
+        as_state_space(np.ones((2, 3)), np.ones((2, 1)), ("A0", "B0"))
+    with pytest.raises(ValueError, match=r"B0 must have 2 rows \(as A0\)"):
+        as_state_space(np.eye(2), np.ones((3, 1)), ("A0", "B0"))
+    with pytest.raises(ValueError, match="B must be 2-D"):
+        as_state_space(np.eye(2), np.ones(3))
+    with pytest.raises(ValueError, match="non-finite"):
+        as_state_space(np.eye(2), [[np.inf], [0.0]])
+
+
+def test_as_seed():
+    assert as_seed("seed", None) is None
+    assert as_seed("seed", np.int32(4)) == 4 and isinstance(as_seed("seed", 0), int)
+    for bad in (-1, 1.0, True, "3"):
+        with pytest.raises(ValueError, match="seed"):
+            as_seed("seed", bad)

@@ -7,7 +7,8 @@ argument's name and says what is wrong. The ``name`` argument is used verbatim, 
 caller may qualify it (``"Polytope.support: direction"``, ``"A_list[2]"``).
 
 Array results are always fresh ``float64`` arrays (never views of the caller's data),
-so callers may modify or freeze them.
+so callers may modify or freeze them; :func:`read_only` is the one way the library
+freezes an array it stores (immutable sets, states and estimates).
 
 Exceptions
 ----------
@@ -36,8 +37,11 @@ __all__ = [
     "as_points",
     "as_rng",
     "as_scalar",
+    "as_seed",
     "as_spd",
+    "as_state_space",
     "as_vector",
+    "read_only",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -286,6 +290,53 @@ def as_int(name: str, value: Any, *, minimum: int = 1) -> int:
     return int(value)
 
 
+def as_seed(name: str, value: Any) -> int | None:
+    """``value`` as a seed: ``None`` or a Python ``int >= 0`` (numpy integers accepted).
+
+    Raises
+    ------
+    ValueError
+        For a negative integer, a bool, a float or anything else.
+    """
+    if value is None:
+        return None
+    return as_int(name, value, minimum=0)
+
+
+def as_state_space(
+    A: Any, B: Any, names: tuple[str, str] = ("A", "B")
+) -> tuple[FloatArray, FloatArray]:
+    """The pair ``(A, B)`` of ``x+ = A x + B u``: ``A`` finite square ``(n, n)``, ``B`` ``(n, m)``.
+
+    A 1-D ``B`` of length ``n`` is read as the single input column.
+
+    Parameters
+    ----------
+    A, B
+        Array-likes.
+    names
+        Argument names used in the error messages (e.g. ``("A0", "B0")``).
+
+    Raises
+    ------
+    NonNumericError
+        If either is not numeric.
+    ValueError
+        If ``A`` is not a finite square matrix, or ``B`` is not a finite matrix with as
+        many rows as ``A``.
+    """
+    a_name, b_name = names
+    Am = as_matrix(a_name, A, square=True)
+    n = Am.shape[0]
+    Bm = as_array(b_name, B)
+    if Bm.ndim == 1 and Bm.size == n:
+        Bm = Bm[:, None]
+    Bm = as_matrix(b_name, Bm)
+    if Bm.shape[0] != n:
+        raise ValueError(f"{b_name} must have {n} rows (as {a_name}), got shape {Bm.shape}")
+    return Am, Bm
+
+
 def as_spd(
     name: str, value: Any, size: int | None = None, *, semidefinite: bool = False
 ) -> FloatArray:
@@ -349,3 +400,32 @@ def as_rng(rng: np.random.Generator | int | None) -> np.random.Generator:
     if rng is None or (isinstance(rng, int | np.integer) and not isinstance(rng, bool)):
         return np.random.default_rng(rng)
     raise TypeError(f"rng must be a numpy Generator, an int seed or None, got {type(rng).__name__}")
+
+
+def read_only(value: Any, *, copy: bool = True) -> FloatArray:
+    """``value`` as a ``float64`` array with the write flag cleared.
+
+    Immutable values of the library (polytopes, ellipsoids, zonotopes, estimator states,
+    estimates) store their arrays through this function, so that a caller can read but
+    not modify them in place.
+
+    Parameters
+    ----------
+    value
+        Array-like; no shape or finiteness check (validate it first).
+    copy
+        Freeze a copy (default). ``copy=False`` freezes ``value`` itself when it already
+        is a ``float64`` ndarray (for an array the caller has just built and owns), and
+        still copies anything else.
+
+    Returns
+    -------
+    numpy.ndarray
+        A read-only ``float64`` array.
+    """
+    if copy or not (isinstance(value, np.ndarray) and value.dtype == np.float64):
+        arr = np.array(value, dtype=float)
+    else:
+        arr = value
+    arr.setflags(write=False)
+    return arr

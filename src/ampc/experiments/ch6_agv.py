@@ -38,6 +38,9 @@ import numpy as np
 
 from ampc.control.almpc import ALMPC, RMPC, SOLVERS, ALMPCConfig, robustness_bounds
 from ampc.control.almpc_design import (
+    Lemma62Data,
+    RobustnessTuning,
+    Theorem61Data,
     check_terminal_ingredients,
     choose_robustness_parameters,
     feasibility_conditions,
@@ -135,12 +138,13 @@ def _design_report() -> dict[str, Any]:
     v_s_max = ref.max_speed(DEFAULTS["M"] * c.dt)
     common = {"dt": c.dt, "v_max": c.v_max, "omega_max": c.omega_max, "r_min": r_min,
               "v_s_max": v_s_max, "xi_u": c.xi_u}
-    ti = terminal_ingredients(c.Q, c.R, **common)
-    chk = check_terminal_ingredients(c.P, c.K, c.epsilon, c.Q, c.R, **common)
-    fargs = (c.T, c.dt, c.v_max, c.omega_max, r_max, DEFAULTS["sigma0"], DEFAULTS["d_max"])
-    fc = feasibility_conditions(*fargs, c.epsilon, c.P, c.Q, c.R, c.K,
-                                c.xi_x, c.xi_e, c.xi_alpha)
-    choice = choose_robustness_parameters(*fargs, c.epsilon, c.P, c.Q, c.R, c.K)
+    lemma = Lemma62Data(c.Q, c.R, **common)
+    ti = terminal_ingredients(lemma)
+    chk = check_terminal_ingredients(lemma, c.P, c.K, c.epsilon)
+    data = Theorem61Data(c.T, c.dt, c.v_max, c.omega_max, r_max, DEFAULTS["sigma0"],
+                         DEFAULTS["d_max"], c.epsilon, c.P, c.Q, c.R, c.K)
+    fc = feasibility_conditions(data, RobustnessTuning(c.xi_x, c.xi_e, c.xi_alpha))
+    choice = choose_robustness_parameters(data)
     eta0 = np.asarray(DEFAULTS["x0"], dtype=float)
     pe0 = float(np.linalg.norm(position_error(eta0, ref.state(0.0))))
     b = robustness_bounds(c.T, 1.0 / c.xi_alpha, c.epsilon, c.xi_x)
