@@ -154,8 +154,10 @@ class ZonotopicSetMembership(Estimator):
         order: str = "sound",
         max_order: float | None = 20.0,
     ) -> None:
-        for name, Z, dim in (("V", V, getattr(system, "n_v", None)),
-                             ("D", D, getattr(system, "n_x", None))):
+        for name, Z, dim in (
+            ("V", V, getattr(system, "n_v", None)),
+            ("D", D, getattr(system, "n_x", None)),
+        ):
             if not isinstance(Z, Zonotope):
                 raise TypeError(
                     f"{name} must be an ampc.sets.Zonotope (use Zonotope.from_box for a box), "

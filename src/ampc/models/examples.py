@@ -166,6 +166,25 @@ class Ch4NonlinearExample:
     N_a: int
     x0: np.ndarray
 
+    def parameter_box(self, reading: str = "positive") -> tuple[np.ndarray, np.ndarray]:
+        """The parameter set ``V`` as a box ``(lb, ub)``.
+
+        The printed ``0.1 <= ||v_t||_inf <= 0.35`` is not convex (a square annulus), so
+        it cannot be the zonotope ``V`` of (4.1).  ``reading="positive"`` (default) takes
+        the box ``0.1 <= v_i <= 0.35``; ``"symmetric"`` the convex hull ``|v_i| <= 0.35``.
+        """
+        n_v = self.system.n_v
+        if reading == "positive":
+            return np.full(n_v, self.v_min_norm), np.full(n_v, self.v_max)
+        if reading == "symmetric":
+            return np.full(n_v, -self.v_max), np.full(n_v, self.v_max)
+        raise ValueError(f"reading must be 'positive' or 'symmetric', got {reading!r}")
+
+    def disturbance_box(self) -> tuple[np.ndarray, np.ndarray]:
+        """``D = {d : ||d||_inf <= 0.01}`` as ``(lb, ub)``."""
+        n_x = self.system.n_x
+        return np.full(n_x, -self.d_max), np.full(n_x, self.d_max)
+
 
 def ch4_nonlinear_example() -> Ch4NonlinearExample:
     """The example of Sec. 4.4 (Figures 4.1--4.4, Table 4.1)."""

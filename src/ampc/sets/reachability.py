@@ -151,6 +151,10 @@ def _exp(a: Interval) -> Interval:
     return _monotone(a, np.exp)
 
 
+_BINARY = frozenset(
+    {ca.OP_ADD, ca.OP_SUB, ca.OP_MUL, ca.OP_DIV, ca.OP_CONSTPOW, ca.OP_POW, ca.OP_FMIN, ca.OP_FMAX}
+)
+
 _UNARY: dict[int, Callable[[Interval], Interval]] = {
     ca.OP_NEG: lambda a: (-a[1], -a[0]),
     ca.OP_ASSIGN: lambda a: a,
@@ -207,10 +211,18 @@ def interval_evaluate(
         raise ValueError(f"interval_evaluate: {fun.n_in()} inputs, got {len(lower)} bounds")
     los, his = [], []
     for i in range(fun.n_in()):
-        lo = as_vector(f"lower[{i}]", np.ravel(np.asarray(lower[i], float), order="F"),
-                       fun.nnz_in(i), allow_scalar=True)
-        hi = as_vector(f"upper[{i}]", np.ravel(np.asarray(upper[i], float), order="F"),
-                       fun.nnz_in(i), allow_scalar=True)
+        lo = as_vector(
+            f"lower[{i}]",
+            np.ravel(np.asarray(lower[i], float), order="F"),
+            fun.nnz_in(i),
+            allow_scalar=True,
+        )
+        hi = as_vector(
+            f"upper[{i}]",
+            np.ravel(np.asarray(upper[i], float), order="F"),
+            fun.nnz_in(i),
+            allow_scalar=True,
+        )
         if np.any(lo > hi):
             raise ValueError(f"interval_evaluate: lower[{i}] exceeds upper[{i}]")
         los.append(lo)
@@ -233,6 +245,10 @@ def interval_evaluate(
             out_hi[outs[0]][outs[1]] = hi
         elif op in _UNARY:
             work[outs[0]] = _UNARY[op](work[ins[0]])
+        elif len(ins) < 2 or op not in _BINARY:
+            raise NotImplementedError(
+                f"interval_evaluate: CasADi operation {op} has no interval rule here"
+            )
         else:
             work[outs[0]] = _binary(op, work[ins[0]], work[ins[1]])
     result: list[Interval] = []
