@@ -50,6 +50,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from scipy.optimize import linprog
 
 from ampc._validation import as_int, as_matrix, as_scalar, as_vector
 from ampc.errors import EmptySetError
@@ -80,11 +81,28 @@ def polytope_diameter(P: Polytope) -> float:
 
 
 def _inflate(P: Polytope, r: float) -> Polytope:
-    """``P ⊕ r B`` (unit box ``B``), exact."""
+    """``P ⊕ r B`` (unit box ``B``) from support functions, without vertex enumeration.
+
+    Every facet normal ``a`` of ``P`` and of ``B`` is kept with offset
+    ``h_P(a) + r ||a||_1``; this contains ``P ⊕ r B`` and equals it in two dimensions
+    (a Minkowski sum of polygons has only the summands' facet normals), and it works for
+    the very thin sets an informative measurement leaves (where enumerating vertices
+    in floating point fails).
+    """
     if r <= 0.0:
         return P
     n = P.dim
-    return P.minkowski_sum(Polytope.box(-r * np.ones(n), r * np.ones(n)))
+    A = np.vstack([P.A, np.eye(n), -np.eye(n)])
+    h = np.array([_lp_support(P, a) for a in A])
+    return Polytope(A, h + r * np.abs(A).sum(axis=1))
+
+
+def _lp_support(P: Polytope, a: np.ndarray) -> float:
+    """``h_P(a)`` by one LP (HiGHS), robust for thin polytopes."""
+    res = linprog(-a, A_ub=P.A, b_ub=P.b, bounds=[(None, None)] * P.dim, method="highs")
+    if res.status != 0:
+        raise EmptySetError(f"ZonotopicSetMembership: support LP failed ({res.message})")
+    return float(-res.fun)
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,546 @@
+"""Closed-loop min-max MPC as a scenario programme: P0 (2.14)-(2.15) and P1 (4.6).
+
+One CasADi NLP (on :class:`~ampc.control.ocp.nlp.ParametricNLP`) is built once per
+controller and serves every problem of Chapter 4: P1 with open-loop length
+``M ∈ {1, ..., H_max}`` and weight ``β`` (4.6), and P0 (= P1 with ``M = 1``, ``β = 1``).
+Each solve takes new parameter values: the measured state, ``M`` (as a 0/1 mask), the
+stage weights and the scenario values of ``v`` and ``d``.
+
+Formulation (epigraph form)
+---------------------------
+Scenarios ``s = 1..S`` are sequences ``(v_l^s, d_l^s)``, ``l = 0..N-1``, with
+``v_l^s ∈ V_{l|t_k} = (V_{t_k} ⊕ l δ̄ B) ∩ V`` and ``d_l^s ∈ D``.  Decision variables:
+the inputs ``u_l^s`` and states ``x_{l+1}^s`` of every scenario (multiple shooting), the
+epigraph variable ``γ`` and, for the exact-penalty softening, slacks ``σ``::
+
+    min γ + ρ Σ σ
+    s.t. x_{l+1}^s = F(x_l^s, u_l^s, v_l^s, d_l^s),  x_0^s = x_{t_k},
+         u_l^s = u_l^1                  for l < M        (open loop: one input for all)
+         Σ_{l<M} ℓ/β + Σ_{l>=M} ℓ + ℓ_f(x_N^s) <= γ    for every s
+         |u_l^s| <= u_max,  |x_l^s| <= x_max + σ,  x_N^s' S x_N^s <= c + σ.
+
+Why per-scenario inputs after ``M`` keep the min-max structure: in the closed-loop part
+the input may depend on the realised state (a policy ``μ_l(x_l)``, (2.14)).  Scenario
+states differ after the first step (distinct ``(v, d)``), so per-scenario inputs
+``u_l^s`` are the values ``μ_l(x_l^s)`` of a state-feedback policy on the scenario set:
+the programme is the closed-loop min-max problem over that set (exact DP (2.15) on it),
+and the open-loop part is shared, as (4.6) requires.  It is optimistic against the
+continuum ``V × D`` only through the finite set (the thesis samples ``N_a`` points for
+the same reason); the closed-loop audit checks the constraints for the true sequences at
+every plant step.  The printed policy ``μ(x) = κ_f(x) + xᵀx + c`` (one free ``c``) is
+not used: its ``xᵀx`` term alone is 32 at ``x_0 = [4, 4]`` against ``|u| <= 1.5``.
+
+The first stage cost is included (``Σ_{l=0}``): the printed ``J̄_N`` starts at ``l = 1``,
+which leaves ``u_0``'s cost out of P0 and disagrees with the recursion (2.15).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from ampc._validation import as_int, as_scalar, as_spd, as_vector
+from ampc.control.base import ControlAction, Controller, SolveInfo, SolveStatus
+from ampc.control.minmax_design import TerminalIngredients
+from ampc.control.ocp.nlp import ParametricNLP
+from ampc.estimation.base import ParameterEstimate
+from ampc.sets import Polytope, Zonotope
+
+__all__ = [
+    "MinMaxConfig",
+    "MinMaxSolution",
+    "ScenarioMinMaxNLP",
+    "SelfTriggeredMinMaxMPC",
+    "adaptive_beta",
+    "scenario_values",
+]
+
+
+# ----------------------------------------------------------------------------- scenarios
+
+
+def _diag_directions(n: int) -> np.ndarray:
+    signs = np.array(np.meshgrid(*[[-1.0, 1.0]] * n, indexing="ij")).reshape(n, -1).T
+    return signs
+
+
+def scenario_values(
+    V_tk: Polytope,
+    V_box: tuple[np.ndarray, np.ndarray],
+    D: Zonotope,
+    delta_bar: float,
+    N: int,
+    *,
+    d_points: str = "paired",
+) -> tuple[np.ndarray, np.ndarray]:
+    """Scenario sequences ``v`` ``(S, N, n_v)`` and ``d`` ``(S, N, n_x)``.
+
+    ``v``-points: the centre of ``V_{t_k}`` (mean of its vertices) and its support points
+    in the ``2^{n_v}`` diagonal directions ``σ``; at stage ``l`` each is moved by
+    ``l δ̄ sign(σ)`` and clipped to the box ``V``, which keeps it in
+    ``V_{l|t_k} = (V_{t_k} ⊕ l δ̄ B) ∩ V`` (each coordinate moves at most ``l δ̄`` and
+    stays in ``V``).  ``d_points="paired"`` (default, ``N_a = 1 + 2^{n_v}`` scenarios
+    as the thesis's ``N_a = 5``): the centre with the centre of ``D`` and each support
+    point with one vertex of ``D``; ``"corners"`` / ``"corners+centre"``: every
+    ``v``-point with every vertex of ``D`` (and its centre).  ``d`` is constant over
+    the horizon.
+    """
+    lb, ub = V_box
+    verts = V_tk.vertices
+    dirs = _diag_directions(V_tk.dim)
+    base = [verts.mean(axis=0)] + [verts[int(np.argmax(verts @ s))] for s in dirs]
+    moves = [np.zeros(V_tk.dim)] + [np.sign(s) for s in dirs]
+    steps = delta_bar * np.arange(N)[:, None]
+    v_pts = [
+        np.clip(b[None, :] + steps * m[None, :], lb, ub) for b, m in zip(base, moves, strict=True)
+    ]
+    d_list = list(D.vertices)
+    v_out, d_out = [], []
+    if d_points == "paired":
+        # N_a = 1 + 2^{n_v} scenarios: the centre with d = centre of D, and each
+        # diagonal support point with one vertex of D (cycled).
+        pairs = [(v_pts[0], D.center)] + [
+            (vp, d_list[i % len(d_list)]) for i, vp in enumerate(v_pts[1:])
+        ]
+    elif d_points in ("corners", "corners+centre"):
+        if d_points == "corners+centre":
+            d_list.append(D.center)
+        pairs = [(vp, dp) for vp in v_pts for dp in d_list]
+    else:
+        raise ValueError(
+            f"d_points must be 'paired', 'corners' or 'corners+centre', got {d_points!r}"
+        )
+    for vp, dp in pairs:
+        v_out.append(vp)
+        d_out.append(np.repeat(np.asarray(dp)[None, :], N, axis=0))
+    return np.array(v_out), np.array(d_out)
+
+
+def adaptive_beta(beta_bar: float, xi_bar: float, xi: float) -> float:
+    """``β_{t_k} = β̄ exp(ξ̄ - ξ_{t_k})``, eq. (4.8)."""
+    return float(beta_bar * np.exp(xi_bar - xi))
+
+
+# ------------------------------------------------------------------------------ the NLP
+
+
+@dataclass(frozen=True)
+class MinMaxSolution:
+    """One solve of :class:`ScenarioMinMaxNLP`.
+
+    ``value`` is the optimal objective ``γ + ρ Σ σ`` (the ``V_N^M`` compared by (4.7)),
+    ``inputs`` the first scenario's inputs ``(N, n_u)`` (the shared open-loop part is the
+    first ``M`` rows), ``states`` ``(S, N + 1, n_x)``, ``slack`` the largest slack.
+    """
+
+    value: float
+    gamma: float
+    inputs: np.ndarray
+    states: np.ndarray
+    slack: float
+    status: str
+    solver_status: str
+    solve_time: float
+    iterations: int
+    w: np.ndarray
+
+
+class ScenarioMinMaxNLP:
+    """The scenario programme of P1 (4.6) / P0 (2.14), built once (module docstring)."""
+
+    def __init__(
+        self,
+        system: Any,
+        Q: Any,
+        R: Any,
+        N: int,
+        terminal: TerminalIngredients,
+        x_max: Any,
+        u_max: Any,
+        n_scenarios: int,
+        *,
+        penalty: float = 1e4,
+        solver: str = "ipopt",
+        options: dict[str, Any] | None = None,
+    ) -> None:
+        n, m, nv = int(system.n_x), int(system.n_u), int(system.n_v)
+        self.n_x, self.n_u, self.n_v = n, m, nv
+        self.N = as_int("N", N, minimum=1)
+        self.S = as_int("n_scenarios", n_scenarios, minimum=1)
+        Qm = as_spd("Q", Q, semidefinite=True)
+        Rm = as_spd("R", R)
+        self.x_max = as_vector("x_max", x_max, n, allow_scalar=True)
+        self.u_max = as_vector("u_max", u_max, m, allow_scalar=True)
+        self.terminal = terminal
+        self.penalty = as_scalar("penalty", penalty, positive=True)
+        N_, S = self.N, self.S
+        x0 = ca.SX.sym("x0", n)
+        mask = ca.SX.sym("open_loop", N_)  # 1 for l < M
+        weight = ca.SX.sym("weight", N_)  # 1/β for l < M, else 1
+        vpar = ca.SX.sym("v", nv, N_ * S)
+        dpar = ca.SX.sym("d", n, N_ * S)
+        U = ca.SX.sym("U", m, N_ * S)
+        X = ca.SX.sym("X", n, N_ * S)
+        gamma = ca.SX.sym("gamma")
+        slack = ca.SX.sym("slack", S)
+        f = system.f_fun
+        g = system.g_fun
+        Qd, Rd, Pd, Sd = ca.DM(Qm), ca.DM(Rm), ca.DM(terminal.P), ca.DM(terminal.S)
+        cons, lbg, ubg = [], [], []
+        for s in range(S):
+            xk = x0
+            cost = 0
+            for l in range(N_):
+                j = s * N_ + l
+                uk = U[:, j]
+                vk, dk = vpar[:, j], dpar[:, j]
+                nxt = f(xk, uk) + ca.mtimes(g(xk, uk), vk) + dk
+                cons.append(X[:, j] - nxt)
+                lbg += [0.0] * n
+                ubg += [0.0] * n
+                cost = cost + weight[l] * (ca.bilin(Qd, xk, xk) + ca.bilin(Rd, uk, uk))
+                if s > 0:  # open loop: the same input in every scenario while l < M
+                    cons.append(mask[l] * (uk - U[:, l]))
+                    lbg += [0.0] * m
+                    ubg += [0.0] * m
+                xk = X[:, j]
+                # state box with slack: |x| <= x_max + slack_s
+                cons.append(ca.vertcat(xk - slack[s], -xk - slack[s]))
+                lbg += [-np.inf] * (2 * n)
+                ubg += list(self.x_max) * 2
+            cost = cost + ca.bilin(Pd, xk, xk)
+            cons.append(ca.bilin(Sd, xk, xk) - slack[s])
+            lbg.append(-np.inf)
+            ubg.append(terminal.level)
+            cons.append(cost - gamma)
+            lbg.append(-np.inf)
+            ubg.append(0.0)
+        w = ca.vertcat(ca.vec(U), ca.vec(X), gamma, slack)
+        self._nU, self._nX = m * N_ * S, n * N_ * S
+        lbw = np.r_[np.tile(-self.u_max, N_ * S), np.full(self._nX, -np.inf), 0.0, np.zeros(S)]
+        self._ubw_soft = np.r_[
+            np.tile(self.u_max, N_ * S), np.full(self._nX, np.inf), np.inf, np.full(S, np.inf)
+        ]
+        self._ubw_hard = self._ubw_soft.copy()
+        self._ubw_hard[-S:] = 0.0
+        obj = gamma + self.penalty * ca.sum1(slack)
+        opts: dict[str, Any] = (
+            {"ipopt.max_iter": 400, "ipopt.tol": 1e-8, "ipopt.acceptable_tol": 1e-6}
+            if solver == "ipopt"
+            else {"max_iter": 200}
+        )
+        opts.update(options or {})
+        self.nlp = ParametricNLP(
+            w,
+            obj,
+            ca.vertcat(*cons),
+            {"x0": x0, "open_loop": mask, "weight": weight, "v": vpar, "d": dpar},
+            lbw=lbw,
+            ubw=self._ubw_hard,
+            lbg=np.array(lbg),
+            ubg=np.array(ubg),
+            solver=solver,
+            options=opts,
+            feas_tol=1e-6,
+            name="minmax_scenarios",
+        )
+        self.soft = False
+        self._F = system
+
+    def set_soft(self, soft: bool) -> None:
+        """Exact-penalty softening of state and terminal constraints on (True) or off."""
+        self.soft = bool(soft)
+        self.nlp.set_bounds(ubw=self._ubw_soft if soft else self._ubw_hard)
+
+    # -------------------------------------------------------------- initial guesses
+
+    def rollout(
+        self, x0: np.ndarray, U: np.ndarray, v: np.ndarray, d: np.ndarray, M: int, law: Any = None
+    ) -> np.ndarray:
+        """A primal start: inputs ``U`` ``(N, n_u)`` for l < M (and all l without
+        ``law``), ``law(x)`` after, simulated in every scenario, clipped to the bounds."""
+        N_, S, n, m = self.N, self.S, self.n_x, self.n_u
+        Us = np.empty((S, N_, m))
+        Xs = np.empty((S, N_, n))
+        for s in range(S):
+            x = np.asarray(x0, float)
+            for l in range(N_):
+                u = U[l] if (law is None or l < M) else law(x)
+                u = np.clip(u, -self.u_max, self.u_max)
+                Us[s, l] = u
+                x = self._F.step(x, u, v[s, l], d[s, l])
+                x = np.clip(x, -1e3, 1e3)
+                Xs[s, l] = x
+        gamma = 1e3
+        w = np.r_[Us.reshape(-1), Xs.reshape(-1), gamma, np.zeros(S)]
+        return w
+
+    def shifted(self, w: np.ndarray, H: int) -> np.ndarray:
+        """The start for the next trigger: ``w`` shifted by ``H`` stages (last repeated)."""
+        N_, S = self.N, self.S
+        U = w[: self._nU].reshape(S, N_, self.n_u)
+        X = w[self._nU : self._nU + self._nX].reshape(S, N_, self.n_x)
+        idx = np.minimum(np.arange(N_) + H, N_ - 1)
+        return np.r_[U[:, idx].reshape(-1), X[:, idx].reshape(-1), w[-S - 1 :]]
+
+    # --------------------------------------------------------------------- solve
+
+    def solve(
+        self, x0: np.ndarray, M: int, beta: float, v: np.ndarray, d: np.ndarray, w0: np.ndarray
+    ) -> MinMaxSolution:
+        """P1 with open-loop length ``M`` and weight ``β`` from the start ``w0``."""
+        N_, S = self.N, self.S
+        mask = (np.arange(N_) < M).astype(float)
+        weight = np.where(mask > 0, 1.0 / beta, 1.0)
+        # ParametricNLP stacks matrices column-major: column j = s * N + l.
+        params = {
+            "x0": x0,
+            "open_loop": mask,
+            "weight": weight,
+            "v": v.reshape(S * N_, self.n_v).T,
+            "d": d.reshape(S * N_, self.n_x).T,
+        }
+        res = self.nlp.solve(params, w0=w0)
+        w = res.w
+        U = w[: self._nU].reshape(S, N_, self.n_u) if np.all(np.isfinite(w)) else None
+        Xs = w[self._nU : self._nU + self._nX].reshape(S, N_, self.n_x) if U is not None else None
+        states = (
+            np.concatenate([np.repeat(np.asarray(x0, float)[None, None, :], S, 0), Xs], axis=1)
+            if Xs is not None
+            else np.full((S, N_ + 1, self.n_x), np.nan)
+        )
+        slack = float(np.max(w[-S:])) if U is not None else float("nan")
+        return MinMaxSolution(
+            value=float(res.f),
+            gamma=float(w[-S - 1]) if U is not None else float("nan"),
+            inputs=U[0] if U is not None else np.full((N_, self.n_u), np.nan),
+            states=states,
+            slack=slack,
+            status=res.status,
+            solver_status=res.solver_status,
+            solve_time=res.solve_time,
+            iterations=res.iterations,
+            w=w,
+        )
+
+
+# ----------------------------------------------------------------------- the controller
+
+
+@dataclass(frozen=True)
+class MinMaxConfig:
+    """Configuration of :class:`SelfTriggeredMinMaxMPC`.
+
+    Attributes
+    ----------
+    H_max
+        Largest triggering interval (``1``: periodic P0).
+    beta_bar
+        ``β̄ > 1`` of (4.8) (ST-RMPC uses it constant; periodic controllers use ``β = 1``).
+    adaptive
+        Read ``V_{t_k}`` from the estimator and adapt ``β`` by (4.8) (ST-AMPC, P-AMPC);
+        otherwise ``V_{t_k} = V`` always (ST-RMPC, P-RMPC).
+    soft
+        Exact-penalty softening of state/terminal constraints (``as_printed`` variant).
+    d_points
+        Scenario ``d``-points (see :func:`scenario_values`).
+    value_rtol
+        Relative tolerance of the comparison ``V_N^H <= V_N^1`` in (4.7) (solver
+        tolerance; documented, the same for every controller).
+    """
+
+    H_max: int = 5
+    beta_bar: float = 1.07
+    adaptive: bool = True
+    soft: bool = False
+    d_points: str = "paired"
+    value_rtol: float = 1e-6
+    penalty: float = 1e4
+    solver: str = "ipopt"
+    name: str = "ST-AMPC"
+
+
+class SelfTriggeredMinMaxMPC(Controller):
+    """Self-triggered (adaptive) min-max MPC, Algorithm 4.2, and its periodic form P0.
+
+    At a triggering instant: read ``V_{t_k}`` (estimator's set when ``adaptive``),
+    compute ``β_{t_k}`` (4.8), solve P1 with ``M = 1`` for ``V_N^1``, then with
+    ``M = H_max, H_max - 1, ..., 2`` until ``V_N^M <= V_N^1`` (4.7); apply the first
+    ``H`` inputs open loop.  ``H_max = 1`` is the periodic P0 (``β = 1``).
+
+    Solve protocol (the same for every controller): each problem is solved from two
+    starts -- the warm start (the previous solution at this instant, or the shifted
+    previous trigger's) and a rollout of the terminal law -- and the better usable
+    result is kept.
+    """
+
+    def __init__(
+        self,
+        system: Any,
+        Q: Any,
+        R: Any,
+        N: int,
+        terminal: TerminalIngredients,
+        V: Zonotope,
+        D: Zonotope,
+        delta_bar: float,
+        x_max: Any,
+        u_max: Any,
+        config: MinMaxConfig | None = None,
+    ) -> None:
+        self.config = cfg = config or MinMaxConfig()
+        if not isinstance(V, Zonotope) or not isinstance(D, Zonotope):
+            raise TypeError("V and D must be ampc.sets.Zonotope (boxes: Zonotope.from_box)")
+        H_max = as_int("H_max", cfg.H_max, minimum=1)
+        self.N = as_int("N", N, minimum=1)
+        if H_max > max(self.N - 1, 1):
+            raise ValueError(f"H_max must be in [1, N - 1] = [1, {self.N - 1}], got {H_max}")
+        if H_max > 1 and not cfg.beta_bar > 1.0:
+            raise ValueError(f"beta_bar must be > 1, got {cfg.beta_bar}")
+        self.delta_bar = as_scalar("delta_bar", delta_bar, nonnegative=True)
+        self.system, self.V, self.D, self.terminal = system, V, D, terminal
+        self.n_x, self.n_u = int(system.n_x), int(system.n_u)
+        self.name = cfg.name
+        self.H_max = H_max
+        self.V_poly = V.to_polytope().minimal()
+        lb, ub = V.bounds()
+        if not np.allclose(V.to_polytope().volume(), np.prod(ub - lb), rtol=1e-9):
+            raise ValueError("V must be a box (scenario points are clipped to it)")
+        self.V_box = (lb, ub)
+        self.xi_bar = _diameter(self.V_poly)
+        v, d = scenario_values(
+            self.V_poly, self.V_box, D, self.delta_bar, self.N, d_points=cfg.d_points
+        )
+        self.nlp = ScenarioMinMaxNLP(
+            system,
+            Q,
+            R,
+            self.N,
+            terminal,
+            x_max,
+            u_max,
+            v.shape[0],
+            penalty=cfg.penalty,
+            solver=cfg.solver,
+        )
+        self.nlp.set_soft(cfg.soft)
+        self.x_max = self.nlp.x_max
+        self.u_max = self.nlp.u_max
+        self.reset(np.zeros(self.n_x))
+
+    def reset(self, x0: np.ndarray) -> None:
+        """Clear warm starts and the log; ``x0`` must satisfy the state constraints."""
+        xv = as_vector("x0", x0, self.n_x)
+        if np.any(np.abs(xv) > self.x_max):
+            raise ValueError(f"x0 = {xv} lies outside the state constraints |x| <= {self.x_max}")
+        self._prev: dict[int, np.ndarray] = {}
+        self.log: list[dict[str, Any]] = []
+
+    def _law(self, x: np.ndarray) -> np.ndarray:
+        return np.clip(self.terminal.K @ x, -self.u_max, self.u_max)
+
+    def _solve(
+        self, x: np.ndarray, M: int, beta: float, v: np.ndarray, d: np.ndarray
+    ) -> MinMaxSolution | None:
+        starts = []
+        if M in self._prev:
+            starts.append(self._prev[M])
+        starts.append(self.nlp.rollout(x, np.zeros((self.N, self.n_u)), v, d, 0, self._law))
+        best = None
+        for w0 in starts:
+            sol = self.nlp.solve(x, M, beta, v, d, w0)
+            if sol.status in (SolveStatus.OPTIMAL, SolveStatus.SUBOPTIMAL) and (
+                best is None or sol.value < best.value
+            ):
+                best = sol
+        if best is not None:
+            self._prev[M] = best.w
+        return best
+
+    def act(
+        self, x: np.ndarray, k: int, estimate: ParameterEstimate | None = None
+    ) -> ControlAction:
+        """Algorithm 4.2, lines 5-9 (the estimator update is the engine's)."""
+        t0 = time.perf_counter()
+        xv = as_vector("x", x, self.n_x)
+        cfg = self.config
+        if cfg.adaptive and estimate is not None and isinstance(estimate.set, Polytope):
+            V_tk = estimate.set
+            xi = float(estimate.size) if np.isfinite(estimate.size) else _diameter(V_tk)
+        else:
+            V_tk, xi = self.V_poly, self.xi_bar
+        if self.H_max == 1:
+            beta = 1.0
+        elif cfg.adaptive:
+            beta = adaptive_beta(cfg.beta_bar, self.xi_bar, xi)
+        else:
+            beta = cfg.beta_bar
+        v, d = scenario_values(
+            V_tk, self.V_box, self.D, self.delta_bar, self.N, d_points=cfg.d_points
+        )
+        n_solves = 0
+        base = self._solve(xv, 1, beta, v, d)
+        n_solves += 1
+        chosen, H = base, 1
+        values = {1: base.value if base is not None else np.nan}
+        if base is not None:
+            for M in range(self.H_max, 1, -1):
+                sol = self._solve(xv, M, beta, v, d)
+                n_solves += 1
+                values[M] = sol.value if sol is not None else np.nan
+                if sol is not None and sol.value <= base.value * (1 + cfg.value_rtol) + 1e-12:
+                    chosen, H = sol, M
+                    break
+        elapsed = time.perf_counter() - t0
+        # warm starts of the next trigger: this instant's solutions shifted by H
+        self._prev = (
+            {}
+            if chosen is None
+            else {
+                M: self.nlp.shifted(self._prev.get(M, chosen.w), H)
+                for M in range(1, self.H_max + 1)
+            }
+        )
+        if chosen is None:
+            u = self._law(xv)[None, :]
+            info = SolveInfo(
+                status=SolveStatus.FALLBACK,
+                solver_status="all starts failed",
+                solve_time=elapsed,
+                fallback="terminal_law",
+                extra={"n_solves": n_solves, "values": values, "beta": beta},
+            )
+            self.log.append({"k": k, "H": 1, "beta": beta, "failed": True})
+            return ControlAction(u, info)
+        inputs = chosen.inputs[:H]
+        slack_on = bool(self.nlp.soft and chosen.slack > 1e-7)
+        info = SolveInfo(
+            status=chosen.status,
+            solver_status=chosen.solver_status,
+            solve_time=elapsed,
+            cost=chosen.value,
+            slack_active=slack_on,
+            extra={
+                "H": H,
+                "beta": beta,
+                "xi": xi,
+                "n_solves": n_solves,
+                "values": values,
+                "slack": chosen.slack,
+                "predicted_states": chosen.states,
+            },
+        )
+        self.log.append({"k": k, "H": H, "beta": beta, "xi": xi, "value": chosen.value})
+        return ControlAction(inputs, info)
+
+
+def _diameter(P: Polytope) -> float:
+    Vt = P.vertices
+    if Vt.shape[0] < 2:
+        return 0.0
+    diff = Vt[:, None, :] - Vt[None, :, :]
+    return float(np.sqrt((diff**2).sum(-1)).max())
