@@ -50,6 +50,9 @@ from ampc.control.ocp.nlp import ParametricNLP
 from ampc.estimation.base import ParameterEstimate
 from ampc.sets import Polytope, Zonotope
 
+#: A slack above this marks a softened step (state/terminal constraint relaxed).
+_SLACK_TOL = 1e-7
+
 __all__ = [
     "MinMaxConfig",
     "MinMaxSolution",
@@ -250,6 +253,7 @@ class ScenarioMinMaxNLP:
         )
         self.soft = False
         self._F = system
+        self._Q, self._R = Qm, Rm
 
     def set_soft(self, soft: bool) -> None:
         """Exact-penalty softening of state and terminal constraints on (True) or off."""
@@ -258,26 +262,30 @@ class ScenarioMinMaxNLP:
 
     # -------------------------------------------------------------- initial guesses
 
-    def rollout(
-        self, x0: np.ndarray, U: np.ndarray, v: np.ndarray, d: np.ndarray, M: int, law: Any = None
-    ) -> np.ndarray:
-        """A primal start: inputs ``U`` ``(N, n_u)`` for l < M (and all l without
-        ``law``), ``law(x)`` after, simulated in every scenario, clipped to the bounds."""
+    def rollout(self, x0: np.ndarray, v: np.ndarray, d: np.ndarray, law: Any) -> np.ndarray:
+        """A primal start: ``law(x)`` (clipped to the input box) simulated in every
+        scenario, with the epigraph variable and the slacks that make it feasible for
+        the inequality constraints."""
         N_, S, n, m = self.N, self.S, self.n_x, self.n_u
+        Qm, Rm, T = self._Q, self._R, self.terminal
         Us = np.empty((S, N_, m))
         Xs = np.empty((S, N_, n))
+        cost = np.zeros(S)
+        slack = np.zeros(S)
         for s in range(S):
             x = np.asarray(x0, float)
             for l in range(N_):
-                u = U[l] if (law is None or l < M) else law(x)
-                u = np.clip(u, -self.u_max, self.u_max)
+                u = np.clip(law(x), -self.u_max, self.u_max)
                 Us[s, l] = u
-                x = self._F.step(x, u, v[s, l], d[s, l])
-                x = np.clip(x, -1e3, 1e3)
+                cost[s] += x @ Qm @ x + u @ Rm @ u
+                x = np.clip(self._F.step(x, u, v[s, l], d[s, l]), -1e3, 1e3)
                 Xs[s, l] = x
-        gamma = 1e3
-        w = np.r_[Us.reshape(-1), Xs.reshape(-1), gamma, np.zeros(S)]
-        return w
+                slack[s] = max(slack[s], float(np.max(np.abs(x) - self.x_max)))
+            cost[s] += x @ T.P @ x
+            slack[s] = max(slack[s], float(x @ T.S @ x - T.level))
+        return np.r_[
+            Us.reshape(-1), Xs.reshape(-1), cost.max() * 1.01 + 1e-6, np.maximum(slack, 0.0) + 1e-6
+        ]
 
     def shifted(self, w: np.ndarray, H: int) -> np.ndarray:
         """The start for the next trigger: ``w`` shifted by ``H`` stages (last repeated)."""
@@ -427,7 +435,9 @@ class SelfTriggeredMinMaxMPC(Controller):
             penalty=cfg.penalty,
             solver=cfg.solver,
         )
-        self.nlp.set_soft(cfg.soft)
+        # Always solved with the exact penalty (robust convergence from infeasible starts);
+        # with ``soft=False`` a result with slack is a softened step (counted, reported).
+        self.nlp.set_soft(True)
         self.x_max = self.nlp.x_max
         self.u_max = self.nlp.u_max
         self.reset(np.zeros(self.n_x))
@@ -443,15 +453,20 @@ class SelfTriggeredMinMaxMPC(Controller):
     def _law(self, x: np.ndarray) -> np.ndarray:
         return np.clip(self.terminal.K @ x, -self.u_max, self.u_max)
 
-    def _solve(
+    def solve_p1(
         self, x: np.ndarray, M: int, beta: float, v: np.ndarray, d: np.ndarray
     ) -> MinMaxSolution | None:
-        starts = []
-        if M in self._prev:
-            starts.append(self._prev[M])
-        starts.append(self.nlp.rollout(x, np.zeros((self.N, self.n_u)), v, d, 0, self._law))
+        """The solve protocol: warm start (if any), then rollouts of the terminal law and of
+        the zero input; the best usable result (lowest objective) is kept.  A further
+        start is tried only while no usable result without slack has been found."""
+        starts: list[Any] = [self._prev[M]] if M in self._prev else []
+        starts += [self._law, lambda z: np.zeros(self.n_u)]
         best = None
         for w0 in starts:
+            if best is not None and best.slack <= _SLACK_TOL:
+                break
+            if callable(w0):
+                w0 = self.nlp.rollout(x, v, d, w0)
             sol = self.nlp.solve(x, M, beta, v, d, w0)
             if sol.status in (SolveStatus.OPTIMAL, SolveStatus.SUBOPTIMAL) and (
                 best is None or sol.value < best.value
@@ -483,13 +498,13 @@ class SelfTriggeredMinMaxMPC(Controller):
             V_tk, self.V_box, self.D, self.delta_bar, self.N, d_points=cfg.d_points
         )
         n_solves = 0
-        base = self._solve(xv, 1, beta, v, d)
+        base = self.solve_p1(xv, 1, beta, v, d)
         n_solves += 1
         chosen, H = base, 1
         values = {1: base.value if base is not None else np.nan}
         if base is not None:
             for M in range(self.H_max, 1, -1):
-                sol = self._solve(xv, M, beta, v, d)
+                sol = self.solve_p1(xv, M, beta, v, d)
                 n_solves += 1
                 values[M] = sol.value if sol is not None else np.nan
                 if sol is not None and sol.value <= base.value * (1 + cfg.value_rtol) + 1e-12:
@@ -517,7 +532,7 @@ class SelfTriggeredMinMaxMPC(Controller):
             self.log.append({"k": k, "H": 1, "beta": beta, "failed": True})
             return ControlAction(u, info)
         inputs = chosen.inputs[:H]
-        slack_on = bool(self.nlp.soft and chosen.slack > 1e-7)
+        slack_on = bool(chosen.slack > _SLACK_TOL)
         info = SolveInfo(
             status=chosen.status,
             solver_status=chosen.solver_status,

@@ -1,0 +1,62 @@
+"""Experiment ch4-self-triggered (Sec. 4.4, Table 4.1), quick form."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+
+from ampc.experiments import ch4_self_triggered as ch4
+from ampc.experiments.registry import RunSpec, get, load_all
+
+
+@pytest.fixture(scope="module")
+def quick_output():
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return ch4.run(RunSpec(seed=3, quick=True))
+
+
+def test_registered_with_both_variants() -> None:
+    load_all()
+    exp = get("ch4-self-triggered")
+    assert set(exp.controllers) == set(ch4.CONTROLLERS) | {
+        f"{c}/as_printed" for c in ch4.CONTROLLERS}
+    for m in ("J_p", "H_s", "N_s", "T_delta", "T_total", "H_s_ci95", "J_p_ci95",
+              "softened_steps"):
+        assert m in exp.metrics
+
+
+def test_repaired_variant_keeps_every_guarantee(quick_output) -> None:
+    a = quick_output.details["assumptions"]
+    assert a["repaired"]["holds"] and a["repaired"]["x0_in_XN"]
+    assert a["repaired"]["terminal_invariance_margin"] > 0
+    assert not a["as_printed"]["holds"] and a["as_printed"]["terminal_invariance_margin"] < 0
+    for c in ch4.CONTROLLERS:
+        audit = quick_output.audit[c]
+        # every plant step, also between triggers, and the true v in every set
+        assert audit["constraint_violations"] == 0
+        assert audit["solver_failures"] == 0
+        assert audit["estimator_excluded_truth"] == 0
+        assert audit["slack_steps"] == 0
+        res = quick_output.results[c]
+        assert np.all(np.abs(res.state) <= 5.0 + 1e-6)
+        assert np.all(np.abs(res.input) <= 1.5 + 1e-6)
+    for c in ("ST-AMPC", "ST-RMPC"):
+        assert quick_output.metrics[c]["H_s"] > 1.0
+    for c in ("P-AMPC", "P-RMPC"):
+        assert quick_output.metrics[c]["H_s"] == 1.0
+
+
+def test_metrics_are_consistent(quick_output) -> None:
+    for c, met in quick_output.metrics.items():
+        res = quick_output.results[c]
+        assert met["N_s"] == res.sampled.sum()
+        assert met["T_delta"] == pytest.approx(met["T_total"] / met["N_s"])
+        assert met["H_s"] == pytest.approx(res.steps / met["N_s"])
+
+
+def test_unknown_parameter_is_refused() -> None:
+    with pytest.raises(ValueError, match="unknown parameter"):
+        ch4.run(RunSpec(quick=True, parameters={"horizon": 3}))
