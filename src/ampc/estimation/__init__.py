@@ -2,7 +2,9 @@
 
 Inside: the :class:`Estimator` interface and its typed :class:`ParameterEstimate`
 (:mod:`ampc.estimation.base`); the dead-zone RLS estimator of Ch.6, eqs. (6.11a)-(6.11f)
-(:class:`DeadZoneRLS`, its state and pure update step).
+(:class:`DeadZoneRLS`, its state and pure update step); the filtered RLS estimator of Ch.3,
+eqs. (3.4)-(3.11) (:class:`FilteredRLSEstimator`); the polytopic set-membership update
+(2.16)-(2.17), with optional drift (:class:`PolytopicSetMembership`).
 """
 
 from ampc.estimation.base import Estimator, ParameterEstimate
@@ -12,12 +14,17 @@ from ampc.estimation.deadzone_rls import (
     deadzone_rls_step,
     initial_state,
 )
+from ampc.estimation.filtered_rls import FilteredRLSEstimator
+from ampc.estimation.polytopic import PolytopicSetMembership, set_membership_update
 
 __all__ = [
     "DeadZoneRLS",
     "DeadZoneRLSState",
     "Estimator",
+    "FilteredRLSEstimator",
     "ParameterEstimate",
+    "PolytopicSetMembership",
     "deadzone_rls_step",
     "initial_state",
+    "set_membership_update",
 ]
