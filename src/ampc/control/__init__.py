@@ -6,14 +6,27 @@
   :class:`NonlinearMPC`;
 * :mod:`ampc.control.almpc_design`, :mod:`ampc.control.almpc` -- Ch.6 robustness-constraint
   MPC: terminal ingredients (Lemma 6.2), feasibility conditions (6.20), ALMPC / RMPC.
+* :mod:`ampc.control.tube` -- Ch.3 tube MPC: :class:`TubeMPCProblem`, RMPC1
+  (:class:`ElasticTubeMPC`), RMPC2 (:class:`HomotheticTubeMPC`), Algorithm 3.1 and
+  Remark 3.4 (:class:`AdaptiveElasticTubeMPC`).
 """
 
 from ampc.control.almpc import ALMPC, RMPC, ALMPCConfig
 from ampc.control.base import ControlAction, Controller, SolveInfo, SolveStatus
 from ampc.control.nominal import LinearMPC, NonlinearMPC, dare_terminal, halfspaces
+from ampc.control.tube import (
+    AdaptiveElasticTubeMPC,
+    ElasticTubeMPC,
+    HomotheticTubeMPC,
+    TubeMPCProblem,
+)
 
 __all__ = [
     "ALMPC",
+    "AdaptiveElasticTubeMPC",
+    "ElasticTubeMPC",
+    "HomotheticTubeMPC",
+    "TubeMPCProblem",
     "ALMPCConfig",
     "ControlAction",
     "Controller",

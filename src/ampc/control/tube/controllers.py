@@ -1,0 +1,299 @@
+"""The tube MPCs of Chapter 3: RMPC1, RMPC2, Algorithm 3.1 and Remark 3.4.
+
+* :class:`ElasticTubeMPC` -- RMPC1 (Fleming, Kouvaritakis, Cannon 2015): elastic tubes on
+  the fixed set ``Pol(Theta_0)``, nominal model at ``theta_hat_0``, cost ``W_0``.
+* :class:`HomotheticTubeMPC` -- RMPC2 (Lorenzen, Cannon, Allgöwer 2019): homothetic tubes
+  ``alpha_l = sigma_l 1`` of the fixed shape ``V``, with the point estimate and the set of
+  the estimator passed to :func:`ampc.sim.simulate`; cost ``W_0``.
+* :class:`AdaptiveElasticTubeMPC` -- Algorithm 3.1: elastic tubes on ``Theta_{k+1}`` and
+  the nominal model ``theta_hat_{k+1}`` of the estimator, and the cost ``W_{k+1}`` of
+  Lemma 3.2 recomputed (with ``W_{k+1} <= W_k``, (3.23)) whenever the set changed;
+  ``simplified=True`` is Remark 3.4 (``W_k = W_0``).
+
+The set a controller uses is ``Theta_{k+1} = Pol(estimate.set) cap Theta_k`` (so it never
+grows, whatever the estimator), and the nominal parameter is ``estimate.theta_hat``
+projected onto it (the terminal argument needs ``theta_hat_{k+1} in Theta_{k+1}``).
+
+A failed solve applies the candidate of the proof of Theorem 3.1, ``u = K x + v_{1|k-1}``
+(the previous plan shifted), reported as :attr:`SolveStatus.FALLBACK`.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from typing import Any
+
+import numpy as np
+import scipy.optimize
+
+from ampc.control.base import ControlAction, Controller, SolveInfo, SolveStatus
+from ampc.control.ocp import DEFAULT_QP_SOLVER, QP_SOLVERS
+from ampc.control.tube.design import TubeMPCProblem, cost_matrix, parameter_polytope
+from ampc.control.tube.qp import TubeQP
+from ampc.estimation.base import ParameterEstimate
+from ampc.sets import Ellipsoid, Polytope
+
+__all__ = ["AdaptiveElasticTubeMPC", "ElasticTubeMPC", "HomotheticTubeMPC", "TubeMPC"]
+
+log = logging.getLogger(__name__)
+
+_USABLE = (SolveStatus.OPTIMAL, SolveStatus.SUBOPTIMAL)
+
+
+def _vertices(P: Polytope) -> np.ndarray | None:
+    """Vertices of ``P``, or ``None`` when float enumeration fails (degenerate sliver)."""
+    try:
+        V = np.asarray(P.minimal().vertices, dtype=float)
+    except (RuntimeError, ValueError):
+        return None
+    return V if V.ndim == 2 and V.shape[0] > 0 else None
+
+
+def project_onto(theta: np.ndarray, P: Polytope) -> np.ndarray:
+    """Euclidean projection of ``theta`` onto the polytope ``P`` (itself when inside)."""
+    if P.contains(theta, tol=1e-10):
+        return np.asarray(theta, dtype=float)
+    A, b = np.asarray(P.A), np.asarray(P.b)
+    c0 = P.chebyshev_center()[0]
+    res = scipy.optimize.minimize(
+        lambda t: 0.5 * float((t - theta) @ (t - theta)), c0, jac=lambda t: t - theta,
+        constraints=[{"type": "ineq", "fun": lambda t: b - A @ t, "jac": lambda t: -A}],
+        method="SLSQP", options={"ftol": 1e-12, "maxiter": 200})
+    t = np.asarray(res.x, dtype=float)
+    return t if P.contains(t, tol=1e-9) else c0
+
+
+class TubeMPC(Controller):
+    """Common machinery of the tube MPCs (problem P built once, updated in place).
+
+    Parameters
+    ----------
+    problem
+        :class:`~ampc.control.tube.design.TubeMPCProblem`.
+    uses_estimate
+        Read ``theta_hat`` and the set from the estimate at every step.
+    adaptive_cost
+        Recompute ``W_{k+1}`` (Lemma 3.2, (3.23)) when the set changes.
+    homothetic
+        Scalar tube sizes ``alpha_l = sigma_l 1``.
+    extra_slots
+        Vertex slots beyond those of ``Pol(Theta_0)`` (a set with more vertices than slots
+        is not taken up; the previous, larger set is kept).
+    solver
+        QP backend (one of :data:`ampc.control.ocp.QP_SOLVERS`).
+    name
+        Name in tables.
+    """
+
+    def __init__(self, problem: TubeMPCProblem, *, uses_estimate: bool, adaptive_cost: bool,
+                 homothetic: bool, extra_slots: int = 4, solver: str = DEFAULT_QP_SOLVER,
+                 name: str = "tube MPC") -> None:
+        if not isinstance(problem, TubeMPCProblem):
+            raise TypeError(f"problem must be a TubeMPCProblem, got {type(problem).__name__}")
+        if solver not in QP_SOLVERS:
+            raise ValueError(f"solver must be one of {QP_SOLVERS}, got {solver!r}")
+        self.problem = problem
+        self.n_x, self.n_u = problem.n_x, problem.n_u
+        self.name = name
+        self.uses_estimate = uses_estimate
+        self.adaptive_cost = adaptive_cost
+        self.homothetic = homothetic
+        self.solver = solver
+        d = problem.design
+        self._n_slots = d["vertices0"].shape[0] + (int(extra_slots) if uses_estimate else 0)
+        self.qp = TubeQP(problem, self._n_slots, solver=solver)
+        self.qp.set_homothetic(homothetic)
+        self._probe: TubeQP | None = None
+        self.reset(np.zeros(self.n_x))
+
+    # ------------------------------------------------------------------ data
+
+    def _initial_data(self) -> dict[str, Any]:
+        d = self.problem.design
+        return {"set": d["Theta0"], "vertices": d["vertices0"], "Hj": d["Hj0"],
+                "theta_hat": d["theta_hat0"], "W": d["W0"]}
+
+    def _load(self, qp: TubeQP, data: dict[str, Any]) -> None:
+        qp.set_model(data["theta_hat"], data["vertices"], data["Hj"])
+        qp.set_cost(data["W"])
+
+    def reset(self, x0: np.ndarray) -> None:
+        """New run: back to ``Pol(Theta_0)``, ``theta_hat_0``, ``W_0``."""
+        self.data = self._initial_data()
+        self._load(self.qp, self.data)
+        self._v_prev: np.ndarray | None = None
+        self.set_history: list[Polytope] = [self.data["set"]]
+
+    def _take_estimate(self, estimate: ParameterEstimate | None, k: int) -> bool:
+        """Update the data from ``estimate``; True when the set changed."""
+        if not self.uses_estimate:
+            return False
+        if estimate is None:
+            raise ValueError(
+                f"{self.name} needs the estimator's estimate (theta_hat and set): pass an "
+                "estimator to simulate(); it would otherwise run as the robust baseline")
+        S_new = estimate.set
+        if S_new is None:
+            raise ValueError(f"{self.name}: the estimate has no set")
+        if isinstance(S_new, Ellipsoid):
+            S_new = parameter_polytope(S_new, self.problem.n_directions)
+        if not isinstance(S_new, Polytope):
+            raise TypeError(f"{self.name}: estimate.set must be a Polytope or an Ellipsoid")
+        S_old = self.data["set"]
+        changed = False
+        V = _vertices(S_new)
+        if V is not None and not np.all(S_old.contains(V, tol=1e-10)):
+            V = _vertices(S_new & S_old)
+            S_new = S_new & S_old
+        if V is not None and V.shape[0] <= self._n_slots and not (
+            V.shape == self.data["vertices"].shape
+            and np.allclose(V, self.data["vertices"], atol=1e-12)
+        ):
+            self.data["set"], self.data["vertices"] = S_new, V
+            self.data["Hj"] = self.problem.multipliers(V)
+            changed = True
+            if self.adaptive_cost:
+                try:
+                    self.data["W"] = cost_matrix(self.problem, V, self.data["W"])
+                except Exception as exc:  # keep W_k: (3.22) still holds on the smaller set
+                    log.warning("%s: W_{k+1} LMI failed (%s); keeping W_k", self.name, exc)
+        self.data["theta_hat"] = project_onto(np.asarray(estimate.theta_hat, dtype=float),
+                                              self.data["set"])
+        return changed
+
+    # ------------------------------------------------------------------ control
+
+    def act(self, x: np.ndarray, k: int, estimate: ParameterEstimate | None = None
+            ) -> ControlAction:
+        """Solve problem P at ``x`` and apply ``u = K x + v_{0|k}``."""
+        t0 = time.perf_counter()
+        x = np.asarray(x, dtype=float).ravel()
+        changed = self._take_estimate(estimate, k)
+        if changed:
+            self.set_history.append(self.data["set"])
+        self._load(self.qp, self.data)
+        self.qp.set_state(x)
+        sol = self.qp.solve()
+        K = self.problem.K
+        extra: dict[str, Any] = {"n_vertices": int(self.data["vertices"].shape[0]),
+                                 "primal_residual": float(sol.primal_residual),
+                                 "theta_hat": self.data["theta_hat"].copy()}
+        if sol.status in _USABLE:
+            parts = self.qp.split(sol.z)
+            v = parts["v"]
+            self._v_prev = v.copy()
+            u = K @ x + v[0]
+            extra["alpha"] = parts["alpha"]
+            info = SolveInfo(SolveStatus.OPTIMAL if sol.ok else SolveStatus.SUBOPTIMAL,
+                             sol.solver_status, time.perf_counter() - t0,
+                             cost=self.qp.cost(sol.z), extra=extra)
+            return ControlAction(u[None, :], info)
+        # the candidate of Theorem 3.1: the previous plan shifted, then v = 0
+        if self._v_prev is not None and self._v_prev.shape[0] > 1:
+            v0 = self._v_prev[1]
+            self._v_prev = np.vstack([self._v_prev[1:], np.zeros((1, self.n_u))])
+            which = "shifted_previous"
+        else:
+            v0 = np.zeros(self.n_u)
+            which = "terminal_law"
+        log.warning("%s: QP failed at k=%d (%s, residual %.2e); applying %s", self.name, k,
+                    sol.solver_status, sol.primal_residual, which)
+        info = SolveInfo(SolveStatus.FALLBACK, sol.solver_status, time.perf_counter() - t0,
+                         fallback=which, extra=extra)
+        return ControlAction((K @ x + v0)[None, :], info)
+
+    # ------------------------------------------------------------------ feasibility
+
+    def _probe_qp(self, data: str) -> TubeQP:
+        if self._probe is None:
+            self._probe = TubeQP(self.problem, self._n_slots, solver=self.solver)
+            self._probe.set_homothetic(self.homothetic)
+        self._load(self._probe, self._initial_data() if data == "initial" else self.data)
+        return self._probe
+
+    def is_feasible(self, x: Any, data: str = "initial") -> bool:
+        """Whether problem P has a solution at ``x`` (``data``: ``"initial"`` -- the data at
+        ``k = 0`` -- or ``"current"`` -- what the controller has learned so far)."""
+        if data not in ("initial", "current"):
+            raise ValueError(f"data must be 'initial' or 'current', got {data!r}")
+        xv = np.asarray(x, dtype=float).ravel()
+        if xv.shape != (self.n_x,) or not np.all(np.isfinite(xv)):
+            raise ValueError(f"x must be a finite vector of length {self.n_x}")
+        qp = self._probe_qp(data)
+        qp.set_state(xv)
+        return qp.solve().status in _USABLE
+
+    def feasible_region(self, data: str = "initial", n_rays: int = 64,
+                        radius_cap: float = 1e4) -> Polytope:
+        """Inner estimate of the feasible region of P: hull of its exact boundary on rays.
+
+        Along each of ``n_rays`` directions ``d`` (even angles in 2-D, seeded Gaussian
+        directions otherwise) one LP gives ``t* = max {t : P feasible at x = t d}`` (the
+        feasible region is the projection of a polyhedron: convex, containing the origin);
+        the convex hull of the points ``t* d`` lies inside the region (an inner estimate,
+        exact at those points; capped at ``radius_cap`` when the region is unbounded).
+        """
+        if data not in ("initial", "current"):
+            raise ValueError(f"data must be 'initial' or 'current', got {data!r}")
+        qp = self._probe_qp(data).qp
+        n = self.n_x
+        if n == 2:
+            ang = 2 * np.pi * np.arange(n_rays) / n_rays
+            D = np.column_stack([np.cos(ang), np.sin(ang)])
+        else:
+            D = np.random.default_rng(0).standard_normal((n_rays, n))
+            D = np.vstack([np.eye(n), -np.eye(n), D])
+            D /= np.linalg.norm(D, axis=1, keepdims=True)
+        A = qp.A.tocsc()
+        l, u = qp.l.copy(), qp.u.copy()
+        x0_rows = qp._params["x0"].index
+        l[x0_rows], u[x0_rows] = 0.0, 0.0
+        pts = []
+        import scipy.sparse as sp
+
+        fin_u, fin_l = np.isfinite(u), np.isfinite(l)
+        for dvec in D:
+            col = np.zeros(A.shape[0])
+            col[x0_rows] = -dvec
+            Aa = sp.hstack([sp.csc_matrix(col[:, None]), A]).tocsr()
+            A_ub = sp.vstack([Aa[fin_u], -Aa[fin_l]])
+            b_ub = np.concatenate([u[fin_u], -l[fin_l]])
+            c = np.zeros(Aa.shape[1])
+            c[0] = -1.0
+            bounds = [(0.0, radius_cap)] + [(None, None)] * A.shape[1]
+            res = scipy.optimize.linprog(c, A_ub=A_ub, b_ub=b_ub, bounds=bounds,
+                                         method="highs")
+            t = float(res.x[0]) if res.status == 0 else 0.0
+            pts.append(t * dvec)
+        return Polytope.from_vertices(np.array(pts))
+
+
+class ElasticTubeMPC(TubeMPC):
+    """RMPC1: elastic tube MPC on the fixed ``Pol(Theta_0)`` (Fleming et al. 2015)."""
+
+    def __init__(self, problem: TubeMPCProblem, *, solver: str = DEFAULT_QP_SOLVER,
+                 name: str = "RMPC1") -> None:
+        super().__init__(problem, uses_estimate=False, adaptive_cost=False, homothetic=False,
+                         solver=solver, name=name)
+
+
+class HomotheticTubeMPC(TubeMPC):
+    """RMPC2: homothetic tubes with the estimator's point estimate and set (Lorenzen 2019)."""
+
+    def __init__(self, problem: TubeMPCProblem, *, solver: str = DEFAULT_QP_SOLVER,
+                 extra_slots: int = 4, name: str = "RMPC2") -> None:
+        super().__init__(problem, uses_estimate=True, adaptive_cost=False, homothetic=True,
+                         extra_slots=extra_slots, solver=solver, name=name)
+
+
+class AdaptiveElasticTubeMPC(TubeMPC):
+    """Algorithm 3.1 (``simplified=False``) or Remark 3.4 (``simplified=True``)."""
+
+    def __init__(self, problem: TubeMPCProblem, simplified: bool = False, *,
+                 solver: str = DEFAULT_QP_SOLVER, extra_slots: int = 4,
+                 name: str | None = None) -> None:
+        super().__init__(problem, uses_estimate=True, adaptive_cost=not simplified,
+                         homothetic=False, extra_slots=extra_slots, solver=solver,
+                         name=name or ("Remark3.4" if simplified else "Alg3.1"))
+        self.simplified = bool(simplified)

@@ -1,0 +1,462 @@
+"""Offline components of the tube MPCs of Chapter 3 (Sec. 3.4).
+
+* :class:`TubeMPCProblem` -- the data of problem P: system (3.1), mixed constraints (3.2)
+  ``F x + G u <= 1``, parameter set ``Theta_0``, weights, horizon, prestabilising gain
+  ``K`` of (3.3) (designed by an LMI when not given, checked when given), optional additive
+  disturbance set ``W``; and the offline design computed from them:
+* the tube shape ``V`` (``{e : V e <= 1}`` lambda-contractive for ``Co{phi(theta^j)}``,
+  :func:`tube_shape`);
+* ``H`` with ``H V = F + G K`` and the multipliers ``H^j`` with ``H^j V = V phi^j``
+  (Proposition 3.1), here from one *affine* multiplier ``H(theta) = H_c + sum_i theta_i H_i``
+  (:func:`affine_multiplier`, one LP per row) so that the vertex multipliers of a smaller
+  parameter set are convex combinations of those of a larger one;
+* the RPI set ``Z_k``, ``D_k`` with ``D_k V = V_k``, and ``M_k``, ``gamma_k`` of
+  Proposition 3.2 / (3.17)-(3.18) (:func:`proposition_3_2`);
+* the cost matrix ``W_{k+1}`` of Lemma 3.2 with (3.23) (:func:`cost_matrix`).
+
+See ``docs/reproduction.md`` (Chapter 3) for the choices and why the QP's terminal
+condition is written as it is.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import scipy.optimize
+
+from ampc._validation import as_int, as_matrix, as_scalar, as_spd
+from ampc.errors import ConvergenceError, EmptySetError, InfeasibleProblemError
+from ampc.invariance import (
+    contractive_polytope,
+    invariant_recursion,
+    nonnegative_multipliers,
+    tube_shape_matrix,
+)
+from ampc.lmi import (
+    augmented_dynamics,
+    augmented_stage_cost,
+    common_lyapunov_matrix,
+    robust_cost_matrix,
+    robust_state_feedback,
+)
+from ampc.sets import Ellipsoid, Polytope
+from ampc.sets.ellipsoid import default_directions
+
+__all__ = [
+    "AffineMultiplier",
+    "Proposition32",
+    "TubeMPCProblem",
+    "affine_multiplier",
+    "cost_matrix",
+    "parameter_polytope",
+    "proposition_3_2",
+    "rpi_set",
+    "tube_shape",
+]
+
+log = logging.getLogger(__name__)
+
+
+def parameter_polytope(theta_set: Polytope | Ellipsoid, n_directions: int | None = None
+                       ) -> Polytope:
+    """``Pol(Theta)``: a polytope itself, or the tangent polytope of an ellipsoid (Sec. 3.4.1)."""
+    if isinstance(theta_set, Polytope):
+        return theta_set
+    if isinstance(theta_set, Ellipsoid):
+        n = theta_set.dim
+        k = n_directions or (2 if n == 1 else (8 if n == 2 else 2 * n + 2 * n * n))
+        return theta_set.outer_polytope(directions=default_directions(n, k))
+    raise TypeError(f"theta_set must be a Polytope or an Ellipsoid, got {type(theta_set).__name__}")
+
+
+def tube_shape(phi_vertices: list[np.ndarray], FK: np.ndarray, lam: float) -> np.ndarray:
+    """Tube shape ``V`` of Sec. 3.4.1: ``{e : V e <= 1}`` lambda-contractive for ``Co{phi^j}``.
+
+    The maximal lambda-contractive polytope (:func:`ampc.invariance.contractive_polytope`)
+    inside ``X_V = {x : (F + G K) x <= 1}``; when ``X_V`` is unbounded (constraints that do
+    not bound every state) it is intersected with the box ``|x_i| <= 1 / min_i ||F_i + G_i K||``
+    (the scale of the constraints; the scale of ``V`` is immaterial, the tube parameters
+    ``alpha`` scale it).
+    """
+    n = FK.shape[1]
+    X = Polytope(FK, np.ones(FK.shape[0]))
+    if not X.is_bounded:
+        r = 1.0 / float(np.min(np.linalg.norm(FK, axis=1)))
+        X = Polytope(np.vstack([FK, np.eye(n), -np.eye(n)]),
+                     np.concatenate([np.ones(FK.shape[0]), r * np.ones(2 * n)]))
+    S = contractive_polytope(phi_vertices, lam, X)
+    return tube_shape_matrix(S)
+
+
+@dataclass(frozen=True)
+class AffineMultiplier:
+    """``H(theta) = H_c + sum_i theta_i H_i`` with ``H(theta) V = V phi(theta)``, eq. (3.15b).
+
+    ``H(theta) >= 0`` on the vertices of the parameter polytope it was computed for (hence
+    on the polytope); ``rate`` is the largest row sum there (``max_j ||H^j||_inf``).
+    """
+
+    Hc: np.ndarray
+    Hi: tuple[np.ndarray, ...]
+    rate: float
+
+    def __call__(self, theta: np.ndarray) -> np.ndarray:
+        H = self.Hc.copy()
+        for t, Hi in zip(np.asarray(theta, dtype=float).ravel(), self.Hi, strict=True):
+            H += t * Hi
+        return H
+
+
+def affine_multiplier(V: np.ndarray, phi0: np.ndarray, phis: list[np.ndarray],
+                      vertices: np.ndarray) -> AffineMultiplier:
+    """The affine multiplier of :class:`AffineMultiplier` with the smallest vertex row sums.
+
+    Row ``r`` solves one LP in ``(h_c, h_1, ..., h_p, t)``: ``V' h_c = (V phi_0)_r'``,
+    ``V' h_i = (V Phi_i)_r'`` (``Phi_i = A_i + B_i K``), ``h_c + sum_i theta^j_i h_i >= 0``
+    and ``1'(h_c + sum_i theta^j_i h_i) <= t`` for every vertex ``theta^j``; minimise ``t``.
+    Why affine: for a vertex ``theta' = sum_j mu_j theta^j`` of a smaller set,
+    ``H(theta') = sum_j mu_j H(theta^j)``, so the tube constraints (3.15b) of the smaller
+    set are implied by those of the larger one -- the recursive feasibility argument of
+    Theorem 3.1 survives the change of vertices. (Vertex-wise LPs, as the thesis writes
+    them, give smaller row sums but no such implication.)
+
+    Raises
+    ------
+    InfeasibleProblemError
+        No affine non-negative multiplier exists (named row).
+    """
+    nv, n = V.shape
+    p = len(phis)
+    Tv = np.asarray(vertices, dtype=float).reshape(-1, p)
+    nj = Tv.shape[0]
+    nvar = (p + 1) * nv + 1
+    # equality blocks: V' h_c = m_c, V' h_i = m_i
+    A_eq = np.zeros(((p + 1) * n, nvar))
+    for blk in range(p + 1):
+        A_eq[blk * n:(blk + 1) * n, blk * nv:(blk + 1) * nv] = V.T
+    ub_rows, ub_rhs = [], []
+    for j in range(nj):
+        coef = np.concatenate([[1.0], Tv[j]])
+        # -(h_c + sum theta_i h_i) <= 0 (non-negativity, nv rows)
+        M = np.zeros((nv, nvar))
+        for blk in range(p + 1):
+            M[:, blk * nv:(blk + 1) * nv] = -coef[blk] * np.eye(nv)
+        ub_rows.append(M)
+        ub_rhs.append(np.zeros(nv))
+        # row sum <= t
+        s = np.zeros((1, nvar))
+        for blk in range(p + 1):
+            s[0, blk * nv:(blk + 1) * nv] = coef[blk]
+        s[0, -1] = -1.0
+        ub_rows.append(s)
+        ub_rhs.append(np.zeros(1))
+    A_ub = np.vstack(ub_rows)
+    b_ub = np.concatenate(ub_rhs)
+    c = np.zeros(nvar)
+    c[-1] = 1.0
+    Hc = np.zeros((nv, nv))
+    His = [np.zeros((nv, nv)) for _ in range(p)]
+    rate = 0.0
+    targets = [V @ phi0] + [V @ P for P in phis]
+    for r in range(nv):
+        b_eq = np.concatenate([t[r] for t in targets])
+        res = scipy.optimize.linprog(c, A_ub=A_ub, b_ub=b_ub, A_eq=A_eq, b_eq=b_eq,
+                                     bounds=[(None, None)] * nvar, method="highs")
+        if res.status != 0:
+            raise InfeasibleProblemError(
+                f"affine tube multiplier: LP for row {r} failed ({res.message})")
+        x = res.x
+        Hc[r] = x[:nv]
+        for i in range(p):
+            His[i][r] = x[(i + 1) * nv:(i + 2) * nv]
+        rate = max(rate, float(x[-1]))
+    return AffineMultiplier(Hc=Hc, Hi=tuple(His), rate=rate)
+
+
+def rpi_set(phi_vertices: list[np.ndarray], FK: np.ndarray, *, W: Polytope | None = None,
+            box: float | None = None) -> Polytope:
+    """``Z_k``: maximal RPI set of ``x+ in Co{phi^j} x (+ W)`` in ``{(F + G K) x <= 1}``.
+
+    With unbounded constraints the recursion may not terminate; then (and whenever ``box``
+    is given) the set is computed inside the box ``|x|_inf <= box`` as well.
+    """
+    n = FK.shape[1]
+    X = Polytope(FK, np.ones(FK.shape[0]))
+    if box is not None:
+        X = Polytope(np.vstack([FK, np.eye(n), -np.eye(n)]),
+                     np.concatenate([np.ones(FK.shape[0]), box * np.ones(2 * n)]))
+    try:
+        return invariant_recursion(phi_vertices, X, W=W, max_iter=200, name="phi").set
+    except ConvergenceError:
+        if box is not None:
+            raise
+        r = 100.0 / float(np.min(np.linalg.norm(FK, axis=1)))
+        return rpi_set(phi_vertices, FK, W=W, box=r)
+
+
+@dataclass(frozen=True)
+class Proposition32:
+    """``M_k``, ``gamma_k`` of Proposition 3.2 / (3.18) and the terms of (3.17) per ``l``.
+
+    ``gamma_lower[l]``, ``gamma_upper[l]`` are the two sides of (3.18) at ``l``; ``M`` is
+    the smallest ``l`` with ``gamma_lower[l] <= gamma_upper[l]`` and
+    ``gamma = gamma_upper[M]`` (the choice in the text below Assumption 3.2).
+    """
+
+    M: int
+    gamma: float
+    gamma_lower: tuple[float, ...]
+    gamma_upper: tuple[float, ...]
+    H_norm: float
+    Hj_norm: float
+
+
+def proposition_3_2(Z: Polytope, V: np.ndarray, H: np.ndarray, Hj: list[np.ndarray],
+                    phis: list[np.ndarray], phi_hat: np.ndarray, FK: np.ndarray,
+                    max_l: int = 60) -> Proposition32:
+    """(3.17)-(3.18) as printed: ``Z^j_{l|k} = (phi^j)^l Z_k`` and its three support terms.
+
+    ``f^j_l = max_{z in Z^j_l} (F + G K) z``, ``c^j_l = max_{z in Z^j_l} V (phi^j - phi_hat) z``,
+    ``g^j_l = max_{z_1, z_2 in Z^j_l} V phi^j (z_1 - z_2)``;
+    ``gamma_lower = max_j (||c^j||_inf + ||g^j||_inf) / (1 - max_j ||H^j||_inf)``,
+    ``gamma_upper = (1 - max_j ||f^j||_inf) / ||H||_inf``. The supports are maxima over the
+    mapped vertices of ``Z_k`` (exact for a bounded ``Z_k``).
+
+    Raises
+    ------
+    InfeasibleProblemError
+        ``max_j ||H^j||_inf >= 1`` (no ``A_k``) or no ``l <= max_l`` satisfies (3.18).
+    """
+    Hj_norm = max(float(np.max(np.sum(np.abs(M), axis=1))) for M in Hj)
+    H_norm = float(np.max(np.sum(np.abs(H), axis=1)))
+    if Hj_norm >= 1.0:
+        raise InfeasibleProblemError(
+            f"Proposition 3.2: max_j ||H^j||_inf = {Hj_norm:.4g} >= 1, the set A_k is empty")
+    Zv = Z.vertices
+    lows, ups = [], []
+    pts = [Zv.copy() for _ in phis]
+    for ell in range(max_l + 1):
+        f = c = 0.0
+        for P, Y in zip(phis, pts, strict=True):
+            f = max(f, float(np.max(np.abs(np.max(Y @ FK.T, axis=0)))))
+            c_vec = np.max(Y @ (V @ (P - phi_hat)).T, axis=0)
+            proj = Y @ (V @ P).T
+            g_vec = np.max(proj, axis=0) - np.min(proj, axis=0)
+            c = max(c, float(np.max(np.abs(c_vec))) + float(np.max(np.abs(g_vec))))
+        low = c / (1.0 - Hj_norm)
+        up = (1.0 - f) / H_norm
+        lows.append(low)
+        ups.append(up)
+        if low <= up:
+            return Proposition32(M=ell, gamma=up, gamma_lower=tuple(lows),
+                                 gamma_upper=tuple(ups), H_norm=H_norm, Hj_norm=Hj_norm)
+        pts = [Y @ P.T for P, Y in zip(phis, pts, strict=True)]
+    raise InfeasibleProblemError(f"Proposition 3.2: no l <= {max_l} satisfies (3.18)")
+
+
+def cost_matrix(problem: TubeMPCProblem, vertices: np.ndarray,
+                W_prev: np.ndarray | None = None) -> np.ndarray:
+    """``W_{k+1}`` of Lemma 3.2 on the vertices of ``Theta_{k+1}``, with ``W <= W_prev`` (3.23).
+
+    Minimum-trace solution of (3.22) at every vertex (:func:`ampc.lmi.robust_cost_matrix`).
+    """
+    s = problem.system
+    Psi = [augmented_dynamics(s.A(t), s.B(t), problem.K, problem.N) for t in vertices]
+    return robust_cost_matrix(Psi, problem.Qbar, W_prev).W
+
+
+def _quadratically_stable(mats: list[np.ndarray]) -> bool:
+    try:
+        common_lyapunov_matrix(mats)
+    except InfeasibleProblemError:
+        return False
+    return True
+
+
+@dataclass(frozen=True)
+class TubeMPCProblem:
+    """Problem data of the tube MPCs of Ch.3 and the offline design (Sec. 3.4).
+
+    Parameters
+    ----------
+    system
+        :class:`~ampc.models.LinearParametricSystem` (3.1).
+    F, G
+        Mixed constraints (3.2) ``F x + G u <= 1``, shapes ``(n_c, n_x)``, ``(n_c, n_u)``.
+        The set need not be bounded in ``x``.
+    theta_set
+        ``Theta_0``: a :class:`~ampc.sets.Polytope` or an :class:`~ampc.sets.Ellipsoid`
+        (its tangent polytope ``Pol(Theta_0)`` is used).
+    Q, R
+        Weights (``Q > 0``, ``R > 0``).
+    N
+        Horizon.
+    K
+        Prestabilising gain of (3.3); ``None``: designed by the LMI of
+        :func:`ampc.lmi.robust_state_feedback` on the vertices of ``Pol(Theta_0)``. A given
+        ``K`` must make ``phi(theta)`` quadratically stable on ``Pol(Theta_0)``.
+    disturbance_set
+        Optional polytope ``W`` of ``x+ = A(theta) x + B(theta) u + w`` (an extension: its
+        support ``h_W(V_i)`` is added to the tube recursion (3.15b)).
+    contraction
+        Contraction rate ``lambda`` of the tube shape.
+    terminal_steps
+        ``M`` (``None``: ``M_0`` of Proposition 3.2 as printed).
+    n_directions
+        Directions of ``Pol(.)`` for an ellipsoidal ``Theta_0``.
+
+    Raises
+    ------
+    ValueError
+        Shapes, non-finite data, an empty constraint set, ``K`` not stabilising.
+    """
+
+    system: Any
+    F: Any
+    G: Any
+    theta_set: Any
+    Q: Any
+    R: Any
+    N: int = 10
+    K: Any = None
+    disturbance_set: Any = None
+    contraction: float = 0.9
+    terminal_steps: int | None = None
+    n_directions: int | None = None
+    design: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
+
+    def __post_init__(self) -> None:
+        s = self.system
+        if not (hasattr(s, "A0") and hasattr(s, "vertex_matrices")):
+            raise TypeError(f"system must be a LinearParametricSystem, got {type(s).__name__}")
+        n, m, p = s.n_x, s.n_u, s.n_theta
+        if p == 0:
+            raise ValueError("system has no uncertain parameters (n_theta = 0)")
+        F = as_matrix("F", self.F, (None, n))
+        G = as_matrix("G", np.asarray(self.G, dtype=float).reshape(F.shape[0], -1)
+                      if np.size(self.G) == F.shape[0] * m else self.G, (F.shape[0], m))
+        if F.shape[0] == 0:
+            raise ValueError("F, G: the constraint set (3.2) has no rows")
+        # an empty constraint set: {(x,u) : F x + G u <= 1} must contain the origin
+        # strictly (1 > 0 always holds), so only a zero row with bound 1 >= 0 is fine;
+        # check non-emptiness of the state-input set under u = K x below.
+        object.__setattr__(self, "F", F)
+        object.__setattr__(self, "G", G)
+        Q = as_spd("Q", self.Q, n)
+        R = as_spd("R", self.R, m)
+        object.__setattr__(self, "Q", Q)
+        object.__setattr__(self, "R", R)
+        object.__setattr__(self, "N", as_int("N", self.N))
+        lam = as_scalar("contraction", self.contraction, positive=True)
+        if lam >= 1.0:
+            raise ValueError(f"contraction must lie in (0, 1), got {lam}")
+        if not isinstance(self.theta_set, Polytope | Ellipsoid):
+            raise TypeError("theta_set must be a Polytope or an Ellipsoid")
+        if self.theta_set.dim != p:
+            raise ValueError(f"theta_set has dimension {self.theta_set.dim}, expected {p}")
+        T0 = parameter_polytope(self.theta_set, self.n_directions)
+        if T0.is_empty:
+            raise EmptySetError("theta_set is empty")
+        if not T0.is_bounded:
+            raise ValueError("theta_set must be bounded")
+        verts = np.asarray(T0.vertices)
+        A_v, B_v = s.vertex_matrices(verts)
+        if self.K is None:
+            K = robust_state_feedback(list(zip(A_v, B_v, strict=True)), Q, R).K
+        else:
+            K = as_matrix("K", np.asarray(self.K, dtype=float).reshape(m, n)
+                          if np.size(self.K) == m * n else self.K, (m, n))
+        phis = [A + B @ K for A, B in zip(A_v, B_v, strict=True)]
+        if not _quadratically_stable(phis):
+            raise ValueError(
+                "K does not make A(theta) + B(theta) K quadratically stable on Pol(Theta_0) "
+                "(required below eq. (3.3))")
+        object.__setattr__(self, "K", K)
+        W = self.disturbance_set
+        if W is not None:
+            if not isinstance(W, Polytope):
+                raise TypeError("disturbance_set must be a Polytope or None")
+            if W.dim != n:
+                raise ValueError(f"disturbance_set has dimension {W.dim}, expected {n}")
+            if W.is_empty or not W.is_bounded or not W.contains(np.zeros(n)):
+                raise ValueError("disturbance_set must be bounded and contain the origin")
+        FK = F + G @ K
+        V = tube_shape(phis, FK, lam)
+        H = nonnegative_multipliers(V, FK)
+        phi0 = s.A0 + s.B0 @ K
+        Phis = [Ai + Bi @ K for Ai, Bi in zip(s.A_list, s.B_list, strict=True)]
+        try:
+            aff = affine_multiplier(V, phi0, Phis, verts)
+        except InfeasibleProblemError:
+            aff = None
+        if aff is not None and aff.rate >= 1.0:
+            aff = None
+        if aff is None:
+            log.warning("no affine tube multiplier with row sums < 1; using vertex LPs")
+        Hj0 = [aff(t) if aff is not None else nonnegative_multipliers(V, V @ P)
+               for t, P in zip(verts, phis, strict=True)]
+        w_bar = np.zeros(V.shape[0]) if W is None else np.asarray(W.support(V), dtype=float)
+        theta_hat0 = (self.theta_set.center if isinstance(self.theta_set, Ellipsoid)
+                      else T0.chebyshev_center()[0])
+        phi_hat0 = s.A(theta_hat0) + s.B(theta_hat0) @ K
+        Z0 = rpi_set(phis, FK, W=W)
+        D0 = nonnegative_multipliers(V, tube_shape_matrix(Z0))
+        try:
+            prop = proposition_3_2(Z0, V, H, Hj0, phis, phi_hat0, FK)
+        except InfeasibleProblemError as exc:
+            log.warning("Proposition 3.2: %s", exc)
+            prop = None
+        M = (prop.M if prop is not None else 0) if self.terminal_steps is None else as_int(
+            "terminal_steps", self.terminal_steps, minimum=0)
+        Qbar = augmented_stage_cost(Q, R, K, self.N)
+        self.design.update(
+            Theta0=T0, vertices0=verts, phis0=phis, FK=FK, V=V, H=H, affine=aff, Hj0=Hj0,
+            w_bar=w_bar, theta_hat0=np.asarray(theta_hat0, dtype=float), Z0=Z0, D0=D0,
+            prop32=prop, M=M, gamma_box=1.0 / float(np.max(np.sum(H, axis=1))), Qbar=Qbar,
+        )
+        self.design["W0"] = cost_matrix(self, verts)
+
+    # convenient read-only views of the design
+    @property
+    def n_x(self) -> int:
+        return int(self.system.n_x)
+
+    @property
+    def n_u(self) -> int:
+        return int(self.system.n_u)
+
+    @property
+    def n_theta(self) -> int:
+        return int(self.system.n_theta)
+
+    @property
+    def V(self) -> np.ndarray:
+        """Tube shape matrix ``V`` (``n_v x n_x``)."""
+        return self.design["V"]
+
+    @property
+    def Qbar(self) -> np.ndarray:
+        """``Qbar`` of (3.21)."""
+        return self.design["Qbar"]
+
+    @property
+    def Theta0(self) -> Polytope:
+        """``Pol(Theta_0)``."""
+        return self.design["Theta0"]
+
+    @property
+    def M(self) -> int:
+        """Number of terminal tube steps ``M``."""
+        return int(self.design["M"])
+
+    def multipliers(self, vertices: np.ndarray) -> list[np.ndarray]:
+        """``H^j`` at the given parameter vertices (affine multiplier, or vertex LPs)."""
+        aff = self.design["affine"]
+        s = self.system
+        if aff is not None:
+            return [aff(t) for t in vertices]
+        return [nonnegative_multipliers(self.V, self.V @ (s.A(t) + s.B(t) @ self.K))
+                for t in vertices]

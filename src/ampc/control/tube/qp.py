@@ -1,0 +1,262 @@
+"""Problem P of Sec. 3.4.4 as one sparse QP, built once and updated in place.
+
+Decision vector ``(v_0..v_{N-1}, z_0..z_L, alpha_0..alpha_L, sigma_0..sigma_L)`` with
+``L = N + M``; rows:
+
+* ``z_0 = x_k`` (the constraint of P);
+* (3.13) ``z_{l+1} = phi_hat z_l + B_hat v_l`` (``v_l = 0`` for ``l >= N``), with
+  ``phi_hat = A(theta_hat) + B(theta_hat) K``: the nominal model under ``u = K x + v``;
+* (3.15a) ``H alpha_l + (F + G K) z_l + G v_l <= 1`` for ``l = 0..L``;
+* (3.15b) ``alpha_{l+1} >= H^j alpha_l + V (Dphi^j z_l + DB^j v_l) + w_bar`` for every
+  vertex slot ``j`` and ``l = 0..L-1`` (``w_bar = h_W(V_i)``, zero without a disturbance);
+* ``alpha_0 >= 0`` (``e_{0|k} = 0`` lies in ``S_{0|k}``);
+* terminal: ``0 <= alpha_L + V z_L <= gamma 1`` with ``gamma = 1 / ||H||_inf`` -- the
+  tube ``z_L (+) S_L = {x : V x <= alpha_L + V z_L}`` inside ``gamma {x : V x <= 1}``, a set
+  that is invariant for every ``phi(theta)`` and inside the constraints (see
+  ``docs/reproduction.md``: this is how (3.20a,b) are made rigorous);
+* homothetic rows ``alpha_{l,i} - sigma_l = 0`` (RMPC2), relaxed to ``(-inf, inf)`` for the
+  elastic tubes.
+
+Cost ``J_k = xi' W xi`` with ``xi = (z_0, v) = (x_k, v)`` (problem P): ``v' W_vv v +
+2 x' W_xv v`` plus the constant ``x' W_xx x``.
+
+Vertex slots: the QP has a fixed number of vertex slots; a parameter set with fewer
+vertices repeats its first vertex (repeated rows are redundant).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+
+from ampc.control.ocp import DEFAULT_QP_SOLVER, ParametricQP, QPSolution
+
+__all__ = ["TubeQP"]
+
+
+class _Builder:
+    """COO triplets with named blocks whose entries are parameters."""
+
+    def __init__(self) -> None:
+        self.r: list[np.ndarray] = []
+        self.c: list[np.ndarray] = []
+        self.v: list[np.ndarray] = []
+        self.params: dict[str, tuple[list[np.ndarray], list[np.ndarray]]] = {}
+        self.m = 0
+
+    def block(self, r0: int, c0: int, M: np.ndarray, param: str | None = None) -> None:
+        M = np.atleast_2d(np.asarray(M, dtype=float))
+        ii, jj = np.meshgrid(np.arange(M.shape[0]), np.arange(M.shape[1]), indexing="ij")
+        rr, cc = (ii + r0).ravel(), (jj + c0).ravel()
+        self.r.append(rr)
+        self.c.append(cc)
+        self.v.append(M.ravel())
+        if param is not None:
+            pr, pc = self.params.setdefault(param, ([], []))
+            pr.append(rr)
+            pc.append(cc)
+
+    def matrix(self, n: int) -> sp.csc_matrix:
+        """CSC with every declared entry structural (scipy keeps explicit zeros here)."""
+        r, c, v = (np.concatenate(a) for a in (self.r, self.c, self.v))
+        A = sp.csc_matrix((v, (r, c)), shape=(self.m, n))
+        A.sum_duplicates()
+        A.sort_indices()
+        return A
+
+
+class TubeQP:
+    """The QP of problem P for one :class:`~ampc.control.tube.design.TubeMPCProblem`.
+
+    Parameters
+    ----------
+    problem
+        The problem and its offline design.
+    n_slots
+        Number of parameter-vertex slots.
+    solver
+        Backend of :class:`~ampc.control.ocp.ParametricQP` (an exact one: the tube
+        guarantees need a primal residual <= 1e-7).
+    """
+
+    def __init__(self, problem: Any, n_slots: int, solver: str = DEFAULT_QP_SOLVER) -> None:
+        d = problem.design
+        self.problem = problem
+        n, m, N, M = problem.n_x, problem.n_u, problem.N, problem.M
+        L = N + M
+        V, H, FK = d["V"], d["H"], d["FK"]
+        nv, nF = V.shape[0], FK.shape[0]
+        self.n, self.m_u, self.N, self.L, self.nv, self.n_slots = n, m, N, L, nv, n_slots
+        iv = 0
+        iz = N * m
+        ia = iz + (L + 1) * n
+        isg = ia + (L + 1) * nv
+        nz = isg + (L + 1)
+        self.iv, self.iz, self.ia, self.isg, self.nz = iv, iz, ia, isg, nz
+
+        def vi(l: int) -> int:
+            return iv + l * m
+
+        def zi(l: int) -> int:
+            return iz + l * n
+
+        def ai(l: int) -> int:
+            return ia + l * nv
+
+        b = _Builder()
+        lo: list[np.ndarray] = []
+        hi: list[np.ndarray] = []
+        bparams: dict[str, np.ndarray] = {}
+
+        def rows(k: int, lower: np.ndarray | float, upper: np.ndarray | float,
+                 name: str | None = None) -> int:
+            r0 = b.m
+            b.m += k
+            lo.append(np.broadcast_to(np.asarray(lower, dtype=float), (k,)).copy())
+            hi.append(np.broadcast_to(np.asarray(upper, dtype=float), (k,)).copy())
+            if name is not None:
+                bparams[name] = np.concatenate([bparams.get(name, np.zeros(0, int)),
+                                                np.arange(r0, r0 + k)])
+            return r0
+
+        eye_n = np.eye(n)
+        # z_0 = x_k
+        r = rows(n, 0.0, 0.0, "x0")
+        b.block(r, zi(0), eye_n)
+        # (3.13)
+        phi0 = d["phis0"][0]
+        B0 = problem.system.B0
+        for ell in range(L):
+            r = rows(n, 0.0, 0.0)
+            b.block(r, zi(ell + 1), eye_n)
+            b.block(r, zi(ell), -phi0, "phi_hat")
+            if ell < N:
+                b.block(r, vi(ell), -B0, "B_hat")
+        # (3.15a)
+        for ell in range(L + 1):
+            r = rows(nF, -np.inf, 1.0)
+            b.block(r, ai(ell), H)
+            b.block(r, zi(ell), FK)
+            if ell < N:
+                b.block(r, vi(ell), problem.G)
+        # (3.15b)
+        w_bar = d["w_bar"]
+        for ell in range(L):
+            for _j in range(n_slots):
+                r = rows(nv, w_bar, np.inf)
+                b.block(r, ai(ell + 1), np.eye(nv))
+                b.block(r, ai(ell), -np.ones((nv, nv)) * 0.0, "Hj")
+                b.block(r, zi(ell), np.zeros((nv, n)), "dphi")
+                if ell < N:
+                    b.block(r, vi(ell), np.zeros((nv, m)), "dB")
+        # alpha_0 >= 0
+        r = rows(nv, 0.0, np.inf)
+        b.block(r, ai(0), np.eye(nv))
+        # terminal 0 <= alpha_L + V z_L <= gamma
+        r = rows(nv, 0.0, d["gamma_box"])
+        b.block(r, ai(L), np.eye(nv))
+        b.block(r, zi(L), V)
+        # homothetic rows
+        for ell in range(L + 1):
+            r = rows(nv, -np.inf, np.inf, "homothetic")
+            b.block(r, ai(ell), np.eye(nv))
+            b.block(r, isg + ell, -np.ones((nv, 1)))
+        A = b.matrix(nz)
+        self._param_rc = {k: (np.concatenate(v[0]), np.concatenate(v[1]))
+                          for k, v in b.params.items()}
+        # cost: v' W_vv v (P = 2 W_vv) on the v block
+        Nm = N * m
+        P = sp.lil_matrix((nz, nz))
+        W0 = d["W0"]
+        P[:Nm, :Nm] = 2.0 * W0[n:, n:] + 1e-12 * np.eye(Nm)
+        P = sp.csc_matrix(P)
+        iu = np.triu_indices(Nm)
+        q = np.zeros(nz)
+        self.qp = ParametricQP(P, q, A, np.concatenate(lo), np.concatenate(hi),
+                               solver=solver, residual_tol=1e-7, name="tube MPC (problem P)")
+        for k, (rr, cc) in self._param_rc.items():
+            self.qp.add_parameter(k, "A", (rr, cc))
+        for k, idx in bparams.items():
+            if k == "homothetic":
+                self.qp.add_parameter("homothetic_l", "l", idx)
+                self.qp.add_parameter("homothetic_u", "u", idx)
+            else:
+                self.qp.add_parameter(k, "bounds", idx)
+        self.qp.add_parameter("W_vv", "P", iu)
+        self.qp.add_parameter("q_v", "q", np.arange(Nm))
+        self._iu = iu
+        self.W = W0
+        self.x = np.zeros(n)
+        self.set_cost(W0)
+
+    # ------------------------------------------------------------------ updates
+
+    def set_state(self, x: np.ndarray) -> None:
+        """``z_0 = x_k`` and the linear cost term ``2 W_vx x``."""
+        self.x = np.asarray(x, dtype=float).copy()
+        n = self.n
+        self.qp.set_parameters(x0=self.x, q_v=2.0 * self.W[n:, :n] @ self.x)
+
+    def set_cost(self, W: np.ndarray) -> None:
+        """``W_{k+1}`` of Lemma 3.2."""
+        n = self.n
+        self.W = np.asarray(W, dtype=float)
+        Wvv = 2.0 * self.W[n:, n:] + 1e-12 * np.eye(self.W.shape[0] - n)
+        self.qp.set_parameters(W_vv=Wvv[self._iu], q_v=2.0 * self.W[n:, :n] @ self.x)
+
+    def set_homothetic(self, on: bool) -> None:
+        """Homothetic tubes ``alpha_l = sigma_l 1`` (RMPC2) or elastic tubes."""
+        k = (self.L + 1) * self.nv
+        bound = 0.0 if on else np.inf
+        self.qp.set_parameters(homothetic_l=np.full(k, -bound), homothetic_u=np.full(k, bound))
+
+    def set_model(self, theta_hat: np.ndarray, vertices: np.ndarray,
+                  Hj: list[np.ndarray]) -> None:
+        """Nominal model ``theta_hat`` and the vertices ``theta^j`` with multipliers ``H^j``."""
+        pb = self.problem
+        s, K, V = pb.system, pb.K, pb.V
+        N, L = self.N, self.L
+        Ah, Bh = s.A(theta_hat), s.B(theta_hat)
+        phi_hat = Ah + Bh @ K
+        verts = np.asarray(vertices, dtype=float)
+        nvtx = verts.shape[0]
+        if nvtx > self.n_slots:
+            raise ValueError(f"{nvtx} vertices for {self.n_slots} slots")
+        idx = list(range(nvtx)) + [0] * (self.n_slots - nvtx)
+        dphi, dB = [], []
+        for j in range(nvtx):
+            Aj, Bj = s.A(verts[j]), s.B(verts[j])
+            dphi.append(V @ (Aj + Bj @ K - phi_hat))
+            dB.append(V @ (Bj - Bh))
+        vals_phi = np.concatenate([(-phi_hat).ravel()] * L)
+        vals_B = np.concatenate([(-Bh).ravel()] * N)
+        hj, dp, db = [], [], []
+        for ell in range(L):
+            for j in idx:
+                hj.append((-Hj[j]).ravel())
+                dp.append((-dphi[j]).ravel())
+                if ell < N:
+                    db.append((-dB[j]).ravel())
+        self.qp.set_parameters(phi_hat=vals_phi, B_hat=vals_B, Hj=np.concatenate(hj),
+                               dphi=np.concatenate(dp), dB=np.concatenate(db))
+
+    # ------------------------------------------------------------------ solve
+
+    def solve(self) -> QPSolution:
+        """Solve with the current data (the residual is checked by ParametricQP)."""
+        return self.qp.solve()
+
+    def split(self, zvec: np.ndarray) -> dict[str, np.ndarray]:
+        """``v (N, n_u)``, ``z (L+1, n_x)``, ``alpha (L+1, n_v)`` of a solution vector."""
+        return {
+            "v": zvec[self.iv:self.iz].reshape(self.N, self.m_u),
+            "z": zvec[self.iz:self.ia].reshape(self.L + 1, self.n),
+            "alpha": zvec[self.ia:self.isg].reshape(self.L + 1, self.nv),
+        }
+
+    def cost(self, zvec: np.ndarray) -> float:
+        """``J_k = xi' W xi`` with ``xi = (x_k, v)``."""
+        xi = np.concatenate([self.x, zvec[self.iv:self.iz]])
+        return float(xi @ self.W @ xi)
