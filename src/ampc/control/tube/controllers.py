@@ -31,6 +31,7 @@ from ampc.control.base import ControlAction, Controller, SolveInfo, SolveStatus
 from ampc.control.ocp import DEFAULT_QP_SOLVER, QP_SOLVERS
 from ampc.control.tube.design import TubeMPCProblem, cost_matrix, parameter_polytope
 from ampc.control.tube.qp import TubeQP
+from ampc.errors import InfeasibleProblemError
 from ampc.estimation.base import ParameterEstimate
 from ampc.sets import Ellipsoid, Polytope
 
@@ -105,6 +106,7 @@ class TubeMPC(Controller):
         self.qp = TubeQP(problem, self._n_slots, solver=solver)
         self.qp.set_homothetic(homothetic)
         self._probe: TubeQP | None = None
+        self.data = self._initial_data()
         self.reset(np.zeros(self.n_x))
 
     # ------------------------------------------------------------------ data
@@ -119,7 +121,19 @@ class TubeMPC(Controller):
         qp.set_cost(data["W"])
 
     def reset(self, x0: np.ndarray) -> None:
-        """New run: back to ``Pol(Theta_0)``, ``theta_hat_0``, ``W_0``."""
+        """New run: back to ``Pol(Theta_0)``, ``theta_hat_0``, ``W_0``.
+
+        Raises
+        ------
+        InfeasibleProblemError
+            Problem P has no solution at ``x0`` with the data at ``k = 0`` (Theorem 3.1
+            needs a feasible start).
+        """
+        x0 = np.asarray(x0, dtype=float).ravel()
+        if np.any(x0) and not self.is_feasible(x0):
+            raise InfeasibleProblemError(
+                f"{self.name}: x0 = {np.array2string(x0, precision=4)} is infeasible for "
+                "problem P at k = 0 (outside the controller's feasible region)")
         self.data = self._initial_data()
         self._load(self.qp, self.data)
         self._v_prev: np.ndarray | None = None

@@ -336,13 +336,14 @@ class TubeMPCProblem:
         if p == 0:
             raise ValueError("system has no uncertain parameters (n_theta = 0)")
         F = as_matrix("F", self.F, (None, n))
-        G = as_matrix("G", np.asarray(self.G, dtype=float).reshape(F.shape[0], -1)
-                      if np.size(self.G) == F.shape[0] * m else self.G, (F.shape[0], m))
         if F.shape[0] == 0:
+            # (3.2) always contains the origin (0 <= 1); an empty set can only be written
+            # as no constraint at all, which leaves nothing for the tube to guarantee.
             raise ValueError("F, G: the constraint set (3.2) has no rows")
-        # an empty constraint set: {(x,u) : F x + G u <= 1} must contain the origin
-        # strictly (1 > 0 always holds), so only a zero row with bound 1 >= 0 is fine;
-        # check non-emptiness of the state-input set under u = K x below.
+        G_arr = np.asarray(self.G, dtype=float)
+        if G_arr.ndim == 1 and G_arr.size == F.shape[0] * m:
+            G_arr = G_arr.reshape(F.shape[0], m)
+        G = as_matrix("G", G_arr, (F.shape[0], m))
         object.__setattr__(self, "F", F)
         object.__setattr__(self, "G", G)
         Q = as_spd("Q", self.Q, n)
@@ -399,6 +400,14 @@ class TubeMPCProblem:
         Hj0 = [aff(t) if aff is not None else nonnegative_multipliers(V, V @ P)
                for t, P in zip(verts, phis, strict=True)]
         w_bar = np.zeros(V.shape[0]) if W is None else np.asarray(W.support(V), dtype=float)
+        gamma_box = 1.0 / float(np.max(np.sum(H, axis=1)))
+        rate = aff.rate if aff is not None else max(
+            float(np.max(np.sum(Hj, axis=1))) for Hj in Hj0)
+        if np.max(w_bar) > (1.0 - rate) * gamma_box:
+            raise ValueError(
+                "disturbance_set too large: the terminal tube {V x <= gamma 1} is not "
+                f"invariant (max_i h_W(V_i) = {np.max(w_bar):.4g} > (1 - {rate:.4g}) gamma = "
+                f"{(1.0 - rate) * gamma_box:.4g})")
         theta_hat0 = (self.theta_set.center if isinstance(self.theta_set, Ellipsoid)
                       else T0.chebyshev_center()[0])
         phi_hat0 = s.A(theta_hat0) + s.B(theta_hat0) @ K
@@ -415,7 +424,7 @@ class TubeMPCProblem:
         self.design.update(
             Theta0=T0, vertices0=verts, phis0=phis, FK=FK, V=V, H=H, affine=aff, Hj0=Hj0,
             w_bar=w_bar, theta_hat0=np.asarray(theta_hat0, dtype=float), Z0=Z0, D0=D0,
-            prop32=prop, M=M, gamma_box=1.0 / float(np.max(np.sum(H, axis=1))), Qbar=Qbar,
+            prop32=prop, M=M, gamma_box=gamma_box, rate=rate, Qbar=Qbar,
         )
         self.design["W0"] = cost_matrix(self, verts)
 
