@@ -42,7 +42,7 @@ __all__ = [
 ]
 
 #: Modules (under ``ampc.experiments``) that register an experiment when imported.
-EXPERIMENT_MODULES: tuple[str, ...] = ("nominal_linear", "ch6_agv")
+EXPERIMENT_MODULES: tuple[str, ...] = ("nominal_linear", "ch6_agv", "ch3_linear")
 
 #: Environment variable listing extra experiment modules (full import names, comma-separated).
 EXTRA_MODULES_ENV = "AMPC_EXPERIMENT_MODULES"
