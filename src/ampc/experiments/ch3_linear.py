@@ -292,6 +292,9 @@ def _data_checks(d: dict[str, Any], p: Ch3Parameters, results: Mapping[str, Any]
         "clairvoyant_mpc_J_p": clair_total / T,
         "clairvoyant_mpc_J_total": clair_total,
         "T_stp_reconciling_printed": {n: totals[n] / THESIS[n]["J_p"] for n in totals},
+        "J_p_at_T_stp_min": None if t_min is None or t_min > T else {
+            n: m.cumulative_quadratic_cost(r.state[:t_min + 1], r.input[:t_min], ex.Q, ex.R)
+            / t_min for n, r in results.items()},
     }
 
 

@@ -265,7 +265,12 @@ def cost_matrix(problem: TubeMPCProblem, vertices: np.ndarray,
     """
     s = problem.system
     Psi = [augmented_dynamics(s.A(t), s.B(t), problem.K, problem.N) for t in vertices]
-    return robust_cost_matrix(Psi, problem.Qbar, W_prev).W
+    try:
+        return robust_cost_matrix(Psi, problem.Qbar, W_prev).W
+    except InfeasibleProblemError:
+        # an inaccurate SDP solution that misses (3.22) by ~1e-6: ask for a margin that
+        # absorbs the solver's tolerance (the returned W is checked again)
+        return robust_cost_matrix(Psi, problem.Qbar, W_prev, margin=1e-4).W
 
 
 def _quadratically_stable(mats: list[np.ndarray]) -> bool:
