@@ -143,3 +143,26 @@ def test_bad_inputs():
     est = PolytopicSetMembership(ex.system, T0, W)
     with pytest.raises(ValueError, match="x_prev"):
         est.update(np.zeros(3), np.zeros((1, 1)), np.zeros(2))
+
+
+def test_nonlinear_system_with_drift_sec_2_3_3():
+    """The P-AMPC set update of Sec. 2.3.3 on the Ch.4 system: v_k drifts, stays inside."""
+    from ampc.models import ch4_nonlinear_example
+
+    ex = ch4_nonlinear_example()
+    s = ex.system
+    V0 = Polytope.box(-ex.v_max * np.ones(2), ex.v_max * np.ones(2))
+    W = Polytope.box(-ex.d_max * np.ones(2), ex.d_max * np.ones(2))
+    est = PolytopicSetMembership(s, V0, W, drift=ex.delta_bar)
+    rng = np.random.default_rng(0)
+    v = np.array([0.2, -0.15])
+    x = np.array([1.0, -1.0])
+    for _ in range(15):
+        u = rng.uniform(-1.5, 1.5, size=1)
+        d = rng.uniform(-ex.d_max, ex.d_max, size=2)
+        x_next = s.step(x, u, v, d)
+        est.update(x, u[None, :], x_next)
+        v = np.clip(v + rng.uniform(-ex.delta_bar, ex.delta_bar, size=2), -ex.v_max, ex.v_max)
+        assert est.contains(v, tol=1e-9)
+        x = np.clip(x_next, -5, 5)
+    assert est.estimate.size < ex.v_max  # it learnt something
