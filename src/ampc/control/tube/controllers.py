@@ -117,8 +117,16 @@ class TubeMPC(Controller):
                 "theta_hat": d["theta_hat0"], "W": d["W0"]}
 
     def _load(self, qp: TubeQP, data: dict[str, Any]) -> None:
-        qp.set_model(data["theta_hat"], data["vertices"], data["Hj"])
-        qp.set_cost(data["W"])
+        """Write the data into ``qp`` -- only the parts that changed since the last load
+        (an unchanged QP keeps its factorisation and warm start)."""
+        key_model = (data["theta_hat"].tobytes(), data["vertices"].tobytes())
+        key_cost = data["W"].tobytes()
+        seen = getattr(qp, "_ampc_loaded", (None, None))
+        if seen[0] != key_model:
+            qp.set_model(data["theta_hat"], data["vertices"], data["Hj"])
+        if seen[1] != key_cost:
+            qp.set_cost(data["W"])
+        qp._ampc_loaded = (key_model, key_cost)
 
     def reset(self, x0: np.ndarray) -> None:
         """New run: back to ``Pol(Theta_0)``, ``theta_hat_0``, ``W_0``.
@@ -136,6 +144,7 @@ class TubeMPC(Controller):
                 "problem P at k = 0 (outside the controller's feasible region)")
         self.data = self._initial_data()
         self._load(self.qp, self.data)
+        self._seen_estimate: tuple[bytes, bytes, bytes] | None = None
         self._v_prev: np.ndarray | None = None
         self.set_history: list[Polytope] = [self.data["set"]]
 
@@ -154,6 +163,11 @@ class TubeMPC(Controller):
             S_new = parameter_polytope(S_new, self.problem.n_directions)
         if not isinstance(S_new, Polytope):
             raise TypeError(f"{self.name}: estimate.set must be a Polytope or an Ellipsoid")
+        key = (np.asarray(S_new.A).tobytes(), np.asarray(S_new.b).tobytes(),
+               np.asarray(estimate.theta_hat).tobytes())
+        if key == self._seen_estimate:
+            return False  # the same estimate as at the previous step
+        self._seen_estimate = key
         S_old = self.data["set"]
         changed = False
         V = _vertices(S_new)

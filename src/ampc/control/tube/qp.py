@@ -189,6 +189,7 @@ class TubeQP:
         self._iu = iu
         self.W = W0
         self.x = np.zeros(n)
+        self._ampc_loaded: tuple[Any, Any] = (None, None)
         self.set_cost(W0)
 
     # ------------------------------------------------------------------ updates
