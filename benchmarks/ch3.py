@@ -44,6 +44,7 @@ from ampc.sets import Ellipsoid, Polytope
 
 STEPS = 30
 DESIGN_BUDGET_S = 60.0
+SOLVER_BUDGET_S = 30.0  # per backend: a slow one is measured on fewer steps
 warnings.filterwarnings("ignore")
 
 
@@ -52,14 +53,19 @@ def _stats(t: list[float]) -> dict[str, float]:
     return {"median_ms": float(np.median(a)), "p95_ms": float(np.percentile(a, 95))}
 
 
-def closed_loop(system, ctrl, theta, x0, est, steps=STEPS, record=None):
-    """Per-step times (estimator + decision); optional record of (x, estimate) per step."""
+def closed_loop(system, ctrl, theta, x0, est, steps=STEPS, record=None, budget_s=None):
+    """Per-step times (estimator + decision); optional record of (x, estimate) per step.
+
+    With ``budget_s`` the loop stops after that much wall time (slow backends)."""
     x = np.asarray(x0, dtype=float)
     ctrl.reset(x)
     est.reset()
     times, fails = [], 0
     x_prev = u_prev = None
+    start = time.perf_counter()
     for k in range(steps):
+        if budget_s is not None and time.perf_counter() - start > budget_s:
+            break
         t0 = time.perf_counter()
         if k > 0:
             est.update(x_prev, u_prev[None, :], x)
@@ -149,9 +155,10 @@ def thesis_cases(out):
         if N == 10:
             for solver in QP_SOLVERS:
                 ctrl = AdaptiveElasticTubeMPC(pb, solver=solver)
-                t, f = closed_loop(ex.system, ctrl, ex.theta_true, ex.x0, est())
+                t, f = closed_loop(ex.system, ctrl, ex.theta_true, ex.x0, est(),
+                                   budget_s=SOLVER_BUDGET_S)
                 key = f"thesis_Alg3.1_N10_{solver}"
-                out[key] = {**_stats(t), "failures": f}
+                out[key] = {**_stats(t), "failures": f, "steps": len(t)}
                 print(f"{key:32s} median {out[key]['median_ms']:7.2f} ms  p95 "
                       f"{out[key]['p95_ms']:7.2f} ms  failures {f}", flush=True)
             tc = cvxpy_baseline(pb, record)

@@ -103,8 +103,7 @@ class TubeMPC(Controller):
         self.solver = solver
         d = problem.design
         self._n_slots = d["vertices0"].shape[0] + (int(extra_slots) if uses_estimate else 0)
-        self.qp = TubeQP(problem, self._n_slots, solver=solver)
-        self.qp.set_homothetic(homothetic)
+        self.qp = TubeQP(problem, self._n_slots, solver=solver, homothetic=homothetic)
         self._probe: TubeQP | None = None
         self.data = self._initial_data()
         self.reset(np.zeros(self.n_x))
@@ -235,8 +234,8 @@ class TubeMPC(Controller):
 
     def _probe_qp(self, data: str) -> TubeQP:
         if self._probe is None:
-            self._probe = TubeQP(self.problem, self._n_slots, solver=self.solver)
-            self._probe.set_homothetic(self.homothetic)
+            self._probe = TubeQP(self.problem, self._n_slots, solver=self.solver,
+                                 homothetic=self.homothetic)
         self._load(self._probe, self._initial_data() if data == "initial" else self.data)
         return self._probe
 

@@ -14,8 +14,8 @@ Decision vector ``(v_0..v_{N-1}, z_0..z_L, alpha_0..alpha_L, sigma_0..sigma_L)``
   tube ``z_L (+) S_L = {x : V x <= alpha_L + V z_L}`` inside ``gamma {x : V x <= 1}``, a set
   that is invariant for every ``phi(theta)`` and inside the constraints (see
   ``docs/reproduction.md``: this is how (3.20a,b) are made rigorous);
-* homothetic rows ``alpha_{l,i} - sigma_l = 0`` (RMPC2), relaxed to ``(-inf, inf)`` for the
-  elastic tubes.
+* with ``homothetic=True`` (RMPC2) the rows ``alpha_{l,i} - sigma_l = 0``, i.e.
+  ``alpha_l = sigma_l 1`` (the decision vector then ends with ``sigma_0..sigma_L``).
 
 Cost ``J_k = xi' W xi`` with ``xi = (z_0, v) = (x_k, v)`` (problem P): ``v' W_vv v +
 2 x' W_xv v`` plus the constant ``x' W_xx x``.
@@ -81,7 +81,8 @@ class TubeQP:
         guarantees need a primal residual <= 1e-7).
     """
 
-    def __init__(self, problem: Any, n_slots: int, solver: str = DEFAULT_QP_SOLVER) -> None:
+    def __init__(self, problem: Any, n_slots: int, solver: str = DEFAULT_QP_SOLVER,
+                 homothetic: bool = False) -> None:
         d = problem.design
         self.problem = problem
         n, m, N, M = problem.n_x, problem.n_u, problem.N, problem.M
@@ -93,7 +94,8 @@ class TubeQP:
         iz = N * m
         ia = iz + (L + 1) * n
         isg = ia + (L + 1) * nv
-        nz = isg + (L + 1)
+        nz = isg + ((L + 1) if homothetic else 0)
+        self.homothetic = bool(homothetic)
         self.iv, self.iz, self.ia, self.isg, self.nz = iv, iz, ia, isg, nz
 
         def vi(l: int) -> int:
@@ -158,11 +160,12 @@ class TubeQP:
         r = rows(nv, 0.0, d["gamma_box"])
         b.block(r, ai(L), np.eye(nv))
         b.block(r, zi(L), V)
-        # homothetic rows
-        for ell in range(L + 1):
-            r = rows(nv, -np.inf, np.inf, "homothetic")
-            b.block(r, ai(ell), np.eye(nv))
-            b.block(r, isg + ell, -np.ones((nv, 1)))
+        # homothetic rows alpha_l = sigma_l 1 (RMPC2 only)
+        if homothetic:
+            for ell in range(L + 1):
+                r = rows(nv, 0.0, 0.0)
+                b.block(r, ai(ell), np.eye(nv))
+                b.block(r, isg + ell, -np.ones((nv, 1)))
         A = b.matrix(nz)
         self._param_rc = {k: (np.concatenate(v[0]), np.concatenate(v[1]))
                           for k, v in b.params.items()}
@@ -179,11 +182,7 @@ class TubeQP:
         for k, (rr, cc) in self._param_rc.items():
             self.qp.add_parameter(k, "A", (rr, cc))
         for k, idx in bparams.items():
-            if k == "homothetic":
-                self.qp.add_parameter("homothetic_l", "l", idx)
-                self.qp.add_parameter("homothetic_u", "u", idx)
-            else:
-                self.qp.add_parameter(k, "bounds", idx)
+            self.qp.add_parameter(k, "bounds", idx)
         self.qp.add_parameter("W_vv", "P", iu)
         self.qp.add_parameter("q_v", "q", np.arange(Nm))
         self._iu = iu
@@ -206,12 +205,6 @@ class TubeQP:
         self.W = np.asarray(W, dtype=float)
         Wvv = 2.0 * self.W[n:, n:] + 1e-12 * np.eye(self.W.shape[0] - n)
         self.qp.set_parameters(W_vv=Wvv[self._iu], q_v=2.0 * self.W[n:, :n] @ self.x)
-
-    def set_homothetic(self, on: bool) -> None:
-        """Homothetic tubes ``alpha_l = sigma_l 1`` (RMPC2) or elastic tubes."""
-        k = (self.L + 1) * self.nv
-        bound = 0.0 if on else np.inf
-        self.qp.set_parameters(homothetic_l=np.full(k, -bound), homothetic_u=np.full(k, bound))
 
     def set_model(self, theta_hat: np.ndarray, vertices: np.ndarray,
                   Hj: list[np.ndarray]) -> None:
