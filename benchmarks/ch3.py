@@ -45,6 +45,8 @@ from ampc.sets import Ellipsoid, Polytope
 STEPS = 30
 DESIGN_BUDGET_S = 60.0
 SOLVER_BUDGET_S = 30.0  # per backend: a slow one is measured on fewer steps
+#: Backends not timed, with the reason (a single solve cannot be interrupted).
+SKIP_SOLVERS = {"highs": "one solve of this QP (~700 rows) ran for > 4 min in a trial run"}
 warnings.filterwarnings("ignore")
 
 
@@ -154,6 +156,9 @@ def thesis_cases(out):
                   f"{out[key]['p95_ms']:7.2f} ms  failures {f}", flush=True)
         if N == 10:
             for solver in QP_SOLVERS:
+                if solver in SKIP_SOLVERS:
+                    out[f"thesis_Alg3.1_N10_{solver}"] = {"skipped": SKIP_SOLVERS[solver]}
+                    continue
                 ctrl = AdaptiveElasticTubeMPC(pb, solver=solver)
                 t, f = closed_loop(ex.system, ctrl, ex.theta_true, ex.x0, est(),
                                    budget_s=SOLVER_BUDGET_S)

@@ -309,7 +309,8 @@ class TubeMPCProblem:
     contraction
         Contraction rate ``lambda`` of the tube shape.
     terminal_steps
-        ``M`` (``None``: ``M_0`` of Proposition 3.2 as printed).
+        ``M``, tube steps with ``v = 0`` before the terminal tube set (default 0; ``None``:
+        ``M_0`` of Proposition 3.2 as printed). Any ``M >= 0`` keeps the guarantees.
     n_directions
         Directions of ``Pol(.)`` for an ellipsoidal ``Theta_0``.
 
@@ -329,7 +330,7 @@ class TubeMPCProblem:
     K: Any = None
     disturbance_set: Any = None
     contraction: float = 0.9
-    terminal_steps: int | None = None
+    terminal_steps: int | None = 0
     n_directions: int | None = None
     design: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
 
