@@ -57,7 +57,7 @@ def _simulate(case, eps=0.0):
         xn = s.step(x, u, case["theta_star"])
         est.update(x, u[None, :], xn)
         th = case["theta_star"] - est.theta_hat
-        errs.append(float(th @ est.Gamma @ th))
+        errs.append(float(th @ est.Gamma_bar @ th))  # (theta~' Gamma theta~) / V_k
         x = np.clip(xn, -5, 5)
         sets.append(est.estimate.set)
         inside.append(est.contains(case["theta_star"], tol=1e-7))
@@ -70,11 +70,10 @@ def test_lemma_3_1_true_parameter_in_every_set_and_sets_shrink(case):
     est, sets, inside, errs = _simulate(case)
     assert all(inside)  # Lemma 3.1
     for a, b in zip(sets[:-1], sets[1:], strict=True):  # Theta_{k+1} subset Theta_k
-        assert np.all(a.contains(b.vertices, tol=1e-7))
-        assert b.b.shape == a.b.shape and np.all(b.b <= a.b + 1e-12)
-    # the error bound of (3.10): theta_tilde' Gamma theta_tilde <= V_k
-    assert all(e <= est.V0 * 1.0000001 for e in errs)
-    assert errs[-1] <= est.V * (1 + 1e-6) + 1e-12
+        # same fixed directions, offsets never larger
+        assert np.array_equal(a.A, b.A) and np.all(b.b <= a.b + 1e-12)
+    # the error bound of (3.10): theta_tilde' Gamma_k theta_tilde <= V_k
+    assert all(e <= 1.0 + 1e-6 for e in errs)
 
 
 @SETTINGS

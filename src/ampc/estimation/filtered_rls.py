@@ -47,6 +47,7 @@ import numpy as np
 from ampc._validation import as_matrix, as_scalar, as_spd, as_vector
 from ampc.errors import EmptySetError
 from ampc.estimation.base import Estimator, ParameterEstimate
+from ampc.estimation.polytopic import support_lp
 from ampc.sets import Ellipsoid, Polytope
 from ampc.sets.ellipsoid import default_directions
 
@@ -191,7 +192,10 @@ class FilteredRLSEstimator(Estimator):
         self.x_tilde = np.zeros(self.n_x)
         self.b = self.b0.copy()
         self.updates = 0
-        self.Gamma, self.V = self.Gamma0.copy(), self.V0
+        # Gamma_bar = Gamma / V is kept instead of Gamma: Gamma_k -> 0 along unexcited
+        # directions (forgetting), V_k -> 0 too, their ratio -- the ellipsoid -- does not;
+        # Gamma_bar_{k+1} = Gamma_bar_k + w'w / V_{k+1} never loses definiteness.
+        self.Gamma_bar, self.V = self.Gamma0 / self.V0, self.V0
         self._rls_step()
         self._estimate = self._make_estimate()
 
@@ -200,34 +204,51 @@ class FilteredRLSEstimator(Estimator):
 
     def _make_estimate(self) -> ParameterEstimate:
         P = self._polytope()
-        lb, ub = P.bounding_box()
-        size = float(np.max(ub - lb) / 2)
+        n = self.n_theta
+        h = support_lp(P, np.vstack([np.eye(n), -np.eye(n)]))  # LPs: robust on slivers
+        size = float(np.max(h[:n] + h[n:]) / 2)
         if not self.claims_bound:
             return ParameterEstimate(theta_hat=self.theta_hat, set=P, size=size)
-        radius = float(np.sqrt(self.V / np.min(np.linalg.eigvalsh(self.Gamma))))
+        radius = float(np.sqrt(1.0 / np.min(np.linalg.eigvalsh(self.Gamma_bar))))
         return ParameterEstimate(theta_hat=self.theta_hat, set=P, size=size,
                                  radius=radius, bound=self.V)
 
     @property
     def ellipsoid(self) -> Ellipsoid:
         """``Theta_hat`` of (3.10) at the latest estimate."""
-        return Ellipsoid.from_quadratic(self.theta_hat, self.Gamma, self.V)
+        return Ellipsoid.from_quadratic(self.theta_hat, self.Gamma_bar, 1.0)
 
-    def _rls_step(self) -> None:
-        """(3.9) and (3.11) at time ``k`` (``w = w_k``, ``x_tilde = x_tilde_k``)."""
+    @property
+    def Gamma(self) -> np.ndarray:
+        """``Gamma_k`` of (3.9b) (``= V_k Gamma_bar_k``)."""
+        return self.V * self.Gamma_bar
+
+    def _ellipsoid_support(self, D: np.ndarray) -> np.ndarray:
+        """``h(d) = d' theta_hat + sqrt(d' Gamma_bar^{-1} d)`` for the rows of ``D``."""
+        L = np.linalg.cholesky(self.Gamma_bar)
+        Y = np.linalg.solve(L, D.T)  # ||L^{-1} d||^2 = d' Gamma_bar^{-1} d
+        return D @ self.theta_hat + np.linalg.norm(Y, axis=0)
+
+    def _rls_step(self) -> bool:
+        """(3.9) and (3.11) at time ``k`` (``w = w_k``, ``x_tilde = x_tilde_k``).
+
+        Returns False when the termination criterion of Algorithm 3.1 froze the update.
+        """
         th_k = self.theta_hat
         self.theta_prev = th_k
         active = (np.linalg.norm(self.x_tilde) >= self.eps_x) or (self.V >= self.eps_r)
         if not active:
-            return  # Algorithm 3.1, step 6: everything frozen
+            return False  # Algorithm 3.1, step 6: everything frozen
         w = self.w
-        Gamma = self.lam * self.Gamma + w.T @ w
-        Gamma = 0.5 * (Gamma + Gamma.T)
-        self.theta_hat = th_k + np.linalg.solve(Gamma, w.T @ (self.x_tilde - self.eta))
-        self.Gamma, self.V = Gamma, self.lam * self.V
+        V_new = self.lam * self.V
+        # Gamma_{k+1} = lam Gamma_k + w'w, divided by V_{k+1} = lam V_k
+        Gb = self.Gamma_bar + (w.T @ w) / V_new
+        Gb = 0.5 * (Gb + Gb.T)
+        self.theta_hat = th_k + np.linalg.solve(Gb, w.T @ (self.x_tilde - self.eta)) / V_new
+        self.Gamma_bar, self.V = Gb, V_new
         self.updates += 1
         if self.claims_bound:
-            h = np.asarray(self.ellipsoid.support(self.directions), dtype=float)
+            h = self._ellipsoid_support(self.directions)
             b = np.minimum(self.b, h)
             if Polytope(self.directions, b).is_empty:
                 raise EmptySetError(
@@ -236,6 +257,7 @@ class FilteredRLSEstimator(Estimator):
                     "no disturbance)"
                 )
             self.b = b
+        return True
 
     def update(self, x_prev: np.ndarray, inputs: np.ndarray, x: np.ndarray) -> None:
         """One step with ``(x_{k-1}, u_{k-1}, x_k)``.
@@ -264,8 +286,8 @@ class FilteredRLSEstimator(Estimator):
         self.w = g - Ke @ self.w
         self.eta = -Ke @ self.eta
         self.x_tilde = xk - x_hat
-        self._rls_step()
-        self._estimate = self._make_estimate()
+        if self._rls_step():  # a frozen step keeps the same estimate object
+            self._estimate = self._make_estimate()
 
     @property
     def estimate(self) -> ParameterEstimate:
