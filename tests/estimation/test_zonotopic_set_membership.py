@@ -193,3 +193,23 @@ def test_bad_input_is_refused() -> None:
         est.update([0, 0], np.zeros((2, 3)), [0, 0])
     with pytest.raises(ValueError, match="x_prev"):
         est.update([0, np.nan], [[0.0]], [0, 0])
+
+
+def test_periodic_update_agrees_with_the_polytopic_estimator() -> None:
+    """H = 1: the same sets as PolytopicSetMembership ((2.16)-(2.17), Sec. 2.4.1)."""
+    from ampc.estimation.polytopic import PolytopicSetMembership
+
+    ex, V, D = _ch4()
+    ours = ZonotopicSetMembership(ex.system, V, D, ex.delta_bar)
+    theirs = PolytopicSetMembership(ex.system, V.to_polytope(), D.to_polytope(),
+                                    drift=ex.delta_bar)
+    rng = np.random.default_rng(5)
+    x, v = np.array([1.5, -1.0]), np.array([0.2, 0.3])
+    for _ in range(6):
+        u = rng.uniform(-1, 1, 1)
+        xn = ex.system.step(x, u, v, rng.uniform(-0.01, 0.01, 2))
+        ours.update(x, u[None, :], xn)
+        theirs.update(x, u[None, :], xn)
+        a, b = ours.current_set, theirs.estimate.set
+        assert a.is_subset(b, tol=1e-7) and b.is_subset(a, tol=1e-7)
+        x = xn

@@ -151,6 +151,7 @@ def _assumptions(data: Mapping[str, Any]) -> dict[str, Any]:
 
 def _one_variant(variant: str, repeats: int, steps: int, seed: int,
                  progress: bool) -> tuple[dict, dict, dict, dict]:
+    from ampc.estimation.polytopic import PolytopicSetMembership
     from ampc.estimation.zonotopic import ZonotopicSetMembership
     from ampc.models import NonlinearPlant
     from ampc.sets import Polytope
@@ -173,8 +174,13 @@ def _one_variant(variant: str, repeats: int, steps: int, seed: int,
             plant = NonlinearPlant(ex.system, DriftingParameter(lb, ub, ex.delta_bar),
                                    UniformBox([-data["d_max"]] * 2, [data["d_max"]] * 2),
                                    dt=ex.S)
-            est = (ZonotopicSetMembership(ex.system, data["V"], data["D"], ex.delta_bar)
-                   if c.endswith("AMPC") else None)
+            est = None
+            if c == "ST-AMPC":
+                est = ZonotopicSetMembership(ex.system, data["V"], data["D"], ex.delta_bar)
+            elif c == "P-AMPC":  # Sec. 2.3.3: (2.16)-(2.17) at every step
+                est = _recording(PolytopicSetMembership)(
+                    ex.system, data["V"].to_polytope(), data["D"].to_polytope(),
+                    drift=ex.delta_bar)
             t0 = time.perf_counter()
             res = simulate(plant, ctrl, ex.x0, steps, estimator=est, constraints=cons,
                            seed=seed + r, progress=progress)
@@ -200,7 +206,8 @@ def _one_variant(variant: str, repeats: int, steps: int, seed: int,
                 first[c] = res
                 v_true = np.array([plant.true_parameter(k) for k in range(steps + 1)])
                 if est is not None:
-                    estimates[c] = [(s.posterior, i) for i, s in enumerate(est.steps)]
+                    estimates[c] = list(getattr(est, "history", None) or
+                                        [s.posterior for s in getattr(est, "steps", [])])
     metrics = {}
     for c in CONTROLLERS:
         arr = {k: np.array(v) for k, v in per[c].items()}
@@ -209,6 +216,21 @@ def _one_variant(variant: str, repeats: int, steps: int, seed: int,
         metrics[c]["J_p_ci95"] = _ci95(arr["J_p"])
     return metrics, audits, first, {"estimates": estimates, "data": data, "v_true": v_true,
                                      "assumptions": _assumptions(data)}
+
+
+def _recording(cls: type) -> type:
+    """``cls`` that also keeps its set after every update (``history``, for Fig. 4.4)."""
+
+    class Recording(cls):  # type: ignore[misc, valid-type]
+        def reset(self) -> None:
+            super().reset()
+            self.history: list[Any] = []
+
+        def update(self, x_prev: Any, inputs: Any, x: Any) -> None:
+            super().update(x_prev, inputs, x)
+            self.history.append(self.estimate.set)
+
+    return Recording
 
 
 def run(spec: RunSpec) -> ExperimentOutput:
@@ -306,7 +328,7 @@ def figures(output: ExperimentOutput, out_dir: Path) -> list[str]:
         for c, col in (("ST-AMPC", "tab:blue"), ("P-AMPC", "tab:green")):
             sets = est.get(c, [])
             for j in np.linspace(0, len(sets) - 1, min(4, len(sets))).astype(int):
-                _poly(ax, sets[j][0], col, c if j == 0 else None)
+                _poly(ax, sets[j], col, c if j == 0 else None)
         ax.plot(*ext["v_true"].T, "k*", ms=2, label="true v")
         ax.legend(fontsize=7)
         ax.set_title(f"Fig. 4.4 ({tag}): estimated sets")
