@@ -9,10 +9,15 @@
 * :mod:`ampc.control.tube` -- Ch.3 tube MPC: :class:`TubeMPCProblem`, RMPC1
   (:class:`ElasticTubeMPC`), RMPC2 (:class:`HomotheticTubeMPC`), Algorithm 3.1 and
   Remark 3.4 (:class:`AdaptiveElasticTubeMPC`).
+* :mod:`ampc.control.minmax_design`, :mod:`ampc.control.minmax` -- Ch.4 min-max MPC:
+  Assumption 2.1 checks and terminal design, P0/P1 (2.14), (4.6), Algorithm 4.2
+  (:class:`SelfTriggeredMinMaxMPC`).
 """
 
 from ampc.control.almpc import ALMPC, RMPC, ALMPCConfig
 from ampc.control.base import ControlAction, Controller, SolveInfo, SolveStatus
+from ampc.control.minmax import MinMaxConfig, SelfTriggeredMinMaxMPC
+from ampc.control.minmax_design import TerminalIngredients, check_terminal_ingredients
 from ampc.control.nominal import LinearMPC, NonlinearMPC, dare_terminal, halfspaces
 from ampc.control.tube import (
     AdaptiveElasticTubeMPC,
@@ -37,4 +42,8 @@ __all__ = [
     "SolveStatus",
     "dare_terminal",
     "halfspaces",
+    "MinMaxConfig",
+    "SelfTriggeredMinMaxMPC",
+    "TerminalIngredients",
+    "check_terminal_ingredients",
 ]
