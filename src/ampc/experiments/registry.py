@@ -80,7 +80,9 @@ __all__ = [
 ]
 
 #: Modules (under ``ampc.experiments``) that register an experiment when imported.
-EXPERIMENT_MODULES: tuple[str, ...] = ("nominal_linear", "ch6_agv", "ch5_ibvs")
+EXPERIMENT_MODULES: tuple[str, ...] = (
+    "nominal_linear", "ch3_linear", "ch4_self_triggered", "ch5_ibvs", "ch6_agv",
+)
 
 #: Environment variable listing extra experiment modules (full import names, comma-separated).
 EXTRA_MODULES_ENV = "AMPC_EXPERIMENT_MODULES"
