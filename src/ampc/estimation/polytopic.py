@@ -44,7 +44,7 @@ from ampc._validation import as_matrix, as_scalar, as_vector
 from ampc.errors import EmptySetError
 from ampc.estimation.base import Estimator, ParameterEstimate
 from ampc.sets import Ellipsoid, Polytope
-from ampc.sets._lp import lp_max
+from ampc.sets.lp import lp_max
 
 __all__ = [
     "PolytopicSetMembership",
