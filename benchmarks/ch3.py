@@ -10,9 +10,9 @@ Cases
 * the Sec. 3.5 system, four controllers, ``N = 10, 20, 40`` (default QP solver);
 * Alg. 3.1 at ``N = 10`` with every QP backend of :data:`ampc.control.ocp.QP_SOLVERS`
   (failures, i.e. solutions over the 1e-7 residual, are counted);
-* random systems with ``n_x = 2, 4, 8`` and ``n_theta = 2, 4`` (``N = 10``, Alg. 3.1 and
+* random systems with ``n_x = 2, 4`` and ``n_theta = 2, 4`` (``N = 10``, Alg. 3.1 and
   RMPC1), skipped with the reason when the offline design fails or exceeds
-  ``DESIGN_BUDGET_S``;
+  ``DESIGN_BUDGET_S``; ``n_x = 8`` is reported as skipped (see ``RANDOM_NX``);
 * the same-run baseline: Alg. 3.1's QP at ``N = 10`` written in CVXPY with parameters
   (nominal model, vertex blocks, ``x_k``, the Cholesky factor of ``W``) re-parametrised
   and solved (Clarabel) at every step of the same loop.
@@ -45,6 +45,12 @@ from ampc.sets import Ellipsoid, Polytope
 STEPS = 30
 DESIGN_BUDGET_S = 60.0
 SOLVER_BUDGET_S = 30.0  # per backend: a slow one is measured on fewer steps
+#: Wall-time cap of a closed loop at N = 20, 40 (Alg. 3.1's LMI grows with N: the first
+#: steps, where the set changes, may then be all that is measured -- "steps" says so).
+CASE_BUDGET_S = 60.0
+#: State dimensions of the random systems (n_x = 8 is listed as skipped: the maximal
+#: lambda-contractive polytope in 8-D was not computed within the time budget).
+RANDOM_NX = (2, 4)
 #: Backends not timed, with the reason (a single solve cannot be interrupted).
 SKIP_SOLVERS = {"highs": "one solve of this QP (~700 rows) ran for > 4 min in a trial run"}
 warnings.filterwarnings("ignore")
@@ -149,9 +155,10 @@ def thesis_cases(out):
         for ctrl in (AdaptiveElasticTubeMPC(pb), AdaptiveElasticTubeMPC(pb, simplified=True),
                      ElasticTubeMPC(pb), HomotheticTubeMPC(pb)):
             rec = record if (N == 10 and ctrl.name == "Alg3.1") else None
-            t, f = closed_loop(ex.system, ctrl, ex.theta_true, ex.x0, est(), record=rec)
+            t, f = closed_loop(ex.system, ctrl, ex.theta_true, ex.x0, est(), record=rec,
+                               budget_s=None if N == 10 else CASE_BUDGET_S)
             key = f"thesis_{ctrl.name}_N{N}"
-            out[key] = {**_stats(t), "failures": f}
+            out[key] = {**_stats(t), "failures": f, "steps": len(t)}
             print(f"{key:32s} median {out[key]['median_ms']:7.2f} ms  p95 "
                   f"{out[key]['p95_ms']:7.2f} ms  failures {f}", flush=True)
         if N == 10:
@@ -173,7 +180,9 @@ def thesis_cases(out):
 
 
 def random_cases(out, skipped):
-    for n_x in (2, 4, 8):
+    skipped.update({f"random_nx8_nth{p}": "not run: 8-D lambda-contractive tube shape "
+                    "exceeds the time budget of this benchmark" for p in (2, 4)})
+    for n_x in RANDOM_NX:
         for n_th in (2, 4):
             rng = np.random.default_rng(100 * n_x + n_th)
             A0 = rng.normal(size=(n_x, n_x))
@@ -204,7 +213,7 @@ def random_cases(out, skipped):
                     x0 *= 0.5
                 est = FilteredRLSEstimator(s, T0, lam=0.7, Gamma0=0.5, eps_x=1e-3,
                                            eps_r=1e-3)
-                t, f = closed_loop(s, ctrl, theta, x0, est)
+                t, f = closed_loop(s, ctrl, theta, x0, est, budget_s=CASE_BUDGET_S)
                 k2 = f"{key}_{ctrl.name}_N10"
                 out[k2] = {**_stats(t), "failures": f, "n_v": int(pb.V.shape[0]),
                            "design_s": design_s}
