@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+from fractions import Fraction
 
 import numpy as np
 import pytest
@@ -157,6 +158,43 @@ def test_consistent_set_is_kept(sc, seed):
         consistent = pts[np.abs(h - pts @ g) <= sc["dbar"]]
         for p in consistent:
             assert _inside(b, p)
+
+
+def _exact_slack(state, theta):
+    """V_k(theta) - sigma_hat^2(k) of the computed state, evaluated exactly (rationals)."""
+    e = [Fraction(float(t)) - Fraction(float(c)) for t, c in zip(theta, state.theta_hat,
+                                                                strict=True)]
+    n = state.n
+    v = sum(e[i] * Fraction(float(state.psi_inv[i, j])) * e[j] for i in range(n)
+            for j in range(n))
+    return v - Fraction(state.sigma_hat_sq)
+
+
+@SETTINGS
+@given(scenario())
+def test_rounding_bound_covers_the_accumulated_drift(sc):
+    """The forward error bound epsilon(k) of the whole recursion holds: the true parameter
+    satisfies V_k(theta*) <= sigma_hat^2(k) + epsilon(k) for the computed state, checked in
+    exact rational arithmetic; and epsilon(k) stays at rounding level (<= 1e-8 sigma_0^2),
+    so it cannot hide a real violation of the noise bound."""
+    for state in _run(sc):
+        assert _exact_slack(state, sc["theta_star"]) <= Fraction(state.rounding)
+        assert state.rounding <= 1e-8 * sc["sigma0"] ** 2
+
+
+@SETTINGS
+@given(scenario(), st.floats(-1, 1), st.floats(1e-6, 1.0))
+def test_inconsistent_measurement_after_a_history_raises(sc, sign_x, violation):
+    """After any consistent history, a measurement no parameter of R(k) explains (by
+    sigma_hat^2 + violation sigma_0^2 in the squared excess) raises EmptySetError."""
+    state = _run(sc)[-1]
+    n = sc["n"]
+    g = np.ones(n)
+    G = g @ state.psi @ g
+    excess = np.sqrt((state.sigma_hat_sq + violation * sc["sigma0"] ** 2) * G)
+    h = g @ state.theta_hat + np.copysign(sc["dbar"] + excess, sign_x if sign_x else 1.0)
+    with pytest.raises(EmptySetError, match="Assumption 6.1"):
+        deadzone_rls_step(state, h, g, sc["dbar"])
 
 
 @SETTINGS

@@ -37,12 +37,29 @@ With ``theta_tilde = theta - theta_hat`` for any ``theta`` and ``d = h - g' thet
   ``|h| > d_check`` with a zero regressor. Both contradict Assumption 6.1 and raise
   :class:`~ampc.errors.EmptySetError`.
 
-Floating point: ``|h_tilde| - d_check`` is known only to within the rounding of
-``h - g' theta_hat`` (:func:`residual_rounding`, a few ulps of the magnitudes involved).
-An excess below that is treated as inside the dead zone, and ``sigma_hat^2+ < 0`` is an
-empty set only when ``|h_tilde| - d_check`` exceeds ``sigma_hat sqrt(G)`` by more than
-that; otherwise ``R(k+1)`` has collapsed onto a point and ``sigma_hat^2+ = 0``. This
-matters only in worst-case data (``theta*`` on the edge of ``R(k)`` and ``|d| = d_check``).
+Floating point
+--------------
+The set actually carried is the computed ``(theta_hat, psi^{-1}, sigma_hat^2)``, which
+drifts from the exact recursion by rounding accumulated over all updates. The state
+therefore carries a forward error bound ``rounding`` (``epsilon(k)``, in units of
+``sigma_hat^2``) with the invariant
+
+    ``V_k(theta) <= sigma_hat^2(k) + epsilon(k)`` for every ``theta`` consistent with
+    ``R(0)`` and all measurements so far,
+
+i.e. the computed ``R(k)`` enlarged by ``epsilon(k)`` contains everything the exact
+``R(k)`` does. ``epsilon(0)`` covers the rounding of the prior, and each update outside
+the dead zone adds the first-order bound :func:`update_rounding` of that update's
+rounding, relative to the magnitudes of the terms it combines (``sigma_hat^2``,
+``lambda_f d_check^2``, ``lambda_f h_tilde^2 / (1 + lambda_f G)``, the rounding of
+``h_tilde``, of ``theta_hat+`` and of ``psi^{-1}+``, the last two amplified by the
+condition number of ``psi^{-1}+``). ``sigma_hat^2+ < 0`` is an empty set only when
+``sigma_hat^2+ + epsilon(k+1) < 0`` (no consistent parameter can exist); otherwise
+``R(k+1)`` has collapsed onto a point and ``sigma_hat^2+ = 0``. This matters only in
+worst-case data (``theta*`` on the edge of ``R(k)`` and ``|d| = d_check``). Separately,
+an excess ``|h_tilde| - d_check`` below the rounding of ``h - g' theta_hat``
+(:func:`residual_rounding`) is treated as inside the dead zone (always safe: no update
+keeps ``R(k)``).
 """
 
 from __future__ import annotations
@@ -64,11 +81,13 @@ __all__ = [
     "deadzone_rls_step",
     "initial_state",
     "residual_rounding",
+    "update_rounding",
 ]
 
 #: Rounding allowance, in units of the machine epsilon times the magnitudes that enter
 #: ``h_tilde = h - g' theta_hat`` (see :func:`residual_rounding`).
 ROUNDING_ULPS = 64.0
+_EPS = float(np.finfo(float).eps)
 
 
 def _parameter_vector(x: Any, name: str) -> np.ndarray:
@@ -104,6 +123,10 @@ class DeadZoneRLSState:
     lambda_f
         Gain ``lambda_f(k)`` of the update that produced this state (0 for the prior and
         inside the dead zone).
+    rounding
+        Forward error bound ``epsilon(k) >= 0`` of the whole recursion so far, in units of
+        ``sigma_hat^2``: every parameter consistent with ``R(0)`` and the measurements
+        satisfies ``V(theta) <= sigma_hat^2 + epsilon`` (module docstring).
     """
 
     theta_hat: np.ndarray
@@ -111,6 +134,7 @@ class DeadZoneRLSState:
     psi: np.ndarray
     sigma_hat_sq: float
     lambda_f: float = 0.0
+    rounding: float = 0.0
 
     def __post_init__(self) -> None:
         th = _parameter_vector(self.theta_hat, "theta_hat")
@@ -118,11 +142,13 @@ class DeadZoneRLSState:
         mats = {name: as_matrix(name, getattr(self, name), (n, n)) for name in ("psi_inv", "psi")}
         s2 = as_scalar("sigma_hat_sq", self.sigma_hat_sq, nonnegative=True)
         lam = as_scalar("lambda_f", self.lambda_f, nonnegative=True)
+        eps_k = as_scalar("rounding", self.rounding, nonnegative=True)
         object.__setattr__(self, "theta_hat", read_only(th))
         object.__setattr__(self, "psi_inv", read_only(mats["psi_inv"]))
         object.__setattr__(self, "psi", read_only(mats["psi"]))
         object.__setattr__(self, "sigma_hat_sq", s2)
         object.__setattr__(self, "lambda_f", lam)
+        object.__setattr__(self, "rounding", eps_k)
 
     @property
     def n(self) -> int:
@@ -161,7 +187,19 @@ def initial_state(theta0: Any, sigma0: float, psi0: Any = 1.0) -> DeadZoneRLSSta
         psi = as_scalar("psi0", psi0, positive=True) * np.eye(n)
     else:
         psi = as_spd("psi0", psi0, n)
-    return DeadZoneRLSState(th, np.linalg.inv(psi), psi, s0 * s0, 0.0)
+    psi_inv = np.linalg.inv(psi)
+    s2 = s0 * s0
+    # rounding of s0^2 and of psi^{-1} (relative, amplified by the condition number)
+    eps0 = ROUNDING_ULPS * _EPS * s2 * _spectrum(psi_inv)[0]
+    return DeadZoneRLSState(th, psi_inv, psi, s2, 0.0, eps0)
+
+
+def _spectrum(psi_inv: np.ndarray) -> tuple[float, float]:
+    """Condition number (``inf`` if numerically singular) and largest eigenvalue of
+    the SPD ``psi^{-1}``."""
+    ev = np.linalg.eigvalsh(psi_inv)
+    kappa = float(ev[-1] / ev[0]) if ev[0] > 0 else float("inf")
+    return kappa, max(float(ev[-1]), 0.0)
 
 
 def deadzone_rls_step(
@@ -213,7 +251,9 @@ def deadzone_rls_step(
     rounding = residual_rounding(h, g, state.theta_hat, dbar)
     if h_tilde * h_tilde <= dbar * dbar or excess <= rounding:
         # dead zone: the measurement carries no information beyond R(k)
-        return DeadZoneRLSState(state.theta_hat, state.psi_inv, state.psi, state.sigma_hat_sq)
+        return DeadZoneRLSState(
+            state.theta_hat, state.psi_inv, state.psi, state.sigma_hat_sq, 0.0, state.rounding
+        )
     G = float(g @ state.psi @ g)
     if not G > 0:
         raise EmptySetError(
@@ -226,24 +266,30 @@ def deadzone_rls_step(
     psi_inv = 0.5 * (psi_inv + psi_inv.T)
     psi = np.linalg.inv(psi_inv)
     psi = 0.5 * (psi + psi.T)
-    theta_hat = state.theta_hat + lam * (psi @ g) * h_tilde
-    s2 = state.sigma_hat_sq + lam * dbar**2 - lam * h_tilde**2 / (1.0 + lam * G)
+    step = lam * (psi @ g) * h_tilde
+    theta_hat = state.theta_hat + step
+    gain_term = lam * h_tilde**2 / (1.0 + lam * G)
+    s2 = state.sigma_hat_sq + lam * dbar**2 - gain_term
+    eps_next = state.rounding + update_rounding(
+        state, lam, dbar, gain_term, rounding, theta_hat, step, psi_inv
+    )
     if s2 < 0:
-        # sigma_hat^2+ = sigma_hat^2 - excess^2 / G < 0 iff excess > sigma_hat sqrt(G): the
-        # set is empty unless that holds only within the rounding of h_tilde (then R(k+1)
-        # has collapsed onto a point, sigma_hat^2+ = 0)
-        if excess <= state.sigma_hat * np.sqrt(G) + rounding:
+        # every consistent parameter has V+ <= sigma_hat^2+ + epsilon(k+1) (module
+        # docstring) and V+ >= 0: the set is empty only if that bound is negative;
+        # otherwise R(k+1) has collapsed onto a point, sigma_hat^2+ = 0
+        if s2 + eps_next >= 0:
             s2 = 0.0
         else:
             raise EmptySetError(
                 "dead-zone RLS: Assumption 6.1 violated: the estimated set R(k+1) is empty "
                 f"(sigma_hat^2 = {s2:.6g} < 0 after the update from "
-                f"sigma_hat^2 = {state.sigma_hat_sq:.6g}); no parameter in R(k) explains "
+                f"sigma_hat^2 = {state.sigma_hat_sq:.6g}, beyond the rounding bound "
+                f"{eps_next:.3g}); no parameter in R(k) explains "
                 f"the measurement h = {h:.6g} with |d| <= d_check = {dbar:.6g} "
                 f"(|h_tilde| = {abs(h_tilde):.6g}, G = {G:.6g}): either the disturbance "
                 "bound or r* in R_0 does not hold"
             )
-    return DeadZoneRLSState(theta_hat, psi_inv, psi, s2, lam)
+    return DeadZoneRLSState(theta_hat, psi_inv, psi, s2, lam, eps_next)
 
 
 def residual_rounding(h: float, g: np.ndarray, theta_hat: np.ndarray, noise_bound: float) -> float:
@@ -255,6 +301,49 @@ def residual_rounding(h: float, g: np.ndarray, theta_hat: np.ndarray, noise_boun
     """
     scale = abs(h) + float(np.abs(g) @ np.abs(theta_hat)) + noise_bound
     return ROUNDING_ULPS * float(np.finfo(float).eps) * scale
+
+
+def update_rounding(
+    state: DeadZoneRLSState,
+    lam: float,
+    noise_bound: float,
+    gain_term: float,
+    residual_error: float,
+    theta_hat_next: np.ndarray,
+    step: np.ndarray,
+    psi_inv_next: np.ndarray,
+) -> float:
+    """First-order bound on the rounding one update (6.11) adds to ``V(theta) - sigma_hat^2``.
+
+    For a consistent ``theta`` the exact update gives
+    ``V+ - sigma_hat^2+ = V - sigma_hat^2 + lambda_f (d^2 - d_check^2) <= V - sigma_hat^2``;
+    the computed update deviates by at most the sum of
+
+    * ``u (sigma_hat^2 + lambda_f d_check^2 + kappa gain_term)``: rounding of (6.11f), whose
+      ``G`` carries the relative error ``kappa u`` of the computed ``psi``;
+    * ``lambda_f (2 r d_check + r^2)``: an error ``r`` (``residual_error``) of ``h_tilde``
+      acts as a measurement error, ``(d + r)^2 - d_check^2 <= 2 r d_check + r^2``;
+    * ``2 s q + q^2`` with ``q = u (|theta_hat+| + kappa |step|) sqrt(lambda_max(psi^{-1}+))``:
+      the error of ``theta_hat+`` measured in the ``psi^{-1}+`` norm, ``s`` bounding
+      ``sqrt(V)`` over the consistent parameters;
+    * ``u kappa s^2``: the relative error of ``psi^{-1}+`` in the quadratic form,
+
+    with ``u = ROUNDING_ULPS eps`` and ``kappa`` the condition number of ``psi^{-1}+``.
+    """
+    u = ROUNDING_ULPS * _EPS
+    kappa, lam_max = _spectrum(psi_inv_next)
+    s_sq = state.sigma_hat_sq + state.rounding
+    s = float(np.sqrt(s_sq))
+    q = u * (float(np.linalg.norm(theta_hat_next)) + kappa * float(np.linalg.norm(step)))
+    q *= float(np.sqrt(lam_max))
+    r = residual_error
+    return (
+        u * (state.sigma_hat_sq + lam * noise_bound**2 + kappa * gain_term)
+        + lam * (2.0 * r * noise_bound + r * r)
+        + 2.0 * s * q
+        + q * q
+        + u * kappa * s_sq
+    )
 
 
 class DeadZoneRLS(Estimator):
