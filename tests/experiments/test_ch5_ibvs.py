@@ -34,6 +34,7 @@ def _check_loop(out, pos_tol: float, yaw_tol: float) -> None:
     cl = out.details["closed_loop"]
     assert np.isfinite(m["steps_to_terminal_region"])
     assert cl["fraction_in_terminal_region_after_entry"] == 1.0  # enters and stays
+    assert m["terminal_region_exits"] == 0  # the declared claim, same property
     # softened steps are counted decisions of the NMPC phase, never failures
     assert 0 <= m["softened_steps"] <= cl["nmpc_steps"] == m["steps_to_terminal_region"]
 
@@ -179,3 +180,31 @@ def test_depth_moment_reach_bounds_the_discrete_model():
             ok &= abs(x[6]) <= XMAX[6]
         if ok:  # a trajectory whose nodes respect the velocity bound
             assert abs(x[2] - x0[2]) <= depth_moment_reach(x0[6], XMAX[6], 0.1, 4, 1.0) + 1e-12
+
+
+def test_parameters_are_declared_and_checked_before_any_work():
+    from ampc.experiments.registry import ParameterError
+
+    p = ch5_ibvs.IBVSVisionParameters.from_mapping({"noise_std": "2.5", "printed_pose": "1"})
+    assert p.noise_std == 2.5 and p.printed_pose is True and p.duration is None
+    for bad in ({"noise_std": -1}, {"kappa": 0}, {"solver": "osqp"}, {"initial_z": 1.0},
+                {"occlusion_start": 2.0, "occlusion_end": 1.0}, {"duration": "abc"}):
+        with pytest.raises(ParameterError, match=next(iter(bad)) if len(bad) == 1 else "occl"):
+            get("ch5-ibvs-vision").run(RunSpec(quick=True, parameters=bad))
+    assert get("ch5-ibvs").parameters is ch5_ibvs.IBVSParameters
+    assert "noise_std" not in get("ch5-ibvs").parameter_names
+
+
+def test_claims_are_declared_and_judged_by_their_bounds():
+    claims = {c.metric: c for c in get("ch5-ibvs").claims}
+    assert claims["final_position_error"].bound == 0.05
+    assert claims["final_yaw_error"].bound == 0.02
+    assert claims["terminal_region_exits"].bound == 0.0
+    vision = {c.metric: c for c in get("ch5-ibvs-vision").claims}
+    assert vision["final_position_error"].bound == 0.1 and vision["final_yaw_error"].bound == 0.05
+    c = claims["final_position_error"]
+    table = {"RNMPC": {"final_position_error": 0.01}}
+    assert c.reduction(table) == 0.01
+    assert c.verdict(c.reduction(table), None, quick=False) == "holds"
+    assert c.verdict(0.2, None, quick=False).startswith("not reproduced")
+    assert c.reduction({"RNMPC": {}}) is None

@@ -24,8 +24,9 @@ Choices where the thesis is silent (``docs/reproduction.md``, Chapter 5):
 * run length 20 s (quick: 8 s); disturbance uniform in the ball ``||d|| <= omega_bar``
   redrawn every ``delta``.
 
-Run parameters: ``duration``, ``disturbance`` (``random``/``constant``/``none``),
-``solver`` (``sqp``/``ipopt``), ``kappa``, ``terminal_penalty``, ``initial_x``,
+Run parameters (declared and checked by :class:`IBVSParameters`,
+:class:`IBVSVisionParameters`): ``duration``, ``disturbance`` (``random``/``constant``/
+``none``), ``solver`` (``sqp``/``ipopt``), ``kappa``, ``terminal_penalty``, ``initial_x``,
 ``initial_y``, ``initial_z``, ``initial_yaw``, ``printed_pose``; for the vision
 experiment also ``noise_std``, ``occlusion_start``, ``occlusion_end``.
 """
@@ -37,8 +38,9 @@ import dataclasses
 import functools
 import math
 from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import casadi as ca
 import numpy as np
@@ -57,7 +59,16 @@ from ampc.control.lipschitz_nmpc import (
     terminal_level_bounds,
     tightening_radius,
 )
-from ampc.experiments.registry import Experiment, ExperimentOutput, RunSpec, register
+from ampc.experiments.registry import (
+    Claim,
+    Experiment,
+    ExperimentOutput,
+    ExperimentParameters,
+    ParameterError,
+    RunSpec,
+    parameter,
+    register,
+)
 from ampc.models.quadrotor import (
     AccelerationDisturbance,
     IBVSStudy,
@@ -74,12 +85,17 @@ from ampc.sim import ConstraintSpec, simulate
 from ampc.sim.result import SimulationResult
 
 __all__ = [
+    "CLAIMS",
     "CONTROLLERS",
     "DEFAULTS",
     "EXPERIMENT",
     "METRICS",
     "THESIS",
+    "VISION_CLAIMS",
     "VISION_EXPERIMENT",
+    "BoundClaim",
+    "IBVSParameters",
+    "IBVSVisionParameters",
     "build_controller",
     "design_report",
     "run",
@@ -104,6 +120,7 @@ METRICS = (
     "a_star",
     "min_pixel_margin",
     "steps_to_terminal_region",
+    "terminal_region_exits",
     "softened_steps",
 )
 DEFAULTS: dict[str, Any] = {
@@ -114,19 +131,137 @@ DEFAULTS: dict[str, Any] = {
     "kappa": 0.1,
     "terminal_penalty": 1.0,
 }
-PARAMETER_NAMES = (
-    "duration",
-    "disturbance",
-    "solver",
-    "kappa",
-    "terminal_penalty",
-    "initial_x",
-    "initial_y",
-    "initial_z",
-    "initial_yaw",
-    "printed_pose",
-)
-VISION_PARAMETER_NAMES = (*PARAMETER_NAMES, "noise_std", "occlusion_start", "occlusion_end")
+
+
+@dataclass(frozen=True)
+class IBVSParameters(ExperimentParameters):
+    """What ``RunSpec.parameters`` may set for ``ch5-ibvs`` (Sec. 5.4.1)."""
+
+    duration: float | None = parameter(
+        None, gt=0.0, le=600.0,
+        doc=f"run length [s] (default {DEFAULTS['duration']:g}; quick "
+        f"{DEFAULTS['duration_quick']:g})",
+    )
+    disturbance: str = parameter(
+        DEFAULTS["disturbance"], choices=AccelerationDisturbance.KINDS,
+        doc="acceleration disturbance ||d|| <= omega_bar: random (redrawn every delta), "
+        "constant (one direction at full bound) or none",
+    )
+    solver: str = parameter(
+        DEFAULTS["solver"], choices=("sqp", "ipopt"),
+        doc="NLP solver of the NMPC problem: sqp (CasADi SQP + qrqp) or ipopt",
+    )
+    kappa: float = parameter(
+        DEFAULTS["kappa"], gt=0.0, le=10.0,
+        doc="kappa of the Lyapunov equation of Remark 5.1 (terminal weight P)",
+    )
+    terminal_penalty: float = parameter(
+        DEFAULTS["terminal_penalty"], ge=0.0, le=1e6,
+        doc="exact l1 penalty rho of the softened terminal constraint (0: hard constraint)",
+    )
+    initial_x: float | None = parameter(
+        None, ge=-10.0, le=10.0, doc="initial position x [m] (default: consistent with s(0))"
+    )
+    initial_y: float | None = parameter(
+        None, ge=-10.0, le=10.0, doc="initial position y [m] (default: consistent with s(0))"
+    )
+    initial_z: float | None = parameter(
+        None, ge=-20.0, lt=0.0,
+        doc="initial position z [m], < 0: above the target plane (default -3)",
+    )
+    initial_yaw: float | None = parameter(
+        None, ge=-math.pi, le=math.pi, doc="initial yaw [rad] (default -0.174)"
+    )
+    printed_pose: bool = parameter(
+        False, doc="start from the pose printed in Sec. 5.4.1 (overrides initial_*)"
+    )
+
+
+@dataclass(frozen=True)
+class IBVSVisionParameters(IBVSParameters):
+    """``ch5-ibvs-vision``: those of :class:`IBVSParameters` and the camera's."""
+
+    noise_std: float = parameter(
+        RenderSettings.noise_std, ge=0.0, le=255.0,
+        doc="standard deviation of the image noise [grey levels]",
+    )
+    occlusion_start: float | None = parameter(
+        None, ge=0.0, doc="start of a target occlusion [s] (with occlusion_end)"
+    )
+    occlusion_end: float | None = parameter(
+        None, ge=0.0, doc="end of the target occlusion [s]"
+    )
+
+    def check(self) -> None:
+        """An occlusion interval must not end before it starts."""
+        start = self.occlusion_start or 0.0
+        end = self.occlusion_end or 0.0
+        if (self.occlusion_start is not None or self.occlusion_end is not None) and end < start:
+            raise ParameterError(
+                f"parameter occlusion_end: expected a number >= occlusion_start ({start:g}), "
+                f"got {end:g}"
+            )
+
+
+PARAMETER_NAMES = IBVSParameters.names()
+VISION_PARAMETER_NAMES = IBVSVisionParameters.names()
+
+
+@dataclass(frozen=True)
+class BoundClaim(Claim):
+    """An absolute claim of the thesis: ``better``'s ``metric`` is at most ``bound``.
+
+    ``baseline`` is unused (Ch.5 has a single controller). :meth:`reduction` returns the
+    metric's value (``None`` if missing); the verdict compares our value with ``bound``
+    (the thesis prints no number for it, only the figure).
+    """
+
+    bound: float = 0.0
+    words: str = ""
+
+    def reduction(self, table: Mapping[str, Mapping[str, Any]]) -> float | None:
+        """The value of ``table[better][metric]`` (``None`` if missing or not finite)."""
+        try:
+            v = float(table[self.better][self.metric])
+        except (KeyError, TypeError, ValueError):
+            return None
+        return v if math.isfinite(v) else None
+
+    def sentence(self, reduction: float | None) -> str:
+        """``"RNMPC final_position_error <= 0.05 (the final position ...): 0.012"``."""
+        value = "not available" if reduction is None else f"{reduction:.4g}"
+        words = f" ({self.words})" if self.words else ""
+        return f"{self.better} {self.metric} <= {self.bound:g}{words}: {value}"
+
+    def verdict(self, ours: float | None, thesis: float | None, quick: bool) -> str:
+        """Whether our value is within the bound (a quick run is shorter than the study)."""
+        if quick:
+            return "not comparable (quick run: shorter than the thesis's study)"
+        if ours is None:
+            return "not checked (a value is missing)"
+        return "holds" if ours <= self.bound else "not reproduced (bound exceeded)"
+
+
+def _claims(position: float, yaw: float, source: str) -> tuple[Claim, ...]:
+    return (
+        BoundClaim(
+            "terminal_region_exits", better="RNMPC", baseline="RNMPC", source=source,
+            bound=0.0, words="the image-moment error enters the terminal region and stays",
+        ),
+        BoundClaim(
+            "final_position_error", better="RNMPC", baseline="RNMPC", source=source,
+            bound=position, words="final position [m] from [0, 0, -1]",
+        ),
+        BoundClaim(
+            "final_yaw_error", better="RNMPC", baseline="RNMPC", source=source,
+            bound=yaw, words="final yaw error [rad]",
+        ),
+    )
+
+
+#: Sec. 5.4.1: exact image moments; the vision loop of Sec. 5.4.2 is allowed more.
+CLAIMS = _claims(0.05, 0.02, "Sec. 5.4.1, Figs. 5.3-5.4")
+VISION_CLAIMS = _claims(0.1, 0.05, "Secs. 5.4.1-5.4.2, Figs. 5.3-5.6")
 #: The pose printed in Sec. 5.4.1 (inconsistent with the printed s(0); see the docs).
 PRINTED_POSE = ((1.0, -0.6, -3.0), -0.17)
 
@@ -347,16 +482,16 @@ def _design_core(study: IBVSStudy, kappa: float) -> dict[str, Any]:
 # ------------------------------------------------------------------- the closed loop
 
 
-def _study_from(params: Mapping[str, Any]) -> IBVSStudy:
+def _study_from(params: IBVSParameters | Mapping[str, Any]) -> IBVSStudy:
+    """The Sec. 5.4.1 study from the initial pose the parameters set (unset: the default)."""
+    p = params if isinstance(params, IBVSParameters) else IBVSParameters.from_mapping(params)
     base = ibvs_study()
-    if int(params.get("printed_pose", 0)):
+    if p.printed_pose:
         return ibvs_study(initial_position=PRINTED_POSE[0], initial_yaw=PRINTED_POSE[1])
-    pos = list(base.initial_position)
-    for i, key in enumerate(("initial_x", "initial_y", "initial_z")):
-        if key in params:
-            pos[i] = float(params[key])
-    yaw = float(params.get("initial_yaw", base.initial_yaw))
-    return ibvs_study(initial_position=tuple(pos), initial_yaw=yaw)
+    given = (p.initial_x, p.initial_y, p.initial_z)
+    pos = tuple(b if v is None else v for v, b in zip(given, base.initial_position, strict=True))
+    yaw = base.initial_yaw if p.initial_yaw is None else p.initial_yaw
+    return ibvs_study(initial_position=pos, initial_yaw=yaw)
 
 
 def sample_parameters(rng: np.random.Generator) -> dict[str, float]:
@@ -456,6 +591,11 @@ def run_ibvs(
         ),
         "terminal_law_steps": int(sum(1 for x in mode if x == "terminal")),
         "terminal_law_clipped_steps": int(sum(bool(i.extra.get("clipped", False)) for i in infos)),
+        # steps after the first entry with the terminal level above epsilon; never
+        # entering counts as one exit (the claim "enters and stays" fails)
+        "terminal_region_exits": (
+            float(np.sum(after > ctl.epsilon)) if after.size else 1.0
+        ),
         "fraction_in_terminal_region_after_entry": (
             float(np.mean(after <= ctl.epsilon)) if after.size else float("nan")
         ),
@@ -476,17 +616,17 @@ def run_ibvs(
     return res, plant, ctl, m
 
 
-def _common(spec: RunSpec, names: tuple[str, ...], experiment: Experiment) -> dict[str, Any]:
-    p = dict(spec.parameters)
-    experiment.check_parameters(p)
-    duration = float(p.get("duration", DEFAULTS["duration_quick" if spec.quick else "duration"]))
-    tp = float(p.get("terminal_penalty", DEFAULTS["terminal_penalty"]))
+def _common(spec: RunSpec, experiment: Experiment) -> dict[str, Any]:
+    p = cast(IBVSParameters, experiment.resolve_parameters(spec.parameters))
+    quick_default = DEFAULTS["duration_quick" if spec.quick else "duration"]
+    duration = float(quick_default if p.duration is None else p.duration)
+    tp = p.terminal_penalty
     return {
         "study": _study_from(p),
         "duration": duration,
-        "disturbance": str(p.get("disturbance", DEFAULTS["disturbance"])),
-        "solver": str(p.get("solver", DEFAULTS["solver"])),
-        "kappa": float(p.get("kappa", DEFAULTS["kappa"])),
+        "disturbance": p.disturbance,
+        "solver": p.solver,
+        "kappa": p.kappa,
         "terminal_penalty": tp if tp > 0 else None,
         "params": p,
     }
@@ -541,7 +681,7 @@ def _output(
 
 def run(spec: RunSpec) -> ExperimentOutput:
     """``ch5-ibvs``: the closed loop on exact image moments."""
-    c = _common(spec, PARAMETER_NAMES, EXPERIMENT)
+    c = _common(spec, EXPERIMENT)
     res, plant, ctl, m = run_ibvs(
         c["study"],
         duration=c["duration"],
@@ -557,13 +697,13 @@ def run(spec: RunSpec) -> ExperimentOutput:
 
 def run_vision(spec: RunSpec) -> ExperimentOutput:
     """``ch5-ibvs-vision``: the same loop, ``s`` from rendered images through OpenCV."""
-    c = _common(spec, VISION_PARAMETER_NAMES, VISION_EXPERIMENT)
-    p = c["params"]
+    c = _common(spec, VISION_EXPERIMENT)
+    p = cast(IBVSVisionParameters, c["params"])
     st = c["study"]
-    settings = RenderSettings(noise_std=float(p.get("noise_std", RenderSettings.noise_std)))
+    settings = RenderSettings(noise_std=p.noise_std)
     occ: tuple[tuple[float, float], ...] = ()
-    if "occlusion_start" in p or "occlusion_end" in p:
-        occ = ((float(p.get("occlusion_start", 0.0)), float(p.get("occlusion_end", 0.0))),)
+    if p.occlusion_start is not None or p.occlusion_end is not None:
+        occ = ((p.occlusion_start or 0.0, p.occlusion_end or 0.0),)
     fe = VisionFrontEnd(st.camera, st.a_star, settings=settings, occlusions=occ, seed=spec.seed)
     res, plant, ctl, m = run_ibvs(
         st,
@@ -738,7 +878,8 @@ EXPERIMENT = register(
         run=run,
         figures=figures,
         sample_parameters=sample_parameters,
-        parameter_names=PARAMETER_NAMES,
+        parameters=IBVSParameters,
+        claims=CLAIMS,
     )
 )
 
@@ -753,6 +894,7 @@ VISION_EXPERIMENT = register(
         run=run_vision,
         figures=figures,
         sample_parameters=sample_parameters,
-        parameter_names=VISION_PARAMETER_NAMES,
+        parameters=IBVSVisionParameters,
+        claims=VISION_CLAIMS,
     )
 )
