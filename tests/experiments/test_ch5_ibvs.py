@@ -88,7 +88,7 @@ def test_unknown_parameter_refused():
 
 
 def test_printed_pose_gives_the_other_s0():
-    st = ch5_ibvs._study_from({"printed_pose": 1})
+    st = ch5_ibvs._study_from({"printed_pose": True})
     s0 = st.moments_at(np.array(st.initial_position), st.initial_yaw)
     np.testing.assert_allclose(s0, [-1.087, 0.422, 3.0, 0.17], atol=1e-3)
 

@@ -36,7 +36,7 @@ import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
 
-from ampc._validation import as_array, as_int, as_matrix, as_scalar, as_vector
+from ampc._validation import as_array, as_int, as_matrix, as_scalar, as_state_space, as_vector
 from ampc.control.base import ControlAction, Controller, SolveInfo
 from ampc.control.ocp import (
     DEFAULT_QP_SOLVER,
@@ -65,6 +65,12 @@ def _mat(
 ) -> np.ndarray:
     """``M`` as a finite matrix; a scalar or a 1-D array is read as one row (``atleast_2d``)."""
     return as_matrix(name, np.atleast_2d(as_array(name, M)), shape, square=square)
+
+
+def _state_space(A: Any, B: Any) -> tuple[np.ndarray, np.ndarray]:
+    """``(A, B)`` checked by :func:`~ampc._validation.as_state_space`; a scalar ``A`` is the
+    ``1 x 1`` matrix and a scalar or 1-D ``B`` the single input column."""
+    return as_state_space(np.atleast_2d(as_array("A", A)), np.atleast_1d(as_array("B", B)))
 
 
 def dare_terminal(
@@ -176,10 +182,8 @@ class LinearMPC(Controller):
     ) -> None:
         if solver not in QP_SOLVERS:
             raise ValueError(f"solver must be one of {QP_SOLVERS}, got {solver!r}")
-        Am = _mat("A", A, square=True)
-        n_x = Am.shape[0]
-        Bm = self._input_matrix(B, n_x)
-        n_u = Bm.shape[1]
+        Am, Bm = _state_space(A, B)
+        n_x, n_u = Bm.shape
         self.n_x, self.n_u, self.name = n_x, n_u, name
         self.Q, self.R, self.N = _common_args(Q, R, N, n_x, n_u)
         if terminal_cost is None or terminal_gain is None:
@@ -207,14 +211,6 @@ class LinearMPC(Controller):
         self.A_model, self.B_model = Am.copy(), Bm.copy()
         self._z: np.ndarray | None = None
         self._y: np.ndarray | None = None
-
-    @staticmethod
-    def _input_matrix(B: Any, n_x: int) -> np.ndarray:
-        Bm = as_array("B", B)
-        Bm = _mat("B", Bm[:, None] if Bm.ndim == 1 else Bm)  # a vector B is one input
-        if Bm.shape[0] != n_x:
-            raise ValueError(f"B must have {n_x} rows (as A), got {Bm.shape}")
-        return Bm
 
     # -- construction --------------------------------------------------------------
     def _build(
@@ -292,8 +288,12 @@ class LinearMPC(Controller):
     # -- interface -----------------------------------------------------------------
     def update_model(self, A: Any, B: Any) -> None:
         """Replace the prediction model's ``A``, ``B`` in place (same QP sparsity)."""
-        Am = _mat("A", A, (self.n_x, self.n_x))
-        Bm = _mat("B", self._input_matrix(B, self.n_x), (self.n_x, self.n_u))
+        Am, Bm = _state_space(A, B)
+        if Bm.shape != (self.n_x, self.n_u):
+            raise ValueError(
+                f"A, B must have shapes ({self.n_x}, {self.n_x}), ({self.n_x}, {self.n_u}) "
+                f"(as built), got {Am.shape}, {Bm.shape}"
+            )
         values = [-(Am[i, j] if kind == "A" else Bm[i, j]) for kind, i, j in self._model_tags]
         self.qp.set_parameters(model=np.array(values))
         self.A_model, self.B_model = Am.copy(), Bm.copy()

@@ -15,7 +15,7 @@ Choices where the thesis is silent (``docs/reproduction.md``, Chapter 5):
 
 * the initial pose is the one consistent with the printed ``s(0)`` (``[-1, -0.6, -3]``,
   yaw ``-0.174``) and ``a* = 3.2144e-6`` is ``a`` at the desired pose (the printed
-  ``3.572e-7`` is ``a`` at the initial depth); ``printed_pose=1`` runs from the printed pose;
+  ``3.572e-7`` is ``a`` at the initial depth); ``printed_pose=true`` runs from the printed pose;
 * ``K`` is the LQR gain of the linearisation for ``(Q, R)``, ``P`` solves Remark 5.1's
   Lyapunov equation in its consistent form with ``kappa = 0.1``;
 * the terminal constraint is softened with an exact l1 penalty (``rho = 1`` on the scaled
