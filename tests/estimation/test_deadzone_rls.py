@@ -420,3 +420,32 @@ def test_estimate_is_built_once_per_update_and_cannot_be_altered():
     second = est.estimate
     assert second is not first and est.estimate is second
     assert est.set_monotone is True
+
+
+def _edge_worst_case(seed):
+    """theta* exactly on the edge of R(0) and d = +-d_check at every step (fixed seed)."""
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(1, 4))
+    theta0, sigma0, psi0 = rng.uniform(-1, 1, n), rng.uniform(0.05, 1), rng.uniform(0.2, 5)
+    dbar, steps = rng.uniform(1e-3, 0.1), int(rng.integers(1, 41))
+    z = rng.normal(size=n)
+    theta_star = theta0 + np.sqrt(psi0) * sigma0 * z / np.linalg.norm(z)
+    gs = rng.uniform(-1, 1, (steps, n))
+    gs[rng.uniform(size=steps) < 0.15] = 0.0
+    hs = gs @ theta_star + dbar * rng.choice([-1.0, 1.0], size=steps)
+    return initial_state(theta0, sigma0, psi0), hs, gs, dbar, theta_star
+
+
+# the seeds of range(5000) on which the former per-update allowance raised (all ten)
+_FORMERLY_RAISING = [1063, 1125, 1136, 1315, 1317, 2067, 2231, 3309, 3853, 4015]
+
+
+@pytest.mark.parametrize("seeds", [_FORMERLY_RAISING, range(400)])
+def test_worst_case_consistent_data_never_raise(seeds):
+    """Monte Carlo, fixed seeds: the worst case of the noise bound never empties the set,
+    and the true parameter stays in R(k) enlarged by its rounding bound."""
+    for seed in seeds:
+        state, hs, gs, dbar, theta_star = _edge_worst_case(seed)
+        for h, g in zip(hs, gs, strict=True):
+            state = deadzone_rls_step(state, h, g, dbar)
+            assert _exact_slack(state, theta_star) <= Fraction(state.rounding), seed

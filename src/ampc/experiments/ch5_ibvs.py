@@ -679,10 +679,11 @@ def _output(
     )
 
 
-def run(spec: RunSpec) -> ExperimentOutput:
-    """``ch5-ibvs``: the closed loop on exact image moments."""
-    c = _common(spec, EXPERIMENT)
-    res, plant, ctl, m = run_ibvs(
+def _closed_loop(
+    spec: RunSpec, c: dict[str, Any], feature_source: VisionFrontEnd | None = None
+) -> tuple[SimulationResult, QuadrotorIBVSPlant, LipschitzRobustNMPC, dict[str, Any]]:
+    """:func:`run_ibvs` with the resolved settings ``c`` of :func:`_common`."""
+    return run_ibvs(
         c["study"],
         duration=c["duration"],
         seed=spec.seed,
@@ -690,9 +691,15 @@ def run(spec: RunSpec) -> ExperimentOutput:
         solver=c["solver"],
         kappa=c["kappa"],
         terminal_penalty=c["terminal_penalty"],
+        feature_source=feature_source,
         progress=spec.progress,
     )
-    return _output(res, plant, ctl, m, c)
+
+
+def run(spec: RunSpec) -> ExperimentOutput:
+    """``ch5-ibvs``: the closed loop on exact image moments."""
+    c = _common(spec, EXPERIMENT)
+    return _output(*_closed_loop(spec, c), c)
 
 
 def run_vision(spec: RunSpec) -> ExperimentOutput:
@@ -705,17 +712,7 @@ def run_vision(spec: RunSpec) -> ExperimentOutput:
     if p.occlusion_start is not None or p.occlusion_end is not None:
         occ = ((p.occlusion_start or 0.0, p.occlusion_end or 0.0),)
     fe = VisionFrontEnd(st.camera, st.a_star, settings=settings, occlusions=occ, seed=spec.seed)
-    res, plant, ctl, m = run_ibvs(
-        st,
-        duration=c["duration"],
-        seed=spec.seed,
-        disturbance=c["disturbance"],
-        solver=c["solver"],
-        kappa=c["kappa"],
-        terminal_penalty=c["terminal_penalty"],
-        feature_source=fe,
-        progress=spec.progress,
-    )
+    res, plant, ctl, m = _closed_loop(spec, c, feature_source=fe)
     errs = np.concatenate(
         [i["pixel_errors"] for i in plant.log.feature_info if "pixel_errors" in i]
         or [np.array([np.nan])]

@@ -56,6 +56,8 @@ def _shift_index(sizes: tuple[tuple[int, int], ...], n: int) -> np.ndarray:
         p += stages * width
     idx.append(np.arange(p, n))
     out = np.concatenate(idx)
+    # frozen because it is cached and shared; not ampc._validation.read_only, which makes
+    # float64 arrays and an integer gather index must stay integer
     out.setflags(write=False)
     return out
 
