@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+from fractions import Fraction
 
 import numpy as np
 import pytest
@@ -157,6 +158,43 @@ def test_consistent_set_is_kept(sc, seed):
         consistent = pts[np.abs(h - pts @ g) <= sc["dbar"]]
         for p in consistent:
             assert _inside(b, p)
+
+
+def _exact_slack(state, theta):
+    """V_k(theta) - sigma_hat^2(k) of the computed state, evaluated exactly (rationals)."""
+    e = [Fraction(float(t)) - Fraction(float(c)) for t, c in zip(theta, state.theta_hat,
+                                                                strict=True)]
+    n = state.n
+    v = sum(e[i] * Fraction(float(state.psi_inv[i, j])) * e[j] for i in range(n)
+            for j in range(n))
+    return v - Fraction(state.sigma_hat_sq)
+
+
+@SETTINGS
+@given(scenario())
+def test_rounding_bound_covers_the_accumulated_drift(sc):
+    """The forward error bound epsilon(k) of the whole recursion holds: the true parameter
+    satisfies V_k(theta*) <= sigma_hat^2(k) + epsilon(k) for the computed state, checked in
+    exact rational arithmetic; and epsilon(k) stays at rounding level (<= 1e-8 sigma_0^2),
+    so it cannot hide a real violation of the noise bound."""
+    for state in _run(sc):
+        assert _exact_slack(state, sc["theta_star"]) <= Fraction(state.rounding)
+        assert state.rounding <= 1e-8 * sc["sigma0"] ** 2
+
+
+@SETTINGS
+@given(scenario(), st.floats(-1, 1), st.floats(1e-6, 1.0))
+def test_inconsistent_measurement_after_a_history_raises(sc, sign_x, violation):
+    """After any consistent history, a measurement no parameter of R(k) explains (by
+    sigma_hat^2 + violation sigma_0^2 in the squared excess) raises EmptySetError."""
+    state = _run(sc)[-1]
+    n = sc["n"]
+    g = np.ones(n)
+    G = g @ state.psi @ g
+    excess = np.sqrt((state.sigma_hat_sq + violation * sc["sigma0"] ** 2) * G)
+    h = g @ state.theta_hat + np.copysign(sc["dbar"] + excess, sign_x if sign_x else 1.0)
+    with pytest.raises(EmptySetError, match="Assumption 6.1"):
+        deadzone_rls_step(state, h, g, sc["dbar"])
 
 
 @SETTINGS
@@ -382,3 +420,32 @@ def test_estimate_is_built_once_per_update_and_cannot_be_altered():
     second = est.estimate
     assert second is not first and est.estimate is second
     assert est.set_monotone is True
+
+
+def _edge_worst_case(seed):
+    """theta* exactly on the edge of R(0) and d = +-d_check at every step (fixed seed)."""
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(1, 4))
+    theta0, sigma0, psi0 = rng.uniform(-1, 1, n), rng.uniform(0.05, 1), rng.uniform(0.2, 5)
+    dbar, steps = rng.uniform(1e-3, 0.1), int(rng.integers(1, 41))
+    z = rng.normal(size=n)
+    theta_star = theta0 + np.sqrt(psi0) * sigma0 * z / np.linalg.norm(z)
+    gs = rng.uniform(-1, 1, (steps, n))
+    gs[rng.uniform(size=steps) < 0.15] = 0.0
+    hs = gs @ theta_star + dbar * rng.choice([-1.0, 1.0], size=steps)
+    return initial_state(theta0, sigma0, psi0), hs, gs, dbar, theta_star
+
+
+# the seeds of range(5000) on which the former per-update allowance raised (all ten)
+_FORMERLY_RAISING = [1063, 1125, 1136, 1315, 1317, 2067, 2231, 3309, 3853, 4015]
+
+
+@pytest.mark.parametrize("seeds", [_FORMERLY_RAISING, range(400)])
+def test_worst_case_consistent_data_never_raise(seeds):
+    """Monte Carlo, fixed seeds: the worst case of the noise bound never empties the set,
+    and the true parameter stays in R(k) enlarged by its rounding bound."""
+    for seed in seeds:
+        state, hs, gs, dbar, theta_star = _edge_worst_case(seed)
+        for h, g in zip(hs, gs, strict=True):
+            state = deadzone_rls_step(state, h, g, dbar)
+            assert _exact_slack(state, theta_star) <= Fraction(state.rounding), seed
