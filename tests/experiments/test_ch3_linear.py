@@ -6,8 +6,14 @@ import numpy as np
 import pytest
 
 from ampc.experiments import get
-from ampc.experiments.ch3_linear import CONTROLLERS, METRICS, lq_lower_bound
-from ampc.experiments.registry import RunSpec
+from ampc.experiments.ch3_linear import (
+    CONTROLLERS,
+    METRICS,
+    THESIS,
+    Ch3Parameters,
+    lq_lower_bound,
+)
+from ampc.experiments.registry import ParameterError, RunSpec
 from ampc.models import ch3_linear_example
 
 
@@ -81,3 +87,26 @@ def test_lower_bound_is_a_lower_bound():
     total += x @ ex.Q @ x
     assert lq_lower_bound(A, B, ex.Q, ex.R, ex.x0, 10) <= total
     assert np.isfinite(lq_lower_bound(A, B, ex.Q, ex.R, ex.x0, 1))
+
+
+def test_declared_parameters_keep_the_defaults():
+    p = Ch3Parameters()
+    assert (p.disturbance, p.N, p.terminal_steps, p.contraction) == (0.0, 10, 0, 0.9)
+    quick, full = p.resolved(quick=True), p.resolved(quick=False)
+    assert (quick.steps, quick.campaign_runs, quick.campaign_steps, quick.n_rays) == (
+        12, 2, 10, 12)
+    assert (full.steps, full.campaign_runs, full.campaign_steps, full.n_rays) == (
+        30, 50, 30, 64)
+    with pytest.raises(ParameterError, match="parameter steps: expected an integer >= 1"):
+        Ch3Parameters.from_mapping({"steps": "2.5"})
+    with pytest.raises(ParameterError, match="parameter contraction"):
+        Ch3Parameters.from_mapping({"contraction": "1"})
+
+
+def test_claims_are_those_of_table_3_1():
+    claims = get("ch3-linear").claims
+    assert [(c.metric, c.better, c.baseline) for c in claims] == [
+        ("J_p", "Alg3.1", "RMPC1"), ("J_p", "Alg3.1", "RMPC2")]
+    # Table 3.1: J_p of Alg. 3.1 is 0.5 % below RMPC1 and 1.8 % below RMPC2
+    assert claims[0].reduction(THESIS) == pytest.approx(1 - 9.2023 / 9.2524)
+    assert claims[1].reduction(THESIS) == pytest.approx(1 - 9.2023 / 9.3747)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from ampc.experiments import ch4_self_triggered as ch4
-from ampc.experiments.registry import RunSpec, get, load_all
+from ampc.experiments.registry import ParameterError, RunSpec, get, load_all
 
 
 @pytest.fixture(scope="module")
@@ -60,3 +60,29 @@ def test_metrics_are_consistent(quick_output) -> None:
 def test_unknown_parameter_is_refused() -> None:
     with pytest.raises(ValueError, match="unknown parameter"):
         ch4.run(RunSpec(quick=True, parameters={"horizon": 3}))
+
+
+@pytest.mark.parametrize(
+    ("parameters", "message"),
+    [
+        ({"repeats": 0}, "parameter repeats: expected an integer >= 1"),
+        ({"steps": 2.5}, "parameter steps: expected an integer >= 1"),
+        ({"variants": "foo"}, "parameter variants: expected one of both, repaired, as_printed"),
+    ],
+)
+def test_bad_values_are_refused_before_any_work(parameters, message) -> None:
+    with pytest.raises(ParameterError, match=message):
+        ch4.run(RunSpec(quick=True, parameters=parameters))
+
+
+def test_declared_parameters_keep_the_defaults() -> None:
+    assert ch4.Ch4Parameters().resolved(quick=False) == ch4.DEFAULTS
+    assert ch4.Ch4Parameters().resolved(quick=True) == ch4.QUICK
+    assert ch4.Ch4Parameters.from_mapping({"steps": "7"}).resolved(quick=True)["steps"] == 7
+
+
+def test_claim_is_the_higher_sampling_interval_of_table_4_1() -> None:
+    (claim,) = get("ch4-self-triggered").claims
+    assert (claim.metric, claim.better, claim.baseline) == ("H_s", "ST-AMPC", "ST-RMPC")
+    # a negative reduction of H_s: ST-AMPC samples less often (4.6 vs 4.09 steps per solve)
+    assert claim.reduction(ch4.THESIS_TABLE) == pytest.approx(1 - 4.6 / 4.09)

@@ -39,11 +39,20 @@ import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
-from ampc.experiments.registry import Experiment, ExperimentOutput, RunSpec, register
+from ampc.experiments.registry import (
+    Claim,
+    Experiment,
+    ExperimentOutput,
+    ExperimentParameters,
+    ParameterError,
+    RunSpec,
+    parameter,
+    register,
+)
 
 __all__ = ["EXPERIMENT", "Ch3Parameters", "THESIS", "run", "warm_up"]
 
@@ -70,91 +79,73 @@ def warm_up() -> None:
         importlib.import_module(module)
 
 
-@dataclass(frozen=True)
-class Ch3Parameters:
-    """Parameters of ``ch3-linear`` (defaults: the thesis data; quick values in brackets).
+#: Quick and full values of the parameters whose default depends on ``quick``.
+_QUICK_FULL: dict[str, tuple[int, int]] = {
+    "steps": (12, 30), "campaign_runs": (2, 50), "campaign_steps": (10, 30),
+    "n_rays": (12, 64),
+}
 
-    Attributes
-    ----------
-    disturbance
-        Bound ``wbar`` of ``||w||_inf`` of an additive disturbance (0: none), in [0, 0.1].
-    steps
-        Closed-loop steps, also ``T_stp`` of ``J_p`` (30 [12]).
-    campaign_runs
-        Seeded runs of the campaign (50 [2]).
-    campaign_steps
-        Steps of each campaign run (30 [10]).
-    N
-        Prediction horizon (10).
-    terminal_steps
-        ``M``: tube steps with ``v = 0`` before the terminal set (0; see the docs).
-    contraction
-        Contraction rate of the tube shape ``V`` (0.9).
-    n_rays
-        Rays of the feasible-region estimates (64 [12]).
-    theta_1, theta_2, x0_1, x0_2
-        ``theta*`` and ``x0`` of part 1.
+
+@dataclass(frozen=True)
+class Ch3Parameters(ExperimentParameters):
+    """What ``RunSpec.parameters`` may set (defaults: the data of Sec. 3.5).
+
+    Every value is converted and checked (type, integer-ness, range) when the dataclass
+    is built, so a bad ``--set`` is refused before any work; the ``None`` defaults are
+    filled from ``quick`` by :meth:`resolved`.
     """
 
-    disturbance: float = 0.0
-    steps: int | None = None
-    campaign_runs: int | None = None
-    campaign_steps: int | None = None
-    N: int = 10
-    terminal_steps: int = 0
-    contraction: float = 0.9
-    n_rays: int | None = None
-    theta_1: float = -0.2
-    theta_2: float = 0.5
-    x0_1: float = 8.0
-    x0_2: float = 8.0
+    disturbance: float = parameter(
+        0.0, ge=0.0, le=0.1,
+        doc="bound wbar of ||w||_inf of an additive uniform disturbance (0: none)",
+    )
+    steps: int | None = parameter(
+        None, ge=1, doc="closed-loop steps, also T_stp of J_p (default 30; quick 12)",
+    )
+    campaign_runs: int | None = parameter(
+        None, ge=0, doc="seeded runs of the campaign (default 50; quick 2; 0: none)",
+    )
+    campaign_steps: int | None = parameter(
+        None, ge=1, doc="steps of each campaign run (default 30; quick 10)",
+    )
+    N: int = parameter(10, ge=1, doc="prediction horizon N")
+    terminal_steps: int = parameter(
+        0, ge=0, doc="M: tube steps with v = 0 before the terminal set",
+    )
+    contraction: float = parameter(
+        0.9, gt=0.0, lt=1.0, doc="contraction rate of the tube shape V",
+    )
+    n_rays: int | None = parameter(
+        None, ge=1, doc="rays of the feasible-region estimates (default 64; quick 12)",
+    )
+    theta_1: float = parameter(-0.2, doc="theta*(1) of part 1, with ||theta*|| <= 1")
+    theta_2: float = parameter(0.5, doc="theta*(2) of part 1, with ||theta*|| <= 1")
+    x0_1: float = parameter(8.0, doc="x0(1) of part 1")
+    x0_2: float = parameter(8.0, doc="x0(2) of part 1")
+
+    def check(self) -> None:
+        """``theta*`` lies in ``Theta_0 = {||theta|| <= 1}`` (where it is known to be)."""
+        norm = float(np.hypot(self.theta_1, self.theta_2))
+        if norm > 1.0:
+            raise ParameterError(
+                f"parameters theta_1, theta_2: expected a point of the unit disc Theta_0, "
+                f"got ({self.theta_1:g}, {self.theta_2:g}) of norm {norm:.4g}"
+            )
 
     def resolved(self, quick: bool) -> Ch3Parameters:
-        """Fill the quick/full defaults and validate every value (naming it)."""
-        fill = {"steps": (12, 30), "campaign_runs": (2, 50), "campaign_steps": (10, 30),
-                "n_rays": (12, 64)}
-        vals = dataclasses.asdict(self)
-        for k, (q, f) in fill.items():
-            if vals[k] is None:
-                vals[k] = q if quick else f
-        for k in ("steps", "campaign_runs", "campaign_steps", "N", "n_rays"):
-            v = vals[k]
-            if isinstance(v, float) and v.is_integer():
-                v = int(v)
-            if not isinstance(v, int | np.integer) or isinstance(v, bool) or v < (
-                0 if k == "campaign_runs" else 1):
-                raise ValueError(f"parameter {k} must be a positive integer, got {vals[k]!r}")
-            vals[k] = int(v)
-        tv = vals["terminal_steps"]
-        if isinstance(tv, float) and tv.is_integer():
-            tv = int(tv)
-        if not isinstance(tv, int) or tv < 0:
-            raise ValueError(f"parameter terminal_steps must be an integer >= 0, got {tv!r}")
-        vals["terminal_steps"] = tv
-        for k in ("disturbance", "contraction", "theta_1", "theta_2", "x0_1", "x0_2"):
-            v = vals[k]
-            if isinstance(v, bool) or not isinstance(v, int | float) or not np.isfinite(v):
-                raise ValueError(f"parameter {k} must be a finite number, got {v!r}")
-            vals[k] = float(v)
-        if not 0.0 <= vals["disturbance"] <= 0.1:
-            raise ValueError(
-                f"parameter disturbance must lie in [0, 0.1], got {vals['disturbance']}")
-        if not 0.0 < vals["contraction"] < 1.0:
-            raise ValueError(
-                f"parameter contraction must lie in (0, 1), got {vals['contraction']}")
-        if np.hypot(vals["theta_1"], vals["theta_2"]) > 1.0:
-            raise ValueError(
-                "parameters theta_1, theta_2: theta* must lie in Theta_0 = {||theta|| <= 1} "
-                f"(norm {np.hypot(vals['theta_1'], vals['theta_2']):.4g})")
-        return Ch3Parameters(**vals)
+        """The parameters with the quick/full defaults filled in."""
+        fill = {k: qf[0] if quick else qf[1] for k, qf in _QUICK_FULL.items()
+                if getattr(self, k) is None}
+        return dataclasses.replace(self, **fill)
 
 
-PARAMETER_NAMES = tuple(f.name for f in dataclasses.fields(Ch3Parameters))
+#: The parameter names (the fields of Ch3Parameters).
+PARAMETER_NAMES = Ch3Parameters.names()
 
 
 def _parameters(spec: RunSpec) -> Ch3Parameters:
-    EXPERIMENT.check_parameters(spec.parameters)
-    return Ch3Parameters(**dict(spec.parameters)).resolved(spec.quick)
+    p = cast(Ch3Parameters, EXPERIMENT.resolve_parameters(spec.parameters))
+    return p.resolved(spec.quick)
 
 
 # --------------------------------------------------------------------------- design
@@ -488,6 +479,11 @@ EXPERIMENT = register(
         run=run,
         figures=figures,
         sample_parameters=sample_parameters,
-        parameter_names=PARAMETER_NAMES,
+        parameters=Ch3Parameters,
+        claims=(
+            Claim("J_p", better="Alg3.1", baseline="RMPC1", source="Table 3.1"),
+            Claim("J_p", better="Alg3.1", baseline="RMPC2", source="Table 3.1"),
+        ),
+        reproduction_section="Experiment `ch3-linear` (tube MPCs of Ch.3, issue 9)",
     )
 )

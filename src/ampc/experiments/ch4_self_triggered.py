@@ -36,9 +36,9 @@ solve of the triggering problem), ``N_s`` (triggers), ``T_delta = T_total / N_s`
 ``T_total`` (seconds in the controller), ``H_s_ci95``, ``J_p_ci95`` (Student-t
 half-widths), ``softened_steps``, plus the audit counts.
 
-Run parameters: ``repeats`` (default 6, the thesis's 20 on request: about 10 s per
-controller run on two loaded cores), ``steps`` (90), ``variants``
-(``"both"``/``"repaired"``/``"as_printed"``).
+Run parameters (declared and checked by :class:`Ch4Parameters`): ``repeats`` (default
+6, the thesis's 20 on request: about 10 s per controller run on two loaded cores),
+``steps`` (90), ``variants`` (``"both"``/``"repaired"``/``"as_printed"``).
 """
 
 from __future__ import annotations
@@ -46,14 +46,31 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
-from ampc.experiments.registry import Experiment, ExperimentOutput, RunSpec, register
+from ampc.experiments.registry import (
+    Claim,
+    Experiment,
+    ExperimentOutput,
+    ExperimentParameters,
+    RunSpec,
+    parameter,
+    register,
+)
 
-__all__ = ["CONTROLLERS", "EXPERIMENT", "REPAIRED", "THESIS_TABLE", "run", "variant_data"]
+__all__ = [
+    "CONTROLLERS",
+    "EXPERIMENT",
+    "REPAIRED",
+    "THESIS_TABLE",
+    "Ch4Parameters",
+    "run",
+    "variant_data",
+]
 
 CONTROLLERS = ("ST-AMPC", "ST-RMPC", "P-AMPC", "P-RMPC")
 
@@ -79,6 +96,36 @@ REPAIRED: dict[str, Any] = {
 
 DEFAULTS = {"repeats": 6, "steps": 90, "variants": "both"}
 QUICK = {"repeats": 1, "steps": 6, "variants": "both"}
+#: The admissible values of the ``variants`` parameter.
+VARIANTS = ("both", "repaired", "as_printed")
+
+
+@dataclass(frozen=True)
+class Ch4Parameters(ExperimentParameters):
+    """What ``RunSpec.parameters`` may set; a ``None`` takes the full or quick default.
+
+    Every value is converted and checked (type, integer-ness, range, choices) when the
+    dataclass is built, so a bad ``--set`` is refused before any work.
+    """
+
+    repeats: int | None = parameter(
+        None, ge=1,
+        doc=f"seeded repeats per controller (default {DEFAULTS['repeats']}; quick "
+            f"{QUICK['repeats']}; the thesis's Table 4.1 has 20)",
+    )
+    steps: int | None = parameter(
+        None, ge=1,
+        doc=f"closed-loop steps T (default {DEFAULTS['steps']}; quick {QUICK['steps']})",
+    )
+    variants: str = parameter(
+        DEFAULTS["variants"], choices=VARIANTS,
+        doc="terminal ingredients: repaired (our verified design), as_printed, or both",
+    )
+
+    def resolved(self, quick: bool) -> dict[str, Any]:
+        """``{repeats, steps, variants}`` with the quick/full defaults filled in."""
+        base = QUICK if quick else DEFAULTS
+        return {k: base[k] if getattr(self, k) is None else getattr(self, k) for k in base}
 
 
 def variant_data(variant: str) -> dict[str, Any]:
@@ -235,13 +282,9 @@ def _recording(cls: type) -> type:
 
 def run(spec: RunSpec) -> ExperimentOutput:
     """Both variants, every controller, ``repeats`` seeded repeats (module docstring)."""
-    EXPERIMENT.check_parameters(spec.parameters)
-    base = QUICK if spec.quick else DEFAULTS
-    p = {**base, **dict(spec.parameters)}
-    repeats = int(p["repeats"])
-    steps = int(p["steps"])
-    if repeats < 1 or steps < 1:
-        raise ValueError("repeats and steps must be >= 1")
+    declared = cast(Ch4Parameters, EXPERIMENT.resolve_parameters(spec.parameters))
+    p = declared.resolved(spec.quick)
+    repeats, steps = p["repeats"], p["steps"]
     variants = {"both": ("repaired", "as_printed")}.get(p["variants"], (p["variants"],))
     results, metrics, audit, details, extra = {}, {}, {}, {"assumptions": {}}, {}
     for variant in variants:
@@ -360,6 +403,12 @@ EXPERIMENT = register(
                  "softened_steps"),
         run=run,
         figures=figures,
-        parameter_names=("repeats", "steps", "variants"),
+        parameters=Ch4Parameters,
+        # "Samples less often": a higher H_s, i.e. a negative reduction of H_s. The second
+        # half of the claim (J_p within 10 %) is a tolerance, reported in details.claim.
+        claims=(Claim("H_s", better="ST-AMPC", baseline="ST-RMPC", source="Table 4.1"),),
+        reproduction_section=(
+            "Chapter 4 (Sections 2.3.3, 2.4, 4.3–4.4, experiment `ch4-self-triggered`)"
+        ),
     )
 )
