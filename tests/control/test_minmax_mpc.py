@@ -67,7 +67,7 @@ def test_one_trigger_returns_a_checked_solution_and_the_scheduler_rule() -> None
     H = info.extra["H"]
     assert info.status == "optimal" and not info.slack_active
     assert 1 <= H <= 5 and act.inputs.shape == (H, 1)
-    assert np.all(np.abs(act.inputs) <= ex.u_max + 1e-7)
+    assert np.all(np.abs(act.inputs) <= ex.u_max)  # projected onto U exactly
     # (4.7) searched from H_max down: H is the first M with V^M <= V^1 (within rtol)
     values = info.extra["values"]
     for M in range(5, H, -1):

@@ -531,7 +531,9 @@ class SelfTriggeredMinMaxMPC(Controller):
             )
             self.log.append({"k": k, "H": 1, "beta": beta, "failed": True})
             return ControlAction(u, info)
-        inputs = chosen.inputs[:H]
+        # The solvers meet the input bounds only to their tolerance (IPOPT relaxes bounds
+        # by ~1e-8): project onto the box so the applied inputs are admissible exactly.
+        inputs = np.clip(chosen.inputs[:H], -self.u_max, self.u_max)
         slack_on = bool(chosen.slack > _SLACK_TOL)
         info = SolveInfo(
             status=chosen.status,

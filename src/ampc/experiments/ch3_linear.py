@@ -484,6 +484,11 @@ EXPERIMENT = register(
             Claim("J_p", better="Alg3.1", baseline="RMPC1", source="Table 3.1"),
             Claim("J_p", better="Alg3.1", baseline="RMPC2", source="Table 3.1"),
         ),
+        difference_note=(
+            "J_p depends on the unstated T_stp: the printed values are attainable only for "
+            "T_stp >= 23 (no controller beats the clairvoyant MPC); M0, gamma0 follow from "
+            "Prop. 3.2 as printed as 12 and 0.962, not 3 and 0.4266"
+        ),
         reproduction_section="Experiment `ch3-linear` (tube MPCs of Ch.3, issue 9)",
     )
 )

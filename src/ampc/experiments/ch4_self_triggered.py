@@ -407,6 +407,12 @@ EXPERIMENT = register(
         # "Samples less often": a higher H_s, i.e. a negative reduction of H_s. The second
         # half of the claim (J_p within 10 %) is a tolerance, reported in details.claim.
         claims=(Claim("H_s", better="ST-AMPC", baseline="ST-RMPC", source="Table 4.1"),),
+        difference_note=(
+            "the printed terminal ingredients break Assumption 2.1 (invariance margin "
+            "-22.7 %); the repaired variant needs |d| <= 0.008 and N = 10; near the origin "
+            "both self-triggered controllers trigger almost every step; times: other "
+            "hardware and solvers (KNITRO)"
+        ),
         reproduction_section=(
             "Chapter 4 (Sections 2.3.3, 2.4, 4.3–4.4, experiment `ch4-self-triggered`)"
         ),

@@ -877,6 +877,11 @@ EXPERIMENT = register(
         sample_parameters=sample_parameters,
         parameters=IBVSParameters,
         claims=CLAIMS,
+        difference_note=(
+            "a* = 3.572e-7 is the value at the starting depth (3 m); at the desired pose "
+            "the printed geometry gives 3.214e-6, which the controller uses"
+        ),
+        reproduction_section="Chapter 5 (Section 5.4.1, experiments `ch5-ibvs`, `ch5-ibvs-vision`)",
     )
 )
 
@@ -893,5 +898,10 @@ VISION_EXPERIMENT = register(
         sample_parameters=sample_parameters,
         parameters=IBVSVisionParameters,
         claims=VISION_CLAIMS,
+        difference_note=(
+            "a* = 3.572e-7 is the value at the starting depth (3 m); at the desired pose "
+            "the printed geometry gives 3.214e-6, which the controller uses"
+        ),
+        reproduction_section="Chapter 5 (Section 5.4.1, experiments `ch5-ibvs`, `ch5-ibvs-vision`)",
     )
 )
