@@ -402,8 +402,9 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     for name in bar:
         bar.set_postfix_str(name)
         try:
+            # the closed loops' own bars (leave=False) show progress inside a long study
             folder = _run_one(registry.get(name), args.seed, args.quick, out.path,
-                              progress=False)
+                              progress=sys.stderr.isatty())
             summaries.append(load_summary(folder))
             tqdm.write(f"{name}: wrote {folder}", file=sys.stdout)
         except KeyboardInterrupt:
