@@ -43,6 +43,9 @@ def test_repaired_variant_keeps_every_guarantee(quick_output) -> None:
         res = quick_output.results[c]
         assert np.all(np.abs(res.state) <= 5.0 + 1e-6)
         assert np.all(np.abs(res.input) <= 1.5 + 1e-6)
+        # the guarantee is claimed here (checks computed to hold), not for as_printed
+        assert audit["assumptions_hold"] == 1
+        assert quick_output.audit[c + "/as_printed"]["assumptions_hold"] == 0
     for c in ("ST-AMPC", "ST-RMPC"):
         assert quick_output.metrics[c]["H_s"] > 1.0
     for c in ("P-AMPC", "P-RMPC"):

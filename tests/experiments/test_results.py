@@ -271,3 +271,13 @@ def test_summary_keeps_every_audit_count_and_none_for_not_checked(tmp_path: Path
                       "extra_count": 4}
     assert all(type(v) is int for k, v in counts.items() if k != "constraint_violations")
     assert audit_problems({"P": counts}) == ["P: 1 set growth steps"]  # slack is not a problem
+
+
+def test_a_controller_whose_assumptions_fail_is_listed_apart_not_hidden() -> None:
+    from ampc.experiments.results import ASSUMPTIONS_HOLD, audit_problems
+
+    audit = {"A": {"constraint_violations": 1, ASSUMPTIONS_HOLD: 1},
+             "B": {"constraint_violations": 2, ASSUMPTIONS_HOLD: 0},
+             "C": {"solver_failures": 3}}
+    assert audit_problems(audit) == ["A: 1 constraint violations", "C: 3 solver failures"]
+    assert audit_problems(audit, without_guarantee=True) == ["B: 2 constraint violations"]

@@ -61,6 +61,7 @@ from ampc.experiments.registry import (
     parameter,
     register,
 )
+from ampc.experiments.results import ASSUMPTIONS_HOLD
 
 __all__ = [
     "CONTROLLERS",
@@ -247,8 +248,6 @@ def _one_variant(variant: str, repeats: int, steps: int, seed: int,
                 per[c].setdefault(k, []).append(float(val))
             for k, val in res.audit.as_dict().items():
                 audits[c][k] = audits[c].get(k, 0) + int(val)
-            audits[c]["slack_steps"] = audits[c].get("slack_steps", 0) + int(
-                res.audit.slack_steps)
             if r == 0:
                 first[c] = res
                 v_true = np.array([plant.true_parameter(k) for k in range(steps + 1)])
@@ -261,8 +260,14 @@ def _one_variant(variant: str, repeats: int, steps: int, seed: int,
         metrics[c] = {k: float(v.mean()) for k, v in arr.items()}
         metrics[c]["H_s_ci95"] = _ci95(arr["H_s"])
         metrics[c]["J_p_ci95"] = _ci95(arr["J_p"])
+    assumptions = _assumptions(data)
+    # The thesis's guarantees hold only where Assumption 2.1 holds and x0 is in X_N: the
+    # audit says so for each variant (``as_printed`` fails the checks, by computation).
+    holds = int(bool(assumptions["holds"]) and bool(assumptions["x0_in_XN"]))
+    for c in CONTROLLERS:
+        audits[c][ASSUMPTIONS_HOLD] = holds
     return metrics, audits, first, {"estimates": estimates, "data": data, "v_true": v_true,
-                                     "assumptions": _assumptions(data)}
+                                     "assumptions": assumptions}
 
 
 def _recording(cls: type) -> type:

@@ -209,6 +209,13 @@ def _experiment_section(
     problems = audit_problems(summary.get("audit") or {})
     if problems:
         lines += [f"**Guarantee audit not clean:** {'; '.join(problems)}.", ""]
+    unguaranteed = audit_problems(summary.get("audit") or {}, without_guarantee=True)
+    if unguaranteed:
+        lines += [
+            f"Without a guarantee (the assumptions of the theory were computed to fail for "
+            f"these, `assumptions_hold = 0`): {'; '.join(unguaranteed)}.",
+            "",
+        ]
     if experiment is not None:
         lines += _claim_lines(experiment, summary)
     out_dir = run_folder if run_folder is not None else Path(".")

@@ -50,6 +50,7 @@ from ampc.experiments.registry import Experiment, ExperimentOutput, RunSpec
 from ampc.sim.result import UNCLEAN_KEYS, SimulationResult
 
 __all__ = [
+    "ASSUMPTIONS_HOLD",
     "AUDIT_KEYS",
     "DETAILS_FILE",
     "SUMMARY_FILE",
@@ -92,6 +93,8 @@ AUDIT_KEYS: tuple[str, ...] = (
     "slack_steps",
     "set_growth_steps",
 )
+#: Audit key (1/0) a study sets where it checked the theory's assumptions for a controller.
+ASSUMPTIONS_HOLD = "assumptions_hold"
 #: The array fields of :class:`~ampc.sim.result.SimulationResult` saved per controller.
 _ARRAY_FIELDS: tuple[str, ...] = (
     "time",
@@ -203,14 +206,21 @@ def audit_counts(output: ExperimentOutput) -> dict[str, dict[str, int | None]]:
     return audit
 
 
-def audit_problems(audit: Mapping[str, Mapping[str, int | None]]) -> list[str]:
+def audit_problems(
+    audit: Mapping[str, Mapping[str, int | None]], *, without_guarantee: bool = False
+) -> list[str]:
     """What breaks a guarantee in an audit: ``["MPC: 3 solver failures", ...]`` (empty: clean).
 
     A count in :data:`ampc.sim.result.UNCLEAN_KEYS` above zero is a problem; ``None``
-    (not checked) and slack steps are not.
+    (not checked) and slack steps are not. A controller whose audit records
+    ``ASSUMPTIONS_HOLD = 0`` (the study computed that the theory's assumptions fail for
+    it, e.g. Ch.4 on the printed terminal ingredients) has no guarantee to break: its
+    counts are listed with ``without_guarantee=True`` instead.
     """
     problems = []
     for controller, counts in audit.items():
+        if (counts.get(ASSUMPTIONS_HOLD) == 0) != without_guarantee:
+            continue
         for key in UNCLEAN_KEYS:
             value = counts.get(key)
             if value:
