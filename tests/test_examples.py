@@ -1,0 +1,46 @@
+"""The user-system scripts of ``examples/`` run end to end (reduced ``--quick`` mode).
+
+Each script's ``main(["--quick", "--out", tmp])`` is run in-process: it must return 0
+(its guarantee audit clean: no constraint violation, no failed solve, the true parameter
+in every set) and save its figure.
+"""
+
+from __future__ import annotations
+
+import ast
+import importlib.util
+import sys
+from pathlib import Path
+
+import pytest
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+SCRIPTS = {
+    "mass_spring_damper": "mass_spring_damper.png",
+}
+
+
+def _load(name: str):
+    spec = importlib.util.spec_from_file_location(f"ampc_example_{name}",
+                                                  EXAMPLES / f"{name}.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.parametrize("name", sorted(SCRIPTS))
+def test_example_quick(name, tmp_path, capsys):
+    module = _load(name)
+    rc = module.main(["--quick", "--out", str(tmp_path)])
+    out = capsys.readouterr().out
+    assert rc == 0, out
+    assert "audit" in out
+    # every printed audit is clean
+    for line in out.splitlines():
+        if "audit {" in line:
+            audit = ast.literal_eval(line.split("audit ", 1)[1])
+            assert all(v in (0, None) for v in audit.values()), line
+    fig = tmp_path / SCRIPTS[name]
+    assert fig.is_file() and fig.stat().st_size > 0
