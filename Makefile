@@ -18,7 +18,7 @@ $(STAMP): pyproject.toml
 	@echo "==> installed"
 
 test: $(STAMP)
-	$(BIN)/ruff check src tests benchmarks
+	$(BIN)/ruff check src tests benchmarks examples
 	$(BIN)/python -m pytest -q -p no:cacheprovider
 
 reproduce: $(STAMP)
@@ -26,7 +26,7 @@ reproduce: $(STAMP)
 	$(BIN)/ampc reproduce --out results
 
 lint: $(STAMP)
-	$(BIN)/ruff check src tests benchmarks
+	$(BIN)/ruff check src tests benchmarks examples
 
 bench: $(STAMP)
 	@echo "==> installing the benchmark extras"
