@@ -46,20 +46,20 @@ from ampc.sim import ConstraintSpec, DriftingParameter, UniformBox, simulate  # 
 from ampc.sim import metrics as m  # noqa: E402
 
 DT = 0.1
-V_LOW, V_HIGH = np.array([0.8, 0.1]), np.array([1.2, 0.3])   # box V of v = (a, b)
+V_LOW, V_HIGH = np.array([0.5, 0.0]), np.array([2.0, 0.6])   # box V of v = (a, b)
 DELTA = 0.005        # drift rate bound ||v_{k+1} - v_k||
 DBAR = 0.002         # ||d||_inf
 X_MAX, U_MAX = np.array([1.0, 2.0]), np.array([2.0])
 Q, R = np.eye(2), 0.1 * np.eye(1)
 X0 = np.array([0.9, -0.6])
 N = 5
-H_MAX = 3
+H_MAX = 4            # at most N - 1
 
 #: design_terminal_ingredients(system(), Q, R, V, D, X_MAX, U_MAX) for the data above.
 TERMINAL = {
-    "P": [[23.38206557, 8.75931277], [8.75931277, 8.59137358]],
-    "K": [[-0.16879049, -2.00865472]],
-    "S": [[1.00876396, 0.09402529], [0.09402529, 1.00876396]],
+    "P": [[51.52942586683814, 20.839116277151955], [20.839116277151955, 19.567257715262524]],
+    "K": [[-0.0059510922979913615, -2.00115619855996]],
+    "S": [[1.0398472259173386, 0.2035559341040033], [0.2035559341040033, 1.0398472248060666]],
     "level": 1.0,
 }
 
