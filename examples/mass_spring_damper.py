@@ -7,8 +7,10 @@ discretised by forward Euler (``x = (q, q')``, period ``dt``) into the form (3.1
 
 Controllers (Ch. 3 of the thesis): :class:`~ampc.control.AdaptiveElasticTubeMPC`
 (Algorithm 3.1, its parameter set from :class:`~ampc.estimation.PolytopicSetMembership`
-since there is a disturbance) against :class:`~ampc.control.ElasticTubeMPC` and
-:class:`~ampc.control.HomotheticTubeMPC`. Prints each controller's cost ``J`` and its
+since there is a disturbance) against the robust :class:`~ampc.control.ElasticTubeMPC`
+(Fleming et al. 2015, the set stays ``Theta_0``) and the homothetic
+:class:`~ampc.control.HomotheticTubeMPC` (Lorenzen et al. 2019, which learns the set too
+but keeps a constant cost). Prints each controller's cost ``J`` and its
 guarantee audit and saves ``mass_spring_damper.png`` (states and inputs).
 
 Run: ``python examples/mass_spring_damper.py [--quick] [--out DIR]``.
@@ -94,15 +96,17 @@ def main(argv: Sequence[str] | None = None) -> int:
                             disturbance_set=W)
     controllers = {
         "adaptive (Alg. 3.1)": AdaptiveElasticTubeMPC(pb, name="adaptive"),
-        "elastic robust": ElasticTubeMPC(pb, name="elastic"),
-        "homothetic robust": HomotheticTubeMPC(pb, name="homothetic"),
+        "elastic (robust)": ElasticTubeMPC(pb, name="elastic"),
+        "homothetic (adaptive)": HomotheticTubeMPC(pb, name="homothetic"),
     }
     results = {}
     clean = True
     for label, ctrl in controllers.items():
         plant = LinearParametricPlant(sys_, theta_true=THETA_TRUE,
                                       disturbance=UniformBox.symmetric(WBAR, 2), dt=DT)
-        est = PolytopicSetMembership(sys_, pb.Theta0, W, directions=pb.Theta0.A)
+        # the elastic tube MPC is robust (keeps Theta_0); the other two learn the set
+        est = (None if type(ctrl) is ElasticTubeMPC else
+               PolytopicSetMembership(sys_, pb.Theta0, W, directions=pb.Theta0.A))
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)
             res = simulate(plant, ctrl, X0, steps, estimator=est,
@@ -114,7 +118,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         clean = clean and audit_clean(audit)
         size = "" if res.set_size is None else (
             f"   set size {res.set_size[0]:.4g} -> {res.set_size[-1]:.4g}")
-        print(f"{label:20s} J = {J:9.4f}{size}   audit {audit}")
+        print(f"{label:22s} J = {J:9.4f}{size}   audit {audit}")
 
     fig, axes = plt.subplots(3, 1, sharex=True, figsize=(7, 7))
     for label, res in results.items():
