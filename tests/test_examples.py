@@ -12,12 +12,14 @@ import importlib.util
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 SCRIPTS = {
     "mass_spring_damper": "mass_spring_damper.png",
     "pendulum_drift": "pendulum_drift.png",
+    "unicycle_waypoints": "unicycle_waypoints.png",
 }
 
 
@@ -45,3 +47,17 @@ def test_example_quick(name, tmp_path, capsys):
             assert all(v in (0, None) for v in audit.values()), line
     fig = tmp_path / SCRIPTS[name]
     assert fig.is_file() and fig.stat().st_size > 0
+
+
+def test_waypoint_path_passes_through_the_waypoints():
+    """The trigonometric interpolant of unicycle_waypoints visits each waypoint in turn."""
+    from ampc.models import PathReference
+
+    module = _load("unicycle_waypoints")
+    pts, period = module.WAYPOINTS, module.PERIOD
+    ref = PathReference(module.trigonometric_path(pts, period))
+    t = np.arange(pts.shape[0]) * period / pts.shape[0]
+    assert np.allclose(ref.state(t)[:, :2], pts, atol=1e-12)
+    odd = pts[:5]  # an odd number of points (no Nyquist term)
+    ref5 = PathReference(module.trigonometric_path(odd, period))
+    assert np.allclose(ref5.state(np.arange(5) * period / 5)[:, :2], odd, atol=1e-12)
