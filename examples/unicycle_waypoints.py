@@ -76,7 +76,8 @@ def audit_clean(audit: dict[str, int | None]) -> bool:
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="a few steps only")
-    ap.add_argument("--out", default="examples/out", help="folder of the figure")
+    ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "out"),
+                    help="folder of the figure (default: examples/out/)")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
     out = Path(args.out)
