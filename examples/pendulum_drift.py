@@ -39,7 +39,7 @@ from ampc.control.minmax_design import (  # noqa: E402
     check_terminal_ingredients,
     design_terminal_ingredients,
 )
-from ampc.estimation.zonotopic import ZonotopicSetMembership  # noqa: E402  (not in ampc.estimation)
+from ampc.estimation import ZonotopicSetMembership  # noqa: E402
 from ampc.models import AffineNonlinearSystem, NonlinearPlant  # noqa: E402
 from ampc.sets import Polytope, Zonotope  # noqa: E402
 from ampc.sim import ConstraintSpec, DriftingParameter, UniformBox, simulate  # noqa: E402
