@@ -272,56 +272,15 @@ def test_generic_model_closed_loop_respects_constraints_under_disturbance():
 
 
 def test_validation():
+    # the data of a valid controller; each case below changes one argument
+    base = dict(x_r=XR, u_r=UR, x_bounds=(-XM, XM), u_bounds=(-UM, UM), Q=Q, R=R,
+                P=TI.P, K=TI.K, epsilon=1.0, L=1.0, omega_bar=0.01, delta=0.1,
+                horizon_steps=4)
     with pytest.raises(TypeError, match="casadi"):
-        LipschitzRobustNMPC(
-            lambda x, u: x,
-            x_r=XR,
-            u_r=UR,
-            x_bounds=(-XM, XM),
-            u_bounds=(-UM, UM),
-            Q=Q,
-            R=R,
-            P=TI.P,
-            K=TI.K,
-            epsilon=1.0,
-            L=1.0,
-            omega_bar=0.01,
-            delta=0.1,
-            horizon_steps=4,
-        )
+        LipschitzRobustNMPC(lambda x, u: x, **base)
     with pytest.raises(ValueError, match="equilibrium"):
-        LipschitzRobustNMPC(
-            F,
-            x_r=XR,
-            u_r=np.array([1.0, 0, 0, 0]),
-            x_bounds=(-XM, XM),
-            u_bounds=(-UM, UM),
-            Q=Q,
-            R=R,
-            P=TI.P,
-            K=TI.K,
-            epsilon=1.0,
-            L=1.0,
-            omega_bar=0.01,
-            delta=0.1,
-            horizon_steps=4,
-        )
+        LipschitzRobustNMPC(F, **{**base, "u_r": np.array([1.0, 0, 0, 0])})
     with pytest.raises(ValueError, match="empty"):
         tightened_box(-XM, XM, TI.P, 100.0)
     with pytest.raises(ValueError, match="horizon_steps"):
-        LipschitzRobustNMPC(
-            F,
-            x_r=XR,
-            u_r=UR,
-            x_bounds=(-XM, XM),
-            u_bounds=(-UM, UM),
-            Q=Q,
-            R=R,
-            P=TI.P,
-            K=TI.K,
-            epsilon=1.0,
-            L=1.0,
-            omega_bar=0.01,
-            delta=0.1,
-            horizon_steps=0,
-        )
+        LipschitzRobustNMPC(F, **{**base, "horizon_steps": 0})
