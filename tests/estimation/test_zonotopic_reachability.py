@@ -135,3 +135,9 @@ def test_remark_4_1_zonotopes_intersect_to_the_polytope(seed: int, n: int) -> No
     pts = rng.uniform(lb - 0.2, ub + 0.2, (200, n))
     in_all = np.all([Z.to_polytope().contains(pts, tol=1e-9) for Z in zonos], axis=0)
     np.testing.assert_array_equal(in_all, P.contains(pts, tol=1e-9))
+
+
+def test_G_F_contains_the_exact_image_nearly_degenerate_case() -> None:
+    """Regression: seed 1, scale 1e-9 (found by hypothesis): the image of an X vertex lies
+    inside G_F by 4e-11 (support function), but HiGHS reported a distance of 1.1e-9."""
+    test_G_F_contains_the_exact_image.hypothesis.inner_test(seed=1, scale=1e-9)

@@ -343,7 +343,9 @@ class Zonotope:
         ``|x - p - S ξ|_∞ <= s`` (HiGHS) and compares its value, the infinity-norm
         distance from ``x`` to ``Z``, with ``tol``.  The distance LP is always feasible,
         which keeps boundary points robust (a feasibility LP with tight bounds is not:
-        HiGHS's presolve may declare a vertex infeasible).
+        HiGHS's presolve may declare a vertex infeasible). A point also counts as inside
+        when the distance achieved by the LP's returned ``ξ``, recomputed exactly, is at
+        most ``tol`` (HiGHS's reported optimum can exceed the true one by ~1e-9).
 
         Parameters
         ----------
@@ -376,7 +378,12 @@ class Zonotope:
                         f"Zonotope.contains: HiGHS failed on a feasible LP "
                         f"(status {res.status}: {res.message})"
                     )
-                result[i] = res.fun <= tol
+                # HiGHS's optimal value is exact only to its feasibility tolerances (~1e-9
+                # off for nearly degenerate generators); the residual of its returned
+                # point, recomputed here, is an achieved distance: a certificate of its own.
+                xi = np.clip(res.x[:m], -1.0, 1.0)
+                achieved = float(np.max(np.abs(r - self._generators @ xi)))
+                result[i] = res.fun <= tol or achieved <= tol
         return bool(result[0]) if single else result
 
     def sample(
