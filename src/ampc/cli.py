@@ -417,7 +417,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
                        file=sys.stderr)
     bar.close()
     report = write_report(out.path, summaries, failures)
-    print(f"report: {report}")
+    print(f"report: {report} (and {report.with_suffix('.html').name}, self-contained)")
     if failures:
         print(f"ampc: error: {len(failures)} of {len(names)} experiments failed: "
               f"{', '.join(failures)}", file=sys.stderr)

@@ -8,7 +8,10 @@ Inside
   :func:`get`, :func:`names` (re-exported here).
 * :mod:`~ampc.experiments.results`: one run's folder (``summary.json``,
   ``trajectories.npz``, figures), written atomically.
-* :mod:`~ampc.experiments.report`: ``report.md``, thesis tables against ours.
+* :mod:`~ampc.experiments.report`: ``report.md`` and the self-contained ``report.html``,
+  thesis tables against ours, rendered from the blocks of
+  :mod:`~ampc.experiments.document` (a small document model with a Markdown and an
+  escaping HTML renderer).
 * :mod:`~ampc.experiments.campaign`: Monte Carlo campaigns on dask.distributed, recorded
   in SQLite and resumable.
 * One module per study (``nominal_linear``, ``ch6_agv``, ...), each registering itself

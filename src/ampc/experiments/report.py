@@ -1,9 +1,13 @@
-"""The reproduction report ``report.md``: thesis tables against ours, figures, audit, timing.
+"""The reproduction report ``report.md`` / ``report.html``: thesis tables against ours,
+figures, audit, timing.
 
 Inside
 ------
-* :func:`write_report`: writes ``OUT/report.md`` from the run summaries (``summary.json``
-  of each experiment, see :mod:`ampc.experiments.results`).
+* :func:`write_report`: writes ``OUT/report.md`` and the self-contained ``OUT/report.html``
+  from the run summaries (``summary.json`` of each experiment, see
+  :mod:`ampc.experiments.results`).
+* :func:`report_blocks`: the report's content as :mod:`ampc.experiments.document`
+  blocks, from which both files are rendered (so they say the same thing).
 * :func:`relative_difference`, :func:`format_value`: the number formatting of the tables.
 
 Per experiment the report has
@@ -17,10 +21,12 @@ Per experiment the report has
    every difference above 10 % carries the experiment's one-line reason
    (``Experiment.difference_note``) and a link to its section of
    ``docs/reproduction.md``;
-3. the figures, linked relatively (``NAME/figure.png``) so the folder can be moved;
+3. the figures, linked relatively (``NAME/figure.png``) in ``report.md`` so the folder
+   can be moved, embedded as ``data:`` URIs in ``report.html`` so the page is one file;
 4. the guarantee audit (constraint violations, solver failures, steps at which the true
    parameter was outside the estimated set, slack steps, set growth; "not checked" where
-   the run was not checked), flagged when it is not clean;
+   the run was not checked), flagged when it is not clean (in the HTML: green rows for a
+   clean audit, red for an unclean one, amber for a controller "without a guarantee");
 5. per-solve timing (median, 95th percentile, maximum, in ms).
 
 The header names the machine (``os.cpu_count()``, platform, Python) and the date, since
@@ -40,23 +46,46 @@ from pathlib import Path
 from typing import Any
 
 from ampc import __version__
+from ampc.experiments.document import (
+    Block,
+    BulletList,
+    Code,
+    Figure,
+    Heading,
+    Inline,
+    Link,
+    ListItem,
+    Paragraph,
+    Strong,
+    Table,
+    render_html,
+    render_markdown,
+)
 from ampc.experiments.results import (
+    ASSUMPTIONS_HOLD,
     AUDIT_KEYS,
     DETAILS_FILE,
     atomic_write_text,
     audit_problems,
 )
+from ampc.sim.result import UNCLEAN_KEYS
 
 __all__ = [
     "LARGE_DIFFERENCE",
     "REPORT_FILE",
+    "REPORT_HTML_FILE",
+    "REPORT_TITLE",
     "format_value",
-    "reproduction_link",
     "relative_difference",
+    "report_blocks",
+    "reproduction_link",
     "write_report",
 ]
 
 REPORT_FILE = "report.md"
+#: The same report as one self-contained page (no network access needed to view it).
+REPORT_HTML_FILE = "report.html"
+REPORT_TITLE = "ampc reproduction report"
 #: A relative difference above this carries its reason and a link in the report.
 LARGE_DIFFERENCE = 0.10
 _DASH = "—"
@@ -111,19 +140,18 @@ def _percent(value: float | None) -> str:
     return _DASH if value is None else f"{100 * value:+.2f} %"
 
 
-def _table(header: list[str], rows: list[list[str]]) -> list[str]:
-    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
-    lines += ["| " + " | ".join(row) + " |" for row in rows]
-    return lines
+def _cells(*texts: str) -> tuple[Inline, ...]:
+    return tuple((t,) for t in texts)
 
 
-def _comparison_rows(summary: Mapping[str, Any], note: str = "") -> list[list[str]]:
+def _comparison_table(summary: Mapping[str, Any], note: Inline | None) -> Table | None:
     """Rows controller, metric, thesis, ours, rel. diff. and (when ``note``) the note of a
     difference above :data:`LARGE_DIFFERENCE`."""
     thesis: Mapping[str, Mapping[str, float]] = summary.get("thesis") or {}
     ours: Mapping[str, Mapping[str, float]] = summary.get("metrics") or {}
     controllers = list(dict.fromkeys([*ours, *thesis]))
-    rows = []
+    rows: list[tuple[Inline, ...]] = []
+    status: list[tuple[str | None, ...]] = []
     for controller in controllers:
         ours_c = ours.get(controller, {})
         thesis_c = thesis.get(controller, {})
@@ -131,28 +159,48 @@ def _comparison_rows(summary: Mapping[str, Any], note: str = "") -> list[list[st
             t_value = thesis_c.get(metric)
             o_value = ours_c.get(metric)
             diff = relative_difference(o_value, t_value)
-            row = [controller, metric, format_value(t_value), format_value(o_value),
-                   _percent(diff)]
-            if note:
-                row.append(note if diff is not None and abs(diff) > LARGE_DIFFERENCE else "")
+            large = diff is not None and abs(diff) > LARGE_DIFFERENCE
+            row = _cells(controller, metric, format_value(t_value), format_value(o_value),
+                         _percent(diff))
+            cell_status: tuple[str | None, ...] = (None,) * 5
+            if note is not None:
+                row += (note if large else ("",),)
+                cell_status += ("note",)
             rows.append(row)
-    return rows
+            status.append(cell_status)
+    if not rows:
+        return None
+    header = _cells("Controller", "Metric", "Thesis", "Ours", "Rel. diff.")
+    if note is not None:
+        header += ((f"Why (> {100 * LARGE_DIFFERENCE:.0f} %)",),)
+    return Table(header, tuple(rows), cell_status=tuple(status))
 
 
-def _claim_lines(experiment: Any, summary: Mapping[str, Any]) -> list[str]:
+def _verdict_status(verdict: str) -> str:
+    """The colour of a claim's verdict (see :meth:`ampc.experiments.registry.Claim.verdict`)."""
+    if verdict.startswith("holds in direction only"):
+        return "partial"
+    if verdict.startswith("holds"):
+        return "holds"
+    if verdict.startswith("not reproduced"):
+        return "fails"
+    return "unchecked"
+
+
+def _claim_blocks(experiment: Any, summary: Mapping[str, Any]) -> list[Block]:
     """The claims first: the thesis's, ours in the same words, the verdict."""
-    lines: list[str] = []
+    blocks: list[Block] = []
     for claim in getattr(experiment, "claims", ()):
         printed = claim.reduction(summary.get("thesis") or {})
         ours = claim.reduction(summary.get("metrics") or {})
         source = f" ({claim.source})" if claim.source else ""
-        lines += [
-            f"- **Thesis{source}:** {claim.sentence(printed)}.",
-            f"- **Ours:** {claim.sentence(ours)}.",
-            f"- **Verdict:** {claim.verdict(ours, printed, bool(summary.get('quick')))}.",
-            "",
-        ]
-    return lines
+        verdict = claim.verdict(ours, printed, bool(summary.get("quick")))
+        blocks.append(BulletList((
+            ListItem((Strong(f"Thesis{source}:"), f" {claim.sentence(printed)}.")),
+            ListItem((Strong("Ours:"), f" {claim.sentence(ours)}.")),
+            ListItem((Strong("Verdict:"), f" {verdict}.")),
+        ), status=_verdict_status(verdict)))
+    return blocks
 
 
 def _registered(name: str) -> Any:
@@ -173,98 +221,156 @@ def _load_details(out_dir: Path, name: str) -> Mapping[str, Any] | None:
         return json.load(handle)
 
 
-def _details_lines(details: Mapping[str, Any], depth: int = 0) -> list[str]:
+def _details_list(details: Mapping[str, Any]) -> BulletList:
     """Nested bullet list of a details mapping (lists of numbers stay on one line)."""
-    lines = []
-    indent = "  " * depth
+    items = []
     for key, value in details.items():
         if isinstance(value, Mapping):
-            lines.append(f"{indent}- {key}:")
-            lines += _details_lines(value, depth + 1)
+            items.append(ListItem((f"{key}:",), _details_list(value)))
         elif isinstance(value, float):
-            lines.append(f"{indent}- {key}: {format_value(value)}")
+            items.append(ListItem((f"{key}: {format_value(value)}",)))
         else:
-            lines.append(f"{indent}- {key}: {json.dumps(value)}")
-    return lines
+            items.append(ListItem((f"{key}: {json.dumps(value)}",)))
+    return BulletList(tuple(items))
 
 
-def _experiment_section(
+def _audit_status(counts: Mapping[str, int | None]) -> str:
+    """``unguaranteed`` (assumptions computed to fail), ``unclean`` or ``clean``."""
+    if counts.get(ASSUMPTIONS_HOLD) == 0:
+        return "unguaranteed"
+    return "unclean" if any(counts.get(key) for key in UNCLEAN_KEYS) else "clean"
+
+
+def _audit_table(audit: Mapping[str, Mapping[str, int | None]]) -> Table:
+    header = _cells("Controller", *(key.replace("_", " ") for key in AUDIT_KEYS))
+    rows, row_status, cell_status = [], [], []
+    for controller, counts in audit.items():
+        rows.append(_cells(controller, *(
+            "not checked" if counts.get(k) is None else format_value(counts.get(k))
+            for k in AUDIT_KEYS)))
+        row_status.append(_audit_status(counts))
+        cell_status.append((None, *(
+            "unchecked" if counts.get(k) is None
+            else "unclean" if k in UNCLEAN_KEYS and counts.get(k) else None
+            for k in AUDIT_KEYS)))
+    return Table(header, tuple(rows), tuple(row_status), tuple(cell_status))
+
+
+def _experiment_blocks(
     summary: Mapping[str, Any], run_folder: Path | None = None
-) -> list[str]:
+) -> list[Block]:
     name = summary["experiment"]
-    lines = [f"## {name}", ""]
+    blocks: list[Block] = [Heading(2, (name,))]
     experiment = _registered(name)
     if experiment is not None:
-        lines += [f"{experiment.title}. Thesis: {experiment.thesis_reference}.", ""]
+        blocks.append(Paragraph((f"{experiment.title}. Thesis: {experiment.thesis_reference}.",)))
     quick = bool(summary.get("quick"))
-    lines.append(f"Seed {summary['seed']}, {'quick' if quick else 'full'} run.")
-    lines.append("")
+    blocks.append(Paragraph((f"Seed {summary['seed']}, {'quick' if quick else 'full'} run.",)))
     if quick and summary.get("thesis"):
-        lines += [
-            "**Quick run: not comparable to the printed table.** It is shorter than the "
-            "thesis's study (for a check of the machinery); `ampc run "
-            f"{name}` without `--quick` gives the comparable numbers.",
-            "",
-        ]
-    problems = audit_problems(summary.get("audit") or {})
+        blocks.append(Paragraph((
+            Strong("Quick run: not comparable to the printed table."),
+            " It is shorter than the thesis's study (for a check of the machinery); ",
+            Code(f"ampc run {name}"), " without ", Code("--quick"),
+            " gives the comparable numbers.",
+        ), status="note"))
+    audit: Mapping[str, Mapping[str, int | None]] = summary.get("audit") or {}
+    problems = audit_problems(audit)
     if problems:
-        lines += [f"**Guarantee audit not clean:** {'; '.join(problems)}.", ""]
-    unguaranteed = audit_problems(summary.get("audit") or {}, without_guarantee=True)
+        blocks.append(Paragraph(
+            (Strong("Guarantee audit not clean:"), f" {'; '.join(problems)}."),
+            status="unclean"))
+    elif any(_audit_status(c) == "clean" for c in audit.values()):
+        blocks.append(Paragraph(
+            (Strong("Guarantee audit clean"), " (every count that was checked is zero)."),
+            status="clean"))
+    unguaranteed = audit_problems(audit, without_guarantee=True)
     if unguaranteed:
-        lines += [
-            f"Without a guarantee (the assumptions of the theory were computed to fail for "
-            f"these, `assumptions_hold = 0`): {'; '.join(unguaranteed)}.",
-            "",
-        ]
+        blocks.append(Paragraph((
+            "Without a guarantee (the assumptions of the theory were computed to fail for "
+            "these, ", Code(f"{ASSUMPTIONS_HOLD} = 0"), f"): {'; '.join(unguaranteed)}.",
+        ), status="unguaranteed"))
     if experiment is not None:
-        lines += _claim_lines(experiment, summary)
+        blocks += _claim_blocks(experiment, summary)
     out_dir = run_folder if run_folder is not None else Path(".")
     section = getattr(experiment, "reproduction_section", "") if experiment else ""
-    link = f"[docs/reproduction.md]({reproduction_link(out_dir, section)})"
+    link = Link("docs/reproduction.md", reproduction_link(out_dir, section))
     if summary.get("thesis"):
-        lines += [
-            f"What we checked in the thesis, the consistent readings we implement and the "
-            f"investigation of every difference above {100 * LARGE_DIFFERENCE:.0f} % are in "
-            f"{link}.",
-            "",
-        ]
-    if not summary.get("thesis"):
-        lines += ["The thesis reports no table for this study; our values only.", ""]
-    if quick:
-        note = "quick run: not comparable"
+        blocks.append(Paragraph((
+            "What we checked in the thesis, the consistent readings we implement and the "
+            f"investigation of every difference above {100 * LARGE_DIFFERENCE:.0f} % are in ",
+            link, ".",
+        )))
     else:
-        reason = getattr(experiment, "difference_note", "") if experiment else ""
-        note = f"{reason or 'not explained yet'} ([why]({reproduction_link(out_dir, section)}))"
-    rows = _comparison_rows(summary, note if summary.get("thesis") else "")
-    if rows:
-        header = ["Controller", "Metric", "Thesis", "Ours", "Rel. diff."]
-        if summary.get("thesis"):
-            header.append(f"Why (> {100 * LARGE_DIFFERENCE:.0f} %)")
-        lines += _table(header, rows)
-        lines.append("")
-    for figure in summary.get("figures") or []:
-        lines += [f"![{name}: {figure}]({name}/{figure})", ""]
-    audit: Mapping[str, Mapping[str, int]] = summary.get("audit") or {}
+        blocks.append(Paragraph(("The thesis reports no table for this study; our values only.",)))
+    note: Inline | None = None
+    if summary.get("thesis"):
+        if quick:
+            note = ("quick run: not comparable",)
+        else:
+            reason = getattr(experiment, "difference_note", "") if experiment else ""
+            note = (f"{reason or 'not explained yet'} (",
+                    Link("why", reproduction_link(out_dir, section)), ")")
+    table = _comparison_table(summary, note)
+    if table is not None:
+        blocks.append(table)
+    blocks += [Figure(f"{name}: {figure}", f"{name}/{figure}")
+               for figure in summary.get("figures") or []]
     if audit:
-        lines += ["Guarantee audit (counts of steps):", ""]
-        header = ["Controller", *(key.replace("_", " ") for key in AUDIT_KEYS)]
-        rows = [[c, *("not checked" if counts.get(k) is None else format_value(counts.get(k))
-                      for k in AUDIT_KEYS)] for c, counts in audit.items()]
-        lines += _table(header, rows)
-        lines.append("")
+        blocks += [Paragraph(("Guarantee audit (counts of steps):",)), _audit_table(audit)]
     details = _load_details(run_folder, name) if run_folder is not None else None
     if details:
-        lines += [f"Details (`{name}/{DETAILS_FILE}`):", ""]
-        lines += _details_lines(details)
-        lines.append("")
+        blocks += [Paragraph(("Details (", Code(f"{name}/{DETAILS_FILE}"), "):")),
+                   _details_list(details)]
     timing: Mapping[str, Mapping[str, float | None]] = summary.get("timing") or {}
     if timing:
-        lines += ["Time per solve (ms):", ""]
         keys = ("median_ms", "p95_ms", "max_ms")
-        rows = [[c, *(format_value(t.get(k)) for k in keys)] for c, t in timing.items()]
-        lines += _table(["Controller", "median", "95th pct.", "max"], rows)
-        lines.append("")
-    return lines
+        rows = tuple(_cells(c, *(format_value(t.get(k)) for k in keys))
+                     for c, t in timing.items())
+        blocks += [Paragraph(("Time per solve (ms):",)),
+                   Table(_cells("Controller", "median", "95th pct.", "max"), rows)]
+    return blocks
+
+
+def report_blocks(
+    out_dir: str | os.PathLike[str],
+    summaries: Iterable[Mapping[str, Any]],
+    failures: Mapping[str, str] | None = None,
+) -> list[Block]:
+    """The content of the report, as :mod:`ampc.experiments.document` blocks.
+
+    Arguments as :func:`write_report`; both files are rendered from these blocks.
+    """
+    out_dir = Path(out_dir)
+    now = _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
+    blocks: list[Block] = [
+        Heading(1, (REPORT_TITLE,)),
+        BulletList((
+            ListItem((f"Date: {now}",)),
+            ListItem((f"ampc {__version__}, Python {platform.python_version()}",)),
+            ListItem((f"Machine: {platform.platform()}, {platform.machine()}, "
+                      f"{os.cpu_count()} logical CPUs",)),
+        )),
+        Paragraph(("Relative difference = (ours - thesis) / |thesis|; "
+                   f"{_DASH} where the thesis has no value.",)),
+    ]
+    summaries = list(summaries)
+    if summaries:
+        rows = tuple(_cells(s["experiment"], "quick" if s["quick"] else "full", str(s["seed"]))
+                     for s in summaries)
+        status = tuple(
+            "unclean" if audit_problems(s.get("audit") or {}) else
+            "unguaranteed" if audit_problems(s.get("audit") or {}, without_guarantee=True)
+            else "clean" if s.get("audit") else None
+            for s in summaries)
+        blocks.append(Table(_cells("Experiment", "Run", "Seed"), rows, status))
+    if failures:
+        blocks.append(Heading(2, ("Failed experiments",), status="unclean"))
+        blocks.append(BulletList(tuple(
+            ListItem((Strong(name), f": {error}")) for name, error in failures.items()
+        ), status=None))
+    for summary in summaries:
+        blocks += _experiment_blocks(summary, out_dir)
+    return blocks
 
 
 def write_report(
@@ -272,7 +378,11 @@ def write_report(
     summaries: Iterable[Mapping[str, Any]],
     failures: Mapping[str, str] | None = None,
 ) -> Path:
-    """Write ``out_dir/report.md`` (atomically) and return its path.
+    """Write ``out_dir/report.md`` and ``out_dir/report.html`` (each atomically).
+
+    The two are rendered from the same :func:`report_blocks`; the HTML page embeds every
+    figure as a base64 ``data:`` URI and has its style sheet inline, so it can be viewed
+    (or sent) alone, without network access. Returns the path of ``report.md``.
 
     Parameters
     ----------
@@ -286,29 +396,6 @@ def write_report(
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    now = _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
-    lines = [
-        "# ampc reproduction report",
-        "",
-        f"- Date: {now}",
-        f"- ampc {__version__}, Python {platform.python_version()}",
-        f"- Machine: {platform.platform()}, {platform.machine()}, "
-        f"{os.cpu_count()} logical CPUs",
-        "",
-        "Relative difference = (ours - thesis) / |thesis|; "
-        f"{_DASH} where the thesis has no value.",
-        "",
-    ]
-    summaries = list(summaries)
-    if summaries:
-        rows = [[s["experiment"], "quick" if s["quick"] else "full", str(s["seed"])]
-                for s in summaries]
-        lines += _table(["Experiment", "Run", "Seed"], rows)
-        lines.append("")
-    if failures:
-        lines += ["## Failed experiments", ""]
-        lines += [f"- **{name}**: {error}" for name, error in failures.items()]
-        lines.append("")
-    for summary in summaries:
-        lines += _experiment_section(summary, out_dir)
-    return atomic_write_text(out_dir / REPORT_FILE, "\n".join(lines).rstrip() + "\n")
+    blocks = report_blocks(out_dir, summaries, failures)
+    atomic_write_text(out_dir / REPORT_HTML_FILE, render_html(blocks, REPORT_TITLE, out_dir))
+    return atomic_write_text(out_dir / REPORT_FILE, render_markdown(blocks))
