@@ -21,3 +21,14 @@ def test_readme_example_runs_and_its_audit_is_clean() -> None:
         "'slack_steps': 0, 'set_growth_steps': 0}"
     )
     assert first_line in text  # the README shows what the example really prints
+
+
+def test_readme_figures_are_committed_small_png_files() -> None:
+    text = README.read_text(encoding="utf-8")
+    images = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", text)
+    assert images, "README.md shows no figure"
+    for image in images:
+        path = README.parent / image
+        assert path.is_file(), image
+        assert path.read_bytes().startswith(b"\x89PNG\r\n\x1a\n"), image
+        assert path.stat().st_size < 200_000, image  # keeps the repository small
