@@ -6,7 +6,8 @@ interpolant (period ``PERIOD``): a sum of sines and cosines written with CasADi
 operations, so :class:`~ampc.models.PathReference` derives the reference heading, speed
 and turn rate of eq. (6.3) by algorithmic differentiation. The head-point distance ``r*``
 of the vehicle is unknown in ``R0 = [0.45, 0.95]``; :class:`~ampc.control.ALMPC` learns it
-with :class:`~ampc.estimation.DeadZoneRLS`, :class:`~ampc.control.RMPC` uses the nominal
+with the dead-zone RLS estimator of Alg. 6.1 (:meth:`~ampc.control.ALMPC.default_estimator`,
+prior ``r = 0.7``, ``sigma = 0.25``), :class:`~ampc.control.RMPC` uses the nominal
 ``r = 0.7`` and the whole ``R0``. Prints ``J_p``, ``MSE_x``, ``MSE_u`` and the audit of each
 and saves ``unicycle_waypoints.png`` (paths and position errors).
 
@@ -16,7 +17,6 @@ Run: ``python examples/unicycle_waypoints.py [--quick] [--out DIR]``.
 from __future__ import annotations
 
 import argparse
-import functools
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -29,13 +29,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from ampc.control import ALMPC, RMPC, ALMPCConfig  # noqa: E402
-from ampc.estimation import DeadZoneRLS  # noqa: E402
-from ampc.models import AGVPlant, PathReference  # noqa: E402
-from ampc.models.agv import (  # noqa: E402  (not in ampc.models)
-    agv_regression,
-    input_error,
-    position_error,
-)
+from ampc.models import AGVPlant, PathReference, closed_loop_errors  # noqa: E402
 from ampc.sets import Polytope  # noqa: E402
 from ampc.sim import ConstraintSpec, simulate  # noqa: E402
 
@@ -44,7 +38,7 @@ WAYPOINTS = np.array([[1.0, 0.0], [0.6, 0.7], [-0.2, 0.6], [-0.9, 0.1],
                       [-0.5, -0.6], [0.4, -0.7]])
 PERIOD = 60.0        # seconds per lap: slow enough for |v| <= 0.6, |omega| <= pi/8
 R_STAR = 0.55        # true head-point distance (unknown to the controllers)
-R_NOMINAL, R_RADIUS, SIGMA0, D_MAX = 0.7, 0.25, 0.25, 0.004
+D_MAX = 0.004        # disturbance bound |d_p| <= D_MAX (the estimator's dead zone)
 
 
 def trigonometric_path(points: np.ndarray, period: float):
@@ -95,19 +89,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     results, clean = {}, True
     for label in ("ALMPC", "RMPC"):
         plant = AGVPlant(R_STAR, dt=cfg.dt, disturbance_bound=D_MAX)
-        if label == "ALMPC":
-            ctrl = ALMPC(cfg, ref)
-            est = DeadZoneRLS(R_NOMINAL, SIGMA0, D_MAX,
-                              functools.partial(agv_regression, dt=cfg.dt))
-        else:
-            ctrl, est = RMPC(cfg, ref), None
+        ctrl = ALMPC(cfg, ref) if label == "ALMPC" else RMPC(cfg, ref)
+        est = ctrl.default_estimator(D_MAX) if label == "ALMPC" else None
         res = simulate(plant, ctrl, eta0, steps, estimator=est,
                        constraints=ConstraintSpec(input=box), seed=args.seed)
         results[label] = res
-        eta_s = ref.state(np.arange(steps + 1) * res.dt)
-        pe = np.array([position_error(res.state[i], eta_s[i]) for i in range(steps + 1)])
-        du = np.array([input_error(res.input[i], u_s[i], eta_s[i, 2] - res.state[i, 2], R_STAR)
-                       for i in range(steps)])  # u_e of (6.8)
+        pe, du = closed_loop_errors(ref, res.state, res.input, res.dt, R_STAR)  # (6.8)
         mse_x = float(np.sum(pe**2) / steps)
         mse_u = float(np.sum(du**2) / steps)
         J_p = 0.02 * float(np.sum(pe**2)) + 0.1 * float(np.sum(du**2))
@@ -124,10 +111,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ax0.plot(WAYPOINTS[:, 0], WAYPOINTS[:, 1], "ks", ms=5, label="waypoints")
     for label, res in results.items():
         ax0.plot(res.state[:, 0], res.state[:, 1], label=label)
-        eta_s = ref.state(np.arange(res.state.shape[0]) * res.dt)
-        pe = [np.linalg.norm(position_error(res.state[i], eta_s[i]))
-              for i in range(res.state.shape[0])]
-        ax1.semilogy(np.arange(len(pe)) * res.dt, pe, label=label)
+        pe, _ = closed_loop_errors(ref, res.state, res.input, res.dt, R_STAR)
+        ax1.semilogy(res.time, np.linalg.norm(pe, axis=1), label=label)
     ax0.set_aspect("equal")
     ax0.legend()
     ax0.set_title("midpoint path")

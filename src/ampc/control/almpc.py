@@ -37,6 +37,7 @@ clipped to ``U``; ``SolveStatus.FALLBACK``, never an exception.
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 import warnings
@@ -59,8 +60,10 @@ from ampc.control.ocp import (
 from ampc.control.ocp.nlp import default_options
 from ampc.control.ocp.solve_policy import USABLE
 from ampc.estimation.base import ParameterEstimate
+from ampc.estimation.deadzone_rls import DeadZoneRLS
 from ampc.models.agv import (
     PathReference,
+    agv_regression,
     euler_step,
     input_error,
     position_error,
@@ -447,7 +450,9 @@ class ALMPC(Controller):
     ``sigma(k) = estimate.radius``, compute ``alpha(k)`` (6.14) and the radii (6.15),
     solve (6.16) warm-started from the shifted previous solution, apply ``u*(0|k)``.
     Without an estimate it runs on the prior (``r0_bar``, ``sigma_check``), i.e. as the
-    robust baseline, and warns once that it does.
+    robust baseline, and warns once that it does. :meth:`default_estimator` builds the
+    dead-zone RLS estimator (6.11) of Alg. 6.1 that fits this controller (its prior and
+    the AGV regression model of Sec. 6.3.1 with the controller's ``delta``).
 
     Parameters
     ----------
@@ -485,6 +490,26 @@ class ALMPC(Controller):
         self._warned_no_estimate = False
         l = np.arange(config.T + 1)
         self._bound_shape = (config.T - l) * config.xi_x + l  # of (6.15), see act
+
+    def default_estimator(self, noise_bound: float, psi0: Any = 1.0) -> DeadZoneRLS:
+        """The estimator of Alg. 6.1 for this controller: dead-zone RLS (6.11) of ``r*``.
+
+        Prior ``r_hat(0) = config.r_nominal`` (``r0_bar``) and ``sigma_hat(0) =
+        config.sigma_max`` (``sigma_check``), the regression model
+        :func:`~ampc.models.agv.agv_regression` of Sec. 6.3.1 with ``delta =
+        config.dt``.
+
+        Parameters
+        ----------
+        noise_bound
+            ``d_check > 0``, the bound on the disturbance of the ``y`` row of (6.6)
+            (``|d_y| <= ||d_p||``; Sec. 6.5: 0.004).
+        psi0
+            ``psi(0)`` (the thesis takes 1).
+        """
+        c = self.config
+        return DeadZoneRLS(c.r_nominal, c.sigma_max, noise_bound,
+                           functools.partial(agv_regression, dt=c.dt), psi0=psi0)
 
     # -- Controller interface -------------------------------------------------------
     def reset(self, x0: np.ndarray) -> None:

@@ -9,7 +9,8 @@
 * :mod:`ampc.models.discretisation` -- RK4 / Euler discretisation to CasADi Functions;
 * :mod:`ampc.models.examples` -- the examples of Sec. 3.5 and Sec. 4.4;
 * :mod:`ampc.models.agv` -- the differential-drive vehicle of Ch.6 (head-point kinematics
-  (6.2), error frame (6.4)-(6.8), path references (6.3), the plant (6.6));
+  (6.2), error frame (6.4)-(6.8), path references (6.3), the plant (6.6), the regression
+  model of Sec. 6.3.1, the closed-loop errors of Sec. 6.5);
 * :mod:`ampc.models.camera` -- pinhole camera (5.2), virtual camera frame, image moments
   (5.3) and the field-of-view check of Ch.5;
 * :mod:`ampc.models.quadrotor` -- quadrotor rigid body (5.1), inner attitude/thrust loop,
@@ -18,7 +19,16 @@
   extraction of the target points, moments from the extracted points.
 """
 
-from ampc.models.agv import AGVPlant, PathReference, lemniscate_reference
+from ampc.models.agv import (
+    AGVPlant,
+    PathReference,
+    agv_regression,
+    closed_loop_errors,
+    input_error,
+    lemniscate_reference,
+    position_error,
+    tracking_error,
+)
 from ampc.models.base import Plant, seed_rule
 from ampc.models.camera import PinholeCamera, image_moments
 from ampc.models.discretisation import as_casadi_function, discretise_euler, discretise_rk4
@@ -59,14 +69,19 @@ __all__ = [
     "NonlinearPlant",
     "Plant",
     "PathReference",
+    "agv_regression",
     "as_casadi_function",
     "ch3_linear_example",
     "ch4_nonlinear_example",
+    "closed_loop_errors",
     "discretise_euler",
     "discretise_rk4",
     "ibvs_dynamics",
     "ibvs_study",
     "image_moments",
+    "input_error",
     "lemniscate_reference",
+    "position_error",
     "seed_rule",
+    "tracking_error",
 ]

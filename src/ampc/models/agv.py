@@ -12,6 +12,8 @@ Contents
   :func:`lemniscate_reference`.
 * The perturbed plant (6.6): :class:`AGVPlant`, and the regression model of Sec. 6.3.1
   for the unknown head-point distance ``r``: :func:`agv_regression`.
+* The error trajectories of a closed loop (for the indexes of Sec. 6.5):
+  :func:`closed_loop_errors`.
 
 Every kinematic function works on numpy input (returns an ``(n,)`` array, or a matrix for
 :func:`rotation`) and on CasADi ``SX``/``MX``/``DM`` input (returns a column expression),
@@ -51,6 +53,7 @@ __all__ = [
     "AGVPlant",
     "PathReference",
     "agv_regression",
+    "closed_loop_errors",
     "error_dynamics",
     "error_state_matrix",
     "euler_step",
@@ -656,3 +659,52 @@ def agv_regression(
     h = e1[1] - e0[1] - dt * u0[0] * np.sin(e0[2])
     g = dt * u0[1] * np.cos(e0[2])
     return float(h), np.array([g])
+
+
+def closed_loop_errors(
+    reference: PathReference, states: Any, inputs: Any, dt: float, r: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Position and input errors of a closed loop against ``reference`` (Sec. 6.5).
+
+    ``p_e(i) = f_p(eta(i), eta_s(i delta))`` (:func:`position_error`) for the ``M + 1``
+    states and ``u_e(i)`` of (6.8) (:func:`input_error`, with ``theta_e = theta_s -
+    theta`` and the head-point distance ``r``) for the ``M`` applied inputs; the
+    performance indexes ``J_p``, ``MSE_x``, ``MSE_u`` of Sec. 6.5 are sums of their
+    squares.
+
+    Parameters
+    ----------
+    reference
+        The reference trajectory.
+    states
+        ``(M + 1, 3)`` states ``eta(0..M)`` (e.g. ``SimulationResult.state``).
+    inputs
+        ``(M, 2)`` applied inputs ``u(0..M-1)``.
+    dt
+        Sampling period ``delta``.
+    r
+        The head-point distance of ``u_e`` (the true ``r*`` for the indexes of Sec. 6.5).
+
+    Returns
+    -------
+    p_e
+        Shape ``(M + 1, 2)``.
+    u_e
+        Shape ``(M, 2)``.
+    """
+    if not isinstance(reference, PathReference):
+        raise TypeError(f"reference must be a PathReference, got {type(reference).__name__}")
+    X = as_matrix("states", as_array("states", states))
+    U = as_matrix("inputs", as_array("inputs", inputs))
+    if X.shape[1] != 3 or U.shape[1] != 2 or X.shape[0] != U.shape[0] + 1:
+        raise ValueError(
+            f"states must have shape (M + 1, 3) and inputs (M, 2), got {X.shape} and {U.shape}"
+        )
+    dt = as_scalar("dt", dt, positive=True)
+    r = as_scalar("r", r, positive=True)
+    t = np.arange(X.shape[0]) * dt
+    eta_s, u_s = reference.state(t), reference.input(t)
+    p_e = np.array([position_error(X[i], eta_s[i]) for i in range(X.shape[0])])
+    u_e = np.array([input_error(U[i], u_s[i], eta_s[i, 2] - X[i, 2], r)
+                    for i in range(U.shape[0])]).reshape(U.shape[0], 2)
+    return p_e, u_e
