@@ -17,7 +17,7 @@ def test_readme_example_runs_and_its_audit_is_clean() -> None:
         exec(compile(blocks[0], "README.md", "exec"), {})
     first_line = out.getvalue().splitlines()[0]
     assert first_line == (
-        "{'constraint_violations': 0, 'solver_failures': 0, 'estimator_excluded_truth': 0, "
+        "{'constraint_violations': 0, 'solver_failures': 0, 'estimator_excluded_truth': None, "
         "'slack_steps': 0, 'set_growth_steps': 0}"
     )
     assert first_line in text  # the README shows what the example really prints

@@ -155,7 +155,10 @@ def test_summary_keeps_every_audit_count_as_an_integer(tmp_path: Path) -> None:
         audit = json.loads(text)["audit"][controller]
         assert set(audit) >= {"constraint_violations", "solver_failures",
                               "estimator_excluded_truth", "slack_steps", "set_growth_steps"}
-        assert all(type(v) is int for v in audit.values()), audit
+        # integers, except what was not checked: RMPC has no estimator (null, not 0)
+        unchecked = {"estimator_excluded_truth"} if controller == "RMPC" else set()
+        assert all(type(v) is int for k, v in audit.items() if k not in unchecked), audit
+        assert all(audit[k] is None for k in unchecked), audit
         metrics = json.loads(text)["metrics"][controller]
         assert type(metrics["slack_steps"]) is int and metrics["M"] == 12  # counts, not floats
         assert type(metrics["M"]) is int

@@ -38,7 +38,8 @@ def test_repaired_variant_keeps_every_guarantee(quick_output) -> None:
         # every plant step, also between triggers, and the true v in every set
         assert audit["constraint_violations"] == 0
         assert audit["solver_failures"] == 0
-        assert audit["estimator_excluded_truth"] == 0
+        # the robust ones have no estimator: not checked (None)
+        assert audit["estimator_excluded_truth"] == (0 if "AMPC" in c else None)
         assert audit["slack_steps"] == 0
         res = quick_output.results[c]
         assert np.all(np.abs(res.state) <= 5.0 + 1e-6)

@@ -91,7 +91,8 @@ def test_campaign_of_30_seeded_runs_guarantees_hold(tmp_path):
             a = r["audit"][name]
             assert a["constraint_violations"] == 0
             assert a["solver_failures"] == 0
-            assert a["estimator_excluded_truth"] == 0
+            # RMPC has no estimator: not checked (None), not "never excluded"
+            assert a["estimator_excluded_truth"] == (0 if name == "ALMPC" else None)
             assert a["set_growth_steps"] == 0  # sigma(k) non-increasing at every step
             assert a["slack_steps"] == 2  # k = 0, 1: (6.15) unsatisfiable, see the notes
         m = r["metrics"]["ALMPC"]
@@ -132,7 +133,8 @@ def test_almpc_advantage_in_every_one_of_30_seeds_at_full_length(tmp_path):
         for name in ("ALMPC", "RMPC"):
             assert r["audit"][name]["constraint_violations"] == 0
             assert r["audit"][name]["solver_failures"] == 0
-            assert r["audit"][name]["estimator_excluded_truth"] == 0
+            assert r["audit"][name]["estimator_excluded_truth"] == (
+                0 if name == "ALMPC" else None)  # RMPC: no estimator, not checked
             assert r["audit"][name]["set_growth_steps"] == 0
 
 

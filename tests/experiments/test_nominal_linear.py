@@ -37,7 +37,8 @@ def test_quick_run_has_10_steps_and_a_clean_audit(experiment) -> None:
     assert result.state.shape == (11, 2) and result.input.shape == (10, 1)
     np.testing.assert_array_equal(result.state[0], [8.0, 8.0])
     assert out.audit["MPC"] == {
-        "constraint_violations": 0, "solver_failures": 0, "estimator_excluded_truth": 0,
+        "constraint_violations": 0, "solver_failures": 0,
+        "estimator_excluded_truth": None,  # no estimator: not checked
         "slack_steps": 0, "set_growth_steps": 0}
     assert set(result.solver_status) <= {"optimal", "suboptimal"}
 

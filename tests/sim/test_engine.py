@@ -142,6 +142,47 @@ def test_estimator_containment_is_counted():
     assert bad.audit.as_dict()["estimator_excluded_truth"] == 5
 
 
+class NoTruthPlant(ScalarPlant):
+    """A plant that reports no true parameter (nothing for the audit to check)."""
+
+    def true_parameter(self, k):
+        return None
+
+
+def test_without_an_estimator_or_a_truth_the_containment_audit_is_not_checked():
+    res = simulate(ScalarPlant(a=0.9), Gain(), [1.0], 4)
+    assert res.audit.estimator_excluded_truth is None
+    assert res.audit.as_dict()["estimator_excluded_truth"] is None
+    assert res.audit.clean  # not checked is not a failure
+    blind = simulate(NoTruthPlant(a=0.9), Gain(), [1.0], 4,
+                     estimator=IntervalEstimator(0.0, 0.5))  # would exclude 0.9
+    assert blind.audit.estimator_excluded_truth is None
+    # With both it is a count, zero included.
+    ok = simulate(ScalarPlant(a=0.9), Gain(), [1.0], 4, estimator=IntervalEstimator(0.8, 1.0))
+    assert ok.audit.as_dict()["estimator_excluded_truth"] == 0
+
+
+class NeedsEstimate(Gain):
+    """A controller that declares it cannot act without an estimate."""
+
+    requires_estimate = True
+    name = "needs-estimate"
+
+
+def test_a_controller_requiring_an_estimate_is_refused_without_an_estimator():
+    from ampc.control import Controller
+
+    assert Controller.requires_estimate is False and Gain.requires_estimate is False
+    plant, ctrl = ScalarPlant(a=0.9), NeedsEstimate()
+    plant.calls, ctrl.seen = ["untouched"], ["untouched"]  # reset() would clear them
+    with pytest.raises(ValueError, match=r"^estimator is required: controller "
+                                         r"'needs-estimate' \(NeedsEstimate\)"):
+        simulate(plant, ctrl, [1.0], 4)
+    assert plant.calls == ["untouched"] and ctrl.seen == ["untouched"]  # before any work
+    res = simulate(plant, ctrl, [1.0], 4, estimator=IntervalEstimator(0.8, 1.0))
+    assert res.steps == 4 and all(isinstance(e, ParameterEstimate) for _, e in ctrl.seen)
+
+
 def test_input_violation_is_counted():
     # u = -2 x from x0 = 1 with a = 1: x = 1, -1, 1, ... u = -2, 2, ... |u| <= 1.5 broken
     cons = ConstraintSpec(input=Box([-1.5], [1.5]))
@@ -160,7 +201,10 @@ def test_without_constraints_the_constraint_audit_is_not_checked_rather_than_zer
     assert count_constraint_violations(res.state, res.input, None) is None
     assert res.audit.clean  # nothing checked failed; "not checked" is reported as such
     counts = res.audit.as_dict()
-    assert all(isinstance(counts[k], int) for k in counts if k != "constraint_violations")
+    # no estimator either: its containment check is "not checked" too, the rest counted
+    assert counts["estimator_excluded_truth"] is None
+    assert all(isinstance(counts[k], int) for k in counts
+               if k not in ("constraint_violations", "estimator_excluded_truth"))
     checked = simulate(ScalarPlant(a=1.0), Gain(g=2.0), [1.0], 4,
                        constraints=ConstraintSpec(input=Box([-1.5], [1.5])))
     assert checked.audit.constraint_violations == 4 and not checked.audit.clean

@@ -71,3 +71,61 @@ def test_argument_validation():
         m.cumulative_quadratic_cost(np.full((2, 2), np.nan), np.ones((1, 1)), np.eye(2), 1.0)
     with pytest.raises(ValueError, match="e"):
         m.mse(np.ones((2, 2, 2)))
+
+
+def _loop(schedule, steps):
+    """A closed loop whose controller holds its input for ``schedule[j]`` steps at its
+    ``j``-th decision (cycling), like a self-triggered MPC."""
+    from ampc.control import ControlAction, Controller, SolveInfo, SolveStatus
+    from ampc.models import Plant
+    from ampc.sim import simulate
+
+    class Integrator(Plant):
+        n_x = n_u = 1
+
+        def reset(self, seed=None):
+            pass
+
+        def step(self, x, u, k):
+            return x + u
+
+        def true_parameter(self, k):
+            return None
+
+    class Scheduled(Controller):
+        n_x = n_u = 1
+
+        def reset(self, x0):
+            self.j = 0
+
+        def act(self, x, k, estimate=None):
+            m_j = schedule[self.j % len(schedule)]
+            self.j += 1
+            return ControlAction(np.full((m_j, 1), -0.1 * x[0]),
+                                 SolveInfo(SolveStatus.OPTIMAL, solve_time=1e-4))
+
+    return simulate(Integrator(), Scheduled(), [1.0], steps)
+
+
+def test_average_triggering_interval_is_plant_steps_per_decision():
+    # decisions at k = 0, 1, 5, 7, 8; the last one (4 steps asked) is cut to 1 step
+    res = _loop([1, 4, 2], 9)
+    np.testing.assert_array_equal(np.flatnonzero(res.sampled), [0, 1, 5, 7, 8])
+    assert len(res.solve_time) == 5 == m.number_of_solves(res.sampled)
+    assert m.average_triggering_interval(res) == pytest.approx(9 / 5)
+    # only the intervals that ended at a next decision: 1, 4, 2, 1
+    assert m.average_triggering_interval(res, complete_only=True) == pytest.approx(2.0)
+    # the same number as the engine's average sampling interval with dt = 1
+    assert m.average_triggering_interval(res) == res.metrics["average_sampling_interval"]
+    periodic = _loop([1], 6)
+    assert m.average_triggering_interval(periodic) == 1.0
+    assert m.average_triggering_interval(periodic, complete_only=True) == 1.0
+
+
+def test_average_triggering_interval_validates_its_input():
+    with pytest.raises(TypeError, match="SimulationResult"):
+        m.average_triggering_interval(np.ones(4, dtype=bool))
+    one = _loop([5], 3)  # a single decision covers the whole run
+    assert m.average_triggering_interval(one) == 3.0
+    with pytest.raises(ValueError, match="at least two sampling instants"):
+        m.average_triggering_interval(one, complete_only=True)

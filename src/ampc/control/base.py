@@ -108,6 +108,10 @@ class Controller(abc.ABC):
     n_u: int
     #: Name shown in tables and figures.
     name: str = "controller"
+    #: True for a controller that cannot act without the estimator's estimate (e.g. the
+    #: adaptive tube MPCs of Ch.3, which read ``theta_hat`` and the set at every step):
+    #: :func:`ampc.sim.simulate` then refuses to start without an ``estimator``.
+    requires_estimate: bool = False
 
     @abc.abstractmethod
     def reset(self, x0: np.ndarray) -> None:

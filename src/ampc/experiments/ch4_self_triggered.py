@@ -247,7 +247,7 @@ def _one_variant(variant: str, repeats: int, steps: int, seed: int,
             for k, val in vals.items():
                 per[c].setdefault(k, []).append(float(val))
             for k, val in res.audit.as_dict().items():
-                audits[c][k] = audits[c].get(k, 0) + int(val)
+                audits[c][k] = None if val is None else (audits[c].get(k) or 0) + int(val)
             if r == 0:
                 first[c] = res
                 v_true = np.array([plant.true_parameter(k) for k in range(steps + 1)])

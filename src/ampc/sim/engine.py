@@ -116,7 +116,9 @@ def simulate(
         Number of plant steps ``K >= 1``.
     estimator
         Optional; reset first, updated at every sampling instant ``k > 0`` and once more
-        at the final instant ``K`` (so the log holds ``S + 1`` estimates).
+        at the final instant ``K`` (so the log holds ``S + 1`` estimates). Without one
+        the audit's ``estimator_excluded_truth`` is ``None`` ("not checked"); a
+        controller that declares ``requires_estimate`` refuses to run without one.
     constraints
         What the audit checks (``None``: no constraint audit; the audit's
         ``constraint_violations`` is then ``None``, "not checked").
@@ -135,6 +137,14 @@ def simulate(
         ``average_sampling_interval``, ``solver_failures``, ``median_solve_ms``,
         ``p95_solve_ms``, ``max_solve_ms`` (and the costs with ``weights``).
 
+    Raises
+    ------
+    TypeError
+        For a plant, controller, estimator or constraints of the wrong type.
+    ValueError
+        For invalid ``x0``, ``steps`` or ``plant.dt``, and for a missing ``estimator``
+        when the controller declares ``requires_estimate`` (checked before any work).
+
     Notes
     -----
     The audit's containment check at sampling instant ``k`` asks whether the estimator's
@@ -149,6 +159,13 @@ def simulate(
         raise TypeError(f"controller must be an ampc Controller, got {type(controller).__name__}")
     if estimator is not None and not isinstance(estimator, Estimator):
         raise TypeError(f"estimator must be an ampc Estimator, got {type(estimator).__name__}")
+    if estimator is None and getattr(controller, "requires_estimate", False):
+        raise ValueError(
+            f"estimator is required: controller "
+            f"{getattr(controller, 'name', type(controller).__name__)!r} "
+            f"({type(controller).__name__}) acts on the estimator's estimate; pass "
+            "estimator=... to simulate()"
+        )
     as_int("steps", steps)
     if constraints is not None and not isinstance(constraints, ConstraintSpec):
         raise TypeError("constraints must be an ampc.sim.ConstraintSpec or None")
@@ -174,9 +191,10 @@ def simulate(
     set_size: list[float] = []
     truths: list[np.ndarray | None] = []
     excluded = 0
+    checked = 0  # instants at which the containment of the truth was checked
 
     def observe(k: int) -> None:
-        nonlocal excluded
+        nonlocal excluded, checked
         truth = plant.true_parameter(k)
         truths.append(None if truth is None else np.asarray(truth, dtype=float).ravel())
         if estimator is None:
@@ -184,8 +202,10 @@ def simulate(
         est = estimator.estimate
         theta_hat.append(np.asarray(est.theta_hat, dtype=float).ravel())
         set_size.append(float(est.size))
-        if truth is not None and not estimator.contains(np.asarray(truth, dtype=float)):
-            excluded += 1
+        if truth is not None:
+            checked += 1
+            if not estimator.contains(np.asarray(truth, dtype=float)):
+                excluded += 1
 
     bar = None
     if progress:
@@ -252,7 +272,8 @@ def simulate(
     audit = Audit(
         constraint_violations=count_constraint_violations(X, U, constraints),
         solver_failures=failures,
-        estimator_excluded_truth=excluded,
+        # None: no estimator, or no true parameter to check (not "never excluded")
+        estimator_excluded_truth=excluded if checked else None,
         slack_steps=slack,
         set_growth_steps=growth,
         tolerances={

@@ -6,6 +6,8 @@ Inside:
 * :func:`average_quadratic_cost` -- the index ``J_p`` (bar) of Sec. 3.5 (Table 3.1);
 * :func:`mse` -- ``MSE_x`` / ``MSE_u`` of Sec. 6.5 (Table 6.1);
 * :func:`average_sampling_interval`, :func:`number_of_solves` -- Ch.4 comparisons;
+* :func:`average_triggering_interval` -- ``H_s`` of Table 4.1 from a
+  :class:`~ampc.sim.result.SimulationResult` (plant steps per decision);
 * :func:`solve_time_stats` -- median / 95th percentile / maximum solve time in ms.
 
 Index conventions
@@ -24,10 +26,12 @@ from __future__ import annotations
 import numpy as np
 
 from ampc._validation import as_array, as_matrix, as_scalar
+from ampc.sim.result import SimulationResult
 
 __all__ = [
     "average_quadratic_cost",
     "average_sampling_interval",
+    "average_triggering_interval",
     "cumulative_quadratic_cost",
     "mse",
     "number_of_solves",
@@ -127,6 +131,51 @@ def average_sampling_interval(sampled: np.ndarray, dt: float = 1.0) -> float:
     if n == 0:
         raise ValueError("sampled has no sampling instant")
     return float(s.size * dt / n)
+
+
+def average_triggering_interval(
+    result: SimulationResult, *, complete_only: bool = False
+) -> float:
+    """Average triggering interval ``H_s`` of Sec. 4.4 (Table 4.1), in plant steps.
+
+    The mean number of plant steps per decision (per applied action, i.e. per solve of
+    the min-max problem): ``K / N_s`` with ``K`` the plant steps and ``N_s`` the
+    sampling instants of the run, so ``H_s = 1`` for a periodic controller. The last
+    action is counted with the steps it was applied for, which the end of the
+    simulation may have cut short; ``complete_only=True`` averages only the intervals
+    that ended at a next sampling instant (the differences of consecutive sampling
+    instants; at least two decisions needed). Multiply by ``result.dt`` for a time.
+
+    Parameters
+    ----------
+    result
+        A closed-loop run (:func:`ampc.sim.simulate`).
+    complete_only
+        Leave out the last, possibly truncated, interval.
+
+    Raises
+    ------
+    TypeError
+        When ``result`` is not a :class:`~ampc.sim.result.SimulationResult`.
+    ValueError
+        When the run has no decision, or ``complete_only`` and fewer than two.
+    """
+    if not isinstance(result, SimulationResult):
+        raise TypeError(
+            f"result must be an ampc.sim.SimulationResult, got {type(result).__name__}"
+        )
+    s = _sampled(result.sampled)
+    instants = np.flatnonzero(s)
+    if instants.size == 0:
+        raise ValueError("result has no sampling instant")
+    if not complete_only:
+        return float(s.size / instants.size)
+    if instants.size < 2:
+        raise ValueError(
+            "complete_only needs at least two sampling instants (one complete interval), "
+            f"the run has {instants.size}"
+        )
+    return float(np.mean(np.diff(instants)))
 
 
 def solve_time_stats(solve_time: np.ndarray) -> dict[str, float]:

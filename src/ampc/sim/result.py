@@ -67,7 +67,10 @@ class Audit:
     solver_failures
         Decisions whose solve failed and a fallback was applied.
     estimator_excluded_truth
-        Sampling instants at which the true parameter was outside the estimated set.
+        Sampling instants at which the true parameter was outside the estimated set;
+        ``None`` when nothing was checked (:func:`ampc.sim.simulate` without an
+        estimator, or a plant that reports no true parameter), which is not the same as
+        zero exclusions.
     slack_steps
         Decisions in which an exact-penalty slack was active (not failures).
     set_growth_steps
@@ -79,7 +82,7 @@ class Audit:
 
     constraint_violations: int | None = 0
     solver_failures: int = 0
-    estimator_excluded_truth: int = 0
+    estimator_excluded_truth: int | None = 0
     slack_steps: int = 0
     set_growth_steps: int = 0
     tolerances: Mapping[str, float] = field(default_factory=dict)
@@ -87,10 +90,11 @@ class Audit:
     def as_dict(self) -> dict[str, int | None]:
         """Every count, as it goes into ``summary.json`` (``None``: not checked)."""
         cv = self.constraint_violations
+        ex = self.estimator_excluded_truth
         return {
             "constraint_violations": None if cv is None else int(cv),
             "solver_failures": int(self.solver_failures),
-            "estimator_excluded_truth": int(self.estimator_excluded_truth),
+            "estimator_excluded_truth": None if ex is None else int(ex),
             "slack_steps": int(self.slack_steps),
             "set_growth_steps": int(self.set_growth_steps),
         }

@@ -308,6 +308,8 @@ class ElasticTubeMPC(TubeMPC):
 class HomotheticTubeMPC(TubeMPC):
     """RMPC2: homothetic tubes with the estimator's point estimate and set (Lorenzen 2019)."""
 
+    requires_estimate = True
+
     def __init__(self, problem: TubeMPCProblem, *, solver: str = DEFAULT_QP_SOLVER,
                  extra_slots: int = 4, name: str = "RMPC2") -> None:
         super().__init__(problem, uses_estimate=True, adaptive_cost=False, homothetic=True,
@@ -316,6 +318,8 @@ class HomotheticTubeMPC(TubeMPC):
 
 class AdaptiveElasticTubeMPC(TubeMPC):
     """Algorithm 3.1 (``simplified=False``) or Remark 3.4 (``simplified=True``)."""
+
+    requires_estimate = True
 
     def __init__(self, problem: TubeMPCProblem, simplified: bool = False, *,
                  solver: str = DEFAULT_QP_SOLVER, extra_slots: int = 4,
