@@ -313,19 +313,50 @@ def test_reference_satisfies_63():
     np.testing.assert_allclose(fd, fo, atol=1e-7)
 
 
+def _path_derivatives(path, orders):
+    """``t -> [d^k f/dt^k for f in (x_s, y_s, theta_s)]`` for each ``k`` in ``orders``,
+    exact (CasADi AD of the path; ``theta_s = atan2(ydot_s, xdot_s)`` up to its constant
+    branch offset, which no derivative sees). Returns a function of a 1-D time array
+    giving an array of shape ``(len(orders), len(t), 3)``."""
+    t = ca.SX.sym("t")
+    x, y = path(t)
+    heading = ca.atan2(ca.jacobian(y, t), ca.jacobian(x, t))
+    rows = []
+    for order in orders:
+        for f in (x, y, heading):
+            for _ in range(order):
+                f = ca.jacobian(f, t)
+            rows.append(f)
+    fun = ca.Function("derivatives", [t], [ca.vertcat(*rows)])
+    n_rows = 3 * len(orders)
+
+    def evaluate(ts):
+        ts = np.asarray(ts, dtype=float)
+        out = np.array(fun.map(ts.size)(ts[None, :]))  # (3 len(orders), len(t))
+        assert out.shape == (n_rows, ts.size)
+        return out.reshape(len(orders), 3, ts.size).transpose(0, 2, 1)
+
+    return evaluate
+
+
 @settings(max_examples=15, deadline=None)
 @given(
     st.floats(0.05, 1.0),
     st.floats(0.1, 2.0),
     st.floats(-1.0, 1.0),
     st.floats(0.1, 2.0),
-    st.floats(0.1, 1.5),
+    st.floats(0.1, 1.0),
     st.booleans(),
 )
 def test_random_regular_paths_satisfy_63(c, b1, a2, b2, frac, backwards):
     """For random regular paths (xdot_s never 0, so v_s > 0), the reference meets (6.3):
-    finite differences of eta_s equal f_o(eta_s, u_s), omega_s included."""
-    a1 = frac * c / b1 * 0.9  # |a1 b1| < c keeps xdot_s = c + a1 b1 cos(b1 t) away from 0
+    finite differences of eta_s equal f_o(eta_s, u_s), omega_s included.
+
+    The tolerance is the error bound of the finite difference, point by point: where
+    ``v_s`` is small the heading turns fast (``|omega_s|`` in the hundreds of rad/s) and
+    its higher derivatives are large, so no fixed tolerance fits every path.
+    """
+    a1 = frac * c / b1 * 0.9  # |a1 b1| <= 0.9 c keeps xdot_s = c + a1 b1 cos(b1 t) >= 0.1 c
     sgn = -1.0 if backwards else 1.0
 
     def path(t):
@@ -337,13 +368,27 @@ def test_random_regular_paths_satisfy_63(c, b1, a2, b2, frac, backwards):
     def central(h):
         return (ref.state(ts + h) - ref.state(ts - h)) / (2 * h)
 
-    # Richardson extrapolation of central differences (error O(h^4)): the paths turn fast
-    # where xdot_s is small, and plain O(h^2) differences are not an accurate reference.
+    # Richardson extrapolation of central differences, R = (4 D(h/2) - D(h)) / 3. With
+    # D(h) = f' + h^2 f^(3) / 6 + h^4 f^(5)(xi) / 120 (xi in [t-h, t+h]) the h^2 terms
+    # cancel: |R - f'| <= (h^4/120) (1/4 + 1) / 3 max|f^(5)| = h^4 max|f^(5)| / 288, plus
+    # (4 delta/(h/2) + delta/h) / 3 = 3 delta / h from evaluation errors delta of f.
     h = 1e-4
     fd = (4.0 * central(h / 2) - central(h)) / 3.0
     pairs = zip(ref.state(ts), ref.input(ts), strict=True)
     fo = np.array([midpoint_kinematics(e, u) for e, u in pairs])
-    np.testing.assert_allclose(fd, fo, atol=1e-6)
+
+    derivatives = _path_derivatives(path, (1, 5))
+    f1 = derivatives(ts)[0]
+    # max |f^(5)| over [t - h, t + h], sampled; the bound's 480/288 margin over the
+    # leading term h^4 |f^(5)(t)| / 480 absorbs its variation between the samples
+    f5 = np.max([np.abs(derivatives(ts + s * h)[1]) for s in np.linspace(-1, 1, 9)], axis=0)
+    truncation = h**4 * f5 / 288.0
+    # delta: a few ulps of the value and of the rounded argument t +- h (|t| eps |f'|)
+    eps = np.finfo(float).eps
+    delta = 8 * eps * (1.0 + np.abs(ref.state(ts)) + np.abs(ts)[:, None] * np.abs(f1))
+    tolerance = truncation + 3.0 * delta / h
+    np.testing.assert_allclose(f1, fo, rtol=1e-9, atol=1e-12)  # the AD reference agrees
+    assert np.all(np.abs(fd - fo) <= tolerance), np.max(np.abs(fd - fo) / tolerance)
     assert np.all(ref.input(ts)[:, 0] > 0)
 
 
