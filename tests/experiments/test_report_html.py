@@ -134,8 +134,11 @@ def test_report_html_marks_clean_unclean_and_unguaranteed_audits(tmp_path: Path)
     for status, colour in (("clean", "#dafbe1"), ("unclean", "#ffebe9"),
                            ("unguaranteed", "#fff8c5")):
         assert re.search(rf"\.{status}, tr\.{status} td \{{ background: {colour}", text)
-    # The not-checked counts are shown as such.
+    # The not-checked counts are shown as such; an audit with nothing checked is grey.
     assert '<td class="unchecked">not checked</td>' in clean
+    write_report(tmp_path, [_summary("blind", {"C": {"constraint_violations": None}})])
+    blind = (tmp_path / REPORT_HTML_FILE).read_text(encoding="utf-8")
+    assert '<tr class="unchecked"><td>C</td>' in blind and "Guarantee audit clean" not in blind
 
 
 def test_report_html_shows_the_claims_and_verdicts(tmp_path: Path) -> None:

@@ -261,6 +261,7 @@ ul.fails { background: #ffebe9; border-color: #cf222e; }
 ul.holds, ul.partial, ul.fails, ul.unchecked { list-style: none; padding-left: .7rem; }
 td.unclean { color: #a40e26; font-weight: 600; }
 td.unchecked { color: #57606a; font-style: italic; }
+tr.unchecked td { background: #f6f8fa !important; }
 td.note { color: #57606a; }
 """
 

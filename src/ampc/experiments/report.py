@@ -235,10 +235,13 @@ def _details_list(details: Mapping[str, Any]) -> BulletList:
 
 
 def _audit_status(counts: Mapping[str, int | None]) -> str:
-    """``unguaranteed`` (assumptions computed to fail), ``unclean`` or ``clean``."""
+    """``unguaranteed`` (assumptions computed to fail), ``unclean``, ``clean``, or
+    ``unchecked`` when none of the guarantee counts was checked."""
     if counts.get(ASSUMPTIONS_HOLD) == 0:
         return "unguaranteed"
-    return "unclean" if any(counts.get(key) for key in UNCLEAN_KEYS) else "clean"
+    if any(counts.get(key) for key in UNCLEAN_KEYS):
+        return "unclean"
+    return "unchecked" if all(counts.get(k) is None for k in UNCLEAN_KEYS) else "clean"
 
 
 def _audit_table(audit: Mapping[str, Mapping[str, int | None]]) -> Table:
