@@ -40,6 +40,7 @@ vertices and a box is beyond a float convex hull (qhull precision errors, raised
 
 from __future__ import annotations
 
+import math
 from typing import Any, NamedTuple
 
 import cdd
@@ -809,7 +810,14 @@ class Polytope:
             mat = _h_matrix(A, b)
             try:
                 cdd.matrix_canonicalize(mat)
-                A_min, b_min = _rows_from_cdd(mat, n)
+                if mat.lin_set and _inscribed_radius(A, b) > _THIN:
+                    # cddlib's float zero tolerance is coarser than TOL: it can declare a
+                    # tiny but full-dimensional set (Chebyshev radius ~1e-8) flat, and its
+                    # equalities (one side of each thin slab) then describe a different,
+                    # even empty, set. Full-dimensional at TOL: no implicit equality.
+                    A_min, b_min = _irredundant_rows(A, b)
+                else:
+                    A_min, b_min = _rows_from_cdd(mat, n)
             except RuntimeError:
                 # cddlib gives up on some large degenerate inputs (LP cycling).
                 A_min, b_min = _irredundant_rows(A, b)
@@ -1047,6 +1055,15 @@ def _chebyshev_lp(A: FloatArray, b: FloatArray, r_max: float | None) -> Any:
     c = np.zeros(n + 1)
     c[-1] = 1.0
     return lp_max(c, G, h)
+
+
+def _inscribed_radius(A: FloatArray, b: FloatArray) -> float:
+    """Radius of the largest ball (``<= 1``) in ``{A x <= b}`` (unit rows) at the centre
+    the Chebyshev LP returns, recomputed from that centre (``-inf`` when empty)."""
+    res = _chebyshev_lp(A, b, r_max=1.0)
+    if res.status != "optimal" or res.x is None:
+        return -math.inf
+    return min(1.0, float(np.min(b - A @ res.x[:-1])))
 
 
 def _require_polytope(other: object, name: str, who: str) -> None:
