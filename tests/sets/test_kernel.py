@@ -6,6 +6,8 @@ computation (scipy's HiGHS, numpy) on hypothesis-drawn data.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -33,15 +35,35 @@ def test_normalise_halfspaces_keeps_each_half_space(A: np.ndarray, seed: int) ->
     A = A.copy()
     A[rng.uniform(size=A.shape[0]) < 0.2] = 0.0  # some zero rows
     unit = normalise_halfspaces(A, b)
-    nz = np.linalg.norm(A, axis=1) > 0.0
+    # the Euclidean norms, accurate also for tiny rows (1e-160: a^2 is subnormal)
+    exact = np.array([math.hypot(*row) for row in A])
+    np.testing.assert_allclose(unit.norms, exact, rtol=1e-15, atol=0)
+    # kept: the non-zero rows, except those whose distance b/||a|| overflows (subnormal a)
+    with np.errstate(divide="ignore", over="ignore"):
+        nz = (exact > 0.0) & np.isfinite(b / exact)
     np.testing.assert_allclose(np.linalg.norm(unit.A, axis=1), 1.0, rtol=0, atol=1e-12)
-    np.testing.assert_array_equal(unit.norms, np.linalg.norm(A, axis=1))
     assert unit.A.shape[0] == int(nz.sum())
     assert unit.dropped_min_b == (b[~nz].min() if (~nz).any() else np.inf)
     # same half-spaces: the slack of the unit row is the raw slack over the row norm
     X = rng.uniform(-5.0, 5.0, (50, A.shape[1]))
-    slack_raw = (X @ A[nz].T - b[nz]) / np.linalg.norm(A[nz], axis=1)
+    slack_raw = (X @ A[nz].T - b[nz]) / exact[nz]
     np.testing.assert_allclose(X @ unit.A.T - unit.b, slack_raw, rtol=1e-9, atol=1e-9)
+
+
+def test_normalise_halfspaces_of_tiny_and_huge_rows_gives_unit_rows():
+    # Found with random hypothesis examples: a row 7.36e-160 came out with norm 0.9999985
+    # (its square is subnormal). Scaling by the largest entry keeps every digit.
+    A = np.array([[7.35842834e-160, 0.0], [3e-170, -4e-170], [3e200, 4e200], [1.0, 1.0]])
+    unit = normalise_halfspaces(A, np.ones(4))
+    np.testing.assert_allclose(np.linalg.norm(unit.A, axis=1), 1.0, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(unit.norms, [7.35842834e-160, 5e-170, 5e200, math.sqrt(2)],
+                               rtol=1e-15)
+    # ordinary rows are normalised exactly as before (bit for bit)
+    np.testing.assert_array_equal(unit.norms[3], np.linalg.norm(A[3]))
+    # a subnormal row is a zero row to float precision (b / ||a|| overflows)
+    sub = normalise_halfspaces(np.array([[1e-320, 0.0], [0.0, 1.0]]), np.array([-1.0, 2.0]))
+    np.testing.assert_array_equal(sub.A, [[0.0, 1.0]])
+    assert sub.dropped_min_b == -1.0
 
 
 def test_normalise_halfspaces_zero_tol():

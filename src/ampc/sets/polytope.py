@@ -67,6 +67,7 @@ TOL: float = 1e-9
 _VERTEX_DIM_MAX = 6  # up to this dimension, many support queries go through the vertices
 _INV_COND_MAX = 1e10  # square maps with a larger condition number go through the vertices
 _THIN = 1e-9  # Chebyshev radius below which a set is treated as lower-dimensional
+_NORM_SAFE_MIN, _NORM_SAFE_MAX = 1e-150, 1e150  # squares of entries stay normal floats
 _JOGGLE_MAX_POINTS = 2000  # beyond this, a failed exact hull is not retried with joggling
 _GORDAN_ROWS_PER_DIM = 6  # is_bounded: one Gordan LP up to 6 n rows, else 2 n small LPs
 
@@ -122,8 +123,20 @@ def normalise_halfspaces(A: FloatArray, b: FloatArray, zero_tol: float = 0.0) ->
     -------
     UnitHalfspaces
     """
-    norms = np.linalg.norm(A, axis=1)
-    keep = norms > zero_tol
+    with np.errstate(over="ignore", under="ignore"):
+        norms = np.linalg.norm(A, axis=1)
+        if A.size:
+            # sqrt(sum a^2) loses digits when a^2 underflows to a subnormal (|a| < ~1e-154)
+            # or overflows: such rows are scaled by their largest entry first.
+            amax = np.max(np.abs(A), axis=1)
+            extreme = (amax > 0.0) & ((amax < _NORM_SAFE_MIN) | (amax > _NORM_SAFE_MAX))
+            if np.any(extreme):
+                scale = amax[extreme, None]
+                norms[extreme] = amax[extreme] * np.linalg.norm(A[extreme] / scale, axis=1)
+        keep = norms > zero_tol
+        # A row whose distance b_i / ||a_i|| overflows (subnormal a_i) is a zero row to
+        # float precision: dropped like one, its b_i kept for the emptiness test.
+        keep[keep] = np.isfinite(b[keep] / norms[keep])
     dropped = b[~keep]
     return UnitHalfspaces(
         A[keep] / norms[keep, None],
