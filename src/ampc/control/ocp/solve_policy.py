@@ -113,6 +113,7 @@ class FallbackPolicy:
 
     @property
     def n_u(self) -> int:
+        """Input dimension (the length of the input bounds)."""
         return int(self.u_lower.size)
 
     def reset(self) -> None:
@@ -124,6 +125,7 @@ class FallbackPolicy:
         self.plan, self.age = np.array(U, dtype=float, copy=True), 0
 
     def clip(self, u: np.ndarray) -> np.ndarray:
+        """``u`` flattened and clipped to the input box ``[u_lower, u_upper]``."""
         return np.clip(np.asarray(u, dtype=float).ravel(), self.u_lower, self.u_upper)
 
     def input(

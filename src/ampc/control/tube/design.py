@@ -437,14 +437,17 @@ class TubeMPCProblem:
     # convenient read-only views of the design
     @property
     def n_x(self) -> int:
+        """State dimension n_x of the system (3.1)."""
         return int(self.system.n_x)
 
     @property
     def n_u(self) -> int:
+        """Input dimension n_u of the system (3.1)."""
         return int(self.system.n_u)
 
     @property
     def n_theta(self) -> int:
+        """Number of uncertain parameters (the length of theta) of the system (3.1)."""
         return int(self.system.n_theta)
 
     @property
