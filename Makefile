@@ -3,8 +3,9 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+DOCS_STAMP := $(VENV)/.docs-installed
 
-.PHONY: test reproduce lint bench clean
+.PHONY: test reproduce lint bench docs clean
 
 # pip shows what it downloads and installs (no --quiet): a first install takes minutes.
 $(STAMP): pyproject.toml
@@ -33,5 +34,14 @@ bench: $(STAMP)
 	$(BIN)/python -m pip install -e ".[dev,bench]"
 	for b in benchmarks/*.py; do $(BIN)/python $$b || exit 1; done
 
+$(DOCS_STAMP): $(STAMP)
+	@echo "==> installing the docs extras (mkdocs, mkdocs-material, mkdocstrings)"
+	$(BIN)/python -m pip install --progress-bar on -e ".[dev,docs]"
+	touch $(DOCS_STAMP)
+
+docs: $(DOCS_STAMP)
+	@echo "==> building the documentation site into site/ (warnings are errors)"
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict -f mkdocs.yml --site-dir site
+
 clean:
-	rm -rf $(VENV) results .pytest_cache
+	rm -rf $(VENV) results .pytest_cache site

@@ -221,15 +221,8 @@ def deadzone_rls_step(
 
     Returns
     -------
-    The state at ``k + 1``:
-
-    * ``h_tilde = h - g' theta_hat`` (6.11c), ``G = g' psi g`` (6.11d),
-    * ``lambda_f = 0`` if ``h_tilde^2 <= d_check^2``, else
-      ``(|h_tilde| - d_check) / (d_check G)`` (6.11e),
-    * ``psi^{-1}+ = psi^{-1} + lambda_f g g'`` (6.11a),
-    * ``theta_hat+ = theta_hat + lambda_f psi+ g h_tilde`` (6.11b),
-    * ``sigma_hat^2+ = sigma_hat^2 + lambda_f d_check^2
-      - lambda_f h_tilde^2 / (1 + lambda_f G)`` (6.11f).
+    DeadZoneRLSState
+        The state at ``k + 1``, computed as in the notes.
 
     Raises
     ------
@@ -237,6 +230,16 @@ def deadzone_rls_step(
         When the measurement is inconsistent with ``R(k)`` and the noise bound
         (``G = 0`` with ``|h_tilde| > d_check``, or ``sigma_hat^2+ < 0``): Assumption 6.1
         is violated.
+
+    Notes
+    -----
+    * ``h_tilde = h - g' theta_hat`` (6.11c), ``G = g' psi g`` (6.11d),
+    * ``lambda_f = 0`` if ``h_tilde^2 <= d_check^2``, else
+      ``(|h_tilde| - d_check) / (d_check G)`` (6.11e),
+    * ``psi^{-1}+ = psi^{-1} + lambda_f g g'`` (6.11a),
+    * ``theta_hat+ = theta_hat + lambda_f psi+ g h_tilde`` (6.11b),
+    * ``sigma_hat^2+ = sigma_hat^2 + lambda_f d_check^2
+      - lambda_f h_tilde^2 / (1 + lambda_f G)`` (6.11f).
     """
     if not isinstance(state, DeadZoneRLSState):
         raise TypeError(f"state must be a DeadZoneRLSState, got {type(state).__name__}")

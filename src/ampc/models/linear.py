@@ -316,6 +316,8 @@ class LinearParametricPlant(SequencePlant):
         Construction seed: ``reset(None)`` re-seeds with it
         (:func:`~ampc.models.base.seed_rule`); ``None`` draws fresh entropy.
 
+    Notes
+    -----
     The parameter and the disturbance use independent streams spawned from the seed of
     :meth:`reset`, so the same seed reproduces the same run.
     """

@@ -1,0 +1,72 @@
+site_name: ampc
+site_description: Adaptive and robust model predictive control of uncertain systems
+docs_dir: docs
+site_dir: site
+strict: true
+
+theme:
+  name: material
+  features:
+    - navigation.sections
+    - navigation.top
+    - content.code.copy
+    - search.suggest
+
+markdown_extensions:
+  - admonition
+  - attr_list
+  - def_list
+  - footnotes
+  - tables
+  - toc:
+      permalink: true
+  - pymdownx.arithmatex:
+      generic: true
+  - pymdownx.details
+  - pymdownx.highlight
+  - pymdownx.superfences
+
+extra_javascript:
+  - javascripts/mathjax.js
+  - https://cdn.jsdelivr.net/npm/mathjax@3/es5/tex-mml-chtml.js
+
+plugins:
+  - search
+  - mkdocstrings:
+      default_handler: python
+      handlers:
+        python:
+          paths: [src]
+          options:
+            docstring_style: numpy
+            show_source: false
+            show_root_heading: true
+            show_root_full_path: true
+            members_order: source
+            filters: ["!^_"]
+            show_signature_annotations: false
+            separate_signature: true
+            merge_init_into_class: true
+            heading_level: 2
+
+nav:
+  - Home: index.md
+  - API reference:
+      - ampc.sets: api/sets.md
+      - ampc.invariance: api/invariance.md
+      - ampc.lmi: api/lmi.md
+      - ampc.models: api/models.md
+      - ampc.estimation: api/estimation.md
+      - ampc.control: api/control.md
+      - ampc.control.ocp: api/control_ocp.md
+      - ampc.control.tube.design: api/control_tube_design.md
+      - ampc.control.minmax_design: api/control_minmax_design.md
+      - ampc.control.lipschitz_nmpc: api/control_lipschitz_nmpc.md
+      - ampc.control.almpc_design: api/control_almpc_design.md
+      - ampc.sim: api/sim.md
+      - ampc.sim.metrics: api/sim_metrics.md
+      - ampc.experiments: api/experiments.md
+      - ampc.experiments.results: api/experiments_results.md
+      - ampc.experiments.report: api/experiments_report.md
+      - ampc.experiments.campaign: api/experiments_campaign.md
+      - ampc.errors: api/errors.md
