@@ -36,6 +36,7 @@ __all__ = ["NLP_SOLVERS", "BufferedFunction", "NLPResult", "ParametricNLP", "jit
 log = logging.getLogger(__name__)
 
 NLP_SOLVERS = ("ipopt", "sqp")
+"""The NLP solvers of :class:`ParametricNLP`: IPOPT, or CasADi SQP with ``qrqp``."""
 
 _STOPPED_EARLY = {"Solved_To_Acceptable_Level", "Maximum_Iterations_Exceeded",
                   "Maximum_CpuTime_Exceeded", "Maximum_WallTime_Exceeded"}

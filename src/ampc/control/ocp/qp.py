@@ -28,12 +28,15 @@ from ampc.control.base import SolveStatus
 __all__ = ["DEFAULT_QP_SOLVER", "QP_SOLVERS", "ParametricQP", "QPSolution", "primal_residual"]
 
 QP_SOLVERS = ("osqp", "daqp", "clarabel", "piqp", "highs")
+"""The QP backends behind :class:`ParametricQP` (its ``solver`` argument)."""
+
 #: Chosen by ``benchmarks/qp.py``: the fastest backend whose solutions met the 1e-7
 #: residual of the tube MPCs on every measured problem. Measured (2 cores under load):
 #: median ms over the LinearMPC N = 10/20/40 loops and random N = 20 QPs -- daqp 0.10,
 #: osqp (tight, polished) 0.21, piqp 0.47, clarabel 1.0, highs 1.5 (and highs fails the
 #: residual check near the origin); osqp at library tolerances 0.16 with residual 4e-3.
 DEFAULT_QP_SOLVER = "daqp"
+"""The default QP backend (see the measurement above and ``benchmarks/qp.py``)."""
 
 _BIG = 1e30  # what "infinite" bound becomes for backends that take no inf
 

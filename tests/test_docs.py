@@ -1,0 +1,257 @@
+"""The documentation site (``mkdocs.yml``, ``docs/``): complete docstrings, runnable guide.
+
+* every public name of the documented packages (their ``__all__``) and every public
+  method / property of a public class has a non-empty docstring of its own (a dataclass's
+  generated ``Name(field, ...)`` signature does not count); a public constant has an
+  attribute docstring (a string literal right after its assignment, what mkdocstrings
+  shows);
+* every fenced code block of the pages is tagged with a language, and every ``python``
+  block runs: a page's blocks are executed in order in one fresh namespace, in a
+  temporary working directory, with the headless matplotlib backend; blocks that are not
+  meant to run are tagged ``text``, ``bash``, ``yaml`` or ``json``;
+* the navigation names only pages that exist, and every page is in it;
+* ``mkdocs build --strict`` succeeds when mkdocs is installed (``make docs`` installs it;
+  ``make test`` does not need it).
+"""
+
+from __future__ import annotations
+
+import ast
+import contextlib
+import dataclasses
+import importlib
+import inspect
+import io
+import os
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+DOCS = ROOT / "docs"
+MKDOCS_YML = ROOT / "mkdocs.yml"
+
+DOCUMENTED_PACKAGES = (
+    "ampc.sets",
+    "ampc.invariance",
+    "ampc.lmi",
+    "ampc.models",
+    "ampc.estimation",
+    "ampc.control",
+    "ampc.control.ocp",
+    "ampc.sim",
+    "ampc.experiments",
+)
+
+#: Languages of code blocks that are shown, not run.
+NOT_RUN = {"text", "bash", "yaml", "json", "toml"}
+
+FENCE = re.compile(r"^(?P<indent>[ \t]*)```(?P<lang>[^\s`]*)[^\n]*\n(?P<body>.*?)^(?P=indent)```[ \t]*$",
+                   re.M | re.S)
+
+
+# ------------------------------------------------------------------ docstrings
+
+
+def _own_class_doc(cls: type) -> str:
+    doc = cls.__dict__.get("__doc__") or ""
+    if dataclasses.is_dataclass(cls) and doc.startswith(cls.__name__ + "("):
+        return ""  # the signature dataclasses generate when there is no docstring
+    return doc.strip()
+
+
+def _member_doc(cls: type, name: str) -> str | None:
+    """Docstring of a public method/property of ``cls`` defined in ampc (None: not one)."""
+    try:
+        static = inspect.getattr_static(cls, name)
+    except AttributeError:
+        return None
+    if isinstance(static, (staticmethod, classmethod)):
+        fn = static.__func__
+    elif isinstance(static, property):
+        fn = static.fget
+    elif inspect.isfunction(static):
+        fn = static
+    else:
+        cached = getattr(static, "func", None)  # functools.cached_property
+        if cached is None or not inspect.isfunction(cached):
+            return None
+        fn = cached
+    if not getattr(fn, "__module__", "").startswith("ampc"):
+        return None
+    doc = static.__doc__ if isinstance(static, property) else inspect.getdoc(getattr(cls, name))
+    return (doc or "").strip()
+
+
+def _constant_has_docstring(package: str, name: str) -> bool:
+    """Whether a module of ``package`` assigns ``name`` followed by a string literal."""
+    module = importlib.import_module(package)
+    files = [Path(module.__file__)]
+    if Path(module.__file__).name == "__init__.py":
+        files += sorted(Path(module.__file__).parent.glob("*.py"))
+    for path in files:
+        body = ast.parse(path.read_text(encoding="utf-8")).body
+        for stmt, nxt in zip(body, body[1:], strict=False):
+            targets = (stmt.targets if isinstance(stmt, ast.Assign)
+                       else [stmt.target] if isinstance(stmt, ast.AnnAssign) else [])
+            if any(isinstance(t, ast.Name) and t.id == name for t in targets):
+                return (isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant)
+                        and isinstance(nxt.value.value, str) and bool(nxt.value.value.strip()))
+    return False
+
+
+def missing_docstrings(package: str) -> list[str]:
+    """Public names of ``package`` (and members of its public classes) without a docstring."""
+    module = importlib.import_module(package)
+    missing = []
+    if not (module.__doc__ or "").strip():
+        missing.append(package)
+    for name in module.__all__:
+        obj = getattr(module, name)
+        where = f"{package}.{name}"
+        if inspect.ismodule(obj):
+            if not (obj.__doc__ or "").strip():
+                missing.append(where)
+        elif inspect.isclass(obj):
+            if not _own_class_doc(obj):
+                missing.append(where)
+            for attr in dir(obj):
+                if not attr.startswith("_") and _member_doc(obj, attr) == "":
+                    missing.append(f"{where}.{attr}")
+        elif callable(obj):
+            if not (obj.__doc__ or "").strip():
+                missing.append(where)
+        elif not _constant_has_docstring(package, name):
+            missing.append(f"{where} (constant)")
+    return missing
+
+
+@pytest.mark.parametrize("package", DOCUMENTED_PACKAGES)
+def test_every_public_name_has_a_docstring(package: str) -> None:
+    assert missing_docstrings(package) == []
+
+
+def test_the_docstring_check_sees_a_missing_docstring() -> None:
+    @dataclasses.dataclass(frozen=True)
+    class NoDoc:
+        x: int = 0
+
+        def method(self) -> int:
+            return self.x
+
+        @property
+        def prop(self) -> int:
+            return self.x
+
+    NoDoc.method.__module__ = NoDoc.prop.fget.__module__ = "ampc.fake"
+    assert _own_class_doc(NoDoc) == ""
+    assert _member_doc(NoDoc, "method") == "" and _member_doc(NoDoc, "prop") == ""
+    assert _constant_has_docstring("ampc.sets", "TOL")
+    assert not _constant_has_docstring("ampc.sets", "NOT_A_NAME")
+
+
+# ------------------------------------------------------------------ pages
+
+
+def nav_pages() -> list[str]:
+    """The pages named in the ``nav`` of mkdocs.yml (paths relative to docs/)."""
+    text = MKDOCS_YML.read_text(encoding="utf-8")
+    nav = text[text.index("\nnav:"):]
+    return re.findall(r":\s*([\w./-]+\.md)\s*$", nav, flags=re.M)
+
+
+def guide_pages() -> list[Path]:
+    """Every Markdown page of the site except the generated API reference."""
+    return sorted(p for p in DOCS.rglob("*.md") if "api" not in p.relative_to(DOCS).parts)
+
+
+def code_blocks(text: str) -> list[tuple[str, str]]:
+    """``(language, body)`` of every fenced block, in order."""
+    return [(m["lang"], m["body"]) for m in FENCE.finditer(text)]
+
+
+def test_the_navigation_and_the_pages_agree() -> None:
+    named = nav_pages()
+    assert len(named) == len(set(named)), "a page is listed twice in the nav"
+    assert [p for p in named if not (DOCS / p).is_file()] == []
+    present = {p.relative_to(DOCS).as_posix() for p in DOCS.rglob("*.md")}
+    assert sorted(present - set(named)) == []
+
+
+def test_the_required_pages_exist() -> None:
+    named = set(nav_pages())
+    for page in ("getting-started.md", "reproduction.md", "architecture.md", "config.md",
+                 "guide/sets.md", "guide/estimators.md", "guide/experiments.md",
+                 "guide/campaigns.md", "controllers/index.md"):
+        assert page in named, page
+    api = " ".join((DOCS / p).read_text(encoding="utf-8") for p in named if p.startswith("api/"))
+    for package in DOCUMENTED_PACKAGES:
+        assert f"::: {package}\n" in api, package
+
+
+@pytest.mark.parametrize("page", guide_pages(), ids=lambda p: p.relative_to(DOCS).as_posix())
+def test_every_code_block_is_tagged(page: Path) -> None:
+    text = page.read_text(encoding="utf-8")
+    blocks = code_blocks(text)
+    assert text.count("```") == 2 * len(blocks), "unbalanced or unparsed code fences"
+    untagged = [body.splitlines()[0] if body else "" for lang, body in blocks if not lang]
+    assert untagged == [], "tag every block (python runs; text/bash/yaml/json are shown)"
+    unknown = {lang for lang, _ in blocks} - NOT_RUN - {"python"}
+    assert unknown == set()
+
+
+RUNNABLE = [p for p in guide_pages()
+            if any(lang == "python" for lang, _ in code_blocks(p.read_text(encoding="utf-8")))]
+
+
+@pytest.mark.parametrize("page", RUNNABLE, ids=lambda p: p.relative_to(DOCS).as_posix())
+def test_every_python_block_of_a_page_runs(page: Path, tmp_path, monkeypatch) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    monkeypatch.setenv("MPLBACKEND", "Agg")
+    monkeypatch.chdir(tmp_path)
+    text = page.read_text(encoding="utf-8")
+    namespace: dict = {"__name__": "__main__"}
+    out = io.StringIO()
+    for i, (lang, body) in enumerate(code_blocks(text)):
+        if lang != "python":
+            continue
+        code = compile(body, f"{page.relative_to(ROOT)} [block {i}]", "exec")
+        with contextlib.redirect_stdout(out):
+            exec(code, namespace)
+    import matplotlib.pyplot as plt
+
+    plt.close("all")
+
+
+def test_the_getting_started_loop_is_short_and_its_audit_clean(tmp_path, monkeypatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    page = (DOCS / "getting-started.md").read_text(encoding="utf-8")
+    first = next(body for lang, body in code_blocks(page) if lang == "python")
+    assert len([line for line in first.splitlines() if line.strip()]) <= 22
+    namespace: dict = {}
+    with contextlib.redirect_stdout(io.StringIO()):
+        exec(compile(first, "getting-started.md", "exec"), namespace)
+    assert namespace["run"].audit.clean
+
+
+# ------------------------------------------------------------------ the build
+
+
+def test_mkdocs_build_strict(tmp_path) -> None:
+    pytest.importorskip("mkdocs", reason="mkdocs is not installed (make docs installs it)")
+    pytest.importorskip("material", reason="mkdocs-material is not installed (make docs)")
+    pytest.importorskip("mkdocstrings", reason="mkdocstrings is not installed (make docs)")
+    exe = shutil.which("mkdocs", path=str(Path(sys.executable).parent)) or shutil.which("mkdocs")
+    cmd = ([exe] if exe else [sys.executable, "-m", "mkdocs"]) + [
+        "build", "--strict", "-f", str(MKDOCS_YML), "--site-dir", str(tmp_path / "site")]
+    env = dict(os.environ, NO_MKDOCS_2_WARNING="1",
+               PYTHONPATH=os.pathsep.join([str(ROOT / "src"), os.environ.get("PYTHONPATH", "")]))
+    proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert (tmp_path / "site" / "index.html").is_file()
