@@ -4,6 +4,13 @@ docs_dir: docs
 site_dir: site
 strict: true
 
+# Broken links, unknown anchors and pages missing from the nav fail the strict build.
+validation:
+  omitted_files: warn
+  absolute_links: warn
+  unrecognized_links: warn
+  anchors: warn
+
 theme:
   name: material
   features:
@@ -51,6 +58,22 @@ plugins:
 
 nav:
   - Home: index.md
+  - Getting started: getting-started.md
+  - Guide:
+      - Sets and invariant sets: guide/sets.md
+      - Estimators: guide/estimators.md
+  - Controllers:
+      - Overview and comparison: controllers/index.md
+      - Nominal MPC: controllers/nominal.md
+      - Tube MPC (Ch. 3): controllers/tube.md
+      - Min-max and self-triggered MPC (Ch. 4): controllers/minmax.md
+      - Lipschitz robust NMPC (Ch. 5): controllers/lipschitz.md
+      - Adaptive learning MPC (Ch. 6): controllers/almpc.md
+  - Experiments and reports: guide/experiments.md
+  - Campaigns on a Dask cluster: guide/campaigns.md
+  - Configuration files: config.md
+  - Reproduction notes: reproduction.md
+  - Architecture: architecture.md
   - API reference:
       - ampc.sets: api/sets.md
       - ampc.invariance: api/invariance.md
