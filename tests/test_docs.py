@@ -27,6 +27,7 @@ import re
 import shutil
 import subprocess
 import sys
+import textwrap
 from pathlib import Path
 
 import pytest
@@ -50,8 +51,10 @@ DOCUMENTED_PACKAGES = (
 #: Languages of code blocks that are shown, not run.
 NOT_RUN = {"text", "bash", "yaml", "json", "toml"}
 
-FENCE = re.compile(r"^(?P<indent>[ \t]*)```(?P<lang>[^\s`]*)[^\n]*\n(?P<body>.*?)^(?P=indent)```[ \t]*$",
-                   re.M | re.S)
+FENCE = re.compile(
+    r"^(?P<indent>[ \t]*)```(?P<lang>[^\s`]*)[^\n]*\n(?P<body>.*?)^(?P=indent)```[ \t]*$",
+    re.M | re.S,
+)
 
 
 # ------------------------------------------------------------------ docstrings
@@ -171,7 +174,7 @@ def guide_pages() -> list[Path]:
 
 def code_blocks(text: str) -> list[tuple[str, str]]:
     """``(language, body)`` of every fenced block, in order."""
-    return [(m["lang"], m["body"]) for m in FENCE.finditer(text)]
+    return [(m["lang"], textwrap.dedent(m["body"])) for m in FENCE.finditer(text)]
 
 
 def test_the_navigation_and_the_pages_agree() -> None:
@@ -208,6 +211,17 @@ RUNNABLE = [p for p in guide_pages()
             if any(lang == "python" for lang, _ in code_blocks(p.read_text(encoding="utf-8")))]
 
 
+def run_python_blocks(text: str, where: str) -> dict:
+    """Execute the ``python`` blocks of a page in order in one fresh namespace."""
+    namespace: dict = {"__name__": "__main__"}
+    out = io.StringIO()
+    for i, (lang, body) in enumerate(code_blocks(text)):
+        if lang == "python":
+            with contextlib.redirect_stdout(out):
+                exec(compile(body, f"{where} [block {i}]", "exec"), namespace)
+    return namespace
+
+
 @pytest.mark.parametrize("page", RUNNABLE, ids=lambda p: p.relative_to(DOCS).as_posix())
 def test_every_python_block_of_a_page_runs(page: Path, tmp_path, monkeypatch) -> None:
     import matplotlib
@@ -215,18 +229,18 @@ def test_every_python_block_of_a_page_runs(page: Path, tmp_path, monkeypatch) ->
     matplotlib.use("Agg")
     monkeypatch.setenv("MPLBACKEND", "Agg")
     monkeypatch.chdir(tmp_path)
-    text = page.read_text(encoding="utf-8")
-    namespace: dict = {"__name__": "__main__"}
-    out = io.StringIO()
-    for i, (lang, body) in enumerate(code_blocks(text)):
-        if lang != "python":
-            continue
-        code = compile(body, f"{page.relative_to(ROOT)} [block {i}]", "exec")
-        with contextlib.redirect_stdout(out):
-            exec(code, namespace)
+    run_python_blocks(page.read_text(encoding="utf-8"), str(page.relative_to(ROOT)))
     import matplotlib.pyplot as plt
 
     plt.close("all")
+
+
+def test_the_block_runner_runs_blocks_in_order_and_fails_on_a_broken_one() -> None:
+    page = "```python\nx = 1\n```\n\n```text\nnot python\n```\n\n```python\ny = x + 1\n```\n"
+    assert run_python_blocks(page, "page")["y"] == 2
+    with pytest.raises(NameError):
+        run_python_blocks("```python\nz = undefined_name\n```\n", "page")
+    assert code_blocks("```\nuntagged\n```\n") == [("", "untagged\n")]
 
 
 def test_the_getting_started_loop_is_short_and_its_audit_clean(tmp_path, monkeypatch) -> None:
@@ -234,9 +248,7 @@ def test_the_getting_started_loop_is_short_and_its_audit_clean(tmp_path, monkeyp
     page = (DOCS / "getting-started.md").read_text(encoding="utf-8")
     first = next(body for lang, body in code_blocks(page) if lang == "python")
     assert len([line for line in first.splitlines() if line.strip()]) <= 22
-    namespace: dict = {}
-    with contextlib.redirect_stdout(io.StringIO()):
-        exec(compile(first, "getting-started.md", "exec"), namespace)
+    namespace = run_python_blocks(f"```python\n{first}```\n", "getting-started.md")
     assert namespace["run"].audit.clean
 
 
