@@ -207,14 +207,39 @@ def test_every_code_block_is_tagged(page: Path) -> None:
     assert unknown == set()
 
 
+def table_shapes(text: str) -> list[list[int]]:
+    """Cell counts of the rows of every Markdown table outside code blocks."""
+    text = FENCE.sub("", text)
+    tables, rows = [], []
+    for line in [*text.splitlines(), ""]:
+        if line.startswith("|"):
+            rows.append(len(re.findall(r"(?<!\\)\|", line.strip())) - 1)
+        elif rows:
+            tables.append(rows)
+            rows = []
+    return tables
+
+
+@pytest.mark.parametrize("page", guide_pages(), ids=lambda p: p.relative_to(DOCS).as_posix())
+def test_every_table_row_has_as_many_cells_as_its_header(page: Path) -> None:
+    # an unescaped | inside \( ... \) would split a cell: write \lvert, \rvert, \mid, \|
+    for rows in table_shapes(page.read_text(encoding="utf-8")):
+        assert len(set(rows)) == 1, rows
+
+
+def test_the_table_check_sees_a_split_cell() -> None:
+    assert table_shapes("| a | b |\n|---|---|\n| \\(|x|\\) | 2 |\n") == [[2, 2, 4]]
+    assert table_shapes("| a | b |\n|---|---|\n| \\(\\|x\\|\\) | 2 |\n") == [[2, 2, 2]]
+
+
 RUNNABLE = [p for p in guide_pages()
             if any(lang == "python" for lang, _ in code_blocks(p.read_text(encoding="utf-8")))]
 
 
-def run_python_blocks(text: str, where: str) -> dict:
+def run_python_blocks(text: str, where: str, out: io.StringIO | None = None) -> dict:
     """Execute the ``python`` blocks of a page in order in one fresh namespace."""
     namespace: dict = {"__name__": "__main__"}
-    out = io.StringIO()
+    out = io.StringIO() if out is None else out
     for i, (lang, body) in enumerate(code_blocks(text)):
         if lang == "python":
             with contextlib.redirect_stdout(out):
@@ -248,8 +273,11 @@ def test_the_getting_started_loop_is_short_and_its_audit_clean(tmp_path, monkeyp
     page = (DOCS / "getting-started.md").read_text(encoding="utf-8")
     first = next(body for lang, body in code_blocks(page) if lang == "python")
     assert len([line for line in first.splitlines() if line.strip()]) <= 22
-    namespace = run_python_blocks(f"```python\n{first}```\n", "getting-started.md")
+    out = io.StringIO()
+    namespace = run_python_blocks(f"```python\n{first}```\n", "getting-started.md", out)
     assert namespace["run"].audit.clean
+    printed = out.getvalue().splitlines()[0]
+    assert f"```text\n{printed}\n```" in page  # the page shows what the loop prints
 
 
 # ------------------------------------------------------------------ the build
