@@ -48,6 +48,11 @@ DOCUMENTED_PACKAGES = (
     "ampc.experiments",
 )
 
+#: Every module with a page in the API reference (``::: module`` in docs/api/*.md).
+API_MODULES = tuple(sorted({m for page in sorted((DOCS / "api").glob("*.md"))
+                            for m in re.findall(r"^::: ([\w.]+)\s*$",
+                                                page.read_text(encoding="utf-8"), flags=re.M)}))
+
 #: Languages of code blocks that are shown, not run.
 NOT_RUN = {"text", "bash", "yaml", "json", "toml"}
 
@@ -133,8 +138,9 @@ def missing_docstrings(package: str) -> list[str]:
     return missing
 
 
-@pytest.mark.parametrize("package", DOCUMENTED_PACKAGES)
+@pytest.mark.parametrize("package", sorted(set(DOCUMENTED_PACKAGES) | set(API_MODULES)))
 def test_every_public_name_has_a_docstring(package: str) -> None:
+    assert hasattr(importlib.import_module(package), "__all__"), "declare the public names"
     assert missing_docstrings(package) == []
 
 

@@ -253,13 +253,16 @@ class ConditionCheck:
 
     @property
     def margin(self) -> float:
+        """``rhs - lhs``: non-negative when the condition holds."""
         return float(self.rhs - self.lhs)
 
     @property
     def holds(self) -> bool:
+        """Whether ``lhs <= rhs``."""
         return bool(self.lhs <= self.rhs)
 
     def as_dict(self) -> dict[str, Any]:
+        """``{equation, lhs, rhs, margin, holds}``, as written to ``details.json``."""
         return {
             "equation": self.equation,
             "lhs": float(self.lhs),

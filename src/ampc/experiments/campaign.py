@@ -99,7 +99,9 @@ __all__ = [
 ]
 
 DATABASE_FILE = "campaign.sqlite"
+"""The record of a campaign: one row per finished run (resumable)."""
 CAMPAIGN_FILE = "campaign.json"
+"""The statistics derived from the record (mean, std, min, max, n; audit totals)."""
 _SCHEMA_VERSION = "1"
 
 _SCHEMA = """

@@ -79,13 +79,13 @@ __all__ = [
     "register",
 ]
 
-#: Modules (under ``ampc.experiments``) that register an experiment when imported.
 EXPERIMENT_MODULES: tuple[str, ...] = (
     "nominal_linear", "ch3_linear", "ch4_self_triggered", "ch5_ibvs", "ch6_agv",
 )
+"""Modules (under ``ampc.experiments``) that register an experiment when imported."""
 
-#: Environment variable listing extra experiment modules (full import names, comma-separated).
 EXTRA_MODULES_ENV = "AMPC_EXPERIMENT_MODULES"
+"""Environment variable listing extra experiment modules (full import names, comma-separated)."""
 
 
 class UnknownExperimentError(KeyError):

@@ -57,8 +57,9 @@ __all__ = [
 ]
 
 REPORT_FILE = "report.md"
-#: A relative difference above this carries its reason and a link in the report.
+"""The report's file name in the output folder of ``ampc reproduce``."""
 LARGE_DIFFERENCE = 0.10
+"""A relative difference above this carries its reason and a link in the report."""
 _DASH = "—"
 _REPRODUCTION = Path("docs") / "reproduction.md"
 

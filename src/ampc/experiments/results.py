@@ -71,10 +71,11 @@ __all__ = [
 ]
 
 SUMMARY_FILE = "summary.json"
+"""Metrics, audit, timing and the thesis's values of one run (strict JSON)."""
 TRAJECTORIES_FILE = "trajectories.npz"
-#: Optional findings of a run beyond its table (``ExperimentOutput.details``).
+"""The per-step logs of one run, ``CONTROLLER/field`` arrays."""
 DETAILS_FILE = "details.json"
-#: The keys of ``summary.json``, in the order they are written.
+"""Optional findings of a run beyond its table (``ExperimentOutput.details``)."""
 SUMMARY_KEYS: tuple[str, ...] = (
     "experiment",
     "quick",
@@ -85,7 +86,7 @@ SUMMARY_KEYS: tuple[str, ...] = (
     "timing",
     "figures",
 )
-#: The audit counts reported per controller (integers; ``null``: not checked).
+"""The keys of ``summary.json``, in the order they are written."""
 AUDIT_KEYS: tuple[str, ...] = (
     "constraint_violations",
     "solver_failures",
@@ -93,8 +94,9 @@ AUDIT_KEYS: tuple[str, ...] = (
     "slack_steps",
     "set_growth_steps",
 )
-#: Audit key (1/0) a study sets where it checked the theory's assumptions for a controller.
+"""The audit counts reported per controller (integers; ``null``: not checked)."""
 ASSUMPTIONS_HOLD = "assumptions_hold"
+"""Audit key (1/0) a study sets where it checked the theory's assumptions for a controller."""
 #: The array fields of :class:`~ampc.sim.result.SimulationResult` saved per controller.
 _ARRAY_FIELDS: tuple[str, ...] = (
     "time",
