@@ -3,6 +3,11 @@ site_description: Adaptive and robust model predictive control of uncertain syst
 docs_dir: docs
 site_dir: site
 strict: true
+# The hook is build code, not a page.
+exclude_docs: |
+  hooks/
+hooks:
+  - docs/hooks/rst_roles.py
 
 # Broken links, unknown anchors and pages missing from the nav fail the strict build.
 validation:

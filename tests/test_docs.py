@@ -20,6 +20,7 @@ import ast
 import contextlib
 import dataclasses
 import importlib
+import importlib.util
 import inspect
 import io
 import os
@@ -301,3 +302,14 @@ def test_mkdocs_build_strict(tmp_path) -> None:
     proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert (tmp_path / "site" / "index.html").is_file()
+
+
+def test_the_role_hook_shows_sphinx_roles_as_code() -> None:
+    spec = importlib.util.spec_from_file_location("rst_roles", DOCS / "hooks" / "rst_roles.py")
+    hook = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(hook)
+    html = ("a :class:<code>~ampc.sets.Polytope</code>, :func:<code>simulate</code> and "
+            "<code>x</code>")
+    assert hook.on_page_content(html) == (
+        "a <code>Polytope</code>, <code>simulate</code> and <code>x</code>")
+    assert "hooks/rst_roles.py" in MKDOCS_YML.read_text(encoding="utf-8")
