@@ -4,7 +4,7 @@
   method / property of a public class has a non-empty docstring of its own (a dataclass's
   generated ``Name(field, ...)`` signature does not count); a public constant has an
   attribute docstring (a string literal right after its assignment, what mkdocstrings
-  shows);
+  shows) or a ``#:`` comment right above it; this covers every module with an API page;
 * every fenced code block of the pages is tagged with a language, and every ``python``
   block runs: a page's blocks are executed in order in one fresh namespace, in a
   temporary working directory, with the headless matplotlib backend; blocks that are not
@@ -97,19 +97,28 @@ def _member_doc(cls: type, name: str) -> str | None:
 
 
 def _constant_has_docstring(package: str, name: str) -> bool:
-    """Whether a module of ``package`` assigns ``name`` followed by a string literal."""
+    """Whether a module of ``package`` documents its assignment of ``name``.
+
+    Documented means an attribute docstring (a string literal right after the
+    assignment, which mkdocstrings shows) or a ``#:`` comment right above it (the
+    convention of older modules of the code base).
+    """
     module = importlib.import_module(package)
     files = [Path(module.__file__)]
     if Path(module.__file__).name == "__init__.py":
         files += sorted(Path(module.__file__).parent.glob("*.py"))
     for path in files:
-        body = ast.parse(path.read_text(encoding="utf-8")).body
-        for stmt, nxt in zip(body, body[1:], strict=False):
+        source = path.read_text(encoding="utf-8")
+        lines = source.splitlines()
+        body = ast.parse(source).body
+        for stmt, nxt in zip(body, [*body[1:], None], strict=True):
             targets = (stmt.targets if isinstance(stmt, ast.Assign)
                        else [stmt.target] if isinstance(stmt, ast.AnnAssign) else [])
             if any(isinstance(t, ast.Name) and t.id == name for t in targets):
-                return (isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant)
-                        and isinstance(nxt.value.value, str) and bool(nxt.value.value.strip()))
+                literal = (isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant)
+                           and isinstance(nxt.value.value, str) and bool(nxt.value.value.strip()))
+                above = lines[stmt.lineno - 2].strip() if stmt.lineno >= 2 else ""
+                return literal or (above.startswith("#:") and len(above) > 2)
     return False
 
 
@@ -160,7 +169,8 @@ def test_the_docstring_check_sees_a_missing_docstring() -> None:
     NoDoc.method.__module__ = NoDoc.prop.fget.__module__ = "ampc.fake"
     assert _own_class_doc(NoDoc) == ""
     assert _member_doc(NoDoc, "method") == "" and _member_doc(NoDoc, "prop") == ""
-    assert _constant_has_docstring("ampc.sets", "TOL")
+    assert _constant_has_docstring("ampc.sets", "TOL")  # a string literal after it
+    assert _constant_has_docstring("ampc.experiments.report", "LARGE_DIFFERENCE")  # "#:" above
     assert not _constant_has_docstring("ampc.sets", "NOT_A_NAME")
 
 

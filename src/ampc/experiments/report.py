@@ -56,10 +56,10 @@ __all__ = [
     "write_report",
 ]
 
+#: The report's file name in the output folder of ``ampc reproduce``.
 REPORT_FILE = "report.md"
-"""The report's file name in the output folder of ``ampc reproduce``."""
+#: A relative difference above this carries its reason and a link in the report.
 LARGE_DIFFERENCE = 0.10
-"""A relative difference above this carries its reason and a link in the report."""
 _DASH = "—"
 _REPRODUCTION = Path("docs") / "reproduction.md"
 
