@@ -191,7 +191,7 @@ class CampaignSummary:
 
 
 def execute_run(
-    name: str,
+    name: str | registry.Experiment,
     index: int,
     seed: int,
     quick: bool,
@@ -203,7 +203,8 @@ def execute_run(
     Parameters
     ----------
     name
-        Registered experiment name.
+        Registered experiment name, or an (unregistered, picklable) experiment itself,
+        e.g. one of a configuration file (:mod:`ampc.experiments.user_config`).
     index, seed
         Run index and its seed.
     quick
@@ -223,7 +224,7 @@ def execute_run(
     try:
         for module in modules:
             importlib.import_module(module)
-        experiment = registry.get(name)
+        experiment = name if isinstance(name, registry.Experiment) else registry.get(name)
         output = experiment.run(RunSpec(seed=seed, quick=quick, parameters=dict(parameters)))
         return {
             "index": index,
@@ -518,7 +519,7 @@ def _start_client(workers: int, scheduler: str | None) -> tuple[Any, Any]:
 
 
 def run_campaign(
-    name: str,
+    name: str | registry.Experiment,
     runs: int,
     out_dir: str | os.PathLike[str],
     workers: int = 2,
@@ -529,13 +530,15 @@ def run_campaign(
     fixed: Mapping[str, Any] | None = None,
     sample: bool = True,
     retry_failed: bool = False,
+    definition: str | None = None,
 ) -> CampaignSummary:
     """Run (or resume) a Monte Carlo campaign of experiment ``name`` into ``out_dir``.
 
     Parameters
     ----------
     name
-        Registered experiment name.
+        Registered experiment name, or an unregistered experiment (picklable: it is sent
+        to the workers), e.g. that of a configuration file.
     runs
         Number of runs (run ``i`` has seed ``base_seed + i``); ``>= 1``.
     out_dir
@@ -560,6 +563,9 @@ def run_campaign(
     retry_failed
         Run the recorded failed runs among ``0 .. runs-1`` again (the new result
         replaces the failed row).
+    definition
+        Identity of what the runs do beyond the name (e.g. the digest of a configuration
+        file), stored with the campaign: a folder of another definition is refused.
 
     Returns
     -------
@@ -585,7 +591,7 @@ def run_campaign(
         raise CampaignError(f"workers must be an integer >= 1, got {workers!r}")
     if isinstance(base_seed, bool) or not isinstance(base_seed, int) or base_seed < 0:
         raise CampaignError(f"base_seed must be a non-negative integer, got {base_seed!r}")
-    experiment = registry.get(name)
+    experiment = name if isinstance(name, registry.Experiment) else registry.get(name)
     try:
         fixed_params = to_jsonable(experiment.check_parameters(dict(fixed or {})))
     except (TypeError, ValueError) as exc:
@@ -602,6 +608,8 @@ def run_campaign(
         "fixed": json.dumps(fixed_params, sort_keys=True),
         "sample": json.dumps(bool(sample)),
     }
+    if definition is not None:
+        config["definition"] = str(definition)
     conn = _connect(out_dir / DATABASE_FILE)
     executed, elapsed, startup = 0, 0.0, 0.0
     try:
@@ -716,8 +724,10 @@ def _execute(
         t1 = time.perf_counter()
         futures = {}
         for index, (seed, params, _) in planned.items():
+            # a registered experiment travels by name, another one as the object itself
+            task = experiment.name if registry.is_registered(experiment) else experiment
             future = client.submit(
-                execute_run, experiment.name, index, seed, bool(quick), params, tuple(modules),
+                execute_run, task, index, seed, bool(quick), params, tuple(modules),
                 pure=False,
             )
             futures[future] = index

@@ -70,6 +70,7 @@ __all__ = [
     "UnknownExperimentError",
     "extra_modules",
     "get",
+    "is_registered",
     "load_all",
     "names",
     "describe_parameters",
@@ -609,6 +610,11 @@ def register(experiment: Experiment) -> Experiment:
         raise ValueError(f"an experiment named {experiment.name!r} is already registered")
     _REGISTRY[experiment.name] = experiment
     return experiment
+
+
+def is_registered(experiment: Experiment) -> bool:
+    """Whether ``experiment`` itself is in the registry (under its name)."""
+    return _REGISTRY.get(experiment.name) is experiment
 
 
 def extra_modules() -> tuple[str, ...]:
