@@ -105,8 +105,9 @@ def _add_set(parser: argparse.ArgumentParser, help_text: str) -> None:
 
 def _add_common(parser: argparse.ArgumentParser, out_help: str) -> None:
     parser.add_argument("--quick", action="store_true", help="short horizon, for a fast check")
-    parser.add_argument("--seed", type=_integer("seed", 0, _MAX_SEED), default=0, metavar="S",
-                        help="random seed, a non-negative integer (default 0)")
+    parser.add_argument("--seed", type=_integer("seed", 0, _MAX_SEED), default=None,
+                        metavar="S", help="random seed, a non-negative integer (default 0; "
+                        "with --config: simulation.seed)")
     parser.add_argument("--out", metavar="DIR", default=None, help=out_help)
 
 
@@ -142,7 +143,11 @@ def build_parser() -> argparse.ArgumentParser:
         "parameters.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    run.add_argument("name", metavar="NAME", help="experiment name (see 'ampc list')")
+    run.add_argument("name", metavar="NAME", nargs="?", default=None,
+                     help="experiment name (see 'ampc list')")
+    run.add_argument("--config", metavar="FILE", default=None,
+                     help="run the closed loop of a configuration file instead of NAME "
+                     "(see docs/config.md, 'ampc config-schema'); writes DIR/<its name>/")
     _add_common(run, f"results folder (default {_DEFAULT_OUT}/)")
     _add_set(run, "set a parameter of the run, e.g. --set disturbance=boundary "
              "(repeatable; checked against the experiment's declared type and range, see "
@@ -167,12 +172,18 @@ def build_parser() -> argparse.ArgumentParser:
         "failed, 3 when the audit totals are not clean.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    campaign.add_argument("name", metavar="NAME", help="experiment name (see 'ampc list')")
-    campaign.add_argument("--runs", type=_integer("runs", 1, _MAX_RUNS), required=True,
-                          metavar="N", help="number of runs: the run indices 0..N-1")
+    campaign.add_argument("name", metavar="NAME", nargs="?", default=None,
+                          help="experiment name (see 'ampc list')")
+    campaign.add_argument("--config", metavar="FILE", default=None,
+                          help="the campaign (runs, seeds, sweep) of a configuration file "
+                          "instead of NAME; its 'campaign' key says what to run")
+    campaign.add_argument("--runs", type=_integer("runs", 1, _MAX_RUNS), default=None,
+                          metavar="N", help="number of runs: the run indices 0..N-1 "
+                          "(required with NAME)")
     campaign.add_argument(
-        "--workers", type=_integer("workers", 1, 1024), default=2, metavar="W",
-        help="worker processes of the local cluster (default 2)",
+        "--workers", type=_integer("workers", 1, 1024), default=None, metavar="W",
+        help="worker processes of the local cluster (default 2; with --config: "
+        "campaign.workers)",
     )
     campaign.add_argument(
         "--scheduler", metavar="ADDRESS", default=None,
@@ -180,7 +191,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     campaign.add_argument("--quick", action="store_true", help="quick variant of the runs")
     campaign.add_argument(
-        "--seed", type=_integer("seed", 0, _MAX_SEED), default=0, metavar="S",
+        "--seed", type=_integer("seed", 0, _MAX_SEED), default=None, metavar="S",
         help="seed of run 0, a non-negative integer; run i has S+i",
     )
     _add_set(campaign, "fix a parameter in every run, e.g. --set r_star=0.47 (repeatable; "
@@ -196,6 +207,12 @@ def build_parser() -> argparse.ArgumentParser:
     campaign.add_argument(
         "--out", metavar="DIR", default=None,
         help=f"campaign folder (default {_DEFAULT_OUT}/campaigns/NAME/)",
+    )
+    sub.add_parser(
+        "config-schema", help="print the JSON Schema of configuration files",
+        description="Print the JSON Schema (draft 2020-12) of the configuration files of "
+        "'ampc run --config' and 'ampc campaign --config' (structure; shapes, finiteness "
+        "and set non-emptiness are checked beyond it).",
     )
     return parser
 
@@ -301,6 +318,42 @@ def _audit_verdict(audit: typing.Mapping[str, typing.Mapping[str, typing.Any]], 
     return EXIT_AUDIT
 
 
+def _name_or_config(args: argparse.Namespace, command: str) -> None:
+    """Exactly one of NAME and --config FILE."""
+    if args.name is not None and args.config is not None:
+        raise UsageError(f"{command}: give either NAME or --config FILE, not both (got NAME "
+                         f"{_shown(args.name)} and --config {_shown(args.config)})")
+    if args.name is None and args.config is None:
+        raise UsageError(f"{command}: expected an experiment NAME (see 'ampc list') or "
+                         "--config FILE")
+
+
+def _load_config(path: str):  # -> UserConfig
+    """The validated configuration file (a usage error naming the key path otherwise)."""
+    from ampc.experiments.config import ConfigError, load_config
+
+    try:
+        return load_config(path)
+    except ConfigError as exc:
+        raise UsageError(str(exc)) from None
+
+
+#: Options of a NAME campaign/run that a configuration file sets itself, and where.
+_SET_IN_FILE = {"fixed": ("--set", "edit the key itself, or list values in campaign.sweep"),
+                "runs": ("--runs", "campaign.runs"), "seed": ("--seed", "campaign.seed"),
+                "sample": ("--no-sample", "campaign.sample_true_parameter")}
+
+
+def _refuse_with_config(args: argparse.Namespace, options: Sequence[str]) -> None:
+    """Refuse the options in ``options`` that were given along with ``--config``."""
+    for attr in options:
+        value = getattr(args, attr)
+        if (value is False) if attr == "sample" else value not in (None, []):
+            flag, where = _SET_IN_FILE[attr]
+            raise UsageError(f"{flag} cannot be combined with --config (in the configuration "
+                             f"file: {where})")
+
+
 # ---------------------------------------------------------------------------- commands
 
 
@@ -362,14 +415,27 @@ def _run_one(
 def _cmd_run(args: argparse.Namespace) -> int:
     from ampc.experiments.results import load_summary
 
-    experiment = _experiment(args.name)  # unknown name: usage error before any work
-    parameters = _checked_parameters(experiment, args.fixed)
+    _name_or_config(args, "run")
+    if args.config is not None:
+        _refuse_with_config(args, ("fixed",))
+        config = _load_config(args.config)  # a bad file: usage error, nothing written
+        label = config.name
+    else:
+        experiment = _experiment(args.name)  # unknown name: usage error before any work
+        parameters = _checked_parameters(experiment, args.fixed)
+        label = args.name
     out = _OutputFolder(args.out or _DEFAULT_OUT)
     try:
-        folder = _run_one(
-            experiment, args.seed, args.quick, out.path, progress=sys.stderr.isatty(),
-            parameters=parameters,
-        )
+        if args.config is not None:
+            from ampc.experiments.user_config import run_config
+
+            folder = run_config(config, out.path, seed=args.seed, quick=args.quick,
+                                progress=sys.stderr.isatty())
+        else:
+            folder = _run_one(
+                experiment, args.seed or 0, args.quick, out.path,
+                progress=sys.stderr.isatty(), parameters=parameters,
+            )
     except (UsageError, KeyboardInterrupt):
         out.discard()
         raise
@@ -377,15 +443,15 @@ def _cmd_run(args: argparse.Namespace) -> int:
         out.discard()
         if args.debug:
             traceback.print_exc()
-        print(f"ampc: error: experiment {args.name!r} failed: {_one_line(exc)}", file=sys.stderr)
+        print(f"ampc: error: experiment {label!r} failed: {_one_line(exc)}", file=sys.stderr)
         return EXIT_FAILED
     summary = load_summary(folder)
-    print(f"{args.name}: wrote {folder}" + (" (quick run)" if args.quick else ""))
+    print(f"{label}: wrote {folder}" + (" (quick run)" if args.quick else ""))
     print("  metrics:")
     _print_table(summary["metrics"], "    ")
     print("  audit (steps):")
     _print_table(summary["audit"], "    ")
-    return _audit_verdict(summary["audit"], args.name)
+    return _audit_verdict(summary["audit"], label)
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
@@ -403,7 +469,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         bar.set_postfix_str(name)
         try:
             # the closed loops' own bars (leave=False) show progress inside a long study
-            folder = _run_one(registry.get(name), args.seed, args.quick, out.path,
+            folder = _run_one(registry.get(name), args.seed or 0, args.quick, out.path,
                               progress=sys.stderr.isatty())
             summaries.append(load_summary(folder))
             tqdm.write(f"{name}: wrote {folder}", file=sys.stdout)
@@ -431,18 +497,39 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
 
 def _cmd_campaign(args: argparse.Namespace) -> int:
-    experiment = _experiment(args.name)
-    fixed = _checked_parameters(experiment, args.fixed)
+    _name_or_config(args, "campaign")
+    if args.config is not None:
+        _refuse_with_config(args, ("fixed", "runs", "seed", "sample"))
+        config = _load_config(args.config)
+        if "campaign" not in config.document:
+            raise UsageError(f"{args.config}: campaign: missing (a 'campaign' key with "
+                             "at least 'runs' is needed for 'ampc campaign --config')")
+        name = config.name
+    else:
+        if args.runs is None:
+            raise UsageError("campaign: the following arguments are required: --runs")
+        experiment = _experiment(args.name)
+        fixed = _checked_parameters(experiment, args.fixed)
+        name = args.name
 
     from ampc.experiments.campaign import CampaignError, run_campaign
 
-    out = _OutputFolder(args.out or Path(_DEFAULT_OUT) / "campaigns" / args.name)
+    out = _OutputFolder(args.out or Path(_DEFAULT_OUT) / "campaigns" / name)
     try:
-        summary = run_campaign(
-            args.name, args.runs, out.path, workers=args.workers, scheduler=args.scheduler,
-            quick=args.quick, base_seed=args.seed, progress=True, fixed=fixed,
-            sample=args.sample, retry_failed=args.retry_failed,
-        )
+        if args.config is not None:
+            from ampc.experiments.user_config import run_config_campaign
+
+            summary = run_config_campaign(
+                config, out.path, workers=args.workers, scheduler=args.scheduler,
+                quick=args.quick, progress=True, retry_failed=args.retry_failed,
+            )
+        else:
+            summary = run_campaign(
+                args.name, args.runs, out.path, workers=args.workers or 2,
+                scheduler=args.scheduler, quick=args.quick, base_seed=args.seed or 0,
+                progress=True, fixed=fixed, sample=args.sample,
+                retry_failed=args.retry_failed,
+            )
     except CampaignError as exc:
         out.discard()
         raise UsageError(str(exc)) from None
@@ -450,7 +537,7 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
         out.discard()  # only if nothing was recorded (the folder is then empty)
         raise
     last = f"runs 0-{summary.runs - 1}" if summary.runs > 1 else "run 0"
-    line = (f"{args.name}: {summary.runs} runs ({last}): {summary.executed} executed now, "
+    line = (f"{name}: {summary.runs} runs ({last}): {summary.executed} executed now, "
             f"{summary.skipped} already recorded; {summary.ok} ok, {summary.failed} failed")
     if summary.beyond:
         line += f"; the folder holds {summary.beyond} more runs, not in these statistics"
@@ -469,7 +556,16 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
         print(f"ampc: error: {summary.failed} of {summary.runs} runs failed (their errors are "
               f"in {summary.campaign_file}; --retry-failed runs them again)", file=sys.stderr)
         return EXIT_FAILED
-    return _audit_verdict(audit, f"campaign {args.name}")
+    return _audit_verdict(audit, f"campaign {name}")
+
+
+def _cmd_config_schema(args: argparse.Namespace) -> int:
+    import json
+
+    from ampc.experiments.config import config_schema
+
+    print(json.dumps(config_schema(), indent=2))
+    return EXIT_OK
 
 
 def _add_parameters_epilog(parser: argparse.ArgumentParser, argv: Sequence[str]) -> None:
@@ -505,7 +601,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             parser.print_help()
             return EXIT_OK
         commands = {"list": _cmd_list, "show": _cmd_show, "run": _cmd_run,
-                    "reproduce": _cmd_reproduce, "campaign": _cmd_campaign}
+                    "reproduce": _cmd_reproduce, "campaign": _cmd_campaign,
+                    "config-schema": _cmd_config_schema}
         return commands[args.command](args)
     except UsageError as exc:
         print(f"ampc: error: {exc}", file=sys.stderr)

@@ -831,6 +831,11 @@ def validate_config(document: Any, source: str | os.PathLike[str] | None = None)
                           f"{type(document).__name__ if document is not None else 'an empty file'}")
     _check_finite(document, [])
     _check_structure(document)
+    from ampc.experiments import registry
+
+    if document["name"] in registry.names():
+        raise ConfigError(f"name: {document['name']!r} is the name of a registered experiment "
+                          "(and of its result folder); choose another name")
     _check_semantics(document)
     n, m, p = _dimensions(document)
     points: list[tuple[str, Mapping[str, Any]]] = [("", copy.deepcopy(document))]

@@ -298,8 +298,9 @@ def _run_linear(doc: Mapping[str, Any], label_suffix: str, spec: RunSpec, steps:
         metrics[label] = {
             "J": mt.cumulative_quadratic_cost(res.state, res.input, Q, R),
             "solves": int(mt.number_of_solves(res.sampled)),
-            "set_size": None if res.set_size is None else float(res.set_size[-1]),
         }
+        if res.set_size is not None:  # the size of the learned set at the end
+            metrics[label]["set_size"] = float(res.set_size[-1])
         audit[label] = res.audit.as_dict()
     return ExperimentOutput(results=results, metrics=metrics, audit=audit,
                             extra={"input_sets": (U,)})
