@@ -1,0 +1,149 @@
+"""The example configuration files reproduce the example scripts' closed loops, through
+the usual result files; a configured campaign with a sweep runs on the Dask machinery."""
+
+from __future__ import annotations
+
+import copy
+import importlib.util
+import json
+import re
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ampc.experiments.campaign import CampaignError, read_runs
+from ampc.experiments.config import load_config, validate_config
+from ampc.experiments.registry import RunSpec
+from ampc.experiments.results import SUMMARY_KEYS, audit_problems, load_summary
+from ampc.experiments.user_config import (
+    FIGURE,
+    config_experiment,
+    run_config,
+    run_config_campaign,
+)
+
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
+
+#: Per example: the metrics its script prints, each with the printed precision.
+PRINTED = {
+    "mass_spring_damper": {"J": ("J", 5e-5, 0.0)},
+    "pendulum_drift": {"J_p": ("J_p", 5e-5, 0.0), "H_s": ("H_s", 5e-3, 0.0)},
+    "unicycle_waypoints": {"J_p": ("J_p", 5e-5, 0.0), "MSE_x": ("MSE_x", 0.0, 5e-3),
+                           "MSE_u": ("MSE_u", 0.0, 5e-3)},
+}
+
+
+def _script_metrics(name: str, tmp_path: Path, capsys) -> dict[str, dict[str, float]]:
+    """Run the example script's --quick form and read the metrics it prints per label."""
+    spec = importlib.util.spec_from_file_location(f"ampc_cfg_example_{name}",
+                                                  EXAMPLES / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    assert module.main(["--quick", "--out", str(tmp_path / "script")]) == 0
+    printed: dict[str, dict[str, float]] = {}
+    for line in capsys.readouterr().out.splitlines():
+        if "audit {" not in line:
+            continue
+        head = line.split("audit {", 1)[0]
+        first = re.search(r"\s(J|J_p) = ", head)
+        label = head[: first.start()].strip()
+        printed[label] = {k: float(v) for k, v in
+                          re.findall(r"(\w+) = +([-+0-9.e]+)", head[first.start():])}
+    return printed
+
+
+@pytest.mark.parametrize("name", sorted(PRINTED))
+def test_example_config_reproduces_the_script(name, tmp_path, capsys):
+    printed = _script_metrics(name, tmp_path, capsys)
+    config = load_config(EXAMPLES / f"{name}.yaml")
+    folder = run_config(config, tmp_path / "results", quick=True)
+    summary = load_summary(folder)
+    assert set(SUMMARY_KEYS) <= set(summary) and summary["quick"] is True
+    assert audit_problems(summary["audit"]) == [], summary["audit"]
+    assert set(summary["metrics"]) == set(printed)
+    for label, values in printed.items():
+        for metric, (key, atol, rtol) in PRINTED[name].items():
+            ours = summary["metrics"][label][key]
+            assert ours == pytest.approx(values[metric], abs=atol, rel=rtol), (label, metric)
+    assert (folder / FIGURE).is_file() and (folder / "trajectories.npz").is_file()
+    with np.load(folder / "trajectories.npz") as npz:
+        label = next(iter(printed))
+        steps = config.document["simulation"]["quick_steps"]
+        assert npz[f"{label}/state"].shape[0] == steps + 1
+    report = (tmp_path / "results" / "report.md").read_text(encoding="utf-8")
+    assert config.name in report
+
+
+def test_pendulum_config_records_its_terminal_check(tmp_path):
+    config = load_config(EXAMPLES / "pendulum_drift.yaml")
+    output = config_experiment(config).run(RunSpec(seed=0, quick=True))
+    assert all(a["assumptions_hold"] == 1 for a in output.audit.values())
+    assert all(v["terminal_ingredients_hold"] for v in output.details["assumptions"].values())
+
+
+def _small(**campaign) -> dict:
+    return {
+        "name": "small-campaign",
+        "system": {"kind": "linear_parametric", "A0": [[1.0, 0.1], [0.0, 1.0]],
+                   "B0": [[0.0], [0.1]], "A": [[[0.0, 0.0], [0.1, 0.0]]]},
+        "constraints": {"state": {"type": "box", "lower": [-5, -5], "upper": [5, 5]},
+                        "input": {"type": "box", "lower": [-2], "upper": [2]}},
+        "uncertainty": {"parameter_set": {"type": "box", "lower": [-1], "upper": [1]},
+                        "true_parameter": [0.5]},
+        "initial_state": [1.0, 0.0],
+        "controllers": [{"type": "nominal", "label": "MPC"}],
+        "simulation": {"steps": 10, "quick_steps": 3},
+        "campaign": campaign,
+    }
+
+
+def test_sweep_runs_map_to_their_points_in_process():
+    """Run i of a sweep campaign simulates point i // runs with seed base + i."""
+    doc = _small(runs=2, seed=5, sweep={"uncertainty.true_parameter": [[0.5], [-0.5]]})
+    config = validate_config(doc)
+    experiment = config_experiment(config, campaign=True)
+    out = experiment.run(RunSpec(seed=5 + 3, quick=True))     # run 3: point 1
+    (label,) = out.metrics
+    assert label == "MPC @ true_parameter=[-0.5]"
+    truth = out.results[label].true_parameter
+    assert np.allclose(truth, -0.5)
+    with pytest.raises(ValueError, match="outside the campaign's sweep"):
+        experiment.run(RunSpec(seed=5 + 4, quick=True))
+
+
+def test_sampled_truth_lies_in_the_parameter_set():
+    doc = _small(runs=3, sample_true_parameter=True)
+    experiment = config_experiment(validate_config(doc), campaign=True)
+    drawn = []
+    for seed in range(3):
+        out = experiment.run(RunSpec(seed=seed, quick=True))
+        theta = np.asarray(out.details["true_parameter"])
+        assert -1.0 <= theta[0] <= 1.0
+        assert np.allclose(out.results["MPC"].true_parameter, theta)
+        drawn.append(float(theta[0]))
+    assert len(set(drawn)) == 3  # different seeds, different truths
+
+
+def test_config_campaign_with_a_sweep_on_dask(tmp_path):
+    """One campaign (local cluster, 2 runs: a sweep of 2 points x 1 seed), then resumed."""
+    config = validate_config(_small(runs=1, sweep={"uncertainty.true_parameter":
+                                                   [[0.5], [-0.5]]}))
+    summary = run_config_campaign(config, tmp_path, workers=1, quick=True)
+    assert (summary.runs, summary.executed, summary.ok, summary.failed) == (2, 2, 2, 0)
+    stats = json.loads((tmp_path / "campaign.json").read_text())
+    assert set(stats["metrics"]) == {"MPC @ true_parameter=[0.5]",
+                                     "MPC @ true_parameter=[-0.5]"}
+    assert audit_problems(stats["audit"]) == []
+    rows = read_runs(tmp_path)
+    assert [(r["run_index"], r["seed"], r["status"]) for r in rows] == [(0, 0, "ok"),
+                                                                      (1, 1, "ok")]
+    # The same file resumes (nothing to run); a changed one is refused for this folder.
+    again = run_config_campaign(config, tmp_path, workers=1, quick=True)
+    assert (again.executed, again.skipped) == (0, 2)
+    changed = copy.deepcopy(dict(config.document))
+    changed["initial_state"] = [0.5, 0.0]
+    with pytest.raises(CampaignError, match="holds another campaign"):
+        run_config_campaign(validate_config(changed), tmp_path, workers=1, quick=True)
