@@ -1,11 +1,10 @@
 """The example configuration files reproduce the example scripts' closed loops, through
-the usual result files; a configured campaign with a sweep runs on the Dask machinery."""
+the usual result files; the runs of a configured sweep belong to their points (the
+campaign on a local Dask cluster is tested once, in tests/cli/test_config_cli.py)."""
 
 from __future__ import annotations
 
-import copy
 import importlib.util
-import json
 import re
 import sys
 from pathlib import Path
@@ -13,7 +12,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ampc.experiments.campaign import CampaignError, read_runs
 from ampc.experiments.config import load_config, validate_config
 from ampc.experiments.registry import RunSpec
 from ampc.experiments.results import SUMMARY_KEYS, audit_problems, load_summary
@@ -21,7 +19,6 @@ from ampc.experiments.user_config import (
     FIGURE,
     config_experiment,
     run_config,
-    run_config_campaign,
 )
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
@@ -125,25 +122,3 @@ def test_sampled_truth_lies_in_the_parameter_set():
         assert np.allclose(out.results["MPC"].true_parameter, theta)
         drawn.append(float(theta[0]))
     assert len(set(drawn)) == 3  # different seeds, different truths
-
-
-def test_config_campaign_with_a_sweep_on_dask(tmp_path):
-    """One campaign (local cluster, 2 runs: a sweep of 2 points x 1 seed), then resumed."""
-    config = validate_config(_small(runs=1, sweep={"uncertainty.true_parameter":
-                                                   [[0.5], [-0.5]]}))
-    summary = run_config_campaign(config, tmp_path, workers=1, quick=True)
-    assert (summary.runs, summary.executed, summary.ok, summary.failed) == (2, 2, 2, 0)
-    stats = json.loads((tmp_path / "campaign.json").read_text())
-    assert set(stats["metrics"]) == {"MPC @ true_parameter=[0.5]",
-                                     "MPC @ true_parameter=[-0.5]"}
-    assert audit_problems(stats["audit"]) == []
-    rows = read_runs(tmp_path)
-    assert [(r["run_index"], r["seed"], r["status"]) for r in rows] == [(0, 0, "ok"),
-                                                                      (1, 1, "ok")]
-    # The same file resumes (nothing to run); a changed one is refused for this folder.
-    again = run_config_campaign(config, tmp_path, workers=1, quick=True)
-    assert (again.executed, again.skipped) == (0, 2)
-    changed = copy.deepcopy(dict(config.document))
-    changed["initial_state"] = [0.5, 0.0]
-    with pytest.raises(CampaignError, match="holds another campaign"):
-        run_config_campaign(validate_config(changed), tmp_path, workers=1, quick=True)

@@ -242,7 +242,8 @@ def test_python_object_tags_are_refused(tmp_path):
 
 
 def test_yaml_syntax_error_names_the_line(tmp_path):
-    with pytest.raises(ConfigError, match=r"\(line 3, column 1\): not valid YAML: expected ',' or ']'"):
+    expected = r"\(line 3, column 1\): not valid YAML: expected ',' or ']'"
+    with pytest.raises(ConfigError, match=expected):
         load_config(_write(tmp_path, "name: toy\nsystem: [1, 2\n"))
 
 
