@@ -18,9 +18,16 @@ Sub-commands
 [--set KEY=VALUE ...] [--no-sample] [--retry-failed] [--out DIR]``
     A Monte Carlo campaign on dask.distributed, resumable
     (:mod:`ampc.experiments.campaign`).
+``ampc run --config FILE [--quick] [--seed S] [--out DIR]``, ``ampc campaign --config
+FILE [--quick] [--workers W] [--scheduler ADDR] [--retry-failed] [--out DIR]``
+    The closed loop / the campaign and sweep of a configuration file (``docs/config.md``,
+    :mod:`ampc.experiments.config`, :mod:`ampc.experiments.user_config`); ``NAME`` and
+    ``--config`` are exclusive, and the file is validated before anything is written.
+``ampc config-schema``
+    The JSON Schema of configuration files.
 
 Everything the command line says is checked before any work starts: options, the seed,
-and every ``--set`` value against the experiment's declared parameters (type,
+a configuration file, and every ``--set`` value against the experiment's declared parameters (type,
 integer-ness, range). A refused command writes nothing (no folder, no database row).
 
 Exit codes (:data:`EXIT_CODES`): 0 success with a clean audit; 1 an experiment or run
