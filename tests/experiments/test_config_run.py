@@ -122,3 +122,52 @@ def test_sampled_truth_lies_in_the_parameter_set():
         assert np.allclose(out.results["MPC"].true_parameter, theta)
         drawn.append(float(theta[0]))
     assert len(set(drawn)) == 3  # different seeds, different truths
+
+
+def test_other_sets_estimators_and_constraints_build_and_run_clean():
+    """Ellipsoidal Theta_0, zonotopic W, polytopic state set, mixed rows, the filtered RLS
+    estimator, Remark 3.4 and the nominal MPC with its invariant terminal set."""
+    doc = {
+        "name": "other-sets",
+        "system": {"kind": "linear_parametric", "dt": 0.2,
+                   "A0": [[1.0, 0.2], [-0.2, 0.92]], "B0": [[0.0], [0.2]],
+                   "A": [[[0.0, 0.0], [-0.2, 0.0]], [[0.0, 0.0], [0.0, -0.2]]],
+                   "B": [[[0.0], [0.0]], [[0.0], [0.0]]]},
+        "constraints": {
+            "state": {"type": "polytope", "A": [[1, 0], [-1, 0], [0, 1], [0, -1], [1, 1]],
+                      "b": [2, 2, 2, 2, 3]},
+            "input": {"type": "box", "lower": [-1.5], "upper": [1.5]},
+            "mixed": {"F": [[0.2, 0.0]], "G": [[0.5]]}},
+        "uncertainty": {
+            "parameter_set": {"type": "ellipsoid", "center": [0.0, 0.0],
+                              "shape": [[0.16, 0.0], [0.0, 0.04]]},
+            "true_parameter": [0.3, -0.1],
+            "disturbance": {"type": "zonotope", "center": [0.0, 0.0],
+                            "generators": [[0.003, 0.001], [0.0, 0.003]]}},
+        "initial_state": [0.5, 0.0],
+        "cost": {"Q": [[1, 0], [0, 1]], "R": [[0.1]]},
+        "controllers": [
+            {"type": "adaptive_elastic_tube", "label": "Remark 3.4", "simplified": True,
+             "estimator": {"type": "filtered_rls", "lam": 0.5}},
+            {"type": "homothetic_tube", "label": "homothetic",
+             "estimator": {"type": "polytopic", "directions": "exact"}},
+            {"type": "nominal", "label": "nominal", "terminal_set": "maximal_invariant"}],
+        "simulation": {"steps": 20, "quick_steps": 4},
+    }
+    config = validate_config(doc)
+    assert config.n_theta == 2
+    output = config_experiment(config).run(RunSpec(seed=3, quick=True))
+    assert set(output.metrics) == {"Remark 3.4", "homothetic", "nominal"}
+    assert audit_problems({k: dict(v) for k, v in output.audit.items()}) == []
+    for label in ("Remark 3.4", "homothetic"):
+        assert output.audit[label]["estimator_excluded_truth"] == 0
+        assert output.metrics[label]["set_size"] is not None
+    # the disturbance realisations lie in the zonotope W
+    from ampc.sets import Zonotope
+
+    W = Zonotope([0.0, 0.0], [[0.003, 0.001], [0.0, 0.003]])
+    result = output.results["nominal"]
+    A = np.array([[1.0, 0.2], [-0.2 - 0.2 * 0.3, 0.92 + 0.2 * 0.1]])
+    B = np.array([[0.0], [0.2]])
+    w = result.state[1:] - result.state[:-1] @ A.T - result.input @ B.T
+    assert all(W.contains(wk, tol=1e-9) for wk in w)
