@@ -17,18 +17,11 @@ from ampc.experiments.results import load_summary
 
 SRC = Path(__file__).resolve().parents[2] / "src"
 
-SMALL = {
-    "name": "small-loop",
-    "system": {"kind": "linear_parametric", "A0": [[1.0, 0.1], [0.0, 1.0]],
-               "B0": [[0.0], [0.1]], "A": [[[0.0, 0.0], [0.1, 0.0]]]},
-    "constraints": {"state": {"type": "box", "lower": [-5, -5], "upper": [5, 5]},
-                    "input": {"type": "box", "lower": [-2], "upper": [2]}},
-    "uncertainty": {"parameter_set": {"type": "box", "lower": [-1], "upper": [1]},
-                    "true_parameter": [0.5]},
-    "initial_state": [1.0, 0.0],
-    "controllers": [{"type": "nominal", "label": "MPC", "terminal_set": "maximal_invariant"}],
-    "simulation": {"steps": 10, "quick_steps": 3},
-}
+#: The shared small configuration, with an invariant terminal set for the nominal MPC.
+SMALL = yaml.safe_load((Path(__file__).resolve().parents[1] / "data" / "config_toy.yaml")
+                       .read_text(encoding="utf-8"))
+SMALL["name"] = "small-loop"
+SMALL["controllers"] = [{"type": "nominal", "label": "MPC", "terminal_set": "maximal_invariant"}]
 
 
 def _ampc(*args: str, cwd: Path) -> subprocess.CompletedProcess:

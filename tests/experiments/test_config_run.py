@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from ampc.experiments.config import load_config, validate_config
 from ampc.experiments.registry import RunSpec
@@ -82,19 +83,10 @@ def test_pendulum_config_records_its_terminal_check(tmp_path):
 
 
 def _small(**campaign) -> dict:
-    return {
-        "name": "small-campaign",
-        "system": {"kind": "linear_parametric", "A0": [[1.0, 0.1], [0.0, 1.0]],
-                   "B0": [[0.0], [0.1]], "A": [[[0.0, 0.0], [0.1, 0.0]]]},
-        "constraints": {"state": {"type": "box", "lower": [-5, -5], "upper": [5, 5]},
-                        "input": {"type": "box", "lower": [-2], "upper": [2]}},
-        "uncertainty": {"parameter_set": {"type": "box", "lower": [-1], "upper": [1]},
-                        "true_parameter": [0.5]},
-        "initial_state": [1.0, 0.0],
-        "controllers": [{"type": "nominal", "label": "MPC"}],
-        "simulation": {"steps": 10, "quick_steps": 3},
-        "campaign": campaign,
-    }
+    """The shared small configuration with a ``campaign`` key."""
+    doc = yaml.safe_load((EXAMPLES.parent / "tests" / "data" / "config_toy.yaml")
+                         .read_text(encoding="utf-8"))
+    return {**doc, "name": "small-campaign", "campaign": campaign}
 
 
 def test_sweep_runs_map_to_their_points_in_process():
