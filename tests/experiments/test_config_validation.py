@@ -268,3 +268,41 @@ def test_digest_changes_with_the_document():
     a = validate_config(copy.deepcopy(BASE))
     b = validate_config(_with("initial_state", [0.5, 0.0]))
     assert a.digest != b.digest and a.digest == validate_config(copy.deepcopy(BASE)).digest
+
+
+def test_schema_defaults_are_those_of_the_library():
+    """The defaults ``ampc config-schema`` shows are the library's own."""
+    import dataclasses
+
+    from ampc.control import ALMPCConfig, MinMaxConfig, TubeMPCProblem
+
+    def branch(union: dict, name: str) -> dict:
+        return next(b["then"]["properties"] for b in union["allOf"]
+                    if b["if"]["properties"]["type"]["const"] == name)
+
+    controllers = config_schema()["properties"]["controllers"]["items"]
+    almpc = branch(controllers, "almpc")
+    defaults = {f.name: f.default for f in dataclasses.fields(ALMPCConfig)}
+    for key in ("T", "dt", "v_max", "omega_max", "solver"):
+        assert almpc[key]["default"] == defaults[key], key
+    minmax = branch(controllers, "self_triggered_minmax")
+    assert minmax["beta_bar"]["default"] == MinMaxConfig().beta_bar
+    assert minmax["solver"]["default"] == MinMaxConfig().solver
+    tube = branch(controllers, "elastic_tube")
+    fields = {f.name: f.default for f in dataclasses.fields(TubeMPCProblem)}
+    assert tube["contraction"]["default"] == fields["contraction"]
+    assert tube["terminal_steps"]["default"] == fields["terminal_steps"]
+    assert config_schema()["properties"]["horizon"]["default"] == 10
+    from ampc.control.ocp import DEFAULT_QP_SOLVER
+
+    assert tube["solver"]["default"] == DEFAULT_QP_SOLVER
+    import inspect
+
+    from ampc.estimation import FilteredRLSEstimator
+
+    rls = next(b["then"]["properties"] for b in controllers["allOf"]
+               if b["if"]["properties"]["type"]["const"] == "homothetic_tube")["estimator"]
+    rls = branch(rls, "filtered_rls")
+    signature = inspect.signature(FilteredRLSEstimator).parameters
+    assert rls["lam"]["default"] == signature["lam"].default
+    assert rls["Gamma0"]["default"] == signature["Gamma0"].default

@@ -52,6 +52,7 @@ from ampc.errors import AmpcError
 
 __all__ = [
     "CONTROLLER_TYPES",
+    "DEFAULT_HORIZON",
     "ESTIMATOR_TYPES",
     "FUNCTIONS",
     "SYSTEM_KINDS",
@@ -88,6 +89,8 @@ ESTIMATOR_TYPES: dict[str, tuple[str, ...]] = {
 #: Controllers that learn (need an estimator); the default estimator of each.
 _DEFAULT_ESTIMATOR = {"homothetic_tube": "polytopic", "adaptive_elastic_tube": "polytopic",
                       "self_triggered_minmax": "zonotopic", "almpc": "deadzone_rls"}
+#: Prediction horizon when the file gives none.
+DEFAULT_HORIZON = 10
 _QP_SOLVERS = ("daqp", "osqp", "clarabel", "piqp", "highs")
 _NAME_PATTERN = r"^[a-z0-9][a-z0-9_-]{0,63}$"
 _LABEL_PATTERN = r"^[^/\n\r\t]{1,40}$"
@@ -114,6 +117,19 @@ def _obj(properties: Mapping[str, Any], required: Sequence[str] = (), doc: str =
     if doc:
         schema["description"] = doc
     return schema
+
+
+def _default(schema: dict, value: Any, doc: str = "") -> dict:
+    """``schema`` annotated with its default (and meaning): shown by ``ampc config-schema``."""
+    out = {**schema, "default": value}
+    if doc:
+        out["description"] = doc
+    return out
+
+
+def _described(schema: dict, doc: str) -> dict:
+    """``schema`` with a description (a default that depends on other keys)."""
+    return {**schema, "description": doc}
 
 
 def _tagged(tag: str, branches: Mapping[str, dict], doc: str = "") -> dict:
@@ -145,7 +161,8 @@ def _set_schema(types: Sequence[str], doc: str) -> dict:
                          ("type", "center", "generators"),
                          "{c + S xi : |xi|_inf <= 1}, generators S of shape (n, m)"),
         "disc": _obj({"type": {"const": "disc"}, "radius": _NONNEG,
-                      "distribution": {"enum": ["uniform_disc", "boundary"]}},
+                      "distribution": _default({"enum": ["uniform_disc", "boundary"]},
+                                               "uniform_disc")},
                      ("type", "radius"),
                      "unicycle only: position disturbance |d| <= radius (eq. (6.6))"),
         "none": _obj({"type": {"const": "none"}}, ("type",), "no disturbance"),
@@ -162,9 +179,11 @@ _SYSTEMS = {
     "linear_parametric": _obj(
         {"kind": {"const": "linear_parametric"},
          "A0": _MAT, "B0": _MAT,
-         "A": {"type": "array", "items": _MAT, "description": "A_i, one per parameter"},
-         "B": {"type": "array", "items": _MAT, "description": "B_i, one per parameter"},
-         "dt": _POS},
+         "A": {"type": "array", "items": _MAT,
+               "description": "A_i, one per parameter (default: zero matrices)"},
+         "B": {"type": "array", "items": _MAT,
+               "description": "B_i, one per parameter (default: zero matrices)"},
+         "dt": _default(_POS, 1.0, "sampling period")},
         ("kind", "A0", "B0"),
         "x+ = (A0 + sum_i theta_i A_i) x + (B0 + sum_i theta_i B_i) u + w, eq. (3.1)"),
     "affine_nonlinear": _obj(
@@ -174,13 +193,14 @@ _SYSTEMS = {
                      "description": "row i: nonlinear terms added to f_i"},
          "g": {"type": "array", "items": {"type": "array", "items": _TERMS},
                "minItems": 1, "description": "n_x rows of n_v entries, each a list of terms"},
-         "dt": _POS},
+         "dt": _default(_POS, 1.0, "sampling period")},
         ("kind", "A", "B", "g"),
         "x+ = f(x, u) + g(x) v + d with f = A x + B u + f_terms, eq. (2.13)"),
     "unicycle": _obj(
         {"kind": {"const": "unicycle"},
          "waypoints": _MAT, "period": _POS,
-         "start_offset": _VEC},
+         "start_offset": _default(_VEC, [0.0, 0.0, 0.0],
+                                  "start = reference at t = 0 + (dx, dy, dtheta)")},
         ("kind", "waypoints", "period"),
         "differential-drive robot (6.1)-(6.6) on the closed trigonometric path through the "
         "waypoints; head-point distance r* unknown"),
@@ -188,9 +208,11 @@ _SYSTEMS = {
 
 _ESTIMATORS = {
     "polytopic": _obj({"type": {"const": "polytopic"},
-                       "directions": {"enum": ["parameter_set", "exact"]}}, ("type",),
+                       "directions": _default({"enum": ["parameter_set", "exact"]},
+                                              "parameter_set")}, ("type",),
                       "set membership (2.16)-(2.17)"),
-    "filtered_rls": _obj({"type": {"const": "filtered_rls"}, "lam": _POS, "Gamma0": _POS},
+    "filtered_rls": _obj({"type": {"const": "filtered_rls"}, "lam": _default(_POS, 0.5),
+                          "Gamma0": _default(_POS, 1.0)},
                          ("type",), "filtered RLS set membership (3.4)-(3.11)"),
     "zonotopic": _obj({"type": {"const": "zonotopic"}}, ("type",), "Algorithm 4.1"),
     "deadzone_rls": _obj({"type": {"const": "deadzone_rls"}}, ("type",),
@@ -199,17 +221,22 @@ _ESTIMATORS = {
 _ESTIMATOR = _tagged("type", _ESTIMATORS, "the parameter estimator of a learning controller")
 
 _COMMON_CONTROLLER = {"label": {"type": "string", "pattern": _LABEL_PATTERN}}
-_TUBE = {**_COMMON_CONTROLLER, "solver": {"enum": list(_QP_SOLVERS)},
-         "contraction": {"type": "number", "exclusiveMinimum": 0, "exclusiveMaximum": 1},
-         "terminal_steps": {"type": "integer", "minimum": 0}}
-_ALMPC = {**_COMMON_CONTROLLER, "solver": {"enum": ["ipopt", "sqp"]},
-          "T": {"type": "integer", "minimum": 1}, "dt": _POS, "v_max": _POS,
-          "omega_max": _POS, "epsilon": _POS, "xi_x": {"type": "number", "exclusiveMinimum": 1},
+_TUBE = {**_COMMON_CONTROLLER, "solver": _default({"enum": list(_QP_SOLVERS)}, "daqp"),
+         "contraction": _default({"type": "number", "exclusiveMinimum": 0,
+                                  "exclusiveMaximum": 1}, 0.9, "lambda of the tube shape"),
+         "terminal_steps": _default({"type": "integer", "minimum": 0}, 0,
+                                    "M: tube steps before the terminal set")}
+_ALMPC = {**_COMMON_CONTROLLER, "solver": _default({"enum": ["ipopt", "sqp"]}, "ipopt"),
+          "T": _default({"type": "integer", "minimum": 1}, 5, "prediction horizon"),
+          "dt": _default(_POS, 0.1), "v_max": _default(_POS, 0.6),
+          "omega_max": _default(_POS, 0.39269908169872414), "epsilon": _POS,
+          "xi_x": {"type": "number", "exclusiveMinimum": 1},
           "xi_e": _NONNEG, "xi_alpha": _POS, "penalty": _POS}
 _CONTROLLERS = {
     "nominal": _obj({"type": {"const": "nominal"}, **_COMMON_CONTROLLER,
-                     "theta": _VEC, "solver": {"enum": list(_QP_SOLVERS)},
-                     "terminal_set": {"enum": ["none", "maximal_invariant"]}},
+                     "theta": _VEC, "solver": _default({"enum": list(_QP_SOLVERS)}, "daqp"),
+                     "terminal_set": _default({"enum": ["none", "maximal_invariant"]},
+                                              "none")},
                     ("type", "label"),
                     "LinearMPC (2.12) on A(theta), B(theta); theta default: centre of Theta_0"),
     "elastic_tube": _obj({"type": {"const": "elastic_tube"}, **_TUBE}, ("type", "label"),
@@ -218,14 +245,17 @@ _CONTROLLERS = {
                              "estimator": _ESTIMATOR}, ("type", "label"),
                             "homothetic tube MPC (RMPC2) with a learned set"),
     "adaptive_elastic_tube": _obj({"type": {"const": "adaptive_elastic_tube"}, **_TUBE,
-                                   "simplified": {"type": "boolean"},
+                                   "simplified": _default({"type": "boolean"}, False),
                                    "estimator": _ESTIMATOR}, ("type", "label"),
                                   "Algorithm 3.1 (simplified: Remark 3.4)"),
     "self_triggered_minmax": _obj(
         {"type": {"const": "self_triggered_minmax"}, **_COMMON_CONTROLLER,
-         "adaptive": {"type": "boolean"}, "H_max": {"type": "integer", "minimum": 1},
-         "beta_bar": {"type": "number", "exclusiveMinimum": 1},
-         "solver": {"enum": ["ipopt", "sqp"]},
+         "adaptive": _default({"type": "boolean"}, True),
+         "H_max": _described({"type": "integer", "minimum": 1},
+                             "largest triggering interval, at most horizon - 1 (default "
+                             "horizon - 1)"),
+         "beta_bar": _default({"type": "number", "exclusiveMinimum": 1}, 1.07),
+         "solver": _default({"enum": ["ipopt", "sqp"]}, "ipopt"),
          "estimator": _ESTIMATOR,
          "terminal": _obj({"design": {"type": "boolean"}, "P": _MAT, "K": _MAT, "S": _MAT,
                            "level": _POS}, (),
@@ -238,9 +268,6 @@ _CONTROLLERS = {
     "rmpc": _obj({"type": {"const": "rmpc"}, **_ALMPC}, ("type", "label"),
                  "robust counterpart of ALMPC (fixed r = centre of R_0)"),
 }
-
-_CONSTRAINT_SET = _set_schema(("box", "polytope"), "")
-
 
 def config_schema() -> dict[str, Any]:
     """The JSON Schema (draft 2020-12) of a configuration file.
@@ -277,21 +304,31 @@ def config_schema() -> dict[str, Any]:
                                             "W (linear), D (nonlinear), disc (unicycle)")},
                 ("parameter_set",), "uncertainty sets and the true parameter"),
             "initial_state": _VEC,
-            "cost": _obj({"Q": _MAT, "R": _MAT}, (), "stage weights x'Qx + u'Ru"),
-            "horizon": {"type": "integer", "minimum": 1},
+            "cost": _obj({"Q": _described(_MAT, "n_x x n_x, symmetric PSD (default I)"),
+                          "R": _described(_MAT, "n_u x n_u, symmetric PD (default I)")},
+                         (), "stage weights x'Qx + u'Ru"),
+            "horizon": _default({"type": "integer", "minimum": 1}, DEFAULT_HORIZON,
+                                "prediction horizon N"),
             "controllers": {"type": "array", "minItems": 1,
                             "items": _tagged("type", _CONTROLLERS, "one controller")},
             "simulation": _obj(
                 {"steps": {"type": "integer", "minimum": 1, "maximum": 100000},
-                 "quick_steps": {"type": "integer", "minimum": 1, "maximum": 100000},
-                 "seed": {"type": "integer", "minimum": 0, "maximum": 2**62}},
+                 "quick_steps": _described({"type": "integer", "minimum": 1,
+                                            "maximum": 100000},
+                                           "steps of --quick (default min(steps, 5))"),
+                 "seed": _default({"type": "integer", "minimum": 0, "maximum": 2**62}, 0)},
                 ("steps",), "closed-loop length (--quick: quick_steps) and seed"),
             "campaign": _obj(
                 {"runs": {"type": "integer", "minimum": 1, "maximum": 100000},
-                 "seed": {"type": "integer", "minimum": 0, "maximum": 2**62},
-                 "workers": {"type": "integer", "minimum": 1, "maximum": 1024},
-                 "scheduler": {"type": "string"},
-                 "sample_true_parameter": {"type": "boolean"},
+                 "seed": _default({"type": "integer", "minimum": 0, "maximum": 2**62}, 0,
+                                  "seed of run 0; run i has seed + i"),
+                 "workers": _default({"type": "integer", "minimum": 1, "maximum": 1024}, 2),
+                 "scheduler": {"type": "string",
+                               "description": "address of a Dask scheduler (default: a "
+                               "local cluster)"},
+                 "sample_true_parameter": _default({"type": "boolean"}, False,
+                                                   "draw each run's true parameter "
+                                                   "uniformly in the parameter set"),
                  "sweep": {"type": "object",
                            "additionalProperties": {"type": "array", "minItems": 1},
                            "description": "dotted key path -> list of values; the runs are "
@@ -682,7 +719,7 @@ def _check_semantics(doc: dict) -> None:
 
 def _check_controllers(doc: dict, kind: str, n: int, m: int) -> None:
     labels: set[str] = set()
-    N = doc.get("horizon", 10)
+    N = doc.get("horizon", DEFAULT_HORIZON)
     for i, c in enumerate(doc["controllers"]):
         where = f"controllers[{i}]"
         if kind not in CONTROLLER_TYPES[c["type"]]:

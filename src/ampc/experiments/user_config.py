@@ -68,7 +68,7 @@ from typing import Any
 
 import numpy as np
 
-from ampc.experiments.config import UserConfig, build_set
+from ampc.experiments.config import DEFAULT_HORIZON, UserConfig, build_set
 from ampc.experiments.registry import Experiment, ExperimentOutput, RunSpec
 
 __all__ = [
@@ -224,26 +224,28 @@ def _run_linear(doc: Mapping[str, Any], label_suffix: str, spec: RunSpec, steps:
     W_poly = None if W is None else (W if isinstance(W, Polytope) else W.to_polytope())
     X, U, F, G = _linear_constraints(doc, n, m)
     Q, R = _weights(doc, n, m)
-    N = int(doc.get("horizon", 10))
+    N = int(doc.get("horizon", DEFAULT_HORIZON))
     x0 = _mat(doc["initial_state"])
     dt = float(s.get("dt", 1.0))
     problems: dict[tuple[Any, ...], Any] = {}
 
     def problem(c: Mapping[str, Any]) -> Any:
-        key = (c.get("contraction", 0.9), c.get("terminal_steps", 0))
+        # only the settings given: the library's defaults are the schema's
+        given = {k: c[k] for k in ("contraction", "terminal_steps") if k in c}
+        key = json.dumps(given, sort_keys=True)
         if key not in problems:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", UserWarning)  # CVXPY "inaccurate": checked
                 problems[key] = TubeMPCProblem(
                     system, F=F, G=G, theta_set=Theta0, Q=Q, R=R, N=N,
-                    disturbance_set=W_poly, contraction=key[0], terminal_steps=key[1])
+                    disturbance_set=W_poly, **given)
         return problems[key]
 
     results, metrics, audit = {}, {}, {}
     for c in doc["controllers"]:
         label, kind = c["label"] + label_suffix, c["type"]
         estimator = None
-        solver = c.get("solver", "daqp")
+        solver = {"solver": c["solver"]} if "solver" in c else {}
         if kind == "nominal":
             theta = (_mat(c["theta"]) if "theta" in c else
                      (np.asarray(Theta0.center) if isinstance(Theta0, Ellipsoid)
@@ -265,16 +267,16 @@ def _run_linear(doc: Mapping[str, Any], label_suffix: str, spec: RunSpec, steps:
                      if "mixed" in cons else None)
             ctrl: Any = LinearMPC(A, B, Q, R, N, state_constraints=X, input_constraints=U,
                                   terminal_set=terminal_set, mixed_constraints=mixed,
-                                  solver=solver, name=label)
+                                  name=label, **solver)
         else:
             pb = problem(c)
             if kind == "elastic_tube":
-                ctrl = ElasticTubeMPC(pb, solver=solver, name=label)
+                ctrl = ElasticTubeMPC(pb, name=label, **solver)
             elif kind == "homothetic_tube":
-                ctrl = HomotheticTubeMPC(pb, solver=solver, name=label)
+                ctrl = HomotheticTubeMPC(pb, name=label, **solver)
             else:
                 ctrl = AdaptiveElasticTubeMPC(pb, simplified=bool(c.get("simplified", False)),
-                                              solver=solver, name=label)
+                                              name=label, **solver)
             if kind != "elastic_tube":
                 est = c.get("estimator", {"type": "polytopic"})
                 W_est = W_poly if W_poly is not None else Polytope.box(
@@ -285,9 +287,9 @@ def _run_linear(doc: Mapping[str, Any], label_suffix: str, spec: RunSpec, steps:
                     estimator = PolytopicSetMembership(system, pb.Theta0, W_est,
                                                        directions=directions)
                 else:
-                    estimator = FilteredRLSEstimator(
-                        system, Theta0, lam=float(est.get("lam", 0.5)),
-                        Gamma0=float(est.get("Gamma0", 1.0)), disturbance_set=W_poly)
+                    given = {k: float(est[k]) for k in ("lam", "Gamma0") if k in est}
+                    estimator = FilteredRLSEstimator(system, Theta0, disturbance_set=W_poly,
+                                                     **given)
         plant = LinearParametricPlant(system, theta_true=theta_true, disturbance=w_gen, dt=dt)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)
@@ -391,7 +393,7 @@ def _run_affine(doc: Mapping[str, Any], label_suffix: str, spec: RunSpec, steps:
     delta = float(unc.get("drift", {}).get("rate", 0.0))
     x_max, u_max = _mat(cons["state"]["upper"]), _mat(cons["input"]["upper"])
     Q, R = _weights(doc, n, m)
-    N = int(doc.get("horizon", 10))
+    N = int(doc.get("horizon", DEFAULT_HORIZON))
     x0 = _mat(doc["initial_state"])
     dt = float(s.get("dt", 1.0))
     checked: dict[str, tuple[Any, Any]] = {}
