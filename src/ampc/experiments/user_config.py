@@ -77,6 +77,7 @@ __all__ = [
     "config_experiment",
     "run_config",
     "run_config_campaign",
+    "run_document",
     "trigonometric_path",
 ]
 
@@ -493,7 +494,20 @@ def _run_unicycle(doc: Mapping[str, Any], label_suffix: str, spec: RunSpec, step
 
 def run_document(doc: Mapping[str, Any], spec: RunSpec, *, label_suffix: str = "",
                  sample_truth: bool = False) -> ExperimentOutput:
-    """The closed loops of one validated configuration document."""
+    """The closed loops of one validated configuration document.
+
+    Parameters
+    ----------
+    doc
+        A document of :attr:`ampc.experiments.config.UserConfig.points` (validated).
+    spec
+        Seed (the plant's disturbances and drift, and a sampled truth), ``quick``
+        (``simulation.quick_steps``), progress bars.
+    label_suffix
+        Appended to every controller label (`` @ key=value`` of a sweep point).
+    sample_truth
+        Draw the true parameter uniformly in the parameter set from the seed.
+    """
     sim = doc["simulation"]
     steps = int(sim.get("quick_steps", min(sim["steps"], 5))) if spec.quick else int(
         sim["steps"])
