@@ -485,8 +485,9 @@ def _run_unicycle(doc: Mapping[str, Any], label_suffix: str, spec: RunSpec, step
             "J_p": 0.02 * float(np.sum(pe**2)) + 0.1 * float(np.sum(du**2)),
             "MSE_x": float(np.sum(pe**2) / steps),
             "MSE_u": float(np.sum(du**2) / steps),
-            "r_hat": None if res.theta_hat is None else float(res.theta_hat[-1, 0]),
         }
+        if res.theta_hat is not None:  # the learned head-point distance at the end
+            metrics[label]["r_hat"] = float(res.theta_hat[-1, 0])
         audit[label] = res.audit.as_dict()
     return ExperimentOutput(results=results, metrics=metrics, audit=audit,
                             extra={"input_bounds": input_bounds})
