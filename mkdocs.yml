@@ -97,4 +97,6 @@ nav:
       - ampc.experiments.results: api/experiments_results.md
       - ampc.experiments.report: api/experiments_report.md
       - ampc.experiments.campaign: api/experiments_campaign.md
+      - ampc.experiments.config: api/experiments_config.md
+      - ampc.experiments.user_config: api/experiments_user_config.md
       - ampc.errors: api/errors.md

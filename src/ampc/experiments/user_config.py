@@ -81,6 +81,7 @@ __all__ = [
     "trigonometric_path",
 ]
 
+#: File name of the closed-loop figure a configured run writes into its result folder.
 FIGURE = "closed_loop.png"
 #: Half-width of the box standing in for "no disturbance" where an estimator needs a set
 #: (the set-membership update needs a bounded polytope ``W`` containing the origin).
