@@ -114,36 +114,60 @@ def test_vision_occlusion_is_declared_and_audited():
     assert out.audit["RNMPC"]["true_state_violations"] == 0
 
 
-@pytest.mark.slow
-def test_campaign_of_20_seeded_disturbances_and_initial_poses():
-    """20 seeds: disturbance sequences and initial poses; zero constraint violations.
-
-    Reduced in length (4 s: the NMPC phase, where the velocity and visibility bounds are
-    active); the full-length runs are ``ampc campaign ch5-ibvs``. The thesis's constraints
-    (X, U, on the true state at every sample) hold in every run. The real-image field of
-    view is not one of them: the visibility constraint |s| <= s_max lives in the virtual
-    image, and the roll/pitch needed to translate can move the target out of the real
-    image when |s2(0)| is close to its bound (seed 5: s2(0) = 0.936, depth 2.6 m) -- a
-    limitation of (5.9) we report, counted in ``fov_violations``.
-    """
+def _campaign_parameters() -> list[dict]:
+    """The 20 campaign settings: seeded initial poses, random or constant disturbances."""
     e = get("ch5-ibvs")
     rng = np.random.default_rng(2021)
-    fov_lost = []
-    for seed in range(20):
-        params = {
+    return [
+        {
             **e.sample_parameters(rng),
             "duration": 4.0,
             "disturbance": "constant" if seed % 4 == 3 else "random",
         }
+        for seed in range(20)
+    ]
+
+
+@pytest.mark.slow
+def test_campaign_of_20_seeded_disturbances_and_initial_poses():
+    """20 seeds: disturbance sequences and initial poses; zero constraint violations and
+    every target point inside the *real* image at every plant step.
+
+    Reduced in length (4 s: the NMPC phase, where the velocity and visibility bounds are
+    active); the full-length runs are ``ampc campaign ch5-ibvs``. The thesis's constraints
+    (X, U, on the true state at every sample) hold in every run, and the real-image
+    field-of-view constraint (our addition) keeps the target in the real image, which the
+    virtual-image box alone did not (seed 5, see the next test).
+    """
+    e = get("ch5-ibvs")
+    for seed, params in enumerate(_campaign_parameters()):
         out = e.run(RunSpec(seed=seed, parameters=params))
         a = out.audit["RNMPC"]
         assert a["constraint_violations"] == 0, (seed, params)
         assert a["true_state_violations"] == 0, (seed, params)
         assert a["solver_failures"] == 0, (seed, params)
-        if a["fov_violations"]:
-            fov_lost.append(seed)
-            assert np.max(np.abs(out.results["RNMPC"].state[0, :2])) > 0.9
-    assert len(fov_lost) <= 2, fov_lost
+        assert a["fov_violations"] == 0, (seed, params)
+        assert out.metrics["RNMPC"]["min_pixel_margin"] > 0, (seed, params)
+        # the camera stayed within the attitude margin the constraint allows for
+        cl = out.details["closed_loop"]
+        assert cl["max_attitude_deviation"] <= cl["attitude_margin"], (seed, params)
+
+
+def test_virtual_image_box_alone_lets_the_target_leave_the_real_image():
+    """Campaign seed 5 (s2(0) = 0.936 at depth 2.6 m): with only |s| <= s_max (5.9d) the
+    roll that translates the quadrotor toward the target pushes it out of the real image;
+    with the real-image constraint it stays inside. The same closed loop otherwise."""
+    params = {**_campaign_parameters()[5], "duration": 1.0}
+    e = get("ch5-ibvs")
+    off = e.run(RunSpec(seed=5, parameters={**params, "real_image_constraint": False}))
+    on = e.run(RunSpec(seed=5, parameters=params))
+    assert off.audit["RNMPC"]["fov_violations"] > 0
+    assert off.metrics["RNMPC"]["min_pixel_margin"] < 0
+    assert on.audit["RNMPC"]["fov_violations"] == 0
+    assert on.metrics["RNMPC"]["min_pixel_margin"] > 0
+    # the constraint is imposed with an attitude margin the inner loop respected
+    cl = on.details["closed_loop"]
+    assert cl["max_attitude_deviation"] <= cl["attitude_margin"]
 
 
 def test_depth_certificate_is_sound_and_saves_hard_solves(quick_output):

@@ -94,3 +94,64 @@ def test_plant_validates():
     plant = QuadrotorIBVSPlant(STUDY)
     with pytest.raises(ValueError, match="u"):
         plant.step(plant.initial_measurement, np.zeros(3), 0)
+
+
+def test_camera_tilt_from_input_is_the_desired_attitude_of_sec_5_2_3():
+    import casadi as ca
+
+    from ampc.models.quadrotor import camera_tilt_from_input
+
+    rng = np.random.default_rng(4)
+    h_sym = ca.SX.sym("h", 3)
+    fun = ca.Function("tilt", [h_sym], [camera_tilt_from_input(h_sym, PARAMS.gravity)])
+    for _ in range(50):
+        h = rng.uniform(-2.0, 2.0, 3)
+        phi, theta, _ = desired_attitude(h, PARAMS.gravity)
+        R = camera_tilt_from_input(h, PARAMS.gravity)
+        np.testing.assert_allclose(R, camera_to_virtual(phi, theta), atol=1e-14)
+        np.testing.assert_allclose(np.array(fun(h)), R, atol=1e-14)  # same formula in CasADi
+        a = h - PARAMS.gravity * np.array([0.0, 0.0, 1.0])
+        np.testing.assert_allclose(R[:, 2], -a / np.linalg.norm(a), atol=1e-14)  # thrust axis
+
+
+def _random_axis_rotation(rng: np.random.Generator, angle: float) -> np.ndarray:
+    k = rng.normal(size=3)
+    k /= np.linalg.norm(k)
+    Kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(angle) * Kx + (1 - np.cos(angle)) * Kx @ Kx
+
+
+def test_real_image_visibility_is_sound_and_close_to_the_true_field_of_view():
+    """c(x, u) >= 0 implies every target point inside the real image, for every camera
+    attitude within ``attitude_margin`` of the one the input commands; and it is not much
+    more conservative than the exact field of view (sampled poses)."""
+    from ampc.models.camera import camera_points, yaw_rotation
+    from ampc.models.quadrotor import camera_tilt_from_input, real_image_visibility
+
+    cam, T = STUDY.camera, STUDY.target_array
+    rho = float(np.max(np.linalg.norm(T[:, :2] - T[:, :2].mean(axis=0), axis=1)))
+    rng = np.random.default_rng(7)
+    kept = exact = 0
+    for beta in (0.0, 0.05):
+        for _ in range(3000):
+            pos = np.array([rng.uniform(-1.5, 1.5), rng.uniform(-1.5, 1.5), -rng.uniform(0.7, 4)])
+            psi = rng.uniform(-1.0, 1.0)
+            h = rng.uniform(-1.0, 1.0, 3) * np.array(STUDY.u_max[:3])
+            s = STUDY.moments_at(pos, psi)
+            c = real_image_visibility(
+                np.r_[s, 0.0, 0.0, 0.0], np.r_[h, 0.0], camera=cam,
+                gravity=PARAMS.gravity, desired_depth=STUDY.desired_depth,
+                target_radius=rho, attitude_margin=beta,
+            )
+            R_cv = camera_tilt_from_input(h, PARAMS.gravity)
+            if beta > 0:  # a real attitude up to beta away from the commanded one
+                R_cv = R_cv @ _random_axis_rotation(rng, beta * rng.uniform())
+            pc = camera_points(T, pos, yaw_rotation(psi) @ R_cv)
+            inside = bool(np.all(pc[:, 2] > 0)) and cam.pixel_margin(
+                cam.focal_length * pc[:, :2] / pc[:, 2:3]
+            ) >= 0
+            if c.min() >= 0:
+                assert inside, (pos, psi, h, beta)
+                kept += beta == 0.0
+            exact += beta == 0.0 and inside
+    assert kept >= 0.9 * exact  # the disc and the angle bound cost little

@@ -35,6 +35,14 @@ from the hard re-solve: when the soft solve ends with ``sigma > 0``, the hard pr
 (``sigma = 0``, its own solver, warm started from the soft solution) is solved unless an
 optional sound certificate says it is infeasible, and used when solved. Only a decision
 whose hard problem was not solved is reported as ``slack_active`` (softened).
+
+Optional state-input path constraints ``c(x, u) >= 0`` (:class:`PathConstraint`, our
+addition: e.g. the real-image field of view of Ch.5, which depends on the attitude the
+input commands) are imposed at the pairs ``(x_0, u_0)``, ``(x_j, u_{j-1})``, ``(x_j,
+u_j)`` (``j = 1..N-1``) and ``(x_N, u_{N-1})`` -- the state at each node under the input
+held before and after it -- and tightened like (5.11): ``c(x_bar_j, u) >= G r(j delta)``
+for a ``P``-norm Lipschitz constant ``G`` of ``c`` in ``x``, so that ``c(x, u) >= 0`` for
+every real state with ``||x - x_bar_j||_P <= r(j delta)``.
 """
 
 from __future__ import annotations
@@ -57,6 +65,7 @@ __all__ = [
     "ConditionCheck",
     "LipschitzNMPCConfig",
     "LipschitzRobustNMPC",
+    "PathConstraint",
     "TerminalIngredients",
     "feasibility_conditions",
     "linearise",
@@ -358,6 +367,37 @@ def stability_condition(
 
 
 @dataclass(frozen=True)
+class PathConstraint:
+    """A state-input constraint ``c(x, u) >= 0`` of problem P, tightened like (5.11).
+
+    Attributes
+    ----------
+    fun
+        CasADi Function ``c(x, u)`` of the two column inputs of the model, returning a
+        column (every entry must be ``>= 0``).
+    lipschitz
+        ``G`` with ``|c_i(x + e, u) - c_i(x, u)| <= G ||e||_P`` over ``X x U``: the
+        constraint at node ``j`` is ``c(x_bar_j, u) >= G r(j delta)`` (``r`` of (5.10)).
+    name
+        Name in reports.
+    """
+
+    fun: ca.Function
+    lipschitz: float
+    name: str = "path"
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.fun, ca.Function) or self.fun.n_in() != 2:
+            raise TypeError("PathConstraint.fun must be a casadi.Function c(x, u)")
+        as_scalar("PathConstraint.lipschitz", self.lipschitz, nonnegative=True)
+
+    @property
+    def size(self) -> int:
+        """Number of entries of ``c``."""
+        return int(self.fun.size1_out(0))
+
+
+@dataclass(frozen=True)
 class LipschitzNMPCConfig:
     """Numerical settings of :class:`LipschitzRobustNMPC`.
 
@@ -435,6 +475,8 @@ class LipschitzRobustNMPC(Controller):
         Optional ``x -> bool``: ``True`` only when the *hard* problem P at ``x`` is
         provably infeasible (a sound certificate, e.g. a reachability bound). The hard
         re-solve is skipped at such states; the step is softened either way.
+    path_constraint
+        Optional :class:`PathConstraint` ``c(x, u) >= 0`` (see the module docstring).
     """
 
     def __init__(
@@ -456,6 +498,7 @@ class LipschitzRobustNMPC(Controller):
         horizon_steps: int,
         config: LipschitzNMPCConfig | None = None,
         infeasibility_certificate: Callable[[np.ndarray], bool] | None = None,
+        path_constraint: PathConstraint | None = None,
         name: str = "RNMPC",
     ) -> None:
         if not isinstance(f, ca.Function):
@@ -468,6 +511,12 @@ class LipschitzRobustNMPC(Controller):
         if infeasibility_certificate is not None and not callable(infeasibility_certificate):
             raise TypeError("infeasibility_certificate must be callable or None")
         self.certificate = infeasibility_certificate
+        if path_constraint is not None:
+            if not isinstance(path_constraint, PathConstraint):
+                raise TypeError("path_constraint must be a PathConstraint or None")
+            if path_constraint.fun.size1_in(0) != n or path_constraint.fun.size1_in(1) != m:
+                raise ValueError(f"path_constraint.fun must take x ({n}) and u ({m})")
+        self.path_constraint = path_constraint
         self.name = name
         self.x_r = as_vector("x_r", x_r, n)
         self.u_r = as_vector("u_r", u_r, m)
@@ -535,6 +584,15 @@ class LipschitzRobustNMPC(Controller):
             J = J + qj
             g.append(xn - X[:, j])
             prev = X[:, j]
+        g_path, lb_path = [], []
+        pc = self.path_constraint
+        if pc is not None:
+            nodes = [x0, *(X[:, j] for j in range(N))]
+            # (x_0, u_0), (x_j, u_{j-1}), (x_j, u_j) for j = 1..N-1, (x_N, u_{N-1})
+            pairs = [(0, 0)] + [(j, i) for j in range(1, N) for i in (j - 1, j)] + [(N, N - 1)]
+            for j, i in pairs:
+                g_path.append(pc.fun(nodes[j], U[:, i]))
+                lb_path.append(np.full(pc.size, pc.lipschitz * self.radii[j]))
         eN = X[:, N - 1] - xr
         J = J + ca.mtimes([eN.T, ca.DM(self.P), eN])
         # (5.9e) scaled by eps^2: ||x_hat_N||_P^2 / eps^2 - 1 <= sigma
@@ -542,6 +600,7 @@ class LipschitzRobustNMPC(Controller):
         J = J + (float(self.cfg.terminal_penalty) if soft else 0.0) * sig
         term = term - sig
         g.append(term)
+        g.extend(g_path)
         w = ca.vertcat(ca.vec(U), ca.vec(X), sig)
         lbw = np.concatenate(
             [np.tile(self.u_lo, N)] + [self.tightened[j + 1][0] for j in range(N)] + [np.zeros(1)]
@@ -551,8 +610,8 @@ class LipschitzRobustNMPC(Controller):
             + [self.tightened[j + 1][1] for j in range(N)]
             + [np.full(1, np.inf if soft else 0.0)]
         )
-        lbg = np.concatenate([np.zeros(n * N), [-np.inf]])
-        ubg = np.zeros(n * N + 1)
+        lbg = np.concatenate([np.zeros(n * N), [-np.inf], *lb_path])
+        ubg = np.concatenate([np.zeros(n * N + 1), np.full(sum(b.size for b in lb_path), np.inf)])
 
         def options(max_iter: int) -> dict[str, Any]:
             opts = dict(self.cfg.options)

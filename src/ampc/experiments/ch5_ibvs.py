@@ -27,8 +27,8 @@ Choices where the thesis is silent (``docs/reproduction.md``, Chapter 5):
 Run parameters (declared and checked by :class:`IBVSParameters`,
 :class:`IBVSVisionParameters`): ``duration``, ``disturbance`` (``random``/``constant``/
 ``none``), ``solver`` (``sqp``/``ipopt``), ``kappa``, ``terminal_penalty``, ``initial_x``,
-``initial_y``, ``initial_z``, ``initial_yaw``, ``printed_pose``; for the vision
-experiment also ``noise_std``, ``occlusion_start``, ``occlusion_end``.
+``initial_y``, ``initial_z``, ``initial_yaw``, ``printed_pose``, ``real_image_constraint``;
+for the vision experiment also ``noise_std``, ``occlusion_start``, ``occlusion_end``.
 """
 
 from __future__ import annotations
@@ -48,6 +48,7 @@ import numpy as np
 from ampc.control.lipschitz_nmpc import (
     LipschitzNMPCConfig,
     LipschitzRobustNMPC,
+    PathConstraint,
     TerminalIngredients,
     feasibility_conditions,
     linearise,
@@ -78,6 +79,7 @@ from ampc.models.quadrotor import (
     ibvs_rhs_bound,
     ibvs_state_jacobian,
     ibvs_study,
+    real_image_visibility,
 )
 from ampc.models.vision import RenderSettings, VisionFrontEnd, render_image
 from ampc.sets.polytope import Polytope
@@ -174,6 +176,11 @@ class IBVSParameters(ExperimentParameters):
     )
     printed_pose: bool = parameter(
         False, doc="start from the pose printed in Sec. 5.4.1 (overrides initial_*)"
+    )
+    real_image_constraint: bool = parameter(
+        True,
+        doc="add the real-image field-of-view constraint (our addition; false: only the "
+        "virtual-image box |s| <= s_max of the thesis)",
     )
 
 
@@ -291,6 +298,46 @@ def ingredients(study: IBVSStudy, kappa: float) -> TerminalIngredients:
     return terminal_ingredients(A, B, np.diag(study.Q), np.diag(study.R), kappa=kappa)
 
 
+#: Largest angle between the camera's attitude and the one its input commands that the
+#: real-image constraint allows for (inner-loop lag and velocity feedback; the plant logs
+#: the realised angle, ``interval_attitude_deviation``).
+ATTITUDE_MARGIN = 0.05
+
+
+def target_radius(study: IBVSStudy) -> float:
+    """Largest distance of a target point from the target's centroid (m)."""
+    T = study.target_array
+    return float(np.max(np.linalg.norm(T[:, :2] - T[:, :2].mean(axis=0), axis=1)))
+
+
+def visibility_constraint(
+    study: IBVSStudy, P: np.ndarray, attitude_margin: float = ATTITUDE_MARGIN
+) -> PathConstraint:
+    """The real-image field of view as a path constraint ``c(x, u) >= 0`` (our addition).
+
+    :func:`~ampc.models.quadrotor.real_image_visibility` with the camera, the target's
+    radius and ``attitude_margin``; its ``P``-norm Lipschitz constant in ``x`` is
+    ``(1 + sin beta) zbar sqrt(lambda_max((P^-1)_{s1..s3}))`` (``c`` is ``(1 + sin
+    beta) zbar``-Lipschitz in ``(s1, s2, s3)`` and ``max_{||e||_P <= 1} ||e_{1:3}|| =
+    sqrt(lambda_max`` of that block of ``P^-1``)).
+    """
+    x, u = ca.SX.sym("x", 7), ca.SX.sym("u", 4)
+    c = real_image_visibility(
+        x,
+        u,
+        camera=study.camera,
+        gravity=study.quadrotor.gravity,
+        desired_depth=study.desired_depth,
+        target_radius=target_radius(study),
+        attitude_margin=attitude_margin,
+    )
+    block = np.linalg.inv(P)[:3, :3]
+    G = (1 + math.sin(attitude_margin)) * study.desired_depth * math.sqrt(
+        float(np.linalg.eigvalsh(block).max())
+    )
+    return PathConstraint(ca.Function("real_image", [x, u], [c]), G, "real_image")
+
+
 def build_controller(
     study: IBVSStudy,
     *,
@@ -298,9 +345,14 @@ def build_controller(
     kappa: float = 0.1,
     terminal_penalty: float | None = 1.0,
     certificate: bool = True,
+    real_image: bool = True,
     **config: Any,
 ) -> tuple[LipschitzRobustNMPC, TerminalIngredients]:
-    """The robust NMPC of Sec. 5.3 on the Sec. 5.4.1 data (problem built once)."""
+    """The robust NMPC of Sec. 5.3 on the Sec. 5.4.1 data (problem built once).
+
+    ``real_image=True`` adds the real-image field-of-view constraint
+    (:func:`visibility_constraint`) to the virtual-image box of (5.9d).
+    """
     ti = ingredients(study, kappa)
     xr, ur = _reference(study)
     xb, ub = _boxes(study)
@@ -342,6 +394,7 @@ def build_controller(
         horizon_steps=N,
         config=LipschitzNMPCConfig(solver=solver, terminal_penalty=terminal_penalty, **config),
         infeasibility_certificate=depth_certificate if certificate else None,
+        path_constraint=visibility_constraint(study, ti.P) if real_image else None,
         name="RNMPC",
     )
     return ctl, ti
@@ -527,13 +580,18 @@ def run_ibvs(
     terminal_penalty: float | None = 1.0,
     feature_source: Any = None,
     progress: bool = False,
+    real_image: bool = True,
 ) -> tuple[SimulationResult, QuadrotorIBVSPlant, LipschitzRobustNMPC, dict[str, Any]]:
     """One closed loop of Sec. 5.4.1; returns the result, the plant (its log), the
-    controller and the metrics (:data:`METRICS` and more)."""
+    controller and the metrics (:data:`METRICS` and more). ``real_image``: impose the
+    real-image field-of-view constraint (:func:`visibility_constraint`)."""
     if not (isinstance(duration, int | float) and duration >= study.delta):
         raise ValueError(f"duration must be >= delta = {study.delta}, got {duration!r}")
     steps = int(round(duration / study.delta))
-    ctl, _ = build_controller(study, solver=solver, kappa=kappa, terminal_penalty=terminal_penalty)
+    ctl, _ = build_controller(
+        study, solver=solver, kappa=kappa, terminal_penalty=terminal_penalty,
+        real_image=real_image,
+    )
     plant = QuadrotorIBVSPlant(
         study,
         disturbance=AccelerationDisturbance(study.omega_bar, study.delta, disturbance),
@@ -603,6 +661,12 @@ def run_ibvs(
         "final_terminal_level": float(levels[-1]),
         "true_state_violations": true_viol,
         "fov_violations": int(np.sum(np.array(log.interval_min_margin) < 0)),
+        # the real-image constraint allows the camera ATTITUDE_MARGIN away from the
+        # attitude its input commands; how far it really was (inner-loop lag, feedback)
+        "max_attitude_deviation": float(np.nanmax(log.interval_attitude_deviation[1:]))
+        if steps
+        else float("nan"),
+        "attitude_margin": ATTITUDE_MARGIN if real_image else float("nan"),
         "lost_target_events": len(log.lost_target_events),
         "max_one_step_deviation_P": float(np.max(dev)),
         "tightening_radius_delta": float(ctl.radii[1]),
@@ -628,6 +692,7 @@ def _common(spec: RunSpec, experiment: Experiment) -> dict[str, Any]:
         "solver": p.solver,
         "kappa": p.kappa,
         "terminal_penalty": tp if tp > 0 else None,
+        "real_image": p.real_image_constraint,
         "params": p,
     }
 
@@ -664,6 +729,7 @@ def _output(
         "attitudes": plant.attitudes(),
         "desired_attitude": np.array(log.desired_attitude),
         "full_state": np.array(log.full_state),
+        "attitude_deviation": np.array(log.interval_attitude_deviation),
         "true_x": np.array(log.true_x),
         "epsilon": ctl.epsilon,
         "entered_at": ctl.entered_at,
@@ -693,6 +759,7 @@ def _closed_loop(
         terminal_penalty=c["terminal_penalty"],
         feature_source=feature_source,
         progress=spec.progress,
+        real_image=c["real_image"],
     )
 
 

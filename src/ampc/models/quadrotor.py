@@ -14,6 +14,10 @@ Inside:
   controller on SO(3) with a velocity-tracking outer term (docs/reproduction.md);
 * :func:`ibvs_dynamics` -- the IBVS model (5.4)-(5.6), ``x = [s, v^v]``, ``u = [h, psi_dot]``,
   for numpy arrays and CasADi symbols alike;
+* :func:`camera_tilt_from_input` / :func:`real_image_visibility` -- the camera attitude
+  ``R_C^V`` that an input ``h`` commands (Sec. 5.2.3) and the real-image field-of-view
+  margins of a target disc seen with that attitude (our addition to the visibility
+  constraint of Sec. 5.2.2, which bounds ``s`` in the *virtual* image only);
 * :class:`AccelerationDisturbance` -- a seeded bounded disturbance ``||d|| <= bound``;
 * :class:`QuadrotorIBVSPlant` -- the plant of the closed loop: the outer sampling period
   ``delta``, the inner loop at ``0.1 delta``, RK4 at a fine step; its state as the
@@ -56,7 +60,9 @@ __all__ = [
     "ibvs_rhs_bound",
     "ibvs_state_jacobian",
     "ibvs_study",
+    "camera_tilt_from_input",
     "inner_loop_command",
+    "real_image_visibility",
     "rigid_body_derivative",
     "rigid_body_state",
     "rk4_step",
@@ -67,6 +73,19 @@ E3 = np.array([0.0, 0.0, 1.0])
 
 def _skew(w: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+
+
+def _rotation_angle(R: np.ndarray) -> float:
+    """Angle of the rotation ``R`` (rad)."""
+    return float(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)))
+
+
+def _geodesic(Ra: np.ndarray, Rb: np.ndarray, points: int = 21) -> list[np.ndarray]:
+    """Rotations on the shortest path from ``Ra`` to ``Rb`` (``points`` evenly spaced)."""
+    from scipy.spatial.transform import Rotation
+
+    w = Rotation.from_matrix(Ra.T @ Rb).as_rotvec()
+    return [Ra @ Rotation.from_rotvec(t * w).as_matrix() for t in np.linspace(0, 1, points)]
 
 
 def _vee(M: np.ndarray) -> np.ndarray:
@@ -354,6 +373,90 @@ def depth_moment_reach(
     return (max(abs(float(vz0)), vm) + vm) * d / (2 * zb) + (n - 1) * d * vm / zb
 
 
+def camera_tilt_from_input(h: Any, gravity: float) -> Any:
+    """``R_C^V = R_y(theta_d) R_x(phi_d)`` for the attitude of Sec. 5.2.3 commanded by ``h``.
+
+    With ``a = h - g E3``: ``sin theta = -h1 / d``, ``cos theta = (g - h3) / d``,
+    ``d = sqrt(h1^2 + (g - h3)^2)``; ``sin phi = h2 / ||a||``, ``cos phi = d / ||a||``
+    (the formulas of Sec. 5.2.3 written without inverse trigonometric functions, smooth
+    for ``h3 < g``). Its third column is the thrust axis ``-a / ||a||``. Works on numpy
+    arrays and CasADi symbols.
+    """
+    sym = isinstance(h, ca.SX | ca.MX | ca.DM)
+    sqrt = ca.sqrt if sym else np.sqrt
+    h1, h2, h3 = h[0], h[1], h[2]
+    gz = gravity - h3
+    d = sqrt(h1**2 + gz**2)
+    na = sqrt(h1**2 + h2**2 + gz**2)
+    st, ct = -h1 / d, gz / d
+    sf, cf = h2 / na, d / na
+    rows = [[ct, st * sf, st * cf], [0.0 * h1, cf, -sf], [-st, ct * sf, ct * cf]]
+    if sym:
+        return ca.vertcat(*[ca.horzcat(*r) for r in rows])
+    return np.array([[float(v) for v in r] for r in rows])
+
+
+def real_image_visibility(
+    x: Any,
+    u: Any,
+    *,
+    camera: PinholeCamera,
+    gravity: float,
+    desired_depth: float,
+    target_radius: float,
+    attitude_margin: float = 0.0,
+) -> Any:
+    """Field-of-view margins of the target in the *real* image (our addition to (5.9d)).
+
+    The visibility constraint ``|s| <= s_max`` of Sec. 5.2.2 lives in the virtual image
+    plane; the real camera is tilted by ``R_C^V``, which the inner loop makes follow the
+    attitude commanded by ``h`` (:func:`camera_tilt_from_input`). With ``zbar = 1`` the
+    moments are metric: the target centroid is at ``r_g = zbar [s1, s2, s3]`` in the
+    virtual frame (``s1 = x_g / zbar``, ``s3 = depth / zbar``), and every target point lies
+    in the horizontal disc of radius ``rho = target_radius`` around it. A point ``r`` is
+    inside the real image when ``n_i' R' r >= 0`` for the four inward unit normals
+    ``n_i = (-+1, 0, U) / sqrt(1 + U^2)``, ``(0, -+1, V) / sqrt(1 + V^2)`` of the sides of
+    the image pyramid (``U``, ``V``: half width and height of the sensor over ``lambda``).
+    Over the disc, ``n_i' R' r >= m_i' r_g - rho ||m_i,xy||`` with ``m_i = R n_i``, and
+    ``||r|| <= ||r_g|| + rho``. If the real attitude differs from ``R`` by a rotation of
+    angle at most ``beta`` (``attitude_margin``), every ray's angle to a side plane changes
+    by at most ``beta``; so
+
+    ``c_i = m_i' r_g - rho ||m_i,xy|| - sin(beta) (||r_g|| + rho) >= 0``  (i = 1..4)
+
+    keeps every target point inside the real image. Returns ``c`` (4,), in units of
+    ``zbar``; ``c`` is ``(1 + sin beta)``-Lipschitz in ``(s1, s2, s3)`` (Euclidean) and
+    does not depend on ``s4`` or ``v``.
+    """
+    zb = float(desired_depth)
+    sym = isinstance(x, ca.SX | ca.MX | ca.DM) or isinstance(u, ca.SX | ca.MX | ca.DM)
+    sqrt = ca.sqrt if sym else np.sqrt
+    R = camera_tilt_from_input(u, gravity)
+    U = camera.width / 2.0 * camera.pixel_size / camera.focal_length
+    V = camera.height / 2.0 * camera.pixel_size / camera.focal_length
+    normals = [
+        np.array([-1.0, 0.0, U]) / np.hypot(1.0, U),
+        np.array([1.0, 0.0, U]) / np.hypot(1.0, U),
+        np.array([0.0, -1.0, V]) / np.hypot(1.0, V),
+        np.array([0.0, 1.0, V]) / np.hypot(1.0, V),
+    ]
+    rg = [x[0] * zb, x[1] * zb, x[2] * zb]
+    norm_rg = sqrt(rg[0] ** 2 + rg[1] ** 2 + rg[2] ** 2)
+    sb = float(np.sin(attitude_margin))
+    rho = float(target_radius)
+    out = []
+    for n in normals:
+        m = [sum(R[i, j] * n[j] for j in range(3)) for i in range(3)]
+        out.append(
+            m[0] * rg[0] + m[1] * rg[1] + m[2] * rg[2]
+            - rho * sqrt(m[0] ** 2 + m[1] ** 2)
+            - sb * (norm_rg + rho)
+        )
+    if sym:
+        return ca.vertcat(*out)
+    return np.array([float(v) for v in out])
+
+
 def ibvs_state_jacobian(psi_dot: float, desired_depth: float) -> np.ndarray:
     """``df/dx`` of (5.6); it depends on the input ``psi_dot`` only (affinely)."""
     zb = as_scalar("desired_depth", desired_depth, positive=True)
@@ -429,6 +532,10 @@ class PlantLog:
     #: smallest pixel margin over the inner steps of each interval (``nan`` at k = 0)
     interval_min_margin: list[float] = field(default_factory=list)
     lost_target_events: list[tuple[float, str]] = field(default_factory=list)
+    #: largest angle (rad) over the inner steps of each interval between the camera's
+    #: ``R_C^V`` and the geodesic from the attitude commanded by the previous input to the
+    #: one commanded by the current input (:func:`camera_tilt_from_input`); ``nan`` at k = 0
+    interval_attitude_deviation: list[float] = field(default_factory=list)
 
 
 class QuadrotorIBVSPlant(Plant):
@@ -550,6 +657,7 @@ class QuadrotorIBVSPlant(Plant):
         x0 = self._measure(self._full, 0.0)
         self._record(0.0, self._full, x0, euler_from_rotation(self._full[6:15].reshape(3, 3)))
         self.log.interval_min_margin.append(self.pixel_margin(self._full))
+        self.log.interval_attitude_deviation.append(float("nan"))
 
     @property
     def initial_measurement(self) -> np.ndarray:
@@ -573,6 +681,8 @@ class QuadrotorIBVSPlant(Plant):
         dt_in = self.dt / self.inner_ratio
         h_sub = dt_in / self.substeps
         margin = np.inf
+        deviation = 0.0
+        tilt_path = _geodesic(*(camera_tilt_from_input(v, g) for v in (self._last_u, u)))
         eta_d = np.zeros(3)
         for j in range(self.inner_ratio):
             tau_rel = j * dt_in
@@ -591,11 +701,16 @@ class QuadrotorIBVSPlant(Plant):
                 full = rk4_step(full, h_sub, F, tau, self.params, self.disturbance(t))
             self._full = full
             margin = min(margin, self.pixel_margin(full))
+            R_cv = yaw_rotation(euler_from_rotation(full[6:15].reshape(3, 3))[2]).T @ (
+                full[6:15].reshape(3, 3)
+            )
+            deviation = max(deviation, min(_rotation_angle(R_cv.T @ Rc) for Rc in tilt_path))
         self._t += self.dt
         self._last_u = u.copy()
         meas = self._measure(self._full, self._t)
         self._record(self._t, self._full, meas, eta_d)
         self.log.interval_min_margin.append(margin)
+        self.log.interval_attitude_deviation.append(deviation)
         return meas
 
     # -- convenience ---------------------------------------------------------------
