@@ -27,6 +27,7 @@ Run: ``.venv/bin/python benchmarks/ch5.py [duration_s]`` (default 20, the full r
 from __future__ import annotations
 
 import json
+import os
 import sys
 import time
 import warnings
@@ -43,7 +44,11 @@ SEED = 0
 def reference_loop(duration: float) -> dict[str, np.ndarray]:
     """The IPOPT closed loop; returns the NMPC-step states, inputs and times."""
     st = ibvs_study()
-    res, _, _, _ = run_ibvs(st, duration=duration, seed=SEED, solver="ipopt")
+    # no wall-time guard and no IPOPT time cap in the reference: its inputs must not
+    # depend on the machine's load (under load, the delta/2 cap made IPOPT give up)
+    res, _, _, _ = run_ibvs(
+        st, duration=duration, seed=SEED, solver="ipopt", deadline=None, time_limit=10.0
+    )
     idx = [k for k, i in enumerate(res.infos) if i.extra.get("mode") == "nmpc"]
     return {
         "X": res.state[idx],
@@ -54,20 +59,32 @@ def reference_loop(duration: float) -> dict[str, np.ndarray]:
 
 
 def replay(solver: str, states: np.ndarray, jit: bool = False) -> dict[str, np.ndarray]:
-    """Our controller with ``solver`` at the given states in order (warm started)."""
-    ctl, _ = build_controller(ibvs_study(), solver=solver, jit=jit)
+    """Our controller with ``solver`` at the given states in order (warm started).
+
+    Per step: wall time ``t``, CPU time of this thread ``cpu`` (the two differ by the
+    time the process was preempted: on a loaded machine the wall-time tail is mostly
+    that), SQP iterations and whether the hard re-solve ran.
+    """
+    ctl, _ = build_controller(ibvs_study(), solver=solver, jit=jit, deadline=None)
     ctl.reset(states[0])
     U = np.empty((len(states), 4))
     t = np.empty(len(states))
+    cpu = np.empty(len(states))
+    iters = np.zeros(len(states), dtype=int)
+    hard = np.zeros(len(states), dtype=bool)
     failed = 0
     for k, x in enumerate(states):
-        t0 = time.perf_counter()
+        c0, t0 = time.thread_time(), time.perf_counter()
         a = ctl.act(x, k)
         t[k] = time.perf_counter() - t0
+        cpu[k] = time.thread_time() - c0
         U[k] = a.inputs[0]
+        iters[k] = int(a.info.extra.get("iterations", -1))
+        hard[k] = bool(a.info.extra.get("hard_tried", False))
         failed += int(a.info.failed)
         ctl.in_terminal_mode = False  # replay: stay in NMPC mode at every given state
-    return {"U": U, "t": t, "failed": np.array(failed)}
+    return {"U": U, "t": t, "cpu": cpu, "iterations": iters, "hard": hard,
+            "failed": np.array(failed)}
 
 
 def do_mpc_replay(states: np.ndarray) -> dict[str, np.ndarray]:
@@ -115,6 +132,19 @@ def _stats(t: np.ndarray) -> tuple[float, float]:
     return float(np.median(ms)), float(np.percentile(ms, 95))
 
 
+def _tail(run: dict[str, np.ndarray]) -> dict[str, object]:
+    """What the slowest 5 % of the steps (wall time) were: CPU time, iterations, re-solves."""
+    t = np.asarray(run["t"])
+    idx = np.flatnonzero(t >= np.percentile(t, 95))
+    return {
+        "steps": idx.tolist(),
+        "wall_ms": [round(1e3 * float(t[i]), 3) for i in idx],
+        "cpu_ms": [round(1e3 * float(run["cpu"][i]), 3) for i in idx],
+        "iterations": [int(run["iterations"][i]) for i in idx],
+        "hard_resolve": [bool(run["hard"][i]) for i in idx],
+    }
+
+
 def main(duration: float = 20.0) -> dict[str, object]:
     ref = reference_loop(duration)
     X = ref["X"]
@@ -126,6 +156,9 @@ def main(duration: float = 20.0) -> dict[str, object]:
     med, p95 = {}, {}
     for name, run in runs.items():
         med[name], p95[name] = _stats(run["t"])
+    cpu_med, cpu_p95 = {}, {}
+    for name in ("sqp", "sqp_jit", "ipopt_replay"):
+        cpu_med[name], cpu_p95[name] = _stats(runs[name]["cpu"])
     du = float(np.max(np.abs(runs["sqp"]["U"] - ref["U"])))
     du_jit = float(np.max(np.abs(runs["sqp_jit"]["U"] - ref["U"])))
     du_dompc = float(np.max(np.abs(runs["do_mpc"]["U"] - ref["U"])))
@@ -141,11 +174,20 @@ def main(duration: float = 20.0) -> dict[str, object]:
         "ratio_ipopt_vs_do_mpc": med["ipopt"] / med["do_mpc"],
         "max_du_do_mpc_vs_ipopt": du_dompc,
         "sqp_failed_steps": int(runs["sqp"]["failed"]),
+        # CPU time of the solving thread: the wall time minus preemption by other load
+        "cpu_median_ms": cpu_med,
+        "cpu_p95_ms": cpu_p95,
+        "load_average_1min": os.getloadavg()[0],
+        "tail": _tail(runs[fast]),
     }
     print(f"Ch.5 robust NMPC benchmark: {len(X)} NMPC steps of the {duration:g} s loop "
           f"({out['softened_steps']} softened), seed {SEED}")
+    print(f"  load average (1 min) {out['load_average_1min']:.2f} on {os.cpu_count()} cores")
     for name in med:
-        print(f"  {name:13s} median {med[name]:8.3f} ms   p95 {p95[name]:8.3f} ms")
+        cpu = (f"   cpu median {cpu_med[name]:7.3f} p95 {cpu_p95[name]:7.3f} ms"
+               if name in cpu_med else "")
+        print(f"  {name:13s} median {med[name]:8.3f} ms   p95 {p95[name]:8.3f} ms{cpu}")
+    print(f"  slowest 5 % of {fast}: {out['tail']}")
     print(f"  max |u_sqp - u_ipopt| at the same states = {du:.3e}, jit {du_jit:.3e} "
           "(target <= 1e-5)")
     print(f"  max |u_do-mpc - u_ipopt| (untightened, no terminal constraint) = {du_dompc:.3e}")

@@ -12,6 +12,7 @@ from ampc.control.base import SolveStatus
 from ampc.control.lipschitz_nmpc import (
     LipschitzNMPCConfig,
     LipschitzRobustNMPC,
+    PathConstraint,
     feasibility_conditions,
     linearise,
     lipschitz_constant_p,
@@ -44,7 +45,7 @@ A, B = linearise(F, XR, UR)
 TI = terminal_ingredients(A, B, Q, R, kappa=0.1)
 
 
-def controller(**cfg) -> LipschitzRobustNMPC:
+def controller(path_constraint=None, **cfg) -> LipschitzRobustNMPC:
     return LipschitzRobustNMPC(
         F,
         x_r=XR,
@@ -61,6 +62,7 @@ def controller(**cfg) -> LipschitzRobustNMPC:
         delta=STUDY.delta,
         horizon_steps=4,
         config=LipschitzNMPCConfig(**cfg),
+        path_constraint=path_constraint,
     )
 
 
@@ -284,3 +286,71 @@ def test_validation():
         tightened_box(-XM, XM, TI.P, 100.0)
     with pytest.raises(ValueError, match="horizon_steps"):
         LipschitzRobustNMPC(F, **{**base, "horizon_steps": 0})
+
+
+# ------------------------------------- path constraints, deterministic caps, deadline
+
+
+def _velocity_path_constraint(limit: float) -> PathConstraint:
+    """``c(x, u) = limit - v_x - 0.1 h_1 >= 0``: linear, so its P-norm Lipschitz constant in
+    ``x`` is exactly ``sqrt((P^-1)_55)``."""
+    x, u = ca.SX.sym("x", 7), ca.SX.sym("u", 4)
+    G = float(np.sqrt(np.linalg.inv(TI.P)[4, 4]))
+    return PathConstraint(ca.Function("c", [x, u], [limit - x[4] - 0.1 * u[0]]), G, "vx")
+
+
+def test_path_constraint_holds_tightened_at_every_node_input_pair():
+    pc = _velocity_path_constraint(0.2)
+    c = controller(path_constraint=pc, solver="ipopt")
+    x0 = np.array([0.8, 0.3, 1.6, 0.1, 0.1, 0.0, 0.0])  # pushes v_x up toward the bound
+    c.reset(x0)
+    res, U, _ = c.solve(x0, warm=False)
+    assert res.ok
+    Xn = c.predict(x0, U)
+    pairs = [(0, 0)] + [(j, i) for j in range(1, 4) for i in (j - 1, j)] + [(4, 3)]
+    vals = [float(pc.fun(Xn[j], U[i])) - pc.lipschitz * c.radii[j] for j, i in pairs]
+    assert min(vals) >= -1e-6  # tightened by G r(j delta) at every pair
+    assert min(vals) <= 1e-4  # and active: the constraint shapes the solution
+    free = controller(solver="ipopt")
+    free.reset(x0)
+    _, U_free, _ = free.solve(x0, warm=False)
+    Xf = free.predict(x0, U_free)
+    assert min(float(pc.fun(Xf[j], U_free[i])) for j, i in pairs) < 0  # it would be violated
+    with pytest.raises(TypeError, match="casadi.Function"):
+        PathConstraint(lambda x, u: x, 1.0)
+    with pytest.raises(ValueError, match="path_constraint.fun"):
+        xx, uu = ca.SX.sym("x", 3), ca.SX.sym("u", 4)
+        controller(path_constraint=PathConstraint(ca.Function("c", [xx, uu], [xx[0]]), 1.0))
+
+
+def test_qp_iteration_caps_leave_the_solution_unchanged():
+    x0 = np.array([0.881, 0.764, 3.0, 0.174, 0.0, 0.0, 0.0])
+    capped = controller(qp_max_iter=50, hard_qp_max_iter=20)
+    free = controller()
+    U = []
+    for c in (capped, free):
+        c.reset(x0)
+        x = x0
+        us = []
+        for k in range(5):
+            a = c.act(x, k)
+            us.append(a.inputs[0])
+            x = np.asarray(c.F(x, a.inputs[0])[0]).ravel()
+        U.append(np.array(us))
+    np.testing.assert_allclose(U[0], U[1], atol=1e-9)
+
+
+def test_deadline_guard_is_a_declared_audited_fallback():
+    x0 = np.array([0.881, 0.764, 3.0, 0.174, 0.0, 0.0, 0.0])
+    c = controller(deadline=1e-12)  # every solve ends after it
+    c.reset(x0)
+    a = c.act(x0, 0)
+    assert a.info.status == SolveStatus.FALLBACK and a.info.failed
+    assert a.info.extra["deadline_missed"] and not a.info.extra["hard_tried"]
+    assert "deadline" in a.info.solver_status
+    assert np.all(np.abs(a.inputs[0]) <= UM + 1e-12)
+    ok = controller(deadline=10.0)
+    ok.reset(x0)
+    b = ok.act(x0, 0)
+    assert b.info.status in (SolveStatus.OPTIMAL, SolveStatus.SUBOPTIMAL)
+    assert not b.info.extra["deadline_missed"] and not b.info.extra["hard_late"]

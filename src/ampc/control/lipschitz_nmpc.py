@@ -47,6 +47,7 @@ every real state with ``||x - x_bar_j||_P <= r(j delta)``.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -59,6 +60,7 @@ import scipy.linalg as sla
 from ampc._validation import as_int, as_matrix, as_scalar, as_spd, as_vector
 from ampc.control.base import ControlAction, Controller, SolveInfo, SolveStatus
 from ampc.control.ocp import FallbackPolicy, ParametricNLP, shift_stages, solve_info
+from ampc.control.ocp.nlp import default_options
 from ampc.estimation.base import ParameterEstimate
 
 __all__ = [
@@ -425,7 +427,23 @@ class LipschitzNMPCConfig:
     time_limit
         CPU-time cap of one IPOPT solve in seconds (``None``: half the sampling interval,
         so that a soft solve plus the hard re-solve stay within ``delta``); the SQP path is
-        bounded by ``max_iter``.
+        bounded by ``max_iter`` (CasADi's ``sqpmethod`` has no time cap).
+    qp_max_iter, hard_qp_max_iter
+        Iteration cap of each QP (``qrqp``) of the SQP soft solve and of the hard re-solve
+        (``None``: the QP solver's default, 1000). An infeasible hard problem makes its
+        QPs infeasible, and an uncapped active-set QP then runs long: these caps bound
+        the work of a decision deterministically (SQP only).
+    deadline
+        Wall-time guard in seconds (``None``: none). A soft solve that ends after it is
+        not applied: the decision is the declared fallback (``FallbackPolicy``, status
+        ``FALLBACK``, ``extra["deadline_missed"]``); a hard re-solve that ends after it is
+        discarded and the soft solution applied (softened, ``extra["hard_late"]``). Both
+        are audited events; the iteration caps are sized so that neither happens on an
+        unloaded machine, and a loop without them is deterministic for a seed.
+    presolve
+        Solve the soft problem once in :meth:`reset` at the initial state, so that the
+        first decision is warm started like every other (the initial solve is
+        initialisation, done before the loop starts).
     latch
         Algorithm 5.1: once the error enters ``Omega(eps)`` the terminal law is applied
         for good (``True``); ``False`` re-enters NMPC whenever it leaves.
@@ -443,6 +461,10 @@ class LipschitzNMPCConfig:
     max_iter: int = 50
     hard_max_iter: int = 50
     time_limit: float | None = None
+    qp_max_iter: int | None = None
+    hard_qp_max_iter: int | None = None
+    deadline: float | None = None
+    presolve: bool = False
     latch: bool = True
     slack_tol: float = 1e-6
     options: dict[str, Any] = field(default_factory=dict)
@@ -613,8 +635,13 @@ class LipschitzRobustNMPC(Controller):
         lbg = np.concatenate([np.zeros(n * N), [-np.inf], *lb_path])
         ubg = np.concatenate([np.zeros(n * N + 1), np.full(sum(b.size for b in lb_path), np.inf)])
 
-        def options(max_iter: int) -> dict[str, Any]:
+        def options(max_iter: int, qp_max_iter: int | None) -> dict[str, Any]:
             opts = dict(self.cfg.options)
+            if self.cfg.solver == "sqp" and qp_max_iter is not None:
+                qp = dict(default_options("sqp")["qpsol_options"])
+                qp.update(opts.get("qpsol_options", {}))
+                qp["max_iter"] = as_int("qp_max_iter", qp_max_iter)
+                opts["qpsol_options"] = qp
             if self.cfg.solver == "ipopt":
                 limit = 0.5 * self.delta if self.cfg.time_limit is None else self.cfg.time_limit
                 opts.setdefault("max_cpu_time", float(limit))
@@ -632,7 +659,7 @@ class LipschitzRobustNMPC(Controller):
             ubw=ubw,
             **bounds,
             **common,
-            options=options(self.cfg.max_iter),
+            options=options(self.cfg.max_iter, self.cfg.qp_max_iter),
             name=f"{self.name}_P",
         )
         # the hard problem (sigma = 0), its own solver: capped iterations for the re-solve
@@ -643,7 +670,7 @@ class LipschitzRobustNMPC(Controller):
                 ubw=self._ubw_hard,
                 **bounds,
                 **common,
-                options=options(self.cfg.hard_max_iter),
+                options=options(self.cfg.hard_max_iter, self.cfg.hard_qp_max_iter),
                 name=f"{self.name}_P_hard",
             )
             if soft and self.cfg.exact_check
@@ -676,13 +703,24 @@ class LipschitzRobustNMPC(Controller):
         return np.concatenate([*U, *X, [sigma if self._soft else 0.0]])
 
     def reset(self, x0: np.ndarray) -> None:
-        """Clear warm starts and the mode; the first guess is :meth:`initial_guess`."""
+        """Clear warm starts and the mode; the first guess is :meth:`initial_guess`.
+
+        With ``config.presolve`` the soft problem is solved once at ``x0`` here (before
+        the loop starts, e.g. while hovering at the initial pose) and its solution and
+        multipliers are the warm start of the first decision, which otherwise is the one
+        cold solve of the loop.
+        """
         self._w = self.initial_guess(x0)
         self._lam_w: np.ndarray | None = None
         self._lam_g: np.ndarray | None = None
         self.in_terminal_mode = False
         self.entered_at: int | None = None
         self.fallback.reset()
+        if self.cfg.presolve and self.terminal_level(x0) > self.epsilon:
+            res, _, _ = self.solve(as_vector("x0", x0, self.n_x), warm=False)
+            if res.status in (SolveStatus.OPTIMAL, SolveStatus.SUBOPTIMAL):
+                self._w = res.w.copy()
+                self._lam_w, self._lam_g = res.lam_w.copy(), res.lam_g.copy()
 
     def solve(
         self, x: np.ndarray, warm: bool = True, hard: bool = False, w0: np.ndarray | None = None
@@ -732,10 +770,16 @@ class LipschitzRobustNMPC(Controller):
             return ControlAction(u[None, :], info)
         t0 = time.perf_counter()
         res, U, sigma = self.solve(x)
-        solves, hard_tried, certified = 1, False, False
+        duals = res  # the next soft solve is warm started with soft-problem multipliers
+        solves, hard_tried, certified, hard_late = 1, False, False, False
+        deadline = self.cfg.deadline
         usable = res.status in (SolveStatus.OPTIMAL, SolveStatus.SUBOPTIMAL)
+        missed = deadline is not None and time.perf_counter() - t0 > deadline
         need_hard = (
-            self._soft and self.cfg.exact_check and (sigma > self.cfg.slack_tol or not usable)
+            self._soft
+            and self.cfg.exact_check
+            and not missed
+            and (sigma > self.cfg.slack_tol or not usable)
         )
         if need_hard and self.certificate is not None and usable:
             certified = bool(self.certificate(x))
@@ -745,14 +789,15 @@ class LipschitzRobustNMPC(Controller):
             w0[-1] = 0.0
             res_h, U_h, _ = self.solve(x, warm=False, hard=True, w0=w0)
             solves += 1
-            if res_h.status in (SolveStatus.OPTIMAL, SolveStatus.SUBOPTIMAL):
+            hard_late = deadline is not None and time.perf_counter() - t0 > deadline
+            if res_h.status in (SolveStatus.OPTIMAL, SolveStatus.SUBOPTIMAL) and not hard_late:
                 res, U, sigma, usable = res_h, U_h, 0.0, True
         softened = usable and sigma > self.cfg.slack_tol
         elapsed = time.perf_counter() - t0
         info = solve_info(
             res,
             solve_time=elapsed,
-            slack_active=softened,
+            slack_active=softened and not missed,
             extra={
                 "mode": "nmpc",
                 "terminal_level": level,
@@ -761,13 +806,25 @@ class LipschitzRobustNMPC(Controller):
                 "hard_tried": hard_tried,
                 "certified_infeasible": certified,
                 "overrun": bool(elapsed > self.delta),
+                "deadline_missed": bool(missed),
+                "hard_late": bool(hard_late),
             },
+            solver_status=f"deadline {deadline:g} s exceeded" if missed else None,
         )
+        if missed:  # a late solution is not applied: the declared fallback is
+            usable = False
+            info = dataclasses.replace(info, status=SolveStatus.FAILED)
         if usable:
             sizes = [(self.N, self.n_u), (self.N, self.n_x)]
             self._w = shift_stages(res.w, sizes)
-            self._lam_w = shift_stages(res.lam_w, sizes)
-            self._lam_g = res.lam_g.copy()
+            # after a hard re-solve its primal point, but the soft solve's multipliers: the
+            # hard terminal multiplier (up to ~3.5e3 near the feasibility boundary) exceeds
+            # any multiplier of the soft problem (<= rho) and made the next SQP take 12
+            # iterations instead of 2-4
+            if duals.status not in (SolveStatus.OPTIMAL, SolveStatus.SUBOPTIMAL):
+                duals = res
+            self._lam_w = shift_stages(duals.lam_w, sizes)
+            self._lam_g = duals.lam_g.copy()
         else:
             self._lam_w = self._lam_g = None
         # interior-point bounds are met to feas_tol; the applied input is in U exactly

@@ -364,10 +364,20 @@ def build_controller(
         # (no failed solve in the tests' loops and campaign)
         config = {**config, "options": {"convexify_strategy": "none",
                                         **dict(config.get("options", {}))}}
-        # SQP has no time cap: bound the hard re-solve by iterations (an infeasible hard
-        # problem otherwise runs all 50, ~80 ms); a hard problem needing more than 10
-        # iterations from the soft solution counts as softened (a conservative count)
-        config.setdefault("hard_max_iter", 10)
+        # SQP has no time cap: bound every decision by iterations. The soft solve takes
+        # 2-10 SQP iterations in the campaign (cap 20); a hard problem needing more than 10
+        # iterations from the soft solution counts as softened (a conservative count; the
+        # rescued ones took 4-12). An infeasible hard problem makes its QPs infeasible and
+        # qrqp's default 1000 active-set iterations per QP made such a re-solve take up to
+        # 0.35 s; capped QPs (soft 50, hard 10: the inputs are unchanged to 1e-10 at the
+        # benchmark's states) bound it to ~5 ms of CPU.
+        for key, cap in (("max_iter", 20), ("hard_max_iter", 10), ("qp_max_iter", 50),
+                         ("hard_qp_max_iter", 10)):
+            config.setdefault(key, cap)
+    # the one cold solve of the loop, at the hover state, before the loop starts
+    config.setdefault("presolve", True)
+    # wall-time guard at the sampling interval: an audited fallback, never a silent wait
+    config.setdefault("deadline", study.delta)
     # sound certificate that the hard P is infeasible: s3 cannot reach Omega(eps) in T
     # (||e||_P >= |e3| / sqrt((P^-1)_33)); skips the hard re-solve where it holds
     d3 = math.sqrt(np.linalg.inv(ti.P)[2, 2])
@@ -581,16 +591,18 @@ def run_ibvs(
     feature_source: Any = None,
     progress: bool = False,
     real_image: bool = True,
+    **controller_config: Any,
 ) -> tuple[SimulationResult, QuadrotorIBVSPlant, LipschitzRobustNMPC, dict[str, Any]]:
     """One closed loop of Sec. 5.4.1; returns the result, the plant (its log), the
     controller and the metrics (:data:`METRICS` and more). ``real_image``: impose the
-    real-image field-of-view constraint (:func:`visibility_constraint`)."""
+    real-image field-of-view constraint (:func:`visibility_constraint`);
+    ``controller_config``: :class:`LipschitzNMPCConfig` fields (e.g. ``deadline=None``)."""
     if not (isinstance(duration, int | float) and duration >= study.delta):
         raise ValueError(f"duration must be >= delta = {study.delta}, got {duration!r}")
     steps = int(round(duration / study.delta))
     ctl, _ = build_controller(
         study, solver=solver, kappa=kappa, terminal_penalty=terminal_penalty,
-        real_image=real_image,
+        real_image=real_image, **controller_config,
     )
     plant = QuadrotorIBVSPlant(
         study,
@@ -675,6 +687,12 @@ def run_ibvs(
             float(np.percentile(nmpc_times, 95) * 1e3) if nmpc_times.size else float("nan")
         ),
         "solve_overruns": int(sum(bool(i.extra.get("overrun", False)) for i in infos)),
+        # wall-time guard events (declared fallback / late hard re-solve discarded)
+        "deadline_missed_steps": int(
+            sum(bool(i.extra.get("deadline_missed", False)) for i in infos)
+        ),
+        "hard_late_steps": int(sum(bool(i.extra.get("hard_late", False)) for i in infos)),
+        "max_nmpc_ms": float(np.max(nmpc_times) * 1e3) if nmpc_times.size else float("nan"),
         "steps": steps,
     }
     return res, plant, ctl, m
@@ -710,6 +728,8 @@ def _output(
         "true_state_violations": int(m["true_state_violations"]),
         "fov_violations": int(m["fov_violations"]),
         "lost_target_events": int(m["lost_target_events"]),
+        "deadline_missed_steps": int(m["deadline_missed_steps"]),
+        "hard_late_steps": int(m["hard_late_steps"]),
     }
     design = design_report(c["study"], c["kappa"])
     details = {
