@@ -25,7 +25,9 @@ def _check_loop(out, pos_tol: float, yaw_tol: float) -> None:
     a = out.audit["RNMPC"]
     res = out.results["RNMPC"]
     assert a["constraint_violations"] == 0 and a["true_state_violations"] == 0
-    assert a["solver_failures"] == 0 and a["fov_violations"] == 0
+    # no failed solve; the only declared fallback allowed is the wall-time guard at delta
+    # (an audited event that only a machine loaded ~20x beyond a solve's CPU time fires)
+    assert a["solver_failures"] == a["deadline_missed_steps"] and a["fov_violations"] == 0
     assert np.all(np.abs(res.input) <= UMAX + 1e-9)
     assert np.all(np.abs(out.extra["true_x"]) <= XMAX + 1e-6)  # true state, every sample
     assert m["min_pixel_margin"] > 0  # every target point inside the image, every 0.1 delta
@@ -145,7 +147,7 @@ def test_campaign_of_20_seeded_disturbances_and_initial_poses():
         a = out.audit["RNMPC"]
         assert a["constraint_violations"] == 0, (seed, params)
         assert a["true_state_violations"] == 0, (seed, params)
-        assert a["solver_failures"] == 0, (seed, params)
+        assert a["solver_failures"] == a["deadline_missed_steps"], (seed, params)
         assert a["fov_violations"] == 0, (seed, params)
         assert out.metrics["RNMPC"]["min_pixel_margin"] > 0, (seed, params)
         # the camera stayed within the attitude margin the constraint allows for
@@ -168,6 +170,19 @@ def test_virtual_image_box_alone_lets_the_target_leave_the_real_image():
     # the constraint is imposed with an attitude margin the inner loop respected
     cl = on.details["closed_loop"]
     assert cl["max_attitude_deviation"] <= cl["attitude_margin"]
+
+
+def test_closed_loop_is_deterministic_for_a_seed():
+    """The decisions are bounded by iteration counts, not by time: the same seed gives the
+    same inputs (the wall-time guard, which would depend on the load, is off here)."""
+    st = ch5_ibvs.ibvs_study()
+    runs = [ch5_ibvs.run_ibvs(st, duration=1.5, seed=4, deadline=None) for _ in range(2)]
+    np.testing.assert_array_equal(runs[0][0].input, runs[1][0].input)
+    np.testing.assert_array_equal(runs[0][0].state, runs[1][0].state)
+    ctl = runs[0][2]
+    assert ctl.cfg.deadline is None and ctl.cfg.hard_qp_max_iter == 10
+    default, _ = ch5_ibvs.build_controller(st)
+    assert default.cfg.deadline == st.delta  # the experiment's guard is the interval
 
 
 def test_depth_certificate_is_sound_and_saves_hard_solves(quick_output):
