@@ -85,10 +85,10 @@ def test_feasibility_margins_match_hand_computation_for_printed_tuning():
     a_lhs, a_rhs = 1.0457 * 5 * D * math.exp(4 * L), 0.0996 * (2.0823 - 1)
     assert (fc.a.lhs, fc.a.rhs) == (pytest.approx(a_lhs), pytest.approx(a_rhs))
     assert fc.a.margin == pytest.approx(a_rhs - a_lhs)
-    assert not fc.a.satisfied  # (6.20a) fails by a factor ~36 with the printed data
+    assert not fc.a.holds  # (6.20a) fails by a factor ~36 with the printed data
     b_lhs = math.sqrt(0.4656) * math.exp(0.0346 * 0.25) * (5 + 2.0823 - 1)
     assert fc.b.lhs == pytest.approx(b_lhs) and fc.b.rhs == pytest.approx(5 * 1.0457)
-    assert fc.b.satisfied
+    assert fc.b.holds
     qbar = 0.02 + 0.1 * 0.4449**2
     assert fc.c.lhs == pytest.approx(1.0457 * math.sqrt(0.4656 - qbar))
     assert fc.c.rhs == pytest.approx(math.sqrt(0.4656))
@@ -103,14 +103,14 @@ def test_xi_alpha_from_6_20c_makes_it_an_equality():
     xa = math.sqrt(0.4656 / (0.4656 - qbar))
     assert xa == pytest.approx(1.0457, abs=5e-5)
     fc = feasibility_conditions(THM61, RobustnessTuning(2.0823, 0.0346, xa))
-    assert fc.c.margin == pytest.approx(0.0, abs=1e-12) and fc.c.satisfied
+    assert fc.c.margin == pytest.approx(0.0, abs=1e-12) and fc.c.holds
 
 
 def test_choose_parameters_reports_6_20a_unsatisfiable_for_thesis_data():
     rp = choose_robustness_parameters(THM61)
     assert rp.unsatisfiable == ("6.20a",)
     assert rp.delta_admissible < rp.conditions.Delta_check
-    assert rp.conditions.b.satisfied and rp.conditions.c.satisfied
+    assert rp.conditions.b.holds and rp.conditions.c.holds
     assert rp.xi_x > 1 and rp.xi_e > 0
     assert "6.20a" in rp.explanation
 

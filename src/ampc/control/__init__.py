@@ -2,6 +2,8 @@
 
 * :mod:`ampc.control.base` -- the :class:`Controller` interface and its records
   (:class:`ControlAction`, :class:`SolveInfo`, :class:`SolveStatus`);
+* :mod:`ampc.control.conditions` -- :class:`~ampc.control.conditions.Condition`, the record
+  of a theorem's sufficient condition (both sides, margin, verdict) of Ch.5 and Ch.6;
 * :mod:`ampc.control.ocp` -- the build-once optimisation layer the controllers share
   (:class:`~ampc.control.ocp.ParametricQP`, :class:`~ampc.control.ocp.ParametricNLP`,
   the fallback policy and the warm-start shift);

@@ -37,6 +37,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ampc._validation import as_array, as_int, as_matrix, as_scalar, as_spd, read_only
+from ampc.control.conditions import Condition
 from ampc.errors import InfeasibleProblemError
 from ampc.lmi import solve_lmi
 
@@ -348,23 +349,11 @@ def _sqrtm_spd(M: np.ndarray) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------- Theorem 6.1
-@dataclass(frozen=True)
-class Inequality:
-    """One inequality ``lhs <= rhs``; ``margin = rhs - lhs`` (>= 0 means it holds)."""
-
-    name: str
-    lhs: float
-    rhs: float
-
-    @property
-    def margin(self) -> float:
-        """``rhs - lhs``."""
-        return float(self.rhs - self.lhs)
-
-    @property
-    def satisfied(self) -> bool:
-        """True when ``lhs <= rhs`` up to a relative rounding tolerance of 1e-9."""
-        return self.margin >= -1e-9 * max(1.0, abs(self.rhs))
+#: Ch.6's name for the shared condition record (:class:`ampc.control.conditions.Condition`);
+#: its verdicts use the relative rounding tolerance :data:`ROUNDING`.
+Inequality = Condition
+#: Relative rounding tolerance of the (6.20) verdicts.
+ROUNDING = 1e-9
 
 
 @dataclass(frozen=True)
@@ -392,7 +381,7 @@ class FeasibilityConditions:
     @property
     def all_satisfied(self) -> bool:
         """True when (6.20a), (6.20b) and (6.20c) all hold."""
-        return self.a.satisfied and self.b.satisfied and self.c.satisfied
+        return self.a.holds and self.b.holds and self.c.holds
 
     def as_dict(self) -> dict[str, float]:
         """Flat ``{name_lhs, name_rhs, name_margin, L_check, Delta_check}``."""
@@ -557,14 +546,17 @@ def feasibility_conditions(data: Theorem61Data, tuning: RobustnessTuning) -> Fea
     _require("tuning", tuning, RobustnessTuning)
     n, eps, s = data.T, data.epsilon, data.sigma_max
     xx, xe, xa = tuning.xi_x, tuning.xi_e, tuning.xi_alpha
-    a = Inequality(
-        "6.20a", xa * n * data.Delta_check * math.exp(data.L_check * (n - 1)), eps * (xx - 1.0)
+    a = Condition(
+        "6.20a", xa * n * data.Delta_check * math.exp(data.L_check * (n - 1)), eps * (xx - 1.0),
+        tolerance=ROUNDING,
     )
-    b = Inequality(
-        "6.20b", math.sqrt(data.lambda_max_P) * math.exp(xe * s) * (n + xx - 1.0), n * xa
+    b = Condition(
+        "6.20b", math.sqrt(data.lambda_max_P) * math.exp(xe * s) * (n + xx - 1.0), n * xa,
+        tolerance=ROUNDING,
     )
-    c = Inequality(
-        "6.20c", xa * math.sqrt(data.lambda_max_P_minus_Q_bar), math.sqrt(data.lambda_min_P)
+    c = Condition(
+        "6.20c", xa * math.sqrt(data.lambda_max_P_minus_Q_bar), math.sqrt(data.lambda_min_P),
+        tolerance=ROUNDING,
     )
     return FeasibilityConditions(
         a=a, b=b, c=c, L_check=data.L_check, Delta_check=data.Delta_check

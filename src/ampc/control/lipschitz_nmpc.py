@@ -59,6 +59,7 @@ import scipy.linalg as sla
 
 from ampc._validation import as_int, as_matrix, as_scalar, as_spd, as_vector
 from ampc.control.base import ControlAction, Controller, SolveInfo, SolveStatus
+from ampc.control.conditions import Condition
 from ampc.control.ocp import FallbackPolicy, ParametricNLP, shift_stages, solve_info
 from ampc.control.ocp.nlp import default_options
 from ampc.estimation.base import ParameterEstimate
@@ -253,31 +254,9 @@ def sup_p_norm_on_box(abs_bound: np.ndarray, P: np.ndarray) -> float:
     return float(np.sqrt(np.max(np.einsum("ij,jk,ik->i", V, P, V))))
 
 
-@dataclass(frozen=True)
-class ConditionCheck:
-    """One sufficient condition ``lhs <= rhs``; ``margin = rhs - lhs``."""
-
-    name: str
-    equation: str
-    lhs: float
-    rhs: float
-
-    @property
-    def margin(self) -> float:
-        return float(self.rhs - self.lhs)
-
-    @property
-    def holds(self) -> bool:
-        return bool(self.lhs <= self.rhs)
-
-    def as_dict(self) -> dict[str, Any]:
-        return {
-            "equation": self.equation,
-            "lhs": float(self.lhs),
-            "rhs": float(self.rhs),
-            "margin": self.margin,
-            "holds": self.holds,
-        }
+#: Ch.5's name for the shared condition record (:class:`ampc.control.conditions.Condition`;
+#: exact verdicts, ``tolerance = 0``).
+ConditionCheck = Condition
 
 
 def feasibility_conditions(
@@ -291,7 +270,7 @@ def feasibility_conditions(
     epsilon: float,
     x_r: np.ndarray,
     x_bounds: tuple[np.ndarray, np.ndarray],
-) -> dict[str, ConditionCheck]:
+) -> dict[str, Condition]:
     """Theorem 5.1's conditions (5.12a)-(5.12c), each side as printed.
 
     * (5.12a) ``L <= lambda_max(sqrt P) (e^{L delta} - 1)``;
@@ -309,11 +288,11 @@ def feasibility_conditions(
     eps = as_scalar("epsilon", epsilon, positive=True)
     lP = np.linalg.eigvalsh(P)
     lQ = np.linalg.eigvalsh(np.asarray(Q_bar, dtype=float))
-    a = ConditionCheck(
+    a = Condition(
         "5.12a",
-        "L <= lmax(sqrt P)(e^{L delta}-1)",
         L,
         float(np.sqrt(lP.max()) * np.expm1(L * delta)),
+        equation="L <= lmax(sqrt P)(e^{L delta}-1)",
     )
     xlo, xhi = (np.asarray(b, dtype=float) for b in x_bounds)
     r = float(tightening_radius(T + delta, w, L, P))
@@ -323,14 +302,17 @@ def feasibility_conditions(
     lhs = np.concatenate([ext_hi, ext_lo])
     rhs = np.concatenate([lim_hi, lim_lo])
     i = int(np.argmin(rhs - lhs))
-    b = ConditionCheck(
-        "5.12b", "x_r + Omega(eps) in X_{T+delta} (worst component)", float(lhs[i]), float(rhs[i])
+    b = Condition(
+        "5.12b",
+        float(lhs[i]),
+        float(rhs[i]),
+        equation="x_r + Omega(eps) in X_{T+delta} (worst component)",
     )
-    c = ConditionCheck(
+    c = Condition(
         "5.12c",
-        "eps(e^{-delta lmin(Qbar)/(2 lmax(P))}-1) + omega_bar e^{LT} <= 0",
         float(eps * np.expm1(-delta * lQ.min() / (2 * lP.max())) + w * np.exp(L * T)),
         0.0,
+        equation="eps(e^{-delta lmin(Qbar)/(2 lmax(P))}-1) + omega_bar e^{LT} <= 0",
     )
     return {"5.12a": a, "5.12b": b, "5.12c": c}
 
@@ -345,7 +327,7 @@ def stability_condition(
     omega_bar: float,
     epsilon: float,
     xi: float,
-) -> ConditionCheck:
+) -> Condition:
     """Theorem 5.2's condition (5.15), each side as printed.
 
     ``2 w lmax(Q)/(L^2 lmin(P)) ((L eps + xi) e^{LT} - L eps - L T xi - xi) + 2 eps w
@@ -362,7 +344,10 @@ def stability_condition(
     lhs = 2 * w * ratio / L**2 * ((L * eps + xi) * np.exp(L * T) - L * eps - L * T * xi - xi)
     lhs += 2 * eps * w * np.exp(L * T)
     rhs = ratio * delta * eps**2
-    return ConditionCheck("5.15", "Theorem 5.2 decrease condition", float(lhs), float(rhs))
+    # (5.15) is strict in Theorem 5.2
+    return Condition(
+        "5.15", float(lhs), float(rhs), relation="<", equation="Theorem 5.2 decrease condition"
+    )
 
 
 # ------------------------------------------------------------------- controller
