@@ -22,7 +22,12 @@ Choices where the thesis is silent (``docs/reproduction.md``, Chapter 5):
   constraint) and re-solved hard whenever the slack is positive (softened steps are those
   where the hard problem had no solution);
 * run length 20 s (quick: 8 s); disturbance uniform in the ball ``||d|| <= omega_bar``
-  redrawn every ``delta``.
+  redrawn every ``delta``;
+* our addition: a real-image field-of-view constraint (:func:`visibility_constraint`)
+  besides the virtual-image box ``|s| <= s_max``, which does not keep the target in the
+  real image of a tilted camera;
+* deterministic solver limits (SQP and QP iteration caps), a wall-time guard at
+  ``delta`` (an audited declared fallback), the first solve done before the loop.
 
 Run parameters (declared and checked by :class:`IBVSParameters`,
 :class:`IBVSVisionParameters`): ``duration``, ``disturbance`` (``random``/``constant``/
