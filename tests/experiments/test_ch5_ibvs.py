@@ -247,3 +247,22 @@ def test_claims_are_declared_and_judged_by_their_bounds():
     assert c.verdict(c.reduction(table), None, quick=False) == "holds"
     assert c.verdict(0.2, None, quick=False).startswith("not reproduced")
     assert c.reduction({"RNMPC": {}}) is None
+
+
+def test_visibility_constraint_lipschitz_constant_bounds_sampled_differences():
+    """G of the real-image constraint: |c(x + e, u) - c(x, u)| <= G ||e||_P (sampled)."""
+    st = ch5_ibvs.ibvs_study()
+    ti = ch5_ibvs.ingredients(st, 0.1)
+    pc = ch5_ibvs.visibility_constraint(st, ti.P)
+    rng = np.random.default_rng(3)
+    S = np.linalg.cholesky(ti.P).T  # ||e||_P = ||S e||
+    worst = 0.0
+    for _ in range(400):
+        x = rng.uniform(-XMAX, XMAX)
+        x[2] = rng.uniform(0.5, 4.0)  # in front of the camera
+        u = rng.uniform(-UMAX, UMAX)
+        e = rng.normal(size=7) * rng.uniform(1e-3, 0.3)
+        d = np.abs(np.asarray(pc.fun(x + e, u)) - np.asarray(pc.fun(x, u))).max()
+        worst = max(worst, d / np.linalg.norm(S @ e))
+        assert d <= pc.lipschitz * np.linalg.norm(S @ e) + 1e-12
+    assert worst > 0.3 * pc.lipschitz  # and G is not grossly conservative
