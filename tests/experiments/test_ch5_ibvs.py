@@ -25,7 +25,9 @@ def _check_loop(out, pos_tol: float, yaw_tol: float) -> None:
     a = out.audit["RNMPC"]
     res = out.results["RNMPC"]
     assert a["constraint_violations"] == 0 and a["true_state_violations"] == 0
-    assert a["solver_failures"] == 0 and a["fov_violations"] == 0
+    # no failed solve; the only declared fallback allowed is the wall-time guard at delta
+    # (an audited event that only a machine loaded ~20x beyond a solve's CPU time fires)
+    assert a["solver_failures"] == a["deadline_missed_steps"] and a["fov_violations"] == 0
     assert np.all(np.abs(res.input) <= UMAX + 1e-9)
     assert np.all(np.abs(out.extra["true_x"]) <= XMAX + 1e-6)  # true state, every sample
     assert m["min_pixel_margin"] > 0  # every target point inside the image, every 0.1 delta
@@ -114,36 +116,73 @@ def test_vision_occlusion_is_declared_and_audited():
     assert out.audit["RNMPC"]["true_state_violations"] == 0
 
 
-@pytest.mark.slow
-def test_campaign_of_20_seeded_disturbances_and_initial_poses():
-    """20 seeds: disturbance sequences and initial poses; zero constraint violations.
-
-    Reduced in length (4 s: the NMPC phase, where the velocity and visibility bounds are
-    active); the full-length runs are ``ampc campaign ch5-ibvs``. The thesis's constraints
-    (X, U, on the true state at every sample) hold in every run. The real-image field of
-    view is not one of them: the visibility constraint |s| <= s_max lives in the virtual
-    image, and the roll/pitch needed to translate can move the target out of the real
-    image when |s2(0)| is close to its bound (seed 5: s2(0) = 0.936, depth 2.6 m) -- a
-    limitation of (5.9) we report, counted in ``fov_violations``.
-    """
+def _campaign_parameters() -> list[dict]:
+    """The 20 campaign settings: seeded initial poses, random or constant disturbances."""
     e = get("ch5-ibvs")
     rng = np.random.default_rng(2021)
-    fov_lost = []
-    for seed in range(20):
-        params = {
+    return [
+        {
             **e.sample_parameters(rng),
             "duration": 4.0,
             "disturbance": "constant" if seed % 4 == 3 else "random",
         }
+        for seed in range(20)
+    ]
+
+
+@pytest.mark.slow
+def test_campaign_of_20_seeded_disturbances_and_initial_poses():
+    """20 seeds: disturbance sequences and initial poses; zero constraint violations and
+    every target point inside the *real* image at every plant step.
+
+    Reduced in length (4 s: the NMPC phase, where the velocity and visibility bounds are
+    active); the full-length runs are ``ampc campaign ch5-ibvs``. The thesis's constraints
+    (X, U, on the true state at every sample) hold in every run, and the real-image
+    field-of-view constraint (our addition) keeps the target in the real image, which the
+    virtual-image box alone did not (seed 5, see the next test).
+    """
+    e = get("ch5-ibvs")
+    for seed, params in enumerate(_campaign_parameters()):
         out = e.run(RunSpec(seed=seed, parameters=params))
         a = out.audit["RNMPC"]
         assert a["constraint_violations"] == 0, (seed, params)
         assert a["true_state_violations"] == 0, (seed, params)
-        assert a["solver_failures"] == 0, (seed, params)
-        if a["fov_violations"]:
-            fov_lost.append(seed)
-            assert np.max(np.abs(out.results["RNMPC"].state[0, :2])) > 0.9
-    assert len(fov_lost) <= 2, fov_lost
+        assert a["solver_failures"] == a["deadline_missed_steps"], (seed, params)
+        assert a["fov_violations"] == 0, (seed, params)
+        assert out.metrics["RNMPC"]["min_pixel_margin"] > 0, (seed, params)
+        # the camera stayed within the attitude margin the constraint allows for
+        cl = out.details["closed_loop"]
+        assert cl["max_attitude_deviation"] <= cl["attitude_margin"], (seed, params)
+
+
+def test_virtual_image_box_alone_lets_the_target_leave_the_real_image():
+    """Campaign seed 5 (s2(0) = 0.936 at depth 2.6 m): with only |s| <= s_max (5.9d) the
+    roll that translates the quadrotor toward the target pushes it out of the real image;
+    with the real-image constraint it stays inside. The same closed loop otherwise."""
+    params = {**_campaign_parameters()[5], "duration": 1.0}
+    e = get("ch5-ibvs")
+    off = e.run(RunSpec(seed=5, parameters={**params, "real_image_constraint": False}))
+    on = e.run(RunSpec(seed=5, parameters=params))
+    assert off.audit["RNMPC"]["fov_violations"] > 0
+    assert off.metrics["RNMPC"]["min_pixel_margin"] < 0
+    assert on.audit["RNMPC"]["fov_violations"] == 0
+    assert on.metrics["RNMPC"]["min_pixel_margin"] > 0
+    # the constraint is imposed with an attitude margin the inner loop respected
+    cl = on.details["closed_loop"]
+    assert cl["max_attitude_deviation"] <= cl["attitude_margin"]
+
+
+def test_closed_loop_is_deterministic_for_a_seed():
+    """The decisions are bounded by iteration counts, not by time: the same seed gives the
+    same inputs (the wall-time guard, which would depend on the load, is off here)."""
+    st = ch5_ibvs.ibvs_study()
+    runs = [ch5_ibvs.run_ibvs(st, duration=1.5, seed=4, deadline=None) for _ in range(2)]
+    np.testing.assert_array_equal(runs[0][0].input, runs[1][0].input)
+    np.testing.assert_array_equal(runs[0][0].state, runs[1][0].state)
+    ctl = runs[0][2]
+    assert ctl.cfg.deadline is None and ctl.cfg.hard_qp_max_iter == 10
+    default, _ = ch5_ibvs.build_controller(st)
+    assert default.cfg.deadline == st.delta  # the experiment's guard is the interval
 
 
 def test_depth_certificate_is_sound_and_saves_hard_solves(quick_output):
@@ -208,3 +247,22 @@ def test_claims_are_declared_and_judged_by_their_bounds():
     assert c.verdict(c.reduction(table), None, quick=False) == "holds"
     assert c.verdict(0.2, None, quick=False).startswith("not reproduced")
     assert c.reduction({"RNMPC": {}}) is None
+
+
+def test_visibility_constraint_lipschitz_constant_bounds_sampled_differences():
+    """G of the real-image constraint: |c(x + e, u) - c(x, u)| <= G ||e||_P (sampled)."""
+    st = ch5_ibvs.ibvs_study()
+    ti = ch5_ibvs.ingredients(st, 0.1)
+    pc = ch5_ibvs.visibility_constraint(st, ti.P)
+    rng = np.random.default_rng(3)
+    S = np.linalg.cholesky(ti.P).T  # ||e||_P = ||S e||
+    worst = 0.0
+    for _ in range(400):
+        x = rng.uniform(-XMAX, XMAX)
+        x[2] = rng.uniform(0.5, 4.0)  # in front of the camera
+        u = rng.uniform(-UMAX, UMAX)
+        e = rng.normal(size=7) * rng.uniform(1e-3, 0.3)
+        d = np.abs(np.asarray(pc.fun(x + e, u)) - np.asarray(pc.fun(x, u))).max()
+        worst = max(worst, d / np.linalg.norm(S @ e))
+        assert d <= pc.lipschitz * np.linalg.norm(S @ e) + 1e-12
+    assert worst > 0.3 * pc.lipschitz  # and G is not grossly conservative

@@ -35,10 +35,19 @@ from the hard re-solve: when the soft solve ends with ``sigma > 0``, the hard pr
 (``sigma = 0``, its own solver, warm started from the soft solution) is solved unless an
 optional sound certificate says it is infeasible, and used when solved. Only a decision
 whose hard problem was not solved is reported as ``slack_active`` (softened).
+
+Optional state-input path constraints ``c(x, u) >= 0`` (:class:`PathConstraint`, our
+addition: e.g. the real-image field of view of Ch.5, which depends on the attitude the
+input commands) are imposed at the pairs ``(x_0, u_0)``, ``(x_j, u_{j-1})``, ``(x_j,
+u_j)`` (``j = 1..N-1``) and ``(x_N, u_{N-1})`` -- the state at each node under the input
+held before and after it -- and tightened like (5.11): ``c(x_bar_j, u) >= G r(j delta)``
+for a ``P``-norm Lipschitz constant ``G`` of ``c`` in ``x``, so that ``c(x, u) >= 0`` for
+every real state with ``||x - x_bar_j||_P <= r(j delta)``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -50,13 +59,16 @@ import scipy.linalg as sla
 
 from ampc._validation import as_int, as_matrix, as_scalar, as_spd, as_vector
 from ampc.control.base import ControlAction, Controller, SolveInfo, SolveStatus
+from ampc.control.conditions import Condition
 from ampc.control.ocp import FallbackPolicy, ParametricNLP, shift_stages, solve_info
+from ampc.control.ocp.nlp import default_options
 from ampc.estimation.base import ParameterEstimate
 
 __all__ = [
     "ConditionCheck",
     "LipschitzNMPCConfig",
     "LipschitzRobustNMPC",
+    "PathConstraint",
     "TerminalIngredients",
     "feasibility_conditions",
     "linearise",
@@ -242,31 +254,9 @@ def sup_p_norm_on_box(abs_bound: np.ndarray, P: np.ndarray) -> float:
     return float(np.sqrt(np.max(np.einsum("ij,jk,ik->i", V, P, V))))
 
 
-@dataclass(frozen=True)
-class ConditionCheck:
-    """One sufficient condition ``lhs <= rhs``; ``margin = rhs - lhs``."""
-
-    name: str
-    equation: str
-    lhs: float
-    rhs: float
-
-    @property
-    def margin(self) -> float:
-        return float(self.rhs - self.lhs)
-
-    @property
-    def holds(self) -> bool:
-        return bool(self.lhs <= self.rhs)
-
-    def as_dict(self) -> dict[str, Any]:
-        return {
-            "equation": self.equation,
-            "lhs": float(self.lhs),
-            "rhs": float(self.rhs),
-            "margin": self.margin,
-            "holds": self.holds,
-        }
+#: Ch.5's name for the shared condition record (:class:`ampc.control.conditions.Condition`;
+#: exact verdicts, ``tolerance = 0``).
+ConditionCheck = Condition
 
 
 def feasibility_conditions(
@@ -280,7 +270,7 @@ def feasibility_conditions(
     epsilon: float,
     x_r: np.ndarray,
     x_bounds: tuple[np.ndarray, np.ndarray],
-) -> dict[str, ConditionCheck]:
+) -> dict[str, Condition]:
     """Theorem 5.1's conditions (5.12a)-(5.12c), each side as printed.
 
     * (5.12a) ``L <= lambda_max(sqrt P) (e^{L delta} - 1)``;
@@ -298,11 +288,11 @@ def feasibility_conditions(
     eps = as_scalar("epsilon", epsilon, positive=True)
     lP = np.linalg.eigvalsh(P)
     lQ = np.linalg.eigvalsh(np.asarray(Q_bar, dtype=float))
-    a = ConditionCheck(
+    a = Condition(
         "5.12a",
-        "L <= lmax(sqrt P)(e^{L delta}-1)",
         L,
         float(np.sqrt(lP.max()) * np.expm1(L * delta)),
+        equation="L <= lmax(sqrt P)(e^{L delta}-1)",
     )
     xlo, xhi = (np.asarray(b, dtype=float) for b in x_bounds)
     r = float(tightening_radius(T + delta, w, L, P))
@@ -312,14 +302,17 @@ def feasibility_conditions(
     lhs = np.concatenate([ext_hi, ext_lo])
     rhs = np.concatenate([lim_hi, lim_lo])
     i = int(np.argmin(rhs - lhs))
-    b = ConditionCheck(
-        "5.12b", "x_r + Omega(eps) in X_{T+delta} (worst component)", float(lhs[i]), float(rhs[i])
+    b = Condition(
+        "5.12b",
+        float(lhs[i]),
+        float(rhs[i]),
+        equation="x_r + Omega(eps) in X_{T+delta} (worst component)",
     )
-    c = ConditionCheck(
+    c = Condition(
         "5.12c",
-        "eps(e^{-delta lmin(Qbar)/(2 lmax(P))}-1) + omega_bar e^{LT} <= 0",
         float(eps * np.expm1(-delta * lQ.min() / (2 * lP.max())) + w * np.exp(L * T)),
         0.0,
+        equation="eps(e^{-delta lmin(Qbar)/(2 lmax(P))}-1) + omega_bar e^{LT} <= 0",
     )
     return {"5.12a": a, "5.12b": b, "5.12c": c}
 
@@ -334,7 +327,7 @@ def stability_condition(
     omega_bar: float,
     epsilon: float,
     xi: float,
-) -> ConditionCheck:
+) -> Condition:
     """Theorem 5.2's condition (5.15), each side as printed.
 
     ``2 w lmax(Q)/(L^2 lmin(P)) ((L eps + xi) e^{LT} - L eps - L T xi - xi) + 2 eps w
@@ -351,10 +344,44 @@ def stability_condition(
     lhs = 2 * w * ratio / L**2 * ((L * eps + xi) * np.exp(L * T) - L * eps - L * T * xi - xi)
     lhs += 2 * eps * w * np.exp(L * T)
     rhs = ratio * delta * eps**2
-    return ConditionCheck("5.15", "Theorem 5.2 decrease condition", float(lhs), float(rhs))
+    # (5.15) is strict in Theorem 5.2
+    return Condition(
+        "5.15", float(lhs), float(rhs), relation="<", equation="Theorem 5.2 decrease condition"
+    )
 
 
 # ------------------------------------------------------------------- controller
+
+
+@dataclass(frozen=True)
+class PathConstraint:
+    """A state-input constraint ``c(x, u) >= 0`` of problem P, tightened like (5.11).
+
+    Attributes
+    ----------
+    fun
+        CasADi Function ``c(x, u)`` of the two column inputs of the model, returning a
+        column (every entry must be ``>= 0``).
+    lipschitz
+        ``G`` with ``|c_i(x + e, u) - c_i(x, u)| <= G ||e||_P`` over ``X x U``: the
+        constraint at node ``j`` is ``c(x_bar_j, u) >= G r(j delta)`` (``r`` of (5.10)).
+    name
+        Name in reports.
+    """
+
+    fun: ca.Function
+    lipschitz: float
+    name: str = "path"
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.fun, ca.Function) or self.fun.n_in() != 2:
+            raise TypeError("PathConstraint.fun must be a casadi.Function c(x, u)")
+        as_scalar("PathConstraint.lipschitz", self.lipschitz, nonnegative=True)
+
+    @property
+    def size(self) -> int:
+        """Number of entries of ``c``."""
+        return int(self.fun.size1_out(0))
 
 
 @dataclass(frozen=True)
@@ -385,7 +412,23 @@ class LipschitzNMPCConfig:
     time_limit
         CPU-time cap of one IPOPT solve in seconds (``None``: half the sampling interval,
         so that a soft solve plus the hard re-solve stay within ``delta``); the SQP path is
-        bounded by ``max_iter``.
+        bounded by ``max_iter`` (CasADi's ``sqpmethod`` has no time cap).
+    qp_max_iter, hard_qp_max_iter
+        Iteration cap of each QP (``qrqp``) of the SQP soft solve and of the hard re-solve
+        (``None``: the QP solver's default, 1000). An infeasible hard problem makes its
+        QPs infeasible, and an uncapped active-set QP then runs long: these caps bound
+        the work of a decision deterministically (SQP only).
+    deadline
+        Wall-time guard in seconds (``None``: none). A soft solve that ends after it is
+        not applied: the decision is the declared fallback (``FallbackPolicy``, status
+        ``FALLBACK``, ``extra["deadline_missed"]``); a hard re-solve that ends after it is
+        discarded and the soft solution applied (softened, ``extra["hard_late"]``). Both
+        are audited events; the iteration caps are sized so that neither happens on an
+        unloaded machine, and a loop without them is deterministic for a seed.
+    presolve
+        Solve the soft problem once in :meth:`reset` at the initial state, so that the
+        first decision is warm started like every other (the initial solve is
+        initialisation, done before the loop starts).
     latch
         Algorithm 5.1: once the error enters ``Omega(eps)`` the terminal law is applied
         for good (``True``); ``False`` re-enters NMPC whenever it leaves.
@@ -403,6 +446,10 @@ class LipschitzNMPCConfig:
     max_iter: int = 50
     hard_max_iter: int = 50
     time_limit: float | None = None
+    qp_max_iter: int | None = None
+    hard_qp_max_iter: int | None = None
+    deadline: float | None = None
+    presolve: bool = False
     latch: bool = True
     slack_tol: float = 1e-6
     options: dict[str, Any] = field(default_factory=dict)
@@ -435,6 +482,8 @@ class LipschitzRobustNMPC(Controller):
         Optional ``x -> bool``: ``True`` only when the *hard* problem P at ``x`` is
         provably infeasible (a sound certificate, e.g. a reachability bound). The hard
         re-solve is skipped at such states; the step is softened either way.
+    path_constraint
+        Optional :class:`PathConstraint` ``c(x, u) >= 0`` (see the module docstring).
     """
 
     def __init__(
@@ -456,6 +505,7 @@ class LipschitzRobustNMPC(Controller):
         horizon_steps: int,
         config: LipschitzNMPCConfig | None = None,
         infeasibility_certificate: Callable[[np.ndarray], bool] | None = None,
+        path_constraint: PathConstraint | None = None,
         name: str = "RNMPC",
     ) -> None:
         if not isinstance(f, ca.Function):
@@ -468,6 +518,12 @@ class LipschitzRobustNMPC(Controller):
         if infeasibility_certificate is not None and not callable(infeasibility_certificate):
             raise TypeError("infeasibility_certificate must be callable or None")
         self.certificate = infeasibility_certificate
+        if path_constraint is not None:
+            if not isinstance(path_constraint, PathConstraint):
+                raise TypeError("path_constraint must be a PathConstraint or None")
+            if path_constraint.fun.size1_in(0) != n or path_constraint.fun.size1_in(1) != m:
+                raise ValueError(f"path_constraint.fun must take x ({n}) and u ({m})")
+        self.path_constraint = path_constraint
         self.name = name
         self.x_r = as_vector("x_r", x_r, n)
         self.u_r = as_vector("u_r", u_r, m)
@@ -535,6 +591,15 @@ class LipschitzRobustNMPC(Controller):
             J = J + qj
             g.append(xn - X[:, j])
             prev = X[:, j]
+        g_path, lb_path = [], []
+        pc = self.path_constraint
+        if pc is not None:
+            nodes = [x0, *(X[:, j] for j in range(N))]
+            # (x_0, u_0), (x_j, u_{j-1}), (x_j, u_j) for j = 1..N-1, (x_N, u_{N-1})
+            pairs = [(0, 0)] + [(j, i) for j in range(1, N) for i in (j - 1, j)] + [(N, N - 1)]
+            for j, i in pairs:
+                g_path.append(pc.fun(nodes[j], U[:, i]))
+                lb_path.append(np.full(pc.size, pc.lipschitz * self.radii[j]))
         eN = X[:, N - 1] - xr
         J = J + ca.mtimes([eN.T, ca.DM(self.P), eN])
         # (5.9e) scaled by eps^2: ||x_hat_N||_P^2 / eps^2 - 1 <= sigma
@@ -542,6 +607,7 @@ class LipschitzRobustNMPC(Controller):
         J = J + (float(self.cfg.terminal_penalty) if soft else 0.0) * sig
         term = term - sig
         g.append(term)
+        g.extend(g_path)
         w = ca.vertcat(ca.vec(U), ca.vec(X), sig)
         lbw = np.concatenate(
             [np.tile(self.u_lo, N)] + [self.tightened[j + 1][0] for j in range(N)] + [np.zeros(1)]
@@ -551,11 +617,16 @@ class LipschitzRobustNMPC(Controller):
             + [self.tightened[j + 1][1] for j in range(N)]
             + [np.full(1, np.inf if soft else 0.0)]
         )
-        lbg = np.concatenate([np.zeros(n * N), [-np.inf]])
-        ubg = np.zeros(n * N + 1)
+        lbg = np.concatenate([np.zeros(n * N), [-np.inf], *lb_path])
+        ubg = np.concatenate([np.zeros(n * N + 1), np.full(sum(b.size for b in lb_path), np.inf)])
 
-        def options(max_iter: int) -> dict[str, Any]:
+        def options(max_iter: int, qp_max_iter: int | None) -> dict[str, Any]:
             opts = dict(self.cfg.options)
+            if self.cfg.solver == "sqp" and qp_max_iter is not None:
+                qp = dict(default_options("sqp")["qpsol_options"])
+                qp.update(opts.get("qpsol_options", {}))
+                qp["max_iter"] = as_int("qp_max_iter", qp_max_iter)
+                opts["qpsol_options"] = qp
             if self.cfg.solver == "ipopt":
                 limit = 0.5 * self.delta if self.cfg.time_limit is None else self.cfg.time_limit
                 opts.setdefault("max_cpu_time", float(limit))
@@ -573,7 +644,7 @@ class LipschitzRobustNMPC(Controller):
             ubw=ubw,
             **bounds,
             **common,
-            options=options(self.cfg.max_iter),
+            options=options(self.cfg.max_iter, self.cfg.qp_max_iter),
             name=f"{self.name}_P",
         )
         # the hard problem (sigma = 0), its own solver: capped iterations for the re-solve
@@ -584,7 +655,7 @@ class LipschitzRobustNMPC(Controller):
                 ubw=self._ubw_hard,
                 **bounds,
                 **common,
-                options=options(self.cfg.hard_max_iter),
+                options=options(self.cfg.hard_max_iter, self.cfg.hard_qp_max_iter),
                 name=f"{self.name}_P_hard",
             )
             if soft and self.cfg.exact_check
@@ -617,13 +688,24 @@ class LipschitzRobustNMPC(Controller):
         return np.concatenate([*U, *X, [sigma if self._soft else 0.0]])
 
     def reset(self, x0: np.ndarray) -> None:
-        """Clear warm starts and the mode; the first guess is :meth:`initial_guess`."""
+        """Clear warm starts and the mode; the first guess is :meth:`initial_guess`.
+
+        With ``config.presolve`` the soft problem is solved once at ``x0`` here (before
+        the loop starts, e.g. while hovering at the initial pose) and its solution and
+        multipliers are the warm start of the first decision, which otherwise is the one
+        cold solve of the loop.
+        """
         self._w = self.initial_guess(x0)
         self._lam_w: np.ndarray | None = None
         self._lam_g: np.ndarray | None = None
         self.in_terminal_mode = False
         self.entered_at: int | None = None
         self.fallback.reset()
+        if self.cfg.presolve and self.terminal_level(x0) > self.epsilon:
+            res, _, _ = self.solve(as_vector("x0", x0, self.n_x), warm=False)
+            if res.status in (SolveStatus.OPTIMAL, SolveStatus.SUBOPTIMAL):
+                self._w = res.w.copy()
+                self._lam_w, self._lam_g = res.lam_w.copy(), res.lam_g.copy()
 
     def solve(
         self, x: np.ndarray, warm: bool = True, hard: bool = False, w0: np.ndarray | None = None
@@ -673,10 +755,16 @@ class LipschitzRobustNMPC(Controller):
             return ControlAction(u[None, :], info)
         t0 = time.perf_counter()
         res, U, sigma = self.solve(x)
-        solves, hard_tried, certified = 1, False, False
+        duals = res  # the next soft solve is warm started with soft-problem multipliers
+        solves, hard_tried, certified, hard_late = 1, False, False, False
+        deadline = self.cfg.deadline
         usable = res.status in (SolveStatus.OPTIMAL, SolveStatus.SUBOPTIMAL)
+        missed = deadline is not None and time.perf_counter() - t0 > deadline
         need_hard = (
-            self._soft and self.cfg.exact_check and (sigma > self.cfg.slack_tol or not usable)
+            self._soft
+            and self.cfg.exact_check
+            and not missed
+            and (sigma > self.cfg.slack_tol or not usable)
         )
         if need_hard and self.certificate is not None and usable:
             certified = bool(self.certificate(x))
@@ -686,14 +774,15 @@ class LipschitzRobustNMPC(Controller):
             w0[-1] = 0.0
             res_h, U_h, _ = self.solve(x, warm=False, hard=True, w0=w0)
             solves += 1
-            if res_h.status in (SolveStatus.OPTIMAL, SolveStatus.SUBOPTIMAL):
+            hard_late = deadline is not None and time.perf_counter() - t0 > deadline
+            if res_h.status in (SolveStatus.OPTIMAL, SolveStatus.SUBOPTIMAL) and not hard_late:
                 res, U, sigma, usable = res_h, U_h, 0.0, True
         softened = usable and sigma > self.cfg.slack_tol
         elapsed = time.perf_counter() - t0
         info = solve_info(
             res,
             solve_time=elapsed,
-            slack_active=softened,
+            slack_active=softened and not missed,
             extra={
                 "mode": "nmpc",
                 "terminal_level": level,
@@ -702,13 +791,25 @@ class LipschitzRobustNMPC(Controller):
                 "hard_tried": hard_tried,
                 "certified_infeasible": certified,
                 "overrun": bool(elapsed > self.delta),
+                "deadline_missed": bool(missed),
+                "hard_late": bool(hard_late),
             },
+            solver_status=f"deadline {deadline:g} s exceeded" if missed else None,
         )
+        if missed:  # a late solution is not applied: the declared fallback is
+            usable = False
+            info = dataclasses.replace(info, status=SolveStatus.FAILED)
         if usable:
             sizes = [(self.N, self.n_u), (self.N, self.n_x)]
             self._w = shift_stages(res.w, sizes)
-            self._lam_w = shift_stages(res.lam_w, sizes)
-            self._lam_g = res.lam_g.copy()
+            # after a hard re-solve its primal point, but the soft solve's multipliers: the
+            # hard terminal multiplier (up to ~3.5e3 near the feasibility boundary) exceeds
+            # any multiplier of the soft problem (<= rho) and made the next SQP take 12
+            # iterations instead of 2-4
+            if duals.status not in (SolveStatus.OPTIMAL, SolveStatus.SUBOPTIMAL):
+                duals = res
+            self._lam_w = shift_stages(duals.lam_w, sizes)
+            self._lam_g = duals.lam_g.copy()
         else:
             self._lam_w = self._lam_g = None
         # interior-point bounds are met to feas_tol; the applied input is in U exactly

@@ -70,6 +70,7 @@ __all__ = [
     "UnknownExperimentError",
     "extra_modules",
     "get",
+    "is_registered",
     "load_all",
     "names",
     "describe_parameters",
@@ -79,13 +80,13 @@ __all__ = [
     "register",
 ]
 
-#: Modules (under ``ampc.experiments``) that register an experiment when imported.
 EXPERIMENT_MODULES: tuple[str, ...] = (
     "nominal_linear", "ch3_linear", "ch4_self_triggered", "ch5_ibvs", "ch6_agv",
 )
+"""Modules (under ``ampc.experiments``) that register an experiment when imported."""
 
-#: Environment variable listing extra experiment modules (full import names, comma-separated).
 EXTRA_MODULES_ENV = "AMPC_EXPERIMENT_MODULES"
+"""Environment variable listing extra experiment modules (full import names, comma-separated)."""
 
 
 class UnknownExperimentError(KeyError):
@@ -609,6 +610,11 @@ def register(experiment: Experiment) -> Experiment:
         raise ValueError(f"an experiment named {experiment.name!r} is already registered")
     _REGISTRY[experiment.name] = experiment
     return experiment
+
+
+def is_registered(experiment: Experiment) -> bool:
+    """Whether ``experiment`` itself is in the registry (under its name)."""
+    return _REGISTRY.get(experiment.name) is experiment
 
 
 def extra_modules() -> tuple[str, ...]:

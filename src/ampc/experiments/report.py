@@ -82,6 +82,7 @@ __all__ = [
     "write_report",
 ]
 
+#: The report's file name in the output folder of ``ampc reproduce``.
 REPORT_FILE = "report.md"
 #: The same report as one self-contained page (no network access needed to view it).
 REPORT_HTML_FILE = "report.html"
