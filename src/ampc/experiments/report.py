@@ -86,6 +86,7 @@ __all__ = [
 REPORT_FILE = "report.md"
 #: The same report as one self-contained page (no network access needed to view it).
 REPORT_HTML_FILE = "report.html"
+#: The title of both files.
 REPORT_TITLE = "ampc reproduction report"
 #: A relative difference above this carries its reason and a link in the report.
 LARGE_DIFFERENCE = 0.10
