@@ -96,6 +96,7 @@ nav:
       - ampc.experiments: api/experiments.md
       - ampc.experiments.results: api/experiments_results.md
       - ampc.experiments.report: api/experiments_report.md
+      - ampc.experiments.document: api/experiments_document.md
       - ampc.experiments.campaign: api/experiments_campaign.md
       - ampc.experiments.config: api/experiments_config.md
       - ampc.experiments.user_config: api/experiments_user_config.md

@@ -173,6 +173,7 @@ class Figure:
     src: str
 
 
+#: One block of a report document: what both renderers (Markdown, HTML) know how to draw.
 Block = Heading | Paragraph | BulletList | Table | Figure
 
 
