@@ -3,8 +3,12 @@
 * :class:`ElasticTubeMPC` -- RMPC1 (Fleming, Kouvaritakis, Cannon 2015): elastic tubes on
   the fixed set ``Pol(Theta_0)``, nominal model at ``theta_hat_0``, cost ``W_0``.
 * :class:`HomotheticTubeMPC` -- RMPC2 (Lorenzen, Cannon, Allgöwer 2019): homothetic tubes
-  ``alpha_l = sigma_l 1`` of the fixed shape ``V``, with the point estimate and the set of
-  the estimator passed to :func:`ampc.sim.simulate`; cost ``W_0``.
+  ``{z_l} (+) sigma_l {e : V e <= 1}`` with free centres ``z_l`` and the set of the
+  estimator passed to :func:`ampc.sim.simulate`, robust over its vertices; cost ``W_0``
+  (as in Lorenzen et al. the point estimate could enter only the cost; ``xi' W_0 xi``
+  does not involve it, so ``theta_hat`` has no effect here). Recursively feasible
+  after any set update ``Theta_{k+1} subset Theta_k``
+  (:meth:`~ampc.control.tube.qp.TubeQP.shifted_candidate`).
 * :class:`AdaptiveElasticTubeMPC` -- Algorithm 3.1: elastic tubes on ``Theta_{k+1}`` and
   the nominal model ``theta_hat_{k+1}`` of the estimator, and the cost ``W_{k+1}`` of
   Lemma 3.2 recomputed (with ``W_{k+1} <= W_k``, (3.23)) whenever the set changed;
@@ -27,6 +31,7 @@ from typing import Any
 import numpy as np
 import scipy.optimize
 
+from ampc._validation import as_scalar
 from ampc.control.base import ControlAction, Controller, SolveInfo, SolveStatus
 from ampc.control.ocp import DEFAULT_QP_SOLVER, QP_SOLVERS
 from ampc.control.tube.design import TubeMPCProblem, cost_matrix, parameter_polytope
@@ -49,6 +54,13 @@ def _vertices(P: Polytope) -> np.ndarray | None:
     except (RuntimeError, ValueError):
         return None
     return V if V.ndim == 2 and V.shape[0] > 0 else None
+
+
+def _width(vertices: np.ndarray) -> float:
+    """Size of a parameter polytope for ``terminal_update="on_shrink"``: its largest
+    coordinate width (the infinity-norm diameter of its vertex set)."""
+    v = np.asarray(vertices, dtype=float)
+    return float(np.max(np.ptp(v, axis=0)))
 
 
 def project_onto(theta: np.ndarray, P: Polytope) -> np.ndarray:
@@ -145,7 +157,21 @@ class TubeMPC(Controller):
         self._load(self.qp, self.data)
         self._seen_estimate: tuple[bytes, bytes, bytes] | None = None
         self._v_prev: np.ndarray | None = None
+        #: the last applied solution vector of problem P (for the Theorem 3.1 candidate)
+        self._z_prev: np.ndarray | None = None
         self.set_history: list[Polytope] = [self.data["set"]]
+        #: LMI solves of Lemma 3.2 since the last reset, and the width of the set then
+        self.n_terminal_solves = 0
+        self._terminal_size = _width(self.data["vertices"])
+
+    def _terminal_due(self, vertices: np.ndarray) -> bool:
+        """Whether Lemma 3.2's LMI is re-solved for the new set (see ``terminal_update``)."""
+        mode = getattr(self, "terminal_update", "every_step")
+        if mode == "never":
+            return False
+        if mode == "on_shrink":
+            return _width(vertices) <= (1.0 - self.shrink_threshold) * self._terminal_size
+        return True
 
     def _take_estimate(self, estimate: ParameterEstimate | None, k: int) -> bool:
         """Update the data from ``estimate``; True when the set changed."""
@@ -180,7 +206,9 @@ class TubeMPC(Controller):
             self.data["set"], self.data["vertices"] = S_new, V
             self.data["Hj"] = self.problem.multipliers(V)
             changed = True
-            if self.adaptive_cost:
+            if self.adaptive_cost and self._terminal_due(V):
+                self.n_terminal_solves += 1
+                self._terminal_size = _width(V)
                 try:
                     self.data["W"] = cost_matrix(self.problem, V, self.data["W"])
                 except Exception as exc:  # keep W_k: (3.22) still holds on the smaller set
@@ -210,6 +238,7 @@ class TubeMPC(Controller):
             parts = self.qp.split(sol.z)
             v = parts["v"]
             self._v_prev = v.copy()
+            self._z_prev = np.asarray(sol.z, dtype=float).copy()
             u = K @ x + v[0]
             extra["alpha"] = parts["alpha"]
             info = SolveInfo(SolveStatus.OPTIMAL if sol.ok else SolveStatus.SUBOPTIMAL,
@@ -314,12 +343,51 @@ class HomotheticTubeMPC(TubeMPC):
                          extra_slots=extra_slots, solver=solver, name=name)
 
 
+TERMINAL_UPDATES = ("every_step", "on_shrink", "never")
+
+
 class AdaptiveElasticTubeMPC(TubeMPC):
-    """Algorithm 3.1 (``simplified=False``) or Remark 3.4 (``simplified=True``)."""
+    """Algorithm 3.1 (``simplified=False``) or Remark 3.4 (``simplified=True``).
+
+    Parameters
+    ----------
+    problem
+        :class:`~ampc.control.tube.design.TubeMPCProblem`.
+    simplified
+        Remark 3.4: keep ``W_k = W_0``.
+    terminal_update
+        When Lemma 3.2's LMI for ``W_{k+1}`` is re-solved (Algorithm 3.1, line 4):
+        ``"every_step"`` (default, as printed) whenever the set ``Theta_{k+1}`` changed;
+        ``"on_shrink"`` only when the set's largest coordinate width fell to
+        ``1 - shrink_threshold`` of its width at the last solve; ``"never"`` keeps ``W_0``
+        (the cost of Remark 3.4 with Algorithm 3.1's name).
+
+        Why the guarantees survive skipping a solve: (3.22) is, for a fixed ``W``, the
+        condition ``W - Psi(theta)' W Psi(theta) - Qbar >= 0`` with ``Psi`` affine in
+        ``theta``, a matrix-concave function of ``theta`` (``Psi -> Psi' W Psi`` is
+        matrix-convex for ``W >= 0``). A ``W_k`` that satisfies it on the vertices of
+        ``Theta_k`` satisfies it on ``Co(vertices) = Theta_k``, hence on every
+        ``Theta_{k+1} subset Theta_k`` (the controller's sets never grow). So
+        ``W_{k+1} = W_k`` is a valid Lemma 3.2 weight and satisfies (3.23) with equality;
+        Theorem 3.1 (the QP's constraints do not involve ``W``) and the cost decrease of
+        Theorem 3.2 (which needs (3.22) at ``theta*`` and (3.23)) hold unchanged. A re-solve
+        only lowers the bound (``W_{k+1} <= W_k``).
+    shrink_threshold
+        Relative shrink for ``"on_shrink"``, in ``(0, 1)``.
+    """
 
     def __init__(self, problem: TubeMPCProblem, simplified: bool = False, *,
                  solver: str = DEFAULT_QP_SOLVER, extra_slots: int = 4,
+                 terminal_update: str = "every_step", shrink_threshold: float = 0.5,
                  name: str | None = None) -> None:
+        if terminal_update not in TERMINAL_UPDATES:
+            raise ValueError(
+                f"terminal_update must be one of {TERMINAL_UPDATES}, got {terminal_update!r}")
+        thr = as_scalar("shrink_threshold", shrink_threshold, positive=True)
+        if thr >= 1.0:
+            raise ValueError(f"shrink_threshold must lie in (0, 1), got {thr}")
+        self.terminal_update = terminal_update
+        self.shrink_threshold = thr
         super().__init__(problem, uses_estimate=True, adaptive_cost=not simplified,
                          homothetic=False, extra_slots=extra_slots, solver=solver,
                          name=name or ("Remark3.4" if simplified else "Alg3.1"))

@@ -50,6 +50,7 @@ __all__ = [
     "Proposition32",
     "TubeMPCProblem",
     "affine_multiplier",
+    "check_tube_shape",
     "cost_matrix",
     "parameter_polytope",
     "proposition_3_2",
@@ -89,6 +90,44 @@ def tube_shape(phi_vertices: list[np.ndarray], FK: np.ndarray, lam: float) -> np
                      np.concatenate([np.ones(FK.shape[0]), r * np.ones(2 * n)]))
     S = contractive_polytope(phi_vertices, lam, X)
     return tube_shape_matrix(S)
+
+
+def check_tube_shape(V: Any, phi_vertices: list[np.ndarray], lam: float) -> np.ndarray:
+    """A user-given tube shape ``V``, checked: ``S = {e : V e <= 1}`` bounded and
+    lambda-contractive, ``phi^j S subset lam S`` for every vertex ``phi^j`` (Sec. 3.4.1).
+
+    For high state dimensions the maximal lambda-contractive polytope of :func:`tube_shape`
+    may have hundreds of facets (846 for a random 8-D system): a low-complexity shape,
+    e.g. ``V = [T; -T]`` with an invertible ``T`` (a box in the coordinates ``T x``), keeps
+    problem P small. The contraction is checked by LP duality: the smallest row sums of
+    the non-negative ``H^j`` with ``H^j V = V phi^j`` are the supports
+    ``max_{e in S} V_i phi^j e`` (:func:`ampc.invariance.nonnegative_multipliers`).
+
+    Raises
+    ------
+    ValueError
+        ``V`` has the wrong number of columns, non-finite entries, ``S`` unbounded (or not
+        containing the origin in its interior), or ``S`` not lambda-contractive (the rate
+        reached and the vertex are named).
+    """
+    n = phi_vertices[0].shape[0]
+    Vm = as_matrix("tube_shape", V, (None, n))
+    if Vm.shape[0] <= n or np.any(np.linalg.norm(Vm, axis=1) == 0.0):
+        raise ValueError(f"tube_shape: {{e : V e <= 1}} must be bounded; V has "
+                         f"{Vm.shape[0]} rows for n_x = {n} (zero rows are not allowed)")
+    if not Polytope(Vm, np.ones(Vm.shape[0])).is_bounded:
+        raise ValueError("tube_shape: {e : V e <= 1} is unbounded")
+    for j, P in enumerate(phi_vertices):
+        try:
+            rate = float(np.max(np.sum(nonnegative_multipliers(Vm, Vm @ P), axis=1)))
+        except InfeasibleProblemError as exc:
+            raise ValueError(f"tube_shape: no multiplier for vertex {j} ({exc})") from exc
+        if rate > lam + 1e-9:
+            raise ValueError(
+                f"tube_shape is not lambda-contractive: max_(e in S) V phi^j e reaches "
+                f"{rate:.4g} > contraction = {lam:.4g} at parameter vertex {j} "
+                "(choose another V, or a larger contraction < 1)")
+    return Vm
 
 
 @dataclass(frozen=True)
@@ -273,6 +312,23 @@ def cost_matrix(problem: TubeMPCProblem, vertices: np.ndarray,
         return robust_cost_matrix(Psi, problem.Qbar, W_prev, margin=1e-4).W
 
 
+class _Design(dict):
+    """The design dict of :class:`TubeMPCProblem`; ``Z0``, ``D0``, ``prop32`` are filled
+    in on first access (:meth:`TubeMPCProblem.printed_terminal_data`)."""
+
+    _LAZY = ("Z0", "D0", "prop32")
+
+    def __init__(self, *args: Any) -> None:
+        super().__init__(*args)
+        self.problem: TubeMPCProblem | None = None
+
+    def __missing__(self, key: str) -> Any:
+        if key in self._LAZY and self.problem is not None:
+            self.update(self.problem.printed_terminal_data())
+            return self[key]
+        raise KeyError(key)
+
+
 def _quadratically_stable(mats: list[np.ndarray]) -> bool:
     try:
         common_lyapunov_matrix(mats)
@@ -313,6 +369,12 @@ class TubeMPCProblem:
         ``M_0`` of Proposition 3.2 as printed). Any ``M >= 0`` keeps the guarantees.
     n_directions
         Directions of ``Pol(.)`` for an ellipsoidal ``Theta_0``.
+    tube_shape
+        ``None`` (default): ``V`` of the maximal lambda-contractive polytope
+        (:func:`tube_shape`). Otherwise a user-given ``V`` (``n_v x n_x``), e.g. a box or a
+        low-complexity ``[T; -T]`` for high state dimensions, checked by
+        :func:`check_tube_shape` (refused unless ``{e : V e <= 1}`` is bounded and
+        ``contraction``-contractive for every ``phi(theta^j)``).
 
     Raises
     ------
@@ -332,6 +394,7 @@ class TubeMPCProblem:
     contraction: float = 0.9
     terminal_steps: int | None = 0
     n_directions: int | None = None
+    tube_shape: Any = None
     design: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -391,7 +454,9 @@ class TubeMPCProblem:
             if W.is_empty or not W.is_bounded or not W.contains(np.zeros(n)):
                 raise ValueError("disturbance_set must be bounded and contain the origin")
         FK = F + G @ K
-        V = tube_shape(phis, FK, lam)
+        V = (tube_shape(phis, FK, lam) if self.tube_shape is None
+             else check_tube_shape(self.tube_shape, phis, lam))
+        object.__setattr__(self, "tube_shape", None if self.tube_shape is None else V)
         H = nonnegative_multipliers(V, FK)
         phi0 = s.A0 + s.B0 @ K
         Phis = [Ai + Bi @ K for Ai, Bi in zip(s.A_list, s.B_list, strict=True)]
@@ -416,23 +481,41 @@ class TubeMPCProblem:
                 f"{(1.0 - rate) * gamma_box:.4g})")
         theta_hat0 = (self.theta_set.center if isinstance(self.theta_set, Ellipsoid)
                       else T0.chebyshev_center()[0])
-        phi_hat0 = s.A(theta_hat0) + s.B(theta_hat0) @ K
-        Z0 = rpi_set(phis, FK, W=W)
-        D0 = nonnegative_multipliers(V, tube_shape_matrix(Z0))
+        if self.terminal_steps is not None:
+            as_int("terminal_steps", self.terminal_steps, minimum=0)
+        Qbar = augmented_stage_cost(Q, R, K, self.N)
+        design = _Design(self.design)
+        design.update(
+            Theta0=T0, vertices0=verts, phis0=phis, FK=FK, V=V, H=H, affine=aff, Hj0=Hj0,
+            w_bar=w_bar, theta_hat0=np.asarray(theta_hat0, dtype=float), gamma_box=gamma_box,
+            rate=rate, Qbar=Qbar,
+        )
+        design.problem = self
+        object.__setattr__(self, "design", design)
+        if self.terminal_steps is None:
+            prop = design["prop32"]
+            design["M"] = prop.M if prop is not None else 0
+        else:
+            design["M"] = int(self.terminal_steps)
+        design["W0"] = cost_matrix(self, verts)
+
+    def printed_terminal_data(self) -> dict[str, Any]:
+        """``Z_0``, ``D_0`` (3.20a) and Proposition 3.2 as printed (``prop32``, ``None`` when
+        (3.18) has no solution) -- computed on first access of ``design["Z0"]``,
+        ``design["D0"]`` or ``design["prop32"]``: the QP does not use them (unless
+        ``terminal_steps=None``), and the maximal RPI set is expensive in high dimensions."""
+        d = self.design
+        s = self.system
+        phi_hat0 = s.A(d["theta_hat0"]) + s.B(d["theta_hat0"]) @ self.K
+        Z0 = rpi_set(d["phis0"], d["FK"], W=self.disturbance_set)
+        D0 = nonnegative_multipliers(d["V"], tube_shape_matrix(Z0))
         try:
-            prop = proposition_3_2(Z0, V, H, Hj0, phis, phi_hat0, FK)
+            prop = proposition_3_2(Z0, d["V"], d["H"], d["Hj0"], d["phis0"], phi_hat0,
+                                   d["FK"])
         except InfeasibleProblemError as exc:
             log.warning("Proposition 3.2: %s", exc)
             prop = None
-        M = (prop.M if prop is not None else 0) if self.terminal_steps is None else as_int(
-            "terminal_steps", self.terminal_steps, minimum=0)
-        Qbar = augmented_stage_cost(Q, R, K, self.N)
-        self.design.update(
-            Theta0=T0, vertices0=verts, phis0=phis, FK=FK, V=V, H=H, affine=aff, Hj0=Hj0,
-            w_bar=w_bar, theta_hat0=np.asarray(theta_hat0, dtype=float), Z0=Z0, D0=D0,
-            prop32=prop, M=M, gamma_box=gamma_box, rate=rate, Qbar=Qbar,
-        )
-        self.design["W0"] = cost_matrix(self, verts)
+        return {"Z0": Z0, "D0": D0, "prop32": prop}
 
     # convenient read-only views of the design
     @property

@@ -5,7 +5,8 @@ Decision vector ``(v_0..v_{N-1}, z_0..z_L, alpha_0..alpha_L, sigma_0..sigma_L)``
 
 * ``z_0 = x_k`` (the constraint of P);
 * (3.13) ``z_{l+1} = phi_hat z_l + B_hat v_l`` (``v_l = 0`` for ``l >= N``), with
-  ``phi_hat = A(theta_hat) + B(theta_hat) K``: the nominal model under ``u = K x + v``;
+  ``phi_hat = A(theta_hat) + B(theta_hat) K``: the nominal model under ``u = K x + v``
+  (elastic tubes only; see ``homothetic`` below);
 * (3.15a) ``H alpha_l + (F + G K) z_l + G v_l <= 1`` for ``l = 0..L``;
 * (3.15b) ``alpha_{l+1} >= H^j alpha_l + V (Dphi^j z_l + DB^j v_l) + w_bar`` for every
   vertex slot ``j`` and ``l = 0..L-1`` (``w_bar = h_W(V_i)``, zero without a disturbance);
@@ -15,7 +16,15 @@ Decision vector ``(v_0..v_{N-1}, z_0..z_L, alpha_0..alpha_L, sigma_0..sigma_L)``
   that is invariant for every ``phi(theta)`` and inside the constraints (see
   ``docs/reproduction.md``: this is how (3.20a,b) are made rigorous);
 * with ``homothetic=True`` (RMPC2) the rows ``alpha_{l,i} - sigma_l = 0``, i.e.
-  ``alpha_l = sigma_l 1`` (the decision vector then ends with ``sigma_0..sigma_L``).
+  ``alpha_l = sigma_l 1`` (the decision vector then ends with ``sigma_0..sigma_L``), and,
+  as in Lorenzen, Cannon, Allgöwer (2019), the tube centres ``z_1..z_L`` are decision
+  variables (no (3.13)): (3.15b) is written directly for the tube
+  ``X_l = {x : V x <= beta_l}``, ``beta_l = alpha_l + V z_l``, as
+  ``beta_{l+1} >= H^j beta_l + V B^j v_l + w_bar`` (``H^j V = V phi^j``). Tying a
+  homothetic tube's centre to the nominal model would break recursive feasibility: the
+  candidate's centres ``z'_l`` differ from ``z*_{l+1}`` by the one-step prediction
+  error and the scalar ``sigma`` cannot absorb that shift (see
+  :meth:`TubeQP.shifted_candidate` for the candidate that works).
 
 Cost ``J_k = xi' W xi`` with ``xi = (z_0, v) = (x_k, v)`` (problem P): ``v' W_vv v +
 2 x' W_xv v`` plus the constant ``x' W_xx x``.
@@ -127,10 +136,10 @@ class TubeQP:
         # z_0 = x_k
         r = rows(n, 0.0, 0.0, "x0")
         b.block(r, zi(0), eye_n)
-        # (3.13)
+        # (3.13) -- elastic tubes only: the homothetic tubes' centres z_1..z_L are free
         phi0 = d["phis0"][0]
         B0 = problem.system.B0
-        for ell in range(L):
+        for ell in range(0 if homothetic else L):
             r = rows(n, 0.0, 0.0)
             b.block(r, zi(ell + 1), eye_n)
             b.block(r, zi(ell), -phi0, "phi_hat")
@@ -149,6 +158,8 @@ class TubeQP:
             for _j in range(n_slots):
                 r = rows(nv, w_bar, np.inf)
                 b.block(r, ai(ell + 1), np.eye(nv))
+                if homothetic:  # beta_{l+1} = alpha_{l+1} + V z_{l+1}
+                    b.block(r, zi(ell + 1), V)
                 b.block(r, ai(ell), -np.ones((nv, nv)) * 0.0, "Hj")
                 b.block(r, zi(ell), np.zeros((nv, n)), "dphi")
                 if ell < N:
@@ -188,6 +199,7 @@ class TubeQP:
         self._iu = iu
         self.W = W0
         self.x = np.zeros(n)
+        self.theta_hat = np.asarray(d["theta_hat0"], dtype=float).copy()
         self._ampc_loaded: tuple[Any, Any] = (None, None)
         self.set_cost(W0)
 
@@ -220,12 +232,14 @@ class TubeQP:
             raise ValueError(f"{nvtx} vertices for {self.n_slots} slots")
         idx = list(range(nvtx)) + [0] * (self.n_slots - nvtx)
         dphi, dB = [], []
+        # elastic rows are written relative to the nominal model, homothetic rows in
+        # beta = alpha + V z (free centres): theta_hat does not enter them
+        ref_phi = 0.0 if self.homothetic else phi_hat
+        ref_B = 0.0 if self.homothetic else Bh
         for j in range(nvtx):
             Aj, Bj = s.A(verts[j]), s.B(verts[j])
-            dphi.append(V @ (Aj + Bj @ K - phi_hat))
-            dB.append(V @ (Bj - Bh))
-        vals_phi = np.concatenate([(-phi_hat).ravel()] * L)
-        vals_B = np.concatenate([(-Bh).ravel()] * N)
+            dphi.append(V @ (Aj + Bj @ K - ref_phi))
+            dB.append(V @ (Bj - ref_B))
         hj, dp, db = [], [], []
         for ell in range(L):
             for j in idx:
@@ -233,14 +247,80 @@ class TubeQP:
                 dp.append((-dphi[j]).ravel())
                 if ell < N:
                     db.append((-dB[j]).ravel())
-        self.qp.set_parameters(phi_hat=vals_phi, B_hat=vals_B, Hj=np.concatenate(hj),
-                               dphi=np.concatenate(dp), dB=np.concatenate(db))
+        model = {"Hj": np.concatenate(hj), "dphi": np.concatenate(dp),
+                 "dB": np.concatenate(db)}
+        if not self.homothetic:
+            model["phi_hat"] = np.concatenate([(-phi_hat).ravel()] * L)
+            model["B_hat"] = np.concatenate([(-Bh).ravel()] * N)
+        self.theta_hat = np.asarray(theta_hat, dtype=float).copy()
+        self.qp.set_parameters(**model)
 
     # ------------------------------------------------------------------ solve
 
     def solve(self) -> QPSolution:
         """Solve with the current data (the residual is checked by ParametricQP)."""
         return self.qp.solve()
+
+    def shifted_candidate(self, zvec: np.ndarray, x_next: np.ndarray) -> np.ndarray:
+        """The candidate of Theorem 3.1 at ``k + 1`` from the solution ``zvec`` at ``k``.
+
+        Built for the data now loaded (the new ``theta_hat``, vertices, ``H^j``) and the
+        measured ``x_next``, in ``beta_l = alpha_l + V z_l`` (the upper bounds
+        ``V x <= beta_l`` of the tube cross-sections):
+
+        * ``v' = (v*_1, ..., v*_{N-1}, 0)``;
+        * elastic: ``z'`` from ``x_next`` by the new nominal model (3.13),
+          ``beta'_l = beta*_{l+1}`` (``l < L``) -- the same sets ``X_{l|k+1} = X*_{l+1|k}``
+          as in the proof -- and ``beta'_L = gamma 1``;
+        * homothetic: ``z'_0 = x_next``, ``sigma'_0 = 0``; ``(z'_l, sigma'_l) =
+          (z*_{l+1}, sigma*_{l+1})`` for ``0 < l < L``; ``z'_L = 0``, ``sigma'_L = gamma``.
+
+        Why it satisfies the new constraints (no dependence on ``theta_hat``): with
+        ``H(theta)`` affine, every row of (3.15b), ``beta_{l+1} >= H(theta) beta_l +
+        V B(theta) v_l + w_bar``, is affine in ``theta``, so the old rows on the vertices of
+        ``Theta_k`` imply those on any ``Theta_{k+1} subset Theta_k``. ``x_next`` lies in the
+        old first cross-section (``theta*`` in ``Theta_k``), hence ``V x_next <= beta*_1``
+        and, ``H(theta) >= 0``, ``H(theta) V x_next <= H(theta) beta*_1``; (3.15a) at
+        ``l = 0`` follows the same way from ``H >= 0``; the appended ``gamma 1`` satisfies
+        the last tube row because ``max_j ||H^j||_inf gamma + w_bar <= gamma`` (checked at
+        design) and ``0 <= beta*_L <= gamma 1``, and (3.15a) there because
+        ``||H||_inf gamma = 1``.
+        """
+        d = self.problem.design
+        V, gamma = d["V"], float(d["gamma_box"])
+        N, L, n, m = self.N, self.L, self.n, self.m_u
+        old = self.split(np.asarray(zvec, dtype=float))
+        beta = old["alpha"] + old["z"] @ V.T
+        v = np.vstack([old["v"][1:], np.zeros((1, m))])
+        out = np.zeros(self.nz)
+        out[self.iv:self.iz] = v.ravel()
+        z = np.zeros((L + 1, n))
+        z[0] = np.asarray(x_next, dtype=float)
+        if self.homothetic:
+            sigma = np.zeros(L + 1)
+            sig_old = np.asarray(zvec)[self.isg:self.isg + L + 1]
+            z[1:L] = old["z"][2:L + 1]
+            sigma[1:L] = sig_old[2:L + 1]
+            sigma[L] = gamma
+            alpha = np.outer(sigma, np.ones(self.nv))
+            out[self.isg:self.isg + L + 1] = sigma
+        else:
+            s, K = self.problem.system, self.problem.K
+            Bh = s.B(self.theta_hat)
+            phi_hat = s.A(self.theta_hat) + Bh @ K
+            for ell in range(L):
+                z[ell + 1] = phi_hat @ z[ell] + (Bh @ v[ell] if ell < N else 0.0)
+            beta_new = np.vstack([beta[1:], gamma * np.ones((1, self.nv))])
+            alpha = beta_new - z @ V.T
+        out[self.iz:self.ia] = z.ravel()
+        out[self.ia:self.isg] = alpha.ravel()
+        return out
+
+    def constraint_violation(self, zvec: np.ndarray) -> float:
+        """Largest violation of the loaded constraints ``l <= A z <= u`` at ``zvec``."""
+        q = self.qp
+        Az = q.A @ np.asarray(zvec, dtype=float)
+        return float(max(np.max(q.l - Az), np.max(Az - q.u), 0.0))
 
     def split(self, zvec: np.ndarray) -> dict[str, np.ndarray]:
         """``v (N, n_u)``, ``z (L+1, n_x)``, ``alpha (L+1, n_v)`` of a solution vector."""
