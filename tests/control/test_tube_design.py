@@ -127,3 +127,32 @@ def test_pol_of_ellipsoid_contains_it():
     E = Ellipsoid.ball(np.zeros(2), 1.0)
     P = parameter_polytope(E)
     assert np.all(P.contains(E.boundary_points(50, rng=0), tol=1e-9))
+
+
+def test_user_tube_shape_is_checked():
+    """A user V is used when lambda-contractive for every phi(theta^j) and refused with a
+    clear error otherwise; the printed terminal data are computed on demand."""
+    from ampc.models import LinearParametricSystem
+
+    # diagonal-dominant system: the unit box is 0.7-contractive for K = 0
+    s = LinearParametricSystem(np.diag([0.5, 0.3]), (0.05 * np.eye(2), 0.05 * np.ones((2, 2))),
+                               np.array([[1.0], [0.5]]), (np.zeros((2, 1)), np.zeros((2, 1))))
+    F = np.vstack([np.eye(2) / 5, -np.eye(2) / 5, np.zeros((2, 2))])
+    G = np.vstack([np.zeros((4, 1)), [[1.0]], [[-1.0]]])
+    box = np.vstack([np.eye(2), -np.eye(2)])
+    kw = dict(F=F, G=G, theta_set=Polytope.box([-1, -1], [1, 1]), Q=np.eye(2), R=np.eye(1),
+              N=4, K=np.zeros((1, 2)))
+    pb = TubeMPCProblem(s, tube_shape=box, contraction=0.7, **kw)
+    assert np.array_equal(pb.V, box)
+    assert max(float(np.max(H.sum(axis=1))) for H in pb.design["Hj0"]) <= 0.7 + 1e-9
+    assert "Z0" not in dict.keys(pb.design)  # not computed yet
+    assert pb.design["prop32"] is None or pb.design["prop32"].M >= 0
+    assert "Z0" in dict.keys(pb.design)
+    with pytest.raises(ValueError, match="not lambda-contractive"):
+        TubeMPCProblem(s, tube_shape=box, contraction=0.5, **kw)
+    with pytest.raises(ValueError, match="bounded"):
+        TubeMPCProblem(s, tube_shape=np.eye(2), **kw)
+    with pytest.raises(ValueError, match="unbounded"):
+        TubeMPCProblem(s, tube_shape=np.array([[1.0, 0], [-1, 0], [0, 1.0]]), **kw)
+    with pytest.raises(ValueError, match="tube_shape"):
+        TubeMPCProblem(s, tube_shape=np.ones((4, 3)), **kw)

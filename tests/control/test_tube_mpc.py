@@ -24,6 +24,7 @@ from ampc.control import (
 )
 from ampc.errors import InfeasibleProblemError
 from ampc.estimation import FilteredRLSEstimator, PolytopicSetMembership
+from ampc.estimation.base import ParameterEstimate
 from ampc.models import LinearParametricPlant, LinearParametricSystem, ch3_linear_example
 from ampc.sets import Ellipsoid, Polytope
 from ampc.sim import ConstraintSpec, simulate
@@ -181,3 +182,86 @@ def test_random_systems(case):
         res = simulate(plant, c, t * d, 12, estimator=est,
                        constraints=ConstraintSpec(mixed=(F, G)), seed=0)
         check_run(pb, c, res, cost_decrease=W is None)
+
+
+def _random_subset(rng, Theta: Polytope, theta: np.ndarray) -> Polytope:
+    """A random polytope inside ``Theta`` that still contains ``theta``."""
+    lo = np.minimum(theta, theta - rng.uniform(0.05, 0.6, size=theta.size))
+    hi = np.maximum(theta, theta + rng.uniform(0.05, 0.6, size=theta.size))
+    return (Theta & Polytope.box(lo, hi)).minimal()
+
+
+@settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(random_problem())
+def test_shifted_candidate_is_feasible_after_estimate_update(case):
+    """Theorem 3.1's candidate (shift, append the terminal tube) satisfies the new QP's
+    constraints after the set shrinks and the point estimate moves anywhere in it -- for
+    the elastic tubes (Alg. 3.1) and the homothetic tubes with free centres (RMPC2)."""
+    system, rng, wbar = case
+    F = np.vstack([np.eye(2) / 5, -np.eye(2) / 5, np.zeros((2, 2))])
+    G = np.vstack([np.zeros((4, 1)), [[1.0]], [[-1.0]]])
+    Theta0 = Polytope.box([-1, -1], [1, 1])
+    W = None if wbar == 0 else Polytope.box(-wbar * np.ones(2), wbar * np.ones(2))
+    try:
+        pb = TubeMPCProblem(system, F=F, G=G, theta_set=Theta0, Q=np.eye(2), R=np.eye(1),
+                            N=4, disturbance_set=W, terminal_steps=1)
+    except (ValueError, InfeasibleProblemError):
+        assume(False)
+    assume(pb.design["affine"] is not None)
+    theta = rng.uniform(-0.95, 0.95, size=2)
+    for ctrl in (AdaptiveElasticTubeMPC(pb), HomotheticTubeMPC(pb)):
+        d = rng.normal(size=2)
+        t = 4.0
+        while t > 1e-3 and not ctrl.is_feasible(t * d):
+            t *= 0.7
+        assume(t > 1e-3)
+        x = 0.98 * t * d
+        ctrl.reset(x)
+        S = ctrl.data["set"]
+        checked = 0
+        for k in range(4):
+            est = ParameterEstimate(theta_hat=rng.uniform(-1, 1, size=2), set=S)
+            act = ctrl.act(x, k, est)
+            assert act.info.status is SolveStatus.OPTIMAL, ctrl.name
+            z_prev = ctrl._z_prev
+            w = np.zeros(2) if W is None else rng.uniform(-wbar, wbar, size=2)
+            x = system.step(x, act.inputs[0], theta) + w
+            # the estimator's update: a smaller set around theta*, theta_hat anywhere in it
+            S = _random_subset(rng, S, theta)
+            verts = S.vertices
+            th_hat = verts[rng.integers(len(verts))]
+            changed = ctrl._take_estimate(ParameterEstimate(theta_hat=th_hat, set=S), k + 1)
+            ctrl._load(ctrl.qp, ctrl.data)
+            ctrl.qp.set_state(x)
+            cand = ctrl.qp.shifted_candidate(z_prev, x)
+            viol = ctrl.qp.constraint_violation(cand)
+            assert viol <= 1e-8 * max(1.0, float(np.max(np.abs(cand)))), (ctrl.name, k, viol)
+            checked += changed
+            S = ctrl.data["set"]
+        assert checked > 0  # the candidate was checked against at least one new set
+
+
+def test_terminal_update_modes_keep_theorems_3_1_and_3_2():
+    """``terminal_update="on_shrink"``/``"never"`` (W_k kept while the set shrinks) keep
+    recursive feasibility, the constraints and the cost decrease of Theorem 3.2; fewer
+    LMI solves than ``"every_step"``."""
+    ex, pb, _ = example()
+    F, G = ex.mixed_constraints
+    solves = {}
+    for mode in ("every_step", "on_shrink", "never"):
+        for seed in (0, 1):
+            rng = np.random.default_rng(seed)
+            theta = 0.9 * rng.uniform(-0.7, 0.7, size=2)
+            c = AdaptiveElasticTubeMPC(pb, terminal_update=mode, shrink_threshold=0.3)
+            plant = LinearParametricPlant(ex.system, theta_true=theta)
+            res = simulate(plant, c, ex.x0, 15, estimator=estimator_for(ex, pb),
+                           constraints=ConstraintSpec(mixed=(F, G)), seed=seed)
+            check_run(pb, c, res, cost_decrease=True)
+            solves[mode, seed] = c.n_terminal_solves
+    for seed in (0, 1):
+        assert solves["never", seed] == 0
+        assert 0 < solves["on_shrink", seed] < solves["every_step", seed]
+    with pytest.raises(ValueError, match="terminal_update"):
+        AdaptiveElasticTubeMPC(pb, terminal_update="sometimes")
+    with pytest.raises(ValueError, match="shrink_threshold"):
+        AdaptiveElasticTubeMPC(pb, terminal_update="on_shrink", shrink_threshold=1.5)
