@@ -7,12 +7,17 @@ over closed loops of ``STEPS`` steps; median and 95th percentile in ms.
 
 Cases
 
-* the Sec. 3.5 system, four controllers, ``N = 10, 20, 40`` (default QP solver);
+* the Sec. 3.5 system, ``N = 10, 20, 40`` (default QP solver): Alg. 3.1 (Lemma 3.2's LMI
+  whenever the set changed; ``N = 10`` only: at ``N = 40`` one LMI takes > 60 s), Alg. 3.1
+  with ``terminal_update="on_shrink"`` (the LMI only when the set's width halved),
+  Remark 3.4, RMPC1, RMPC2; the offline design time per ``N`` (dominated by ``W_0``);
 * Alg. 3.1 at ``N = 10`` with every QP backend of :data:`ampc.control.ocp.QP_SOLVERS`
   (failures, i.e. solutions over the 1e-7 residual, are counted);
-* random systems with ``n_x = 2, 4`` and ``n_theta = 2, 4`` (``N = 10``, Alg. 3.1 and
-  RMPC1), skipped with the reason when the offline design fails or exceeds
-  ``DESIGN_BUDGET_S``; ``n_x = 8`` is reported as skipped (see ``RANDOM_NX``);
+* random systems (:func:`random_system`) with ``n_x = 2, 4, 8`` and ``n_theta = 2, 4``
+  (``N = 10``, ``K = 0``), with the maximal lambda-contractive tube shape (``n_x <= 4``;
+  see ``MAXIMAL_SHAPE_SKIP``) and with the user-given low-complexity shape of
+  :func:`ampc.control.tube.design.low_complexity_tube_shape`; every controller
+  (Alg. 3.1 every step only for ``n_x <= 4``); a failed design is reported with its reason;
 * the same-run baseline: Alg. 3.1's QP at ``N = 10`` written in CVXPY with parameters
   (nominal model, vertex blocks, ``x_k``, the Cholesky factor of ``W``) re-parametrised
   and solved (Clarabel) at every step of the same loop.
@@ -38,6 +43,7 @@ from ampc.control import (
     TubeMPCProblem,
 )
 from ampc.control.ocp import DEFAULT_QP_SOLVER, QP_SOLVERS
+from ampc.control.tube.design import low_complexity_tube_shape
 from ampc.estimation import FilteredRLSEstimator
 from ampc.models import LinearParametricSystem, ch3_linear_example
 from ampc.sets import Ellipsoid, Polytope
@@ -48,9 +54,16 @@ SOLVER_BUDGET_S = 30.0  # per backend: a slow one is measured on fewer steps
 #: Wall-time cap of a closed loop at N = 20, 40 (Alg. 3.1's LMI grows with N: the first
 #: steps, where the set changes, may then be all that is measured -- "steps" says so).
 CASE_BUDGET_S = 60.0
-#: State dimensions of the random systems (n_x = 8 is listed as skipped: the maximal
-#: lambda-contractive polytope in 8-D was not computed within the time budget).
-RANDOM_NX = (2, 4)
+#: State dimensions of the random systems.
+RANDOM_NX = (2, 4, 8)
+#: Scale of the random A_i, B_i (the low-complexity shape must absorb them in 8-D).
+PERTURBATION = 0.01
+#: The maximal lambda-contractive shape is computed up to this n_x (in 8-D it had 846
+#: facets after 73 s on one random system: problem P would have ~10^5 rows).
+MAXIMAL_SHAPE_MAX_NX = 4
+MAXIMAL_SHAPE_SKIP = ("maximal lambda-contractive polytope in 8-D: 846 facets, 73 s in a "
+                      "trial run (problem P would have ~10^5 tube rows); the "
+                      "low-complexity shape is timed instead")
 #: Backends not timed, with the reason (a single solve cannot be interrupted).
 SKIP_SOLVERS = {"highs": "one solve of this QP (~700 rows) ran for > 4 min in a trial run"}
 warnings.filterwarnings("ignore")
@@ -150,15 +163,25 @@ def thesis_cases(out):
 
     record = []
     for N in (10, 20, 40):
+        t_design = time.perf_counter()
         pb = TubeMPCProblem(ex.system, F=F, G=G, theta_set=T0, Q=ex.Q, R=ex.R, N=N, K=ex.K,
                             terminal_steps=0)
-        for ctrl in (AdaptiveElasticTubeMPC(pb), AdaptiveElasticTubeMPC(pb, simplified=True),
+        design_s = time.perf_counter() - t_design
+        print(f"thesis N = {N}: design {design_s:.1f} s (W_0: Lemma 3.2 LMI)", flush=True)
+        out[f"thesis_design_N{N}"] = {"design_s": design_s}
+        for ctrl in (AdaptiveElasticTubeMPC(pb),
+                     AdaptiveElasticTubeMPC(pb, terminal_update="on_shrink",
+                                            name="Alg3.1_on_shrink"),
+                     AdaptiveElasticTubeMPC(pb, simplified=True),
                      ElasticTubeMPC(pb), HomotheticTubeMPC(pb)):
+            if N > 10 and ctrl.name == "Alg3.1":
+                continue  # one LMI per step at N = 40 is > 60 s: see Alg3.1_on_shrink
             rec = record if (N == 10 and ctrl.name == "Alg3.1") else None
             t, f = closed_loop(ex.system, ctrl, ex.theta_true, ex.x0, est(), record=rec,
                                budget_s=None if N == 10 else CASE_BUDGET_S)
             key = f"thesis_{ctrl.name}_N{N}"
-            out[key] = {**_stats(t), "failures": f, "steps": len(t)}
+            out[key] = {**_stats(t), "failures": f, "steps": len(t),
+                        "lmi_solves": int(getattr(ctrl, "n_terminal_solves", 0))}
             print(f"{key:32s} median {out[key]['median_ms']:7.2f} ms  p95 "
                   f"{out[key]['p95_ms']:7.2f} ms  failures {f}", flush=True)
         if N == 10:
@@ -179,46 +202,76 @@ def thesis_cases(out):
                   f" ms", flush=True)
 
 
+def random_system(n_x: int, n_th: int, rng: np.random.Generator) -> LinearParametricSystem:
+    """A random stable system with a well-conditioned eigenbasis: ``A0 = Q D Q'`` (``Q``
+    orthogonal, ``D`` block-diagonal with real eigenvalues in (-0.7, 0.7) and rotation
+    blocks of modulus 0.3-0.7), ``B0`` Gaussian, ``A_i, B_i`` of scale ``PERTURBATION``."""
+    Qo = np.linalg.qr(rng.normal(size=(n_x, n_x)))[0]
+    D = np.zeros((n_x, n_x))
+    i = 0
+    while i < n_x:
+        if i + 1 < n_x and rng.uniform() < 0.5:
+            r, a = rng.uniform(0.3, 0.7), rng.uniform(0, np.pi)
+            D[i:i + 2, i:i + 2] = r * np.array([[np.cos(a), -np.sin(a)],
+                                                 [np.sin(a), np.cos(a)]])
+            i += 2
+        else:
+            D[i, i] = rng.uniform(-0.7, 0.7)
+            i += 1
+    A0 = Qo @ D @ Qo.T
+    B0 = rng.normal(size=(n_x, 1))
+    As = tuple(PERTURBATION * rng.normal(size=(n_x, n_x)) for _ in range(n_th))
+    Bs = tuple(PERTURBATION * rng.normal(size=(n_x, 1)) for _ in range(n_th))
+    return LinearParametricSystem(A0, As, B0, Bs)
+
+
 def random_cases(out, skipped):
-    skipped.update({f"random_nx8_nth{p}": "not run: 8-D lambda-contractive tube shape "
-                    "exceeds the time budget of this benchmark" for p in (2, 4)})
     for n_x in RANDOM_NX:
         for n_th in (2, 4):
             rng = np.random.default_rng(100 * n_x + n_th)
-            A0 = rng.normal(size=(n_x, n_x))
-            A0 *= 0.8 / np.max(np.abs(np.linalg.eigvals(A0)))
-            B0 = rng.normal(size=(n_x, 1))
-            As = tuple(0.03 * rng.normal(size=(n_x, n_x)) for _ in range(n_th))
-            Bs = tuple(0.03 * rng.normal(size=(n_x, 1)) for _ in range(n_th))
-            s = LinearParametricSystem(A0, As, B0, Bs)
+            s = random_system(n_x, n_th, rng)
             F = np.vstack([np.eye(n_x) / 5, -np.eye(n_x) / 5, np.zeros((2, n_x))])
             G = np.vstack([np.zeros((2 * n_x, 1)), [[1.0]], [[-1.0]]])
             T0 = Polytope.box(-np.ones(n_th), np.ones(n_th))
-            key = f"random_nx{n_x}_nth{n_th}"
-            t0 = time.perf_counter()
-            try:
-                pb = TubeMPCProblem(s, F=F, G=G, theta_set=T0, Q=np.eye(n_x), R=np.eye(1),
-                                    N=10, terminal_steps=0)
-            except Exception as exc:  # report, do not hide
-                skipped[key] = f"design failed: {type(exc).__name__}: {exc}"[:200]
-                print(key, skipped[key], flush=True)
-                continue
-            design_s = time.perf_counter() - t0
-            if design_s > DESIGN_BUDGET_S:
-                skipped[key] = f"design took {design_s:.0f} s"
             theta = rng.uniform(-1, 1, size=n_th)
-            for ctrl in (AdaptiveElasticTubeMPC(pb), ElasticTubeMPC(pb)):
-                x0 = 0.3 * rng.normal(size=n_x)
-                while not ctrl.is_feasible(x0):
-                    x0 *= 0.5
-                est = FilteredRLSEstimator(s, T0, lam=0.7, Gamma0=0.5, eps_x=1e-3,
-                                           eps_r=1e-3)
-                t, f = closed_loop(s, ctrl, theta, x0, est, budget_s=CASE_BUDGET_S)
-                k2 = f"{key}_{ctrl.name}_N10"
-                out[k2] = {**_stats(t), "failures": f, "n_v": int(pb.V.shape[0]),
-                           "design_s": design_s}
-                print(f"{k2:32s} median {out[k2]['median_ms']:7.2f} ms  p95 "
-                      f"{out[k2]['p95_ms']:7.2f} ms  n_v {pb.V.shape[0]}", flush=True)
+            x_dir = rng.normal(size=n_x)
+            for shape in ("maximal", "low_complexity"):
+                key = f"random_nx{n_x}_nth{n_th}_{shape}"
+                if shape == "maximal" and n_x > MAXIMAL_SHAPE_MAX_NX:
+                    skipped[key] = MAXIMAL_SHAPE_SKIP
+                    print(key, "skipped:", skipped[key], flush=True)
+                    continue
+                V = None if shape == "maximal" else low_complexity_tube_shape(s.A0)
+                t0 = time.perf_counter()
+                try:
+                    pb = TubeMPCProblem(s, F=F, G=G, theta_set=T0, Q=np.eye(n_x), R=np.eye(1),
+                                        N=10, K=np.zeros((1, n_x)), terminal_steps=0,
+                                        tube_shape=V)
+                except Exception as exc:  # report, do not hide
+                    skipped[key] = f"design failed: {type(exc).__name__}: {exc}"[:200]
+                    print(key, skipped[key], flush=True)
+                    continue
+                design_s = time.perf_counter() - t0
+                ctrls = [AdaptiveElasticTubeMPC(pb, terminal_update="on_shrink",
+                                                name="Alg3.1_on_shrink"),
+                         AdaptiveElasticTubeMPC(pb, simplified=True), ElasticTubeMPC(pb),
+                         HomotheticTubeMPC(pb)]
+                if n_x <= 4:
+                    ctrls.insert(0, AdaptiveElasticTubeMPC(pb))
+                for ctrl in ctrls:
+                    x0 = 2.0 * x_dir
+                    while not ctrl.is_feasible(x0):
+                        x0 *= 0.7
+                    est = FilteredRLSEstimator(s, T0, lam=0.7, Gamma0=0.5, eps_x=1e-3,
+                                               eps_r=1e-3)
+                    t, f = closed_loop(s, ctrl, theta, x0, est, budget_s=CASE_BUDGET_S)
+                    k2 = f"{key}_{ctrl.name}_N10"
+                    out[k2] = {**_stats(t), "failures": f, "steps": len(t),
+                               "n_v": int(pb.V.shape[0]), "design_s": design_s,
+                               "lmi_solves": int(getattr(ctrl, "n_terminal_solves", 0))}
+                    print(f"{k2:48s} median {out[k2]['median_ms']:8.2f} ms  p95 "
+                          f"{out[k2]['p95_ms']:8.2f} ms  n_v {pb.V.shape[0]:3d}  LMI "
+                          f"{out[k2]['lmi_solves']}  design {design_s:.1f} s", flush=True)
 
 
 def main() -> None:

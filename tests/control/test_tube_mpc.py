@@ -135,6 +135,10 @@ def test_missing_estimate_and_infeasible_start_raise():
         alg.reset(np.array([30.0, -30.0]))
     with pytest.raises(ValueError, match="x must"):
         alg.is_feasible([1.0, 2.0, 3.0])
+    with pytest.raises(ValueError, match="x0 must"):
+        alg.reset(np.zeros(3))
+    with pytest.raises(ValueError, match="x0 must"):
+        alg.reset([np.nan, 0.0])
 
 
 @st.composite

@@ -156,3 +156,23 @@ def test_bad_inputs():
     est = FilteredRLSEstimator(ex.system, B)
     with pytest.raises(ValueError, match="x_prev"):
         est.update(np.zeros(3), np.zeros((1, 1)), np.zeros(2))
+
+
+def test_theta_star_outside_theta0_is_a_clear_error():
+    """Lemma 3.1 assumes theta* in Theta_0: with theta* outside, the set update empties
+    Theta_bar and the estimator raises, naming the assumption (no silent wrong set)."""
+    from ampc.errors import EmptySetError
+
+    ex = ch3_linear_example()
+    s = ex.system
+    est = FilteredRLSEstimator(s, Ellipsoid.ball(np.zeros(2), 1.0), lam=ex.lam,
+                               Gamma0=ex.Gamma0)
+    theta_out = np.array([2.5, -2.0])  # ||theta*|| = 3.2 > 1
+    rng = np.random.default_rng(0)
+    x = np.array([1.0, -1.0])
+    with pytest.raises(EmptySetError, match="theta\\* is not in Theta_0"):
+        for _ in range(60):
+            u = rng.uniform(-1, 1, size=1)
+            x_next = s.step(x, u, theta_out)
+            est.update(x, u[None, :], x_next)
+            x = x_next

@@ -149,6 +149,9 @@ class TubeMPC(Controller):
             needs a feasible start).
         """
         x0 = np.asarray(x0, dtype=float).ravel()
+        if x0.shape != (self.n_x,) or not np.all(np.isfinite(x0)):
+            raise ValueError(f"{self.name}: x0 must be a finite vector of length {self.n_x}, "
+                             f"got shape {np.shape(x0)}")
         if np.any(x0) and not self.is_feasible(x0):
             raise InfeasibleProblemError(
                 f"{self.name}: x0 = {np.array2string(x0, precision=4)} is infeasible for "

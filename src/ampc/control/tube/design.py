@@ -51,6 +51,7 @@ __all__ = [
     "TubeMPCProblem",
     "affine_multiplier",
     "check_tube_shape",
+    "low_complexity_tube_shape",
     "cost_matrix",
     "parameter_polytope",
     "proposition_3_2",
@@ -90,6 +91,51 @@ def tube_shape(phi_vertices: list[np.ndarray], FK: np.ndarray, lam: float) -> np
                      np.concatenate([np.ones(FK.shape[0]), r * np.ones(2 * n)]))
     S = contractive_polytope(phi_vertices, lam, X)
     return tube_shape_matrix(S)
+
+
+def low_complexity_tube_shape(phi: Any, n_sides: int = 8) -> np.ndarray:
+    """A low-complexity tube shape from the real eigen-decomposition of ``phi``.
+
+    In the coordinates ``y = T x`` of a real eigenbasis of ``phi`` (real eigenvalues: one
+    coordinate, a complex pair ``r e^{+-i a}``: a rotation-scaling block on two), ``S`` is
+    the product of intervals ``|y_i| <= 1`` and regular ``n_sides``-gons, one per complex
+    pair. For ``phi`` itself, ``S`` is contracted by ``max(|lambda_real|,
+    r / cos(pi / n_sides))``; for a parameter family around ``phi`` the margin must absorb
+    the perturbations in these coordinates -- :func:`check_tube_shape` (run by
+    :class:`TubeMPCProblem`) decides. ``n_v = 2 n_real + n_sides n_pairs``.
+    """
+    M = as_matrix("phi", phi)
+    if M.shape[0] != M.shape[1]:
+        raise ValueError(f"phi must be square, got shape {M.shape}")
+    n_sides = as_int("n_sides", n_sides, minimum=3)
+    w, S = np.linalg.eig(M)
+    n = M.shape[0]
+    done = np.zeros(n, dtype=bool)
+    cols: list[np.ndarray] = []
+    blocks: list[int] = []
+    for i in range(n):
+        if done[i]:
+            continue
+        done[i] = True
+        if abs(w[i].imag) <= 1e-10 * max(1.0, abs(w[i])):
+            cols.append(S[:, i].real)
+            blocks.append(1)
+        else:
+            j = int(np.argmin(np.where(done, np.inf, np.abs(w - np.conj(w[i])))))
+            done[j] = True
+            cols += [S[:, i].real, S[:, i].imag]
+            blocks.append(2)
+    T = np.linalg.inv(np.column_stack(cols))
+    rows: list[np.ndarray] = []
+    r = 0
+    ang = 2.0 * np.pi * np.arange(n_sides) / n_sides
+    for b in blocks:
+        if b == 1:
+            rows += [T[r], -T[r]]
+        else:
+            rows += [np.cos(a) * T[r] + np.sin(a) * T[r + 1] for a in ang]
+        r += b
+    return np.array(rows)
 
 
 def check_tube_shape(V: Any, phi_vertices: list[np.ndarray], lam: float) -> np.ndarray:
