@@ -18,6 +18,9 @@ Cases
   see ``MAXIMAL_SHAPE_SKIP``) and with the user-given low-complexity shape of
   :func:`ampc.control.tube.design.low_complexity_tube_shape`; every controller
   (Alg. 3.1 every step only for ``n_x <= 4``); a failed design is reported with its reason;
+* the largest random case (``SOLVER_SWEEP_CASE``) with every QP backend and against its own
+  CVXPY baseline (``ratio_vs_cvxpy_<case>`` per backend): at ``n_x = 8`` the dense DAQP
+  update (re-factorisation whenever the set changes) dominates a step;
 * the same-run baseline: Alg. 3.1's QP at ``N = 10`` written in CVXPY with parameters
   (nominal model, vertex blocks, ``x_k``, the Cholesky factor of ``W``) re-parametrised
   and solved (Clarabel) at every step of the same loop.
@@ -64,6 +67,8 @@ MAXIMAL_SHAPE_MAX_NX = 4
 MAXIMAL_SHAPE_SKIP = ("maximal lambda-contractive polytope in 8-D: 846 facets, 73 s in a "
                       "trial run (problem P would have ~10^5 tube rows); the "
                       "low-complexity shape is timed instead")
+#: The random case timed with every QP backend and against CVXPY.
+SOLVER_SWEEP_CASE = (8, 2, "low_complexity")
 #: Backends not timed, with the reason (a single solve cannot be interrupted).
 SKIP_SOLVERS = {"highs": "one solve of this QP (~700 rows) ran for > 4 min in a trial run"}
 warnings.filterwarnings("ignore")
@@ -258,13 +263,22 @@ def random_cases(out, skipped):
                          HomotheticTubeMPC(pb)]
                 if n_x <= 4:
                     ctrls.insert(0, AdaptiveElasticTubeMPC(pb))
+                sweep = (n_x, n_th, shape) == SOLVER_SWEEP_CASE
+                if sweep:  # every QP backend on the largest case (Alg. 3.1, on_shrink)
+                    ctrls += [AdaptiveElasticTubeMPC(pb, terminal_update="on_shrink",
+                                                     solver=b, name=f"Alg3.1_on_shrink_{b}")
+                              for b in QP_SOLVERS if b not in SKIP_SOLVERS]
+                record = []
                 for ctrl in ctrls:
                     x0 = 2.0 * x_dir
                     while not ctrl.is_feasible(x0):
                         x0 *= 0.7
                     est = FilteredRLSEstimator(s, T0, lam=0.7, Gamma0=0.5, eps_x=1e-3,
                                                eps_r=1e-3)
-                    t, f = closed_loop(s, ctrl, theta, x0, est, budget_s=CASE_BUDGET_S)
+                    rec = record if sweep and ctrl.name == "Alg3.1_on_shrink" else None
+                    t, f = closed_loop(s, ctrl, theta, x0, est, record=rec,
+                                       budget_s=CASE_BUDGET_S if not sweep else
+                                       SOLVER_BUDGET_S)
                     k2 = f"{key}_{ctrl.name}_N10"
                     out[k2] = {**_stats(t), "failures": f, "steps": len(t),
                                "n_v": int(pb.V.shape[0]), "design_s": design_s,
@@ -272,6 +286,11 @@ def random_cases(out, skipped):
                     print(f"{k2:48s} median {out[k2]['median_ms']:8.2f} ms  p95 "
                           f"{out[k2]['p95_ms']:8.2f} ms  n_v {pb.V.shape[0]:3d}  LMI "
                           f"{out[k2]['lmi_solves']}  design {design_s:.1f} s", flush=True)
+                if sweep:
+                    tc = cvxpy_baseline(pb, record)
+                    out[f"cvxpy_{key}_N10"] = _stats(tc)
+                    print(f"cvxpy_{key}_N10 median {out[f'cvxpy_{key}_N10']['median_ms']:8.2f}"
+                          " ms", flush=True)
 
 
 def main() -> None:
@@ -280,8 +299,14 @@ def main() -> None:
     thesis_cases(out)
     random_cases(out, skipped)
     ratio = out["thesis_Alg3.1_N10"]["median_ms"] / out["cvxpy_Alg3.1_N10"]["median_ms"]
+    big = "random_nx{}_nth{}_{}".format(*SOLVER_SWEEP_CASE)
+    ratios_big = {b: out[f"{big}_Alg3.1_on_shrink_{b}_N10"]["median_ms"]
+                  / out[f"cvxpy_{big}_N10"]["median_ms"]
+                  for b in QP_SOLVERS if f"{big}_Alg3.1_on_shrink_{b}_N10" in out
+                  and f"cvxpy_{big}_N10" in out}
     print(json.dumps({"default_solver": DEFAULT_QP_SOLVER, "steps": STEPS, "cases": out,
-                      "skipped": skipped, "ratio_vs_cvxpy": ratio}))
+                      "skipped": skipped, "ratio_vs_cvxpy": ratio,
+                      f"ratio_vs_cvxpy_{big}": ratios_big}))
 
 
 if __name__ == "__main__":
