@@ -9,7 +9,8 @@ Cases
 
 * the Sec. 3.5 system, ``N = 10, 20, 40`` (default QP solver): Alg. 3.1 (Lemma 3.2's LMI
   whenever the set changed; ``N = 10`` only: at ``N = 40`` one LMI takes > 60 s), Alg. 3.1
-  with ``terminal_update="on_shrink"`` (the LMI only when the set's width halved),
+  with ``terminal_update = set_update = "on_shrink"`` ("Alg3.1_on_shrink": the set, and
+  with it the QP data and the LMI, taken up only when the set's width halved),
   Remark 3.4, RMPC1, RMPC2; the offline design time per ``N`` (dominated by ``W_0``);
 * Alg. 3.1 at ``N = 10`` with every QP backend of :data:`ampc.control.ocp.QP_SOLVERS`
   (failures, i.e. solutions over the 1e-7 residual, are counted);
@@ -72,6 +73,12 @@ SOLVER_SWEEP_CASE = (8, 2, "low_complexity")
 #: Backends not timed, with the reason (a single solve cannot be interrupted).
 SKIP_SOLVERS = {"highs": "one solve of this QP (~700 rows) ran for > 4 min in a trial run"}
 warnings.filterwarnings("ignore")
+
+
+def alg31_on_shrink(pb, *, solver=DEFAULT_QP_SOLVER, name="Alg3.1_on_shrink"):
+    """Alg. 3.1 taking up the set (and re-solving Lemma 3.2) only when its width halved."""
+    return AdaptiveElasticTubeMPC(pb, terminal_update="on_shrink", set_update="on_shrink",
+                                  solver=solver, name=name)
 
 
 def _stats(t: list[float]) -> dict[str, float]:
@@ -175,8 +182,7 @@ def thesis_cases(out):
         print(f"thesis N = {N}: design {design_s:.1f} s (W_0: Lemma 3.2 LMI)", flush=True)
         out[f"thesis_design_N{N}"] = {"design_s": design_s}
         for ctrl in (AdaptiveElasticTubeMPC(pb),
-                     AdaptiveElasticTubeMPC(pb, terminal_update="on_shrink",
-                                            name="Alg3.1_on_shrink"),
+                     alg31_on_shrink(pb),
                      AdaptiveElasticTubeMPC(pb, simplified=True),
                      ElasticTubeMPC(pb), HomotheticTubeMPC(pb)):
             if N > 10 and ctrl.name == "Alg3.1":
@@ -257,16 +263,15 @@ def random_cases(out, skipped):
                     print(key, skipped[key], flush=True)
                     continue
                 design_s = time.perf_counter() - t0
-                ctrls = [AdaptiveElasticTubeMPC(pb, terminal_update="on_shrink",
-                                                name="Alg3.1_on_shrink"),
+                ctrls = [alg31_on_shrink(pb),
                          AdaptiveElasticTubeMPC(pb, simplified=True), ElasticTubeMPC(pb),
                          HomotheticTubeMPC(pb)]
                 if n_x <= 4:
                     ctrls.insert(0, AdaptiveElasticTubeMPC(pb))
                 sweep = (n_x, n_th, shape) == SOLVER_SWEEP_CASE
                 if sweep:  # every QP backend on the largest case (Alg. 3.1, on_shrink)
-                    ctrls += [AdaptiveElasticTubeMPC(pb, terminal_update="on_shrink",
-                                                     solver=b, name=f"Alg3.1_on_shrink_{b}")
+                    ctrls += [alg31_on_shrink(pb, solver=b,
+                                              name=f"Alg3.1_on_shrink_{b}")
                               for b in QP_SOLVERS if b not in SKIP_SOLVERS]
                 record = []
                 for ctrl in ctrls:

@@ -269,3 +269,26 @@ def test_terminal_update_modes_keep_theorems_3_1_and_3_2():
         AdaptiveElasticTubeMPC(pb, terminal_update="sometimes")
     with pytest.raises(ValueError, match="shrink_threshold"):
         AdaptiveElasticTubeMPC(pb, terminal_update="on_shrink", shrink_threshold=1.5)
+
+
+def test_set_update_on_shrink_keeps_the_guarantees():
+    """``set_update="on_shrink"`` takes up the estimator's set only after it shrank by the
+    threshold: fewer set changes, and still no violation, no failed solve, theta* in every
+    set used, sets never growing, the cost decrease of Theorem 3.2."""
+    ex, pb, _ = example()
+    F, G = ex.mixed_constraints
+    for make in (lambda m: AdaptiveElasticTubeMPC(pb, set_update=m, shrink_threshold=0.3),
+                 lambda m: HomotheticTubeMPC(pb, set_update=m, shrink_threshold=0.3)):
+        n_sets = {}
+        for mode in ("every_step", "on_shrink"):
+            c = make(mode)
+            plant = LinearParametricPlant(ex.system, theta_true=ex.theta_true)
+            res = simulate(plant, c, ex.x0, 15, estimator=estimator_for(ex, pb),
+                           constraints=ConstraintSpec(mixed=(F, G)), seed=0)
+            check_run(pb, c, res, cost_decrease=True)
+            for S in c.set_history:
+                assert S.contains(ex.theta_true, tol=1e-9)
+            n_sets[mode] = len(c.set_history)
+        assert 1 < n_sets["on_shrink"] < n_sets["every_step"], n_sets
+    with pytest.raises(ValueError, match="set_update"):
+        HomotheticTubeMPC(pb, set_update="never")

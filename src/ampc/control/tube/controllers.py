@@ -56,6 +56,12 @@ def _vertices(P: Polytope) -> np.ndarray | None:
     return V if V.ndim == 2 and V.shape[0] > 0 else None
 
 
+#: Modes of ``set_update`` (:class:`TubeMPC`) and ``terminal_update``
+#: (:class:`AdaptiveElasticTubeMPC`).
+SET_UPDATES = ("every_step", "on_shrink")
+TERMINAL_UPDATES = ("every_step", "on_shrink", "never")
+
+
 def _width(vertices: np.ndarray) -> float:
     """Size of a parameter polytope for ``terminal_update="on_shrink"``: its largest
     coordinate width (the infinity-norm diameter of its vertex set)."""
@@ -95,17 +101,35 @@ class TubeMPC(Controller):
         is not taken up; the previous, larger set is kept).
     solver
         QP backend (one of :data:`ampc.control.ocp.QP_SOLVERS`).
+    set_update
+        When the estimator's set is taken up: ``"every_step"`` (default, Algorithm 3.1 as
+        printed) or ``"on_shrink"`` -- only when its largest coordinate width fell to
+        ``1 - shrink_threshold`` of the width of the set in use (and ``theta_hat`` with
+        it). Every taken-up set contains ``theta*`` and the sets in use never grow, so
+        Theorems 3.1 and 3.2 hold as in their case (2) (the estimate frozen between
+        take-ups); the QP data -- and a dense solver's factorisation -- change only at a
+        take-up. The price is slower adaptation.
+    shrink_threshold
+        Relative shrink of ``"on_shrink"`` (also ``terminal_update``), in ``(0, 1)``.
     name
         Name in tables.
     """
 
     def __init__(self, problem: TubeMPCProblem, *, uses_estimate: bool, adaptive_cost: bool,
                  homothetic: bool, extra_slots: int = 4, solver: str = DEFAULT_QP_SOLVER,
+                 set_update: str = "every_step", shrink_threshold: float = 0.5,
                  name: str = "tube MPC") -> None:
         if not isinstance(problem, TubeMPCProblem):
             raise TypeError(f"problem must be a TubeMPCProblem, got {type(problem).__name__}")
         if solver not in QP_SOLVERS:
             raise ValueError(f"solver must be one of {QP_SOLVERS}, got {solver!r}")
+        if set_update not in SET_UPDATES:
+            raise ValueError(f"set_update must be one of {SET_UPDATES}, got {set_update!r}")
+        thr = as_scalar("shrink_threshold", shrink_threshold, positive=True)
+        if thr >= 1.0:
+            raise ValueError(f"shrink_threshold must lie in (0, 1), got {thr}")
+        self.set_update = set_update
+        self.shrink_threshold = thr
         self.problem = problem
         self.n_x, self.n_u = problem.n_x, problem.n_u
         self.name = name
@@ -166,6 +190,7 @@ class TubeMPC(Controller):
         #: LMI solves of Lemma 3.2 since the last reset, and the width of the set then
         self.n_terminal_solves = 0
         self._terminal_size = _width(self.data["vertices"])
+        self._set_size = self._terminal_size
 
     def _terminal_due(self, vertices: np.ndarray) -> bool:
         """Whether Lemma 3.2's LMI is re-solved for the new set (see ``terminal_update``)."""
@@ -202,11 +227,15 @@ class TubeMPC(Controller):
         if V is not None and not np.all(S_old.contains(V, tol=1e-10)):
             V = _vertices(S_new & S_old)
             S_new = S_new & S_old
+        if (V is not None and self.set_update == "on_shrink"
+                and _width(V) > (1.0 - self.shrink_threshold) * self._set_size):
+            return False  # keep the (larger) set in use and its theta_hat
         if V is not None and V.shape[0] <= self._n_slots and not (
             V.shape == self.data["vertices"].shape
             and np.allclose(V, self.data["vertices"], atol=1e-12)
         ):
             self.data["set"], self.data["vertices"] = S_new, V
+            self._set_size = _width(V)
             self.data["Hj"] = self.problem.multipliers(V)
             changed = True
             if self.adaptive_cost and self._terminal_due(V):
@@ -341,12 +370,13 @@ class HomotheticTubeMPC(TubeMPC):
     """RMPC2: homothetic tubes with the estimator's point estimate and set (Lorenzen 2019)."""
 
     def __init__(self, problem: TubeMPCProblem, *, solver: str = DEFAULT_QP_SOLVER,
-                 extra_slots: int = 4, name: str = "RMPC2") -> None:
+                 extra_slots: int = 4, set_update: str = "every_step",
+                 shrink_threshold: float = 0.5, name: str = "RMPC2") -> None:
         super().__init__(problem, uses_estimate=True, adaptive_cost=False, homothetic=True,
-                         extra_slots=extra_slots, solver=solver, name=name)
+                         extra_slots=extra_slots, solver=solver, set_update=set_update,
+                         shrink_threshold=shrink_threshold, name=name)
 
 
-TERMINAL_UPDATES = ("every_step", "on_shrink", "never")
 
 
 class AdaptiveElasticTubeMPC(TubeMPC):
@@ -375,23 +405,20 @@ class AdaptiveElasticTubeMPC(TubeMPC):
         Theorem 3.1 (the QP's constraints do not involve ``W``) and the cost decrease of
         Theorem 3.2 (which needs (3.22) at ``theta*`` and (3.23)) hold unchanged. A re-solve
         only lowers the bound (``W_{k+1} <= W_k``).
-    shrink_threshold
-        Relative shrink for ``"on_shrink"``, in ``(0, 1)``.
+    set_update, shrink_threshold
+        See :class:`TubeMPC` (``shrink_threshold`` serves both ``"on_shrink"`` modes).
     """
 
     def __init__(self, problem: TubeMPCProblem, simplified: bool = False, *,
                  solver: str = DEFAULT_QP_SOLVER, extra_slots: int = 4,
-                 terminal_update: str = "every_step", shrink_threshold: float = 0.5,
-                 name: str | None = None) -> None:
+                 terminal_update: str = "every_step", set_update: str = "every_step",
+                 shrink_threshold: float = 0.5, name: str | None = None) -> None:
         if terminal_update not in TERMINAL_UPDATES:
             raise ValueError(
                 f"terminal_update must be one of {TERMINAL_UPDATES}, got {terminal_update!r}")
-        thr = as_scalar("shrink_threshold", shrink_threshold, positive=True)
-        if thr >= 1.0:
-            raise ValueError(f"shrink_threshold must lie in (0, 1), got {thr}")
         self.terminal_update = terminal_update
-        self.shrink_threshold = thr
         super().__init__(problem, uses_estimate=True, adaptive_cost=not simplified,
                          homothetic=False, extra_slots=extra_slots, solver=solver,
+                         set_update=set_update, shrink_threshold=shrink_threshold,
                          name=name or ("Remark3.4" if simplified else "Alg3.1"))
         self.simplified = bool(simplified)
