@@ -10,7 +10,7 @@ Cases
 * the Sec. 3.5 system, ``N = 10, 20, 40`` (default QP solver): Alg. 3.1 (Lemma 3.2's LMI
   whenever the set changed; ``N = 10`` only: at ``N = 40`` one LMI takes > 60 s), Alg. 3.1
   with ``terminal_update = set_update = "on_shrink"`` ("Alg3.1_on_shrink": the set, and
-  with it the QP data and the LMI, taken up only when the set's width halved),
+  with it the QP data and the LMI, taken up only when the set's width fell by 10 %),
   Remark 3.4, RMPC1, RMPC2; the offline design time per ``N`` (dominated by ``W_0``);
 * Alg. 3.1 at ``N = 10`` with every QP backend of :data:`ampc.control.ocp.QP_SOLVERS`
   (failures, i.e. solutions over the 1e-7 residual, are counted);
@@ -76,7 +76,8 @@ warnings.filterwarnings("ignore")
 
 
 def alg31_on_shrink(pb, *, solver=DEFAULT_QP_SOLVER, name="Alg3.1_on_shrink"):
-    """Alg. 3.1 taking up the set (and re-solving Lemma 3.2) only when its width halved."""
+    """Alg. 3.1 taking up the set (and re-solving Lemma 3.2) only when its width fell by
+    ``shrink_threshold`` (default 0.1)."""
     return AdaptiveElasticTubeMPC(pb, terminal_update="on_shrink", set_update="on_shrink",
                                   solver=solver, name=name)
 
@@ -192,9 +193,11 @@ def thesis_cases(out):
                                budget_s=None if N == 10 else CASE_BUDGET_S)
             key = f"thesis_{ctrl.name}_N{N}"
             out[key] = {**_stats(t), "failures": f, "steps": len(t),
-                        "lmi_solves": int(getattr(ctrl, "n_terminal_solves", 0))}
+                        "lmi_solves": int(getattr(ctrl, "n_terminal_solves", 0)),
+                        "set_updates": len(ctrl.set_history) - 1}
             print(f"{key:32s} median {out[key]['median_ms']:7.2f} ms  p95 "
-                  f"{out[key]['p95_ms']:7.2f} ms  failures {f}", flush=True)
+                  f"{out[key]['p95_ms']:7.2f} ms  failures {f}  LMI {out[key]['lmi_solves']}  sets "
+                  f"{out[key]['set_updates']}", flush=True)
         if N == 10:
             for solver in QP_SOLVERS:
                 if solver in SKIP_SOLVERS:
@@ -287,10 +290,12 @@ def random_cases(out, skipped):
                     k2 = f"{key}_{ctrl.name}_N10"
                     out[k2] = {**_stats(t), "failures": f, "steps": len(t),
                                "n_v": int(pb.V.shape[0]), "design_s": design_s,
-                               "lmi_solves": int(getattr(ctrl, "n_terminal_solves", 0))}
+                               "lmi_solves": int(getattr(ctrl, "n_terminal_solves", 0)),
+                        "set_updates": len(ctrl.set_history) - 1}
                     print(f"{k2:48s} median {out[k2]['median_ms']:8.2f} ms  p95 "
                           f"{out[k2]['p95_ms']:8.2f} ms  n_v {pb.V.shape[0]:3d}  LMI "
-                          f"{out[k2]['lmi_solves']}  design {design_s:.1f} s", flush=True)
+                          f"{out[k2]['lmi_solves']}  sets {out[k2]['set_updates']}  design "
+                          f"{design_s:.1f} s", flush=True)
                 if sweep:
                     tc = cvxpy_baseline(pb, record)
                     out[f"cvxpy_{key}_N10"] = _stats(tc)

@@ -117,7 +117,7 @@ class TubeMPC(Controller):
 
     def __init__(self, problem: TubeMPCProblem, *, uses_estimate: bool, adaptive_cost: bool,
                  homothetic: bool, extra_slots: int = 4, solver: str = DEFAULT_QP_SOLVER,
-                 set_update: str = "every_step", shrink_threshold: float = 0.5,
+                 set_update: str = "every_step", shrink_threshold: float = 0.1,
                  name: str = "tube MPC") -> None:
         if not isinstance(problem, TubeMPCProblem):
             raise TypeError(f"problem must be a TubeMPCProblem, got {type(problem).__name__}")
@@ -371,7 +371,7 @@ class HomotheticTubeMPC(TubeMPC):
 
     def __init__(self, problem: TubeMPCProblem, *, solver: str = DEFAULT_QP_SOLVER,
                  extra_slots: int = 4, set_update: str = "every_step",
-                 shrink_threshold: float = 0.5, name: str = "RMPC2") -> None:
+                 shrink_threshold: float = 0.1, name: str = "RMPC2") -> None:
         super().__init__(problem, uses_estimate=True, adaptive_cost=False, homothetic=True,
                          extra_slots=extra_slots, solver=solver, set_update=set_update,
                          shrink_threshold=shrink_threshold, name=name)
@@ -392,7 +392,9 @@ class AdaptiveElasticTubeMPC(TubeMPC):
         When Lemma 3.2's LMI for ``W_{k+1}`` is re-solved (Algorithm 3.1, line 4):
         ``"every_step"`` (default, as printed) whenever the set ``Theta_{k+1}`` changed;
         ``"on_shrink"`` only when the set's largest coordinate width fell to
-        ``1 - shrink_threshold`` of its width at the last solve; ``"never"`` keeps ``W_0``
+        ``1 - shrink_threshold`` of its width at the last solve (default 0.1: on the
+        Sec. 3.5 data the estimator's set shrinks by 45 % in all, by 32 % at the first
+        update); ``"never"`` keeps ``W_0``
         (the cost of Remark 3.4 with Algorithm 3.1's name).
 
         Why the guarantees survive skipping a solve: (3.22) is, for a fixed ``W``, the
@@ -412,7 +414,7 @@ class AdaptiveElasticTubeMPC(TubeMPC):
     def __init__(self, problem: TubeMPCProblem, simplified: bool = False, *,
                  solver: str = DEFAULT_QP_SOLVER, extra_slots: int = 4,
                  terminal_update: str = "every_step", set_update: str = "every_step",
-                 shrink_threshold: float = 0.5, name: str | None = None) -> None:
+                 shrink_threshold: float = 0.1, name: str | None = None) -> None:
         if terminal_update not in TERMINAL_UPDATES:
             raise ValueError(
                 f"terminal_update must be one of {TERMINAL_UPDATES}, got {terminal_update!r}")
