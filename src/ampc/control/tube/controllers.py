@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 import scipy.optimize
+import scipy.spatial
 
 from ampc._validation import as_scalar
 from ampc.control.base import ControlAction, Controller, SolveInfo, SolveStatus
@@ -63,10 +64,18 @@ TERMINAL_UPDATES = ("every_step", "on_shrink", "never")
 
 
 def _width(vertices: np.ndarray) -> float:
-    """Size of a parameter polytope for ``terminal_update="on_shrink"``: its largest
-    coordinate width (the infinity-norm diameter of its vertex set)."""
+    """Size of a parameter polytope for the ``"on_shrink"`` modes: ``vol^(1/n_theta)`` of
+    its vertex hull (a length; 0 for a flat set), the width for ``n_theta = 1``."""
     v = np.asarray(vertices, dtype=float)
-    return float(np.max(np.ptp(v, axis=0)))
+    p = v.shape[1]
+    if p == 1:
+        return float(np.ptp(v[:, 0]))
+    if v.shape[0] <= p:
+        return 0.0
+    try:
+        return float(scipy.spatial.ConvexHull(v).volume) ** (1.0 / p)
+    except scipy.spatial.QhullError:
+        return 0.0
 
 
 def project_onto(theta: np.ndarray, P: Polytope) -> np.ndarray:
@@ -102,13 +111,13 @@ class TubeMPC(Controller):
     solver
         QP backend (one of :data:`ampc.control.ocp.QP_SOLVERS`).
     set_update
-        When the estimator's set is taken up: ``"every_step"`` (default, Algorithm 3.1 as
-        printed) or ``"on_shrink"`` -- only when its largest coordinate width fell to
-        ``1 - shrink_threshold`` of the width of the set in use (and ``theta_hat`` with
-        it). Every taken-up set contains ``theta*`` and the sets in use never grow, so
-        Theorems 3.1 and 3.2 hold as in their case (2) (the estimate frozen between
-        take-ups); the QP data -- and a dense solver's factorisation -- change only at a
-        take-up. The price is slower adaptation.
+        When the estimator's set is taken up: ``"every_step"`` (default, Algorithm 3.1
+        as printed) or ``"on_shrink"``: only when its size (``vol^(1/n_theta)`` of the
+        vertex hull) fell to ``1 - shrink_threshold`` of the size of the set in use, and
+        ``theta_hat`` with it. Every taken-up set contains ``theta*`` and the sets in use
+        never grow, so Theorems 3.1 and 3.2 hold as in their case (2) (the estimate
+        frozen between take-ups). The QP data, and a dense solver's factorisation,
+        change only at a take-up. The price is slower adaptation.
     shrink_threshold
         Relative shrink of ``"on_shrink"`` (also ``terminal_update``), in ``(0, 1)``.
     name
@@ -391,11 +400,9 @@ class AdaptiveElasticTubeMPC(TubeMPC):
     terminal_update
         When Lemma 3.2's LMI for ``W_{k+1}`` is re-solved (Algorithm 3.1, line 4):
         ``"every_step"`` (default, as printed) whenever the set ``Theta_{k+1}`` changed;
-        ``"on_shrink"`` only when the set's largest coordinate width fell to
-        ``1 - shrink_threshold`` of its width at the last solve (default 0.1: on the
-        Sec. 3.5 data the estimator's set shrinks by 45 % in all, by 32 % at the first
-        update); ``"never"`` keeps ``W_0``
-        (the cost of Remark 3.4 with Algorithm 3.1's name).
+        ``"on_shrink"`` only when the set's size (``vol^(1/n_theta)``) fell to
+        ``1 - shrink_threshold`` of its size at the last solve (default 0.1); ``"never"``
+        keeps ``W_0`` (the cost of Remark 3.4 with Algorithm 3.1's name).
 
         Why the guarantees survive skipping a solve: (3.22) is, for a fixed ``W``, the
         condition ``W - Psi(theta)' W Psi(theta) - Qbar >= 0`` with ``Psi`` affine in
