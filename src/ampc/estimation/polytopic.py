@@ -180,7 +180,7 @@ def set_membership_update(
         n = previous.dim
         out = cap.minimal().minkowski_sum(Polytope.box(-drift * np.ones(n), drift * np.ones(n)))
     else:
-        out = cap.minimal()
+        out = _inside(cap.minimal(), previous)
     if drift > 0:
         if prior is None:
             raise ValueError("set_membership_update: drift > 0 needs the prior Theta_0")
@@ -188,6 +188,22 @@ def set_membership_update(
         if directions is None:
             out = out.minimal()
     return out
+
+
+def _inside(out: Polytope, previous: Polytope) -> Polytope:
+    """``out`` (= ``previous cap L_k``, rows pruned) with any row of ``previous`` that its
+    vertices exceed put back: cddlib's floating-point redundancy removal can drop a
+    nearly redundant old row, and the set would then stick out of ``Theta_{k-1}`` by the
+    LP tolerance (1.8e-7 seen), against ``Theta_k subset Theta_{k-1}``. Re-adding a row of
+    ``previous`` does not change the set ``previous cap L_k``."""
+    V = np.asarray(out.vertices, dtype=float)
+    if V.ndim != 2 or V.shape[0] == 0:
+        return out
+    A, b = np.asarray(previous.A), np.asarray(previous.b)
+    over = np.any(V @ A.T > b, axis=0)
+    if not np.any(over):
+        return out
+    return Polytope(np.vstack([out.A, A[over]]), np.concatenate([out.b, b[over]]))
 
 
 class PolytopicSetMembership(Estimator):
