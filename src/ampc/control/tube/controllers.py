@@ -3,8 +3,12 @@
 * :class:`ElasticTubeMPC` -- RMPC1 (Fleming, Kouvaritakis, Cannon 2015): elastic tubes on
   the fixed set ``Pol(Theta_0)``, nominal model at ``theta_hat_0``, cost ``W_0``.
 * :class:`HomotheticTubeMPC` -- RMPC2 (Lorenzen, Cannon, Allgöwer 2019): homothetic tubes
-  ``alpha_l = sigma_l 1`` of the fixed shape ``V``, with the point estimate and the set of
-  the estimator passed to :func:`ampc.sim.simulate`; cost ``W_0``.
+  ``{z_l} (+) sigma_l {e : V e <= 1}`` with free centres ``z_l`` and the set of the
+  estimator passed to :func:`ampc.sim.simulate`, robust over its vertices; cost ``W_0``
+  (as in Lorenzen et al. the point estimate could enter only the cost; ``xi' W_0 xi``
+  does not involve it, so ``theta_hat`` has no effect here). Recursively feasible
+  after any set update ``Theta_{k+1} subset Theta_k``
+  (:meth:`~ampc.control.tube.qp.TubeQP.shifted_candidate`).
 * :class:`AdaptiveElasticTubeMPC` -- Algorithm 3.1: elastic tubes on ``Theta_{k+1}`` and
   the nominal model ``theta_hat_{k+1}`` of the estimator, and the cost ``W_{k+1}`` of
   Lemma 3.2 recomputed (with ``W_{k+1} <= W_k``, (3.23)) whenever the set changed;
@@ -26,7 +30,9 @@ from typing import Any
 
 import numpy as np
 import scipy.optimize
+import scipy.spatial
 
+from ampc._validation import as_scalar
 from ampc.control.base import ControlAction, Controller, SolveInfo, SolveStatus
 from ampc.control.ocp import DEFAULT_QP_SOLVER, QP_SOLVERS
 from ampc.control.tube.design import TubeMPCProblem, cost_matrix, parameter_polytope
@@ -49,6 +55,27 @@ def _vertices(P: Polytope) -> np.ndarray | None:
     except (RuntimeError, ValueError):
         return None
     return V if V.ndim == 2 and V.shape[0] > 0 else None
+
+
+#: Modes of ``set_update`` (:class:`TubeMPC`) and ``terminal_update``
+#: (:class:`AdaptiveElasticTubeMPC`).
+SET_UPDATES = ("every_step", "on_shrink")
+TERMINAL_UPDATES = ("every_step", "on_shrink", "never")
+
+
+def _width(vertices: np.ndarray) -> float:
+    """Size of a parameter polytope for the ``"on_shrink"`` modes: ``vol^(1/n_theta)`` of
+    its vertex hull (a length; 0 for a flat set), the width for ``n_theta = 1``."""
+    v = np.asarray(vertices, dtype=float)
+    p = v.shape[1]
+    if p == 1:
+        return float(np.ptp(v[:, 0]))
+    if v.shape[0] <= p:
+        return 0.0
+    try:
+        return float(scipy.spatial.ConvexHull(v).volume) ** (1.0 / p)
+    except scipy.spatial.QhullError:
+        return 0.0
 
 
 def project_onto(theta: np.ndarray, P: Polytope) -> np.ndarray:
@@ -83,17 +110,35 @@ class TubeMPC(Controller):
         is not taken up; the previous, larger set is kept).
     solver
         QP backend (one of :data:`ampc.control.ocp.QP_SOLVERS`).
+    set_update
+        When the estimator's set is taken up: ``"every_step"`` (default, Algorithm 3.1
+        as printed) or ``"on_shrink"``: only when its size (``vol^(1/n_theta)`` of the
+        vertex hull) fell to ``1 - shrink_threshold`` of the size of the set in use, and
+        ``theta_hat`` with it. Every taken-up set contains ``theta*`` and the sets in use
+        never grow, so Theorems 3.1 and 3.2 hold as in their case (2) (the estimate
+        frozen between take-ups). The QP data, and a dense solver's factorisation,
+        change only at a take-up. The price is slower adaptation.
+    shrink_threshold
+        Relative shrink of ``"on_shrink"`` (also ``terminal_update``), in ``(0, 1)``.
     name
         Name in tables.
     """
 
     def __init__(self, problem: TubeMPCProblem, *, uses_estimate: bool, adaptive_cost: bool,
                  homothetic: bool, extra_slots: int = 4, solver: str = DEFAULT_QP_SOLVER,
+                 set_update: str = "every_step", shrink_threshold: float = 0.1,
                  name: str = "tube MPC") -> None:
         if not isinstance(problem, TubeMPCProblem):
             raise TypeError(f"problem must be a TubeMPCProblem, got {type(problem).__name__}")
         if solver not in QP_SOLVERS:
             raise ValueError(f"solver must be one of {QP_SOLVERS}, got {solver!r}")
+        if set_update not in SET_UPDATES:
+            raise ValueError(f"set_update must be one of {SET_UPDATES}, got {set_update!r}")
+        thr = as_scalar("shrink_threshold", shrink_threshold, positive=True)
+        if thr >= 1.0:
+            raise ValueError(f"shrink_threshold must lie in (0, 1), got {thr}")
+        self.set_update = set_update
+        self.shrink_threshold = thr
         self.problem = problem
         self.n_x, self.n_u = problem.n_x, problem.n_u
         self.name = name
@@ -137,6 +182,9 @@ class TubeMPC(Controller):
             needs a feasible start).
         """
         x0 = np.asarray(x0, dtype=float).ravel()
+        if x0.shape != (self.n_x,) or not np.all(np.isfinite(x0)):
+            raise ValueError(f"{self.name}: x0 must be a finite vector of length {self.n_x}, "
+                             f"got shape {np.shape(x0)}")
         if np.any(x0) and not self.is_feasible(x0):
             raise InfeasibleProblemError(
                 f"{self.name}: x0 = {np.array2string(x0, precision=4)} is infeasible for "
@@ -145,7 +193,22 @@ class TubeMPC(Controller):
         self._load(self.qp, self.data)
         self._seen_estimate: tuple[bytes, bytes, bytes] | None = None
         self._v_prev: np.ndarray | None = None
+        #: the last applied solution vector of problem P (for the Theorem 3.1 candidate)
+        self._z_prev: np.ndarray | None = None
         self.set_history: list[Polytope] = [self.data["set"]]
+        #: LMI solves of Lemma 3.2 since the last reset, and the width of the set then
+        self.n_terminal_solves = 0
+        self._terminal_size = _width(self.data["vertices"])
+        self._set_size = self._terminal_size
+
+    def _terminal_due(self, vertices: np.ndarray) -> bool:
+        """Whether Lemma 3.2's LMI is re-solved for the new set (see ``terminal_update``)."""
+        mode = getattr(self, "terminal_update", "every_step")
+        if mode == "never":
+            return False
+        if mode == "on_shrink":
+            return _width(vertices) <= (1.0 - self.shrink_threshold) * self._terminal_size
+        return True
 
     def _take_estimate(self, estimate: ParameterEstimate | None, k: int) -> bool:
         """Update the data from ``estimate``; True when the set changed."""
@@ -173,14 +236,20 @@ class TubeMPC(Controller):
         if V is not None and not np.all(S_old.contains(V, tol=1e-10)):
             V = _vertices(S_new & S_old)
             S_new = S_new & S_old
+        if (V is not None and self.set_update == "on_shrink"
+                and _width(V) > (1.0 - self.shrink_threshold) * self._set_size):
+            return False  # keep the (larger) set in use and its theta_hat
         if V is not None and V.shape[0] <= self._n_slots and not (
             V.shape == self.data["vertices"].shape
             and np.allclose(V, self.data["vertices"], atol=1e-12)
         ):
             self.data["set"], self.data["vertices"] = S_new, V
+            self._set_size = _width(V)
             self.data["Hj"] = self.problem.multipliers(V)
             changed = True
-            if self.adaptive_cost:
+            if self.adaptive_cost and self._terminal_due(V):
+                self.n_terminal_solves += 1
+                self._terminal_size = _width(V)
                 try:
                     self.data["W"] = cost_matrix(self.problem, V, self.data["W"])
                 except Exception as exc:  # keep W_k: (3.22) still holds on the smaller set
@@ -210,6 +279,7 @@ class TubeMPC(Controller):
             parts = self.qp.split(sol.z)
             v = parts["v"]
             self._v_prev = v.copy()
+            self._z_prev = np.asarray(sol.z, dtype=float).copy()
             u = K @ x + v[0]
             extra["alpha"] = parts["alpha"]
             info = SolveInfo(SolveStatus.OPTIMAL if sol.ok else SolveStatus.SUBOPTIMAL,
@@ -311,20 +381,57 @@ class HomotheticTubeMPC(TubeMPC):
     requires_estimate = True
 
     def __init__(self, problem: TubeMPCProblem, *, solver: str = DEFAULT_QP_SOLVER,
-                 extra_slots: int = 4, name: str = "RMPC2") -> None:
+                 extra_slots: int = 4, set_update: str = "every_step",
+                 shrink_threshold: float = 0.1, name: str = "RMPC2") -> None:
         super().__init__(problem, uses_estimate=True, adaptive_cost=False, homothetic=True,
-                         extra_slots=extra_slots, solver=solver, name=name)
+                         extra_slots=extra_slots, solver=solver, set_update=set_update,
+                         shrink_threshold=shrink_threshold, name=name)
+
+
 
 
 class AdaptiveElasticTubeMPC(TubeMPC):
-    """Algorithm 3.1 (``simplified=False``) or Remark 3.4 (``simplified=True``)."""
+    """Algorithm 3.1 (``simplified=False``) or Remark 3.4 (``simplified=True``).
+
+    Parameters
+    ----------
+    problem
+        :class:`~ampc.control.tube.design.TubeMPCProblem`.
+    simplified
+        Remark 3.4: keep ``W_k = W_0``.
+    terminal_update
+        When Lemma 3.2's LMI for ``W_{k+1}`` is re-solved (Algorithm 3.1, line 4):
+        ``"every_step"`` (default, as printed) whenever the set ``Theta_{k+1}`` changed;
+        ``"on_shrink"`` only when the set's size (``vol^(1/n_theta)``) fell to
+        ``1 - shrink_threshold`` of its size at the last solve (default 0.1); ``"never"``
+        keeps ``W_0`` (the cost of Remark 3.4 with Algorithm 3.1's name).
+
+        Why the guarantees survive skipping a solve: (3.22) is, for a fixed ``W``, the
+        condition ``W - Psi(theta)' W Psi(theta) - Qbar >= 0`` with ``Psi`` affine in
+        ``theta``, a matrix-concave function of ``theta`` (``Psi -> Psi' W Psi`` is
+        matrix-convex for ``W >= 0``). A ``W_k`` that satisfies it on the vertices of
+        ``Theta_k`` satisfies it on ``Co(vertices) = Theta_k``, hence on every
+        ``Theta_{k+1} subset Theta_k`` (the controller's sets never grow). So
+        ``W_{k+1} = W_k`` is a valid Lemma 3.2 weight and satisfies (3.23) with equality;
+        Theorem 3.1 (the QP's constraints do not involve ``W``) and the cost decrease of
+        Theorem 3.2 (which needs (3.22) at ``theta*`` and (3.23)) hold unchanged. A re-solve
+        only lowers the bound (``W_{k+1} <= W_k``).
+    set_update, shrink_threshold
+        See :class:`TubeMPC` (``shrink_threshold`` serves both ``"on_shrink"`` modes).
+    """
 
     requires_estimate = True
 
     def __init__(self, problem: TubeMPCProblem, simplified: bool = False, *,
                  solver: str = DEFAULT_QP_SOLVER, extra_slots: int = 4,
-                 name: str | None = None) -> None:
+                 terminal_update: str = "every_step", set_update: str = "every_step",
+                 shrink_threshold: float = 0.1, name: str | None = None) -> None:
+        if terminal_update not in TERMINAL_UPDATES:
+            raise ValueError(
+                f"terminal_update must be one of {TERMINAL_UPDATES}, got {terminal_update!r}")
+        self.terminal_update = terminal_update
         super().__init__(problem, uses_estimate=True, adaptive_cost=not simplified,
                          homothetic=False, extra_slots=extra_slots, solver=solver,
+                         set_update=set_update, shrink_threshold=shrink_threshold,
                          name=name or ("Remark3.4" if simplified else "Alg3.1"))
         self.simplified = bool(simplified)
