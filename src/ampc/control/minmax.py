@@ -47,11 +47,15 @@ from ampc._validation import as_int, as_scalar, as_spd, as_vector
 from ampc.control.base import ControlAction, Controller, SolveInfo, SolveStatus
 from ampc.control.minmax_design import TerminalIngredients
 from ampc.control.ocp.nlp import ParametricNLP
+from ampc.errors import InfeasibleProblemError
 from ampc.estimation.base import ParameterEstimate
 from ampc.sets import Polytope, Zonotope
 
 #: A slack above this marks a softened step (state/terminal constraint relaxed).
 _SLACK_TOL = 1e-7
+
+#: The initial guesses the solve protocol knows (MinMaxConfig.starts).
+_START_NAMES = ("warm", "terminal_law", "zero", "upper", "lower")
 
 __all__ = [
     "MinMaxConfig",
@@ -169,6 +173,7 @@ class ScenarioMinMaxNLP:
         penalty: float = 1e4,
         solver: str = "ipopt",
         options: dict[str, Any] | None = None,
+        jit: bool = False,
     ) -> None:
         n, m, nv = int(system.n_x), int(system.n_u), int(system.n_v)
         self.n_x, self.n_u, self.n_v = n, m, nv
@@ -232,11 +237,18 @@ class ScenarioMinMaxNLP:
         self._ubw_hard[-S:] = 0.0
         obj = gamma + self.penalty * ca.sum1(slack)
         opts: dict[str, Any] = (
-            {"ipopt.max_iter": 400, "ipopt.tol": 1e-8, "ipopt.acceptable_tol": 1e-6}
+            # Adaptive barrier update (Mehrotra's probing): on problems drawn from the closed
+            # loop it ends at the best local minimum of a 10-start reference more often
+            # than the monotone default (benchmarks/ch4.py; docs/reproduction.md, Ch.4).
+            {"ipopt.max_iter": 400, "ipopt.tol": 1e-8, "ipopt.acceptable_tol": 1e-6,
+             "ipopt.mu_strategy": "adaptive"}
             if solver == "ipopt"
             else {"max_iter": 200}
         )
         opts.update(options or {})
+        #: The solver options (iteration caps only: no CPU- or wall-time limit, so that no
+        #: result, and hence no triggering decision (4.7), depends on the machine's load).
+        self.solver_options = dict(opts)
         self.nlp = ParametricNLP(
             w,
             obj,
@@ -248,6 +260,7 @@ class ScenarioMinMaxNLP:
             ubg=np.array(ubg),
             solver=solver,
             options=opts,
+            jit=jit,
             feas_tol=1e-6,
             name="minmax_scenarios",
         )
@@ -359,6 +372,16 @@ class MinMaxConfig:
     value_rtol
         Relative tolerance of the comparison ``V_N^H <= V_N^1`` in (4.7) (solver
         tolerance; documented, the same for every controller).
+    starts
+        The solve protocol's initial guesses, in the order tried (see
+        :meth:`SelfTriggeredMinMaxMPC.solve_p1`): ``"warm"`` (the previous trigger's
+        solution of the same ``M`` shifted by its ``H``), ``"terminal_law"`` (rollout of
+        ``κ_f``), ``"zero"``, ``"upper"``/``"lower"`` (rollouts of the saturated inputs
+        ``±u_max``).
+    min_starts
+        How many of ``starts`` are always solved; a further one is tried only while no
+        usable result without slack has been found.  A fixed count, never a time budget,
+        so that the result does not depend on the machine's load.
     """
 
     H_max: int = 5
@@ -367,6 +390,8 @@ class MinMaxConfig:
     soft: bool = False
     d_points: str = "paired"
     value_rtol: float = 1e-6
+    starts: tuple[str, ...] = ("warm", "terminal_law", "zero", "upper", "lower")
+    min_starts: int = 1
     penalty: float = 1e4
     solver: str = "ipopt"
     name: str = "ST-AMPC"
@@ -380,10 +405,12 @@ class SelfTriggeredMinMaxMPC(Controller):
     ``M = H_max, H_max - 1, ..., 2`` until ``V_N^M <= V_N^1`` (4.7); apply the first
     ``H`` inputs open loop.  ``H_max = 1`` is the periodic P0 (``β = 1``).
 
-    Solve protocol (the same for every controller): each problem is solved from two
-    starts -- the warm start (the previous solution at this instant, or the shifted
-    previous trigger's) and a rollout of the terminal law -- and the better usable
-    result is kept.
+    Solve protocol (the same for every controller, :meth:`solve_p1`): the starts of
+    ``config.starts`` in order -- the previous trigger's solution of the same ``M``
+    shifted by its ``H``, then rollouts of ``κ_f``, ``u = 0`` and ``u = ±u_max`` -- the
+    first ``config.min_starts`` always, a further one while no usable result without
+    slack has been found; the lowest usable objective is kept.  IPOPT with the adaptive
+    barrier update and an iteration cap only: no decision depends on time.
     """
 
     def __init__(
@@ -407,6 +434,11 @@ class SelfTriggeredMinMaxMPC(Controller):
         self.N = as_int("N", N, minimum=1)
         if H_max > max(self.N - 1, 1):
             raise ValueError(f"H_max must be in [1, N - 1] = [1, {self.N - 1}], got {H_max}")
+        unknown = [st for st in cfg.starts if st not in _START_NAMES]
+        if unknown or not cfg.starts:
+            raise ValueError(f"starts must be a non-empty tuple of {_START_NAMES}, "
+                             f"got {cfg.starts!r}")
+        as_int("min_starts", cfg.min_starts, minimum=1)
         if H_max > 1 and not cfg.beta_bar > 1.0:
             raise ValueError(f"beta_bar must be > 1, got {cfg.beta_bar}")
         self.delta_bar = as_scalar("delta_bar", delta_bar, nonnegative=True)
@@ -443,30 +475,76 @@ class SelfTriggeredMinMaxMPC(Controller):
         self.reset(np.zeros(self.n_x))
 
     def reset(self, x0: np.ndarray) -> None:
-        """Clear warm starts and the log; ``x0`` must satisfy the state constraints."""
+        """Clear warm starts and the log; ``x0`` must satisfy the state constraints.
+
+        With ``soft=False`` the theorems (4.1, 4.2) need ``x0 ∈ X_N``: P0 (``M = 1``,
+        ``β = 1``, ``V_{t_0} = V``) is solved once by the protocol, and a result that
+        needs slack raises :class:`~ampc.errors.InfeasibleProblemError` naming ``x0``
+        (the same behaviour as the Ch.3 tube MPCs).  ``soft=True`` runs softened.
+
+        Raises
+        ------
+        ValueError
+            ``x0`` has the wrong shape, is not finite or violates ``|x| <= x_max``.
+        InfeasibleProblemError
+            ``soft=False`` and ``x0`` is not in the (scenario) ``X_N``.
+        """
         xv = as_vector("x0", x0, self.n_x)
         if np.any(np.abs(xv) > self.x_max):
             raise ValueError(f"x0 = {xv} lies outside the state constraints |x| <= {self.x_max}")
         self._prev: dict[int, np.ndarray] = {}
         self.log: list[dict[str, Any]] = []
+        if not self.config.soft:
+            v, d = scenario_values(self.V_poly, self.V_box, self.D, self.delta_bar, self.N,
+                                   d_points=self.config.d_points)
+            sol = self.solve_p1(xv, 1, 1.0, v, d)
+            self._prev = {}
+            if sol is None or sol.slack > _SLACK_TOL:
+                slack = float("nan") if sol is None else sol.slack
+                raise InfeasibleProblemError(
+                    f"{self.name}: x0 = {xv} is not in X_N (N = {self.N}): the min-max "
+                    f"problem P0 has no solution without slack (largest slack {slack:.3g}); "
+                    "Theorem 4.1 needs x0 ∈ X_N. Use soft=True to run softened, a longer "
+                    "horizon, or another x0"
+                )
 
     def _law(self, x: np.ndarray) -> np.ndarray:
         return np.clip(self.terminal.K @ x, -self.u_max, self.u_max)
 
+    def _start(self, name: str, x: np.ndarray, M: int, v: np.ndarray,
+               d: np.ndarray) -> np.ndarray | None:
+        """The initial guess ``name`` of the protocol (``None``: not available)."""
+        if name == "warm":
+            return self._prev.get(M)
+        laws = {
+            "terminal_law": self._law,
+            "zero": lambda z: np.zeros(self.n_u),
+            "upper": lambda z: self.u_max,
+            "lower": lambda z: -self.u_max,
+        }
+        return self.nlp.rollout(x, v, d, laws[name])
+
     def solve_p1(
         self, x: np.ndarray, M: int, beta: float, v: np.ndarray, d: np.ndarray
     ) -> MinMaxSolution | None:
-        """The solve protocol: warm start (if any), then rollouts of the terminal law and of
-        the zero input; the best usable result (lowest objective) is kept.  A further
-        start is tried only while no usable result without slack has been found."""
-        starts: list[Any] = [self._prev[M]] if M in self._prev else []
-        starts += [self._law, lambda z: np.zeros(self.n_u)]
+        """The solve protocol, the same for every controller and problem.
+
+        The starts of ``config.starts`` are tried in order (an unavailable warm start is
+        skipped); the first ``config.min_starts`` are always solved, a further one only
+        while no usable result without slack has been found.  The usable result with the
+        lowest objective is kept (ties: the earlier start).  Every decision is by count
+        and by value, none by time.
+        """
+        cfg = self.config
         best = None
-        for w0 in starts:
-            if best is not None and best.slack <= _SLACK_TOL:
+        tried = 0
+        for name in cfg.starts:
+            if tried >= cfg.min_starts and best is not None and best.slack <= _SLACK_TOL:
                 break
-            if callable(w0):
-                w0 = self.nlp.rollout(x, v, d, w0)
+            w0 = self._start(name, x, M, v, d)
+            if w0 is None:
+                continue
+            tried += 1
             sol = self.nlp.solve(x, M, beta, v, d, w0)
             if sol.status in (SolveStatus.OPTIMAL, SolveStatus.SUBOPTIMAL) and (
                 best is None or sol.value < best.value

@@ -1,0 +1,66 @@
+"""The Ch.4 solve protocol is deterministic: no decision depends on wall time.
+
+The scheduler (4.7) compares optimal values, so anything that lets the machine's load
+change a solve (a CPU/wall-time cap of the solver, a time budget that decides which start
+wins) changes the triggering instants.  The protocol uses iteration caps and a fixed list
+of starts only; these tests run the same reduced closed loop twice, once while a
+CPU-burning process competes for the cores, and require bit-identical inputs and
+triggering instants.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from ampc.estimation.zonotopic import ZonotopicSetMembership
+from ampc.experiments.ch4_self_triggered import _controller, variant_data
+from ampc.models import NonlinearPlant
+from ampc.sim import simulate
+from ampc.sim.uncertainty import DriftingParameter, UniformBox
+
+STEPS = 12
+
+
+def _closed_loop(name: str, variant: str = "repaired") -> tuple[np.ndarray, np.ndarray]:
+    data = variant_data(variant)
+    ex = data["example"]
+    lb, ub = ex.parameter_box("positive")
+    dm = data["d_max"]
+    plant = NonlinearPlant(ex.system, DriftingParameter(lb, ub, ex.delta_bar),
+                           UniformBox([-dm, -dm], [dm, dm]), dt=ex.S)
+    est = (ZonotopicSetMembership(ex.system, data["V"], data["D"], ex.delta_bar)
+           if name == "ST-AMPC" else None)
+    res = simulate(plant, _controller(name, data), ex.x0, STEPS, estimator=est, seed=3)
+    return res.input.copy(), np.flatnonzero(res.sampled)
+
+
+def _busy_process() -> subprocess.Popen:
+    """One process spinning on a core for the duration of a test."""
+    return subprocess.Popen([sys.executable, "-c", "while True: pass"])
+
+
+def test_solver_options_carry_no_time_limit() -> None:
+    """IPOPT's time caps stay at their (unreachable) defaults; the iteration cap decides."""
+    data = variant_data("repaired")
+    ctrl = _controller("ST-AMPC", data)
+    opts = ctrl.nlp.solver_options
+    assert not any("time" in key for key in opts), opts
+    assert opts["ipopt.max_iter"] > 0
+
+
+@pytest.mark.parametrize("name", ["ST-AMPC", "ST-RMPC"])
+def test_same_closed_loop_twice_is_bit_identical_also_under_load(name: str) -> None:
+    u1, t1 = _closed_loop(name)
+    busy = _busy_process()
+    try:
+        u2, t2 = _closed_loop(name)
+    finally:
+        busy.kill()
+        busy.wait()
+    assert t1.size >= 2  # the loop triggered more than once
+    np.testing.assert_array_equal(t1, t2)
+    assert u1.tobytes() == u2.tobytes()
