@@ -57,8 +57,8 @@ class _Recorder:
     def __init__(self, ctrl, sink):
         self.inner, self.sink = ctrl.solve_p1, sink
 
-    def __call__(self, x, M, beta, v, d):
-        sol = self.inner(x, M, beta, v, d)
+    def __call__(self, x, M, beta, v, d, chain=None):
+        sol = self.inner(x, M, beta, v, d, chain=chain)
         if sol is not None:
             self.sink.append((np.array(x), int(M), float(beta), v.copy(), d.copy(), sol.value))
         return sol

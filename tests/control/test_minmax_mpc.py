@@ -12,6 +12,7 @@ from ampc.control.minmax import (
     scenario_values,
 )
 from ampc.control.minmax_design import TerminalIngredients
+from ampc.errors import InfeasibleProblemError
 from ampc.experiments.ch4_self_triggered import REPAIRED
 from ampc.models import ch4_nonlinear_example
 from ampc.sets import Polytope, Zonotope
@@ -114,3 +115,71 @@ def test_bad_input_is_refused() -> None:
     ctrl = SelfTriggeredMinMaxMPC(*args, V, D, *tail, MinMaxConfig(H_max=2))
     with pytest.raises(ValueError, match="outside the state constraints"):
         ctrl.reset(np.array([6.0, 0.0]))
+    with pytest.raises(ValueError, match="starts"):
+        SelfTriggeredMinMaxMPC(*args, V, D, *tail, MinMaxConfig(H_max=2, starts=("random",)))
+    with pytest.raises(ValueError, match="min_starts"):
+        SelfTriggeredMinMaxMPC(*args, V, D, *tail, MinMaxConfig(H_max=2, min_starts=0))
+
+
+def test_hard_constraints_refuse_an_x0_outside_X_N_at_reset() -> None:
+    """soft=False: x0 = [4, 4] with the printed ingredients and N = 6 is not in X_N (the
+    scenario P0 needs slack 2.5), so reset raises naming x0, as the Ch.3 tubes do;
+    soft=True runs it softened."""
+    ex = ch4_nonlinear_example()
+    V = Zonotope.from_box(*ex.parameter_box())
+    D = Zonotope.from_box([-ex.d_max] * 2, [ex.d_max] * 2)
+    term = TerminalIngredients(ex.P, ex.c_f, ex.K_f)
+    args = (ex.system, ex.Q, ex.R, ex.N, term, V, D, ex.delta_bar, ex.x_max, ex.u_max)
+    hard = SelfTriggeredMinMaxMPC(*args, MinMaxConfig(H_max=1, soft=False))
+    with pytest.raises(InfeasibleProblemError, match=r"x0 = \[4\. 4\.\].*not in X_N"):
+        hard.reset(ex.x0)
+    hard.reset(np.array([0.1, -0.05]))  # inside X_f: accepted
+    soft = SelfTriggeredMinMaxMPC(*args, MinMaxConfig(H_max=1, soft=True))
+    soft.reset(ex.x0)
+    assert soft.act(ex.x0, 0).info.slack_active
+
+
+def _reference_value(ctrl, x, M, beta, v, d, seed) -> float:
+    """Best of 10 starts: rollouts of κ_f, 0, ±u_max and of 6 random affine laws."""
+    rng = np.random.default_rng(seed)
+    K, u_max = ctrl.terminal.K, ctrl.u_max
+    laws = [lambda z: K @ z, lambda z: np.zeros(1), lambda z: u_max, lambda z: -u_max]
+    for _ in range(6):
+        gain, offset = K * rng.uniform(0.0, 1.5), rng.uniform(-u_max, u_max)
+        laws.append(lambda z, g=gain, o=offset: g @ z + o)
+    values = []
+    for law in laws:
+        sol = ctrl.nlp.solve(x, M, beta, v, d, ctrl.nlp.rollout(x, v, d, law))
+        if sol.status in ("optimal", "suboptimal"):
+            values.append(sol.value)
+    return min(values)
+
+
+def test_protocol_reaches_the_multistart_reference_on_drawn_problems() -> None:
+    """On problems drawn (seeded) from a closed loop, the protocol's optimal value, with
+    the warm starts it had in the loop, is within 1 % of the best of 10 starts."""
+    from ampc.models import NonlinearPlant
+    from ampc.sim import simulate
+    from ampc.sim.uncertainty import DriftingParameter, UniformBox
+
+    ex, V, D, term, ctrl = _repaired(H_max=5, adaptive=False, name="ST-RMPC")
+    drawn = []
+    inner = ctrl.solve_p1
+
+    def recording(x, M, beta, v, d, chain=None):
+        sol = inner(x, M, beta, v, d, chain=chain)
+        drawn.append((x.copy(), M, beta, v.copy(), d.copy(), sol.value))
+        return sol
+
+    ctrl.solve_p1 = recording
+    lb, ub = ex.parameter_box()
+    dm = REPAIRED["d_max"]
+    plant = NonlinearPlant(ex.system, DriftingParameter(lb, ub, ex.delta_bar),
+                           UniformBox([-dm, -dm], [dm, dm]), dt=ex.S)
+    simulate(plant, ctrl, ex.x0, 8, seed=0)
+    pick = np.random.default_rng(0).choice(len(drawn), size=5, replace=False)
+    ref_ctrl = _repaired(H_max=5, adaptive=False)[-1]
+    for i in pick:
+        x, M, beta, v, d, value = drawn[i]
+        best = _reference_value(ref_ctrl, x, M, beta, v, d, seed=int(i))
+        assert value <= best * 1.01 + 1e-9, (i, M, value, best)

@@ -55,7 +55,7 @@ from ampc.sets import Polytope, Zonotope
 _SLACK_TOL = 1e-7
 
 #: The initial guesses the solve protocol knows (MinMaxConfig.starts).
-_START_NAMES = ("warm", "terminal_law", "zero", "upper", "lower")
+_START_NAMES = ("chain", "warm", "terminal_law", "zero", "upper", "lower")
 
 __all__ = [
     "MinMaxConfig",
@@ -374,7 +374,8 @@ class MinMaxConfig:
         tolerance; documented, the same for every controller).
     starts
         The solve protocol's initial guesses, in the order tried (see
-        :meth:`SelfTriggeredMinMaxMPC.solve_p1`): ``"warm"`` (the previous trigger's
+        :meth:`SelfTriggeredMinMaxMPC.solve_p1`): ``"chain"`` (this instant's
+        solution for ``M + 1``, feasible for ``M``), ``"warm"`` (the previous trigger's
         solution of the same ``M`` shifted by its ``H``), ``"terminal_law"`` (rollout of
         ``κ_f``), ``"zero"``, ``"upper"``/``"lower"`` (rollouts of the saturated inputs
         ``±u_max``).
@@ -390,8 +391,8 @@ class MinMaxConfig:
     soft: bool = False
     d_points: str = "paired"
     value_rtol: float = 1e-6
-    starts: tuple[str, ...] = ("warm", "terminal_law", "zero", "upper", "lower")
-    min_starts: int = 1
+    starts: tuple[str, ...] = ("chain", "warm", "zero", "terminal_law", "upper", "lower")
+    min_starts: int = 3
     penalty: float = 1e4
     solver: str = "ipopt"
     name: str = "ST-AMPC"
@@ -512,8 +513,10 @@ class SelfTriggeredMinMaxMPC(Controller):
         return np.clip(self.terminal.K @ x, -self.u_max, self.u_max)
 
     def _start(self, name: str, x: np.ndarray, M: int, v: np.ndarray,
-               d: np.ndarray) -> np.ndarray | None:
+               d: np.ndarray, chain: np.ndarray | None) -> np.ndarray | None:
         """The initial guess ``name`` of the protocol (``None``: not available)."""
+        if name == "chain":
+            return chain
         if name == "warm":
             return self._prev.get(M)
         laws = {
@@ -525,7 +528,8 @@ class SelfTriggeredMinMaxMPC(Controller):
         return self.nlp.rollout(x, v, d, laws[name])
 
     def solve_p1(
-        self, x: np.ndarray, M: int, beta: float, v: np.ndarray, d: np.ndarray
+        self, x: np.ndarray, M: int, beta: float, v: np.ndarray, d: np.ndarray,
+        chain: np.ndarray | None = None,
     ) -> MinMaxSolution | None:
         """The solve protocol, the same for every controller and problem.
 
@@ -541,7 +545,7 @@ class SelfTriggeredMinMaxMPC(Controller):
         for name in cfg.starts:
             if tried >= cfg.min_starts and best is not None and best.slack <= _SLACK_TOL:
                 break
-            w0 = self._start(name, x, M, v, d)
+            w0 = self._start(name, x, M, v, d, chain)
             if w0 is None:
                 continue
             tried += 1
@@ -575,16 +579,23 @@ class SelfTriggeredMinMaxMPC(Controller):
         v, d = scenario_values(
             V_tk, self.V_box, self.D, self.delta_bar, self.N, d_points=cfg.d_points
         )
-        n_solves = 0
-        base = self.solve_p1(xv, 1, beta, v, d)
-        n_solves += 1
+        # (4.7) on every M, longest open loop first: the solution for M + 1 is feasible
+        # for M (one open-loop equality fewer), so it starts the next problem ("chain")
+        # and V_N^M is found at least as low as that point gives.  H is the largest M
+        # with V_N^M <= V_N^1, the M the thesis's search from H_max down stops at.
+        sols: dict[int, MinMaxSolution | None] = {}
+        link = None
+        for M in range(self.H_max, 0, -1):
+            sols[M] = self.solve_p1(xv, M, beta, v, d, chain=link)
+            if sols[M] is not None:
+                link = sols[M].w
+        n_solves = len(sols)
+        base = sols[1]
+        values = {M: (s.value if s is not None else np.nan) for M, s in sols.items()}
         chosen, H = base, 1
-        values = {1: base.value if base is not None else np.nan}
         if base is not None:
             for M in range(self.H_max, 1, -1):
-                sol = self.solve_p1(xv, M, beta, v, d)
-                n_solves += 1
-                values[M] = sol.value if sol is not None else np.nan
+                sol = sols[M]
                 if sol is not None and sol.value <= base.value * (1 + cfg.value_rtol) + 1e-12:
                     chosen, H = sol, M
                     break
