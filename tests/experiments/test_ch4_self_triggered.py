@@ -89,3 +89,19 @@ def test_claim_is_the_higher_sampling_interval_of_table_4_1() -> None:
     assert (claim.metric, claim.better, claim.baseline) == ("H_s", "ST-AMPC", "ST-RMPC")
     # a negative reduction of H_s: ST-AMPC samples less often (4.6 vs 4.09 steps per solve)
     assert claim.reduction(ch4.THESIS_TABLE) == pytest.approx(1 - 4.6 / 4.09)
+
+
+def test_parallel_repeats_give_the_serial_results() -> None:
+    """workers only changes where the seeded repeats run, not their results."""
+    params = {"repeats": 2, "steps": 2, "variants": "repaired"}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        serial = ch4.run(RunSpec(seed=5, quick=True, parameters={**params, "workers": 1}))
+        parallel = ch4.run(RunSpec(seed=5, quick=True, parameters={**params, "workers": 2}))
+    timing = {"T_total", "T_delta", "wall_s"}
+    for c in ch4.CONTROLLERS:
+        a, b = serial.metrics[c], parallel.metrics[c]
+        assert {k: v for k, v in a.items() if k not in timing} == {
+            k: v for k, v in b.items() if k not in timing}
+        assert serial.audit[c] == parallel.audit[c]
+        np.testing.assert_array_equal(serial.results[c].input, parallel.results[c].input)

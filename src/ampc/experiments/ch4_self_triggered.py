@@ -95,8 +95,8 @@ REPAIRED: dict[str, Any] = {
     "N": 10,
 }
 
-DEFAULTS = {"repeats": 6, "steps": 90, "variants": "both"}
-QUICK = {"repeats": 1, "steps": 6, "variants": "both"}
+DEFAULTS = {"repeats": 6, "steps": 90, "variants": "both", "workers": 2}
+QUICK = {"repeats": 1, "steps": 6, "variants": "both", "workers": 1}
 #: The admissible values of the ``variants`` parameter.
 VARIANTS = ("both", "repaired", "as_printed")
 
@@ -121,6 +121,11 @@ class Ch4Parameters(ExperimentParameters):
     variants: str = parameter(
         DEFAULTS["variants"], choices=VARIANTS,
         doc="terminal ingredients: repaired (our verified design), as_printed, or both",
+    )
+    workers: int | None = parameter(
+        None, ge=1,
+        doc=f"processes running the seeded repeats in parallel (default "
+            f"{DEFAULTS['workers']}; quick {QUICK['workers']}); results do not depend on it",
     )
 
     def resolved(self, quick: bool) -> dict[str, Any]:
@@ -197,8 +202,13 @@ def _assumptions(data: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
-def _one_variant(variant: str, repeats: int, steps: int, seed: int,
-                 progress: bool) -> tuple[dict, dict, dict, dict]:
+def _one_run(variant: str, c: str, r: int, steps: int, seed: int,
+             progress: bool) -> dict[str, Any]:
+    """Controller ``c``, repeat ``r`` of ``variant``: metrics, audit and (``r = 0``) data.
+
+    Self-contained (builds its controller, plant and estimator), so that repeats can run
+    in separate processes; the result depends only on the arguments.
+    """
     from ampc.estimation.polytopic import PolytopicSetMembership
     from ampc.estimation.zonotopic import ZonotopicSetMembership
     from ampc.models import NonlinearPlant
@@ -212,48 +222,77 @@ def _one_variant(variant: str, repeats: int, steps: int, seed: int,
     lb, ub = ex.parameter_box("positive")
     cons = ConstraintSpec(state=Polytope.box(-ex.x_max, ex.x_max),
                           input=Polytope.box(-ex.u_max, ex.u_max))
+    ctrl = _controller(c, data)
+    plant = NonlinearPlant(ex.system, DriftingParameter(lb, ub, ex.delta_bar),
+                           UniformBox([-data["d_max"]] * 2, [data["d_max"]] * 2), dt=ex.S)
+    est = None
+    if c == "ST-AMPC":
+        est = ZonotopicSetMembership(ex.system, data["V"], data["D"], ex.delta_bar)
+    elif c == "P-AMPC":  # Sec. 2.3.3: (2.16)-(2.17) at every step
+        est = _recording(PolytopicSetMembership)(
+            ex.system, data["V"].to_polytope(), data["D"].to_polytope(),
+            drift=ex.delta_bar)
+    t0 = time.perf_counter()
+    res = simulate(plant, ctrl, ex.x0, steps, estimator=est, constraints=cons,
+                   seed=seed + r, progress=progress)
+    wall = time.perf_counter() - t0
+    n_s = float(m.number_of_solves(res.sampled))
+    t_total = float(np.sum(res.solve_time))
+    out: dict[str, Any] = {
+        "values": {
+            "J_p": m.cumulative_quadratic_cost(res.state, res.input, ex.Q, ex.R),
+            "H_s": steps / n_s,
+            "N_s": n_s,
+            "T_total": t_total,
+            "T_delta": t_total / n_s,
+            "softened_steps": float(res.audit.slack_steps),
+            "wall_s": wall,
+        },
+        "audit": {k: int(val) for k, val in res.audit.as_dict().items()},
+    }
+    if r == 0:
+        out["result"] = res
+        out["v_true"] = np.array([plant.true_parameter(k) for k in range(steps + 1)])
+        if est is not None:
+            out["estimates"] = list(getattr(est, "history", None) or
+                                    [s.posterior for s in getattr(est, "steps", [])])
+    return out
+
+
+def _run_all(jobs: list[tuple], workers: int) -> list[dict[str, Any]]:
+    """``_one_run`` over ``jobs``, in order; ``workers > 1``: in that many processes."""
+    if workers <= 1 or len(jobs) <= 1:
+        return [_one_run(*job) for job in jobs]
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    # spawn: fresh interpreters (no forked CasADi/HiGHS state); results are identical
+    # to the serial run because every job is self-contained and seeded.
+    with ProcessPoolExecutor(max_workers=workers,
+                             mp_context=multiprocessing.get_context("spawn")) as pool:
+        return list(pool.map(_one_run, *zip(*jobs, strict=True)))
+
+
+def _one_variant(variant: str, repeats: int, steps: int, seed: int,
+                 progress: bool, workers: int = 1) -> tuple[dict, dict, dict, dict]:
+    data = variant_data(variant)
+    jobs = [(variant, c, r, steps, seed, progress and workers <= 1)
+            for c in CONTROLLERS for r in range(repeats)]
     per: dict[str, dict[str, list[float]]] = {c: {} for c in CONTROLLERS}
     audits: dict[str, dict[str, int]] = {c: {} for c in CONTROLLERS}
     first: dict[str, Any] = {}
     estimates: dict[str, Any] = {}
-    for c in CONTROLLERS:
-        ctrl = _controller(c, data)
-        for r in range(repeats):
-            plant = NonlinearPlant(ex.system, DriftingParameter(lb, ub, ex.delta_bar),
-                                   UniformBox([-data["d_max"]] * 2, [data["d_max"]] * 2),
-                                   dt=ex.S)
-            est = None
-            if c == "ST-AMPC":
-                est = ZonotopicSetMembership(ex.system, data["V"], data["D"], ex.delta_bar)
-            elif c == "P-AMPC":  # Sec. 2.3.3: (2.16)-(2.17) at every step
-                est = _recording(PolytopicSetMembership)(
-                    ex.system, data["V"].to_polytope(), data["D"].to_polytope(),
-                    drift=ex.delta_bar)
-            t0 = time.perf_counter()
-            res = simulate(plant, ctrl, ex.x0, steps, estimator=est, constraints=cons,
-                           seed=seed + r, progress=progress)
-            wall = time.perf_counter() - t0
-            n_s = float(m.number_of_solves(res.sampled))
-            t_total = float(np.sum(res.solve_time))
-            vals = {
-                "J_p": m.cumulative_quadratic_cost(res.state, res.input, ex.Q, ex.R),
-                "H_s": steps / n_s,
-                "N_s": n_s,
-                "T_total": t_total,
-                "T_delta": t_total / n_s,
-                "softened_steps": float(res.audit.slack_steps),
-                "wall_s": wall,
-            }
-            for k, val in vals.items():
-                per[c].setdefault(k, []).append(float(val))
-            for k, val in res.audit.as_dict().items():
-                audits[c][k] = audits[c].get(k, 0) + int(val)
-            if r == 0:
-                first[c] = res
-                v_true = np.array([plant.true_parameter(k) for k in range(steps + 1)])
-                if est is not None:
-                    estimates[c] = list(getattr(est, "history", None) or
-                                        [s.posterior for s in getattr(est, "steps", [])])
+    v_true = None
+    for (_, c, r, *_rest), out in zip(jobs, _run_all(jobs, workers), strict=True):
+        for k, val in out["values"].items():
+            per[c].setdefault(k, []).append(float(val))
+        for k, val in out["audit"].items():
+            audits[c][k] = audits[c].get(k, 0) + int(val)
+        if r == 0:
+            first[c] = out["result"]
+            v_true = out["v_true"]
+            if "estimates" in out:
+                estimates[c] = out["estimates"]
     metrics = {}
     for c in CONTROLLERS:
         arr = {k: np.array(v) for k, v in per[c].items()}
@@ -294,7 +333,8 @@ def run(spec: RunSpec) -> ExperimentOutput:
     results, metrics, audit, details, extra = {}, {}, {}, {"assumptions": {}}, {}
     for variant in variants:
         suffix = "" if variant == "repaired" else "/as_printed"
-        met, aud, first, ext = _one_variant(variant, repeats, steps, spec.seed, spec.progress)
+        met, aud, first, ext = _one_variant(variant, repeats, steps, spec.seed, spec.progress,
+                                            p["workers"])
         for c in CONTROLLERS:
             results[c + suffix] = first[c]
             metrics[c + suffix] = met[c]
