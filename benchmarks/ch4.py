@@ -89,7 +89,7 @@ def main() -> None:
     data = variant_data("repaired")
     ex = data["example"]
     out: dict = {"median_ms": {}, "p95_ms": {}, "cpu_ms": {}, "estimator_ms": {},
-                 "solves_per_decision": {}, "load_average_1min": os.getloadavg()[0]}
+                 "problems_per_decision": {}, "load_average_1min": os.getloadavg()[0]}
     problems: list = []
     states = []
     for c in CONTROLLERS:
@@ -117,12 +117,12 @@ def main() -> None:
         out["p95_ms"][c] = float(np.percentile(t, 95))
         out["cpu_ms"][c] = float(cpu / n_dec * 1e3)
         out["estimator_ms"][c] = float(est_time[0] / max(n_dec - 1, 1) * 1e3)
-        out["solves_per_decision"][c] = float(np.mean([i.extra.get("n_solves", 1)
+        out["problems_per_decision"][c] = float(np.mean([i.extra.get("n_solves", 1)
                                                        for i in res.infos]))
         states += [res.state[k] for k in np.flatnonzero(res.sampled)]
         print(f"{c:8s} T_delta median {out['median_ms'][c]:8.1f} ms  p95 "
               f"{out['p95_ms'][c]:8.1f} ms  cpu/decision {out['cpu_ms'][c]:7.1f} ms  "
-              f"solves/decision {out['solves_per_decision'][c]:.2f}  estimator "
+              f"problems (M values)/decision {out['problems_per_decision'][c]:.2f}  estimator "
               f"{out['estimator_ms'][c]:.1f} ms  ({n_dec} decisions)", flush=True)
     base = out["median_ms"]["P-RMPC"]
     out["ratio_vs_P-RMPC"] = {c: v / base for c, v in out["median_ms"].items()}

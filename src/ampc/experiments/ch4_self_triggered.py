@@ -37,8 +37,10 @@ solve of the triggering problem), ``N_s`` (triggers), ``T_delta = T_total / N_s`
 half-widths), ``softened_steps``, plus the audit counts.
 
 Run parameters (declared and checked by :class:`Ch4Parameters`): ``repeats`` (default
-6, the thesis's 20 on request: about 10 s per controller run on two loaded cores),
-``steps`` (90), ``variants`` (``"both"``/``"repaired"``/``"as_printed"``).
+6; the thesis's Table 4.1 has 20), ``steps`` (90), ``variants``
+(``"both"``/``"repaired"``/``"as_printed"``), ``workers`` (processes for the seeded
+repeats, default 2; every repeat is self-contained and seeded, so the results do not
+depend on it; ``T_delta`` does, through the load).
 """
 
 from __future__ import annotations
