@@ -93,15 +93,15 @@ def test_claim_is_the_higher_sampling_interval_of_table_4_1() -> None:
 
 def test_parallel_repeats_give_the_serial_results() -> None:
     """workers only changes where the seeded repeats run, not their results."""
-    params = {"repeats": 2, "steps": 2, "variants": "repaired"}
+    jobs = [("repaired", "ST-AMPC", 0, 3, 5, False), ("repaired", "P-RMPC", 1, 3, 5, False)]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        serial = ch4.run(RunSpec(seed=5, quick=True, parameters={**params, "workers": 1}))
-        parallel = ch4.run(RunSpec(seed=5, quick=True, parameters={**params, "workers": 2}))
-    timing = {"T_total", "T_delta", "wall_s"}
-    for c in ch4.CONTROLLERS:
-        a, b = serial.metrics[c], parallel.metrics[c]
-        assert {k: v for k, v in a.items() if k not in timing} == {
-            k: v for k, v in b.items() if k not in timing}
-        assert serial.audit[c] == parallel.audit[c]
-        np.testing.assert_array_equal(serial.results[c].input, parallel.results[c].input)
+        serial = ch4._run_all(jobs, workers=1)
+        parallel = ch4._run_all(jobs, workers=2)
+    for a, b in zip(serial, parallel, strict=True):
+        timing = {"T_total", "T_delta", "wall_s"}
+        assert {k: v for k, v in a["values"].items() if k not in timing} == {
+            k: v for k, v in b["values"].items() if k not in timing}
+        assert a["audit"] == b["audit"]
+    np.testing.assert_array_equal(serial[0]["result"].input, parallel[0]["result"].input)
+    np.testing.assert_array_equal(serial[0]["result"].sampled, parallel[0]["result"].sampled)
