@@ -131,7 +131,7 @@ class Ch4Parameters(ExperimentParameters):
     )
 
     def resolved(self, quick: bool) -> dict[str, Any]:
-        """``{repeats, steps, variants}`` with the quick/full defaults filled in."""
+        """``{repeats, steps, variants, workers}`` with the quick/full defaults filled in."""
         base = QUICK if quick else DEFAULTS
         return {k: base[k] if getattr(self, k) is None else getattr(self, k) for k in base}
 
