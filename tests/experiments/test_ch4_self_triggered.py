@@ -90,3 +90,19 @@ def test_claim_is_the_higher_sampling_interval_of_table_4_1() -> None:
     assert (claim.metric, claim.better, claim.baseline) == ("H_s", "ST-AMPC", "ST-RMPC")
     # a negative reduction of H_s: ST-AMPC samples less often (4.6 vs 4.09 steps per solve)
     assert claim.reduction(ch4.THESIS_TABLE) == pytest.approx(1 - 4.6 / 4.09)
+
+
+def test_parallel_repeats_give_the_serial_results() -> None:
+    """workers only changes where the seeded repeats run, not their results."""
+    jobs = [("repaired", "ST-AMPC", 0, 3, 5, False), ("repaired", "P-RMPC", 1, 3, 5, False)]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        serial = ch4._run_all(jobs, workers=1)
+        parallel = ch4._run_all(jobs, workers=2)
+    for a, b in zip(serial, parallel, strict=True):
+        timing = {"T_total", "T_delta", "wall_s"}
+        assert {k: v for k, v in a["values"].items() if k not in timing} == {
+            k: v for k, v in b["values"].items() if k not in timing}
+        assert a["audit"] == b["audit"]
+    np.testing.assert_array_equal(serial[0]["result"].input, parallel[0]["result"].input)
+    np.testing.assert_array_equal(serial[0]["result"].sampled, parallel[0]["result"].sampled)
