@@ -8,10 +8,11 @@ over closed loops of ``STEPS`` steps; median and 95th percentile in ms.
 Cases
 
 * the Sec. 3.5 system, ``N = 10, 20, 40`` (default QP solver): Alg. 3.1 (Lemma 3.2's LMI
-  whenever the set changed; ``N = 10`` only: at ``N = 40`` one LMI takes > 60 s), Alg. 3.1
-  with ``terminal_update = set_update = "on_shrink"`` ("Alg3.1_on_shrink": the set, and
-  with it the QP data and the LMI, taken up only when the set's size fell by 10 %;
-  skipped at ``N = 40``),
+  whenever the set changed), Alg. 3.1 with ``terminal_update = set_update = "on_shrink"``
+  ("Alg3.1_on_shrink": the set, and with it the QP data and the LMI, taken up only when
+  the set's size fell by 10 %); at ``N = 20, 40`` each loop stops after ``CASE_BUDGET_S``
+  of wall time (one LMI at ``N = 40`` takes about a minute, so there only the first steps,
+  where the set changes and the LMI is solved, are measured: ``steps`` says how many),
   Remark 3.4, RMPC1, RMPC2; the offline design time per ``N`` (dominated by ``W_0``);
 * Alg. 3.1 at ``N = 10`` with every QP backend of :data:`ampc.control.ocp.QP_SOLVERS`
   (failures, i.e. solutions over the 1e-7 residual, are counted);
@@ -187,14 +188,6 @@ def thesis_cases(out):
                      alg31_on_shrink(pb),
                      AdaptiveElasticTubeMPC(pb, simplified=True),
                      ElasticTubeMPC(pb), HomotheticTubeMPC(pb)):
-            if N > 10 and ctrl.name == "Alg3.1":
-                continue  # one LMI per step: see Alg3.1_on_shrink
-            if N == 40 and ctrl.name == "Alg3.1_on_shrink":
-                out[f"thesis_{ctrl.name}_N{N}"] = {
-                    "skipped": f"one Lemma 3.2 LMI at N = 40 takes about the design time "
-                               f"({design_s:.0f} s here, W_0); Remark 3.4 is the remedy"}
-                print(f"thesis_{ctrl.name}_N{N} skipped (LMI ~{design_s:.0f} s)", flush=True)
-                continue
             rec = record if (N == 10 and ctrl.name == "Alg3.1") else None
             t, f = closed_loop(ex.system, ctrl, ex.theta_true, ex.x0, est(), record=rec,
                                budget_s=None if N == 10 else CASE_BUDGET_S)
