@@ -90,6 +90,7 @@ nav:
       - ampc.control.tube.design: api/control_tube_design.md
       - ampc.control.minmax_design: api/control_minmax_design.md
       - ampc.control.lipschitz_nmpc: api/control_lipschitz_nmpc.md
+      - ampc.control.conditions: api/control_conditions.md
       - ampc.control.almpc_design: api/control_almpc_design.md
       - ampc.sim: api/sim.md
       - ampc.sim.metrics: api/sim_metrics.md
