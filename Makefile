@@ -35,7 +35,7 @@ bench: $(STAMP)
 	for b in benchmarks/*.py; do $(BIN)/python $$b || exit 1; done
 
 $(DOCS_STAMP): $(STAMP)
-	@echo "==> installing the docs extras (mkdocs, mkdocs-material, mkdocstrings)"
+	@echo "==> installing the docs extras (mkdocs, mkdocs-material, mkdocstrings, latex2mathml)"
 	$(BIN)/python -m pip install --progress-bar on -e ".[dev,docs]"
 	touch $(DOCS_STAMP)
 

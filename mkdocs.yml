@@ -8,6 +8,8 @@ exclude_docs: |
   hooks/
 hooks:
   - docs/hooks/rst_roles.py
+  # TeX -> MathML at build time: the equations show offline, no script is loaded.
+  - docs/hooks/math_mathml.py
 
 # Broken links, unknown anchors and pages missing from the nav fail the strict build.
 validation:
@@ -37,10 +39,6 @@ markdown_extensions:
   - pymdownx.details
   - pymdownx.highlight
   - pymdownx.superfences
-
-extra_javascript:
-  - javascripts/mathjax.js
-  - https://cdn.jsdelivr.net/npm/mathjax@3/es5/tex-mml-chtml.js
 
 plugins:
   - search

@@ -304,6 +304,7 @@ def test_mkdocs_build_strict(tmp_path) -> None:
     pytest.importorskip("mkdocs", reason="mkdocs is not installed (make docs installs it)")
     pytest.importorskip("material", reason="mkdocs-material is not installed (make docs)")
     pytest.importorskip("mkdocstrings", reason="mkdocstrings is not installed (make docs)")
+    pytest.importorskip("latex2mathml", reason="latex2mathml is not installed (make docs)")
     exe = shutil.which("mkdocs", path=str(Path(sys.executable).parent)) or shutil.which("mkdocs")
     cmd = ([exe] if exe else [sys.executable, "-m", "mkdocs"]) + [
         "build", "--strict", "-f", str(MKDOCS_YML), "--site-dir", str(tmp_path / "site")]
@@ -312,6 +313,8 @@ def test_mkdocs_build_strict(tmp_path) -> None:
     proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert (tmp_path / "site" / "index.html").is_file()
+    page = (tmp_path / "site" / "controllers" / "tube" / "index.html").read_text(encoding="utf-8")
+    assert "<math" in page and 'class="arithmatex">\\(' not in page  # rendered at build time
 
 
 def test_the_role_hook_shows_sphinx_roles_as_code() -> None:
@@ -323,3 +326,22 @@ def test_the_role_hook_shows_sphinx_roles_as_code() -> None:
     assert hook.on_page_content(html) == (
         "a <code>Polytope</code>, <code>simulate</code> and <code>x</code>")
     assert "hooks/rst_roles.py" in MKDOCS_YML.read_text(encoding="utf-8")
+
+
+def test_the_math_hook_renders_tex_as_mathml() -> None:
+    """Formulas become MathML at build time (bold as Unicode bold, ``aligned`` as a table);
+    a formula the converter does not know fails with the formula named."""
+    pytest.importorskip("latex2mathml", reason="latex2mathml is not installed (make docs)")
+    pytest.importorskip("mkdocs", reason="mkdocs is not installed (make docs installs it)")
+    spec = importlib.util.spec_from_file_location("math_mathml", DOCS / "hooks" / "math_mathml.py")
+    hook = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(hook)
+    out = hook.on_page_content('a <span class="arithmatex">\\(x \\le \\mathbf{1}\\)</span> b '
+                               '<div class="arithmatex">\\[\\begin{aligned} & a &&(1)\\\\ '
+                               '& b &&(2)\\end{aligned}\\]</div>')
+    assert out.count("<math") == 2 and 'display="block"' in out and "<mtable" in out
+    assert "\\(" not in out and "\\mathbf" not in out and "\U0001D7CF" in out
+    from mkdocs.exceptions import PluginError
+    with pytest.raises(PluginError, match="foo"):
+        hook.on_page_content('<span class="arithmatex">\\(\\foo x\\)</span>')
+    assert "hooks/math_mathml.py" in MKDOCS_YML.read_text(encoding="utf-8")
