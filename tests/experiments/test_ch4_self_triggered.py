@@ -92,13 +92,15 @@ def test_claim_is_the_higher_sampling_interval_of_table_4_1() -> None:
     assert claim.reduction(ch4.THESIS_TABLE) == pytest.approx(1 - 4.6 / 4.09)
 
 
-def test_parallel_repeats_give_the_serial_results() -> None:
-    """workers only changes where the seeded repeats run, not their results."""
+def test_parallel_repeats_give_the_serial_results(capsys: pytest.CaptureFixture) -> None:
+    """workers only changes where the seeded repeats run, not their results; their
+    progress is one bar of finished closed loops."""
     jobs = [("repaired", "ST-AMPC", 0, 3, 5, False), ("repaired", "P-RMPC", 1, 3, 5, False)]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         serial = ch4._run_all(jobs, workers=1)
-        parallel = ch4._run_all(jobs, workers=2)
+        parallel = ch4._run_all(jobs, workers=2, progress=True, label="repaired")
+    assert "repaired closed loops" in capsys.readouterr().err
     for a, b in zip(serial, parallel, strict=True):
         timing = {"T_total", "T_delta", "wall_s"}
         assert {k: v for k, v in a["values"].items() if k not in timing} == {

@@ -262,18 +262,29 @@ def _one_run(variant: str, c: str, r: int, steps: int, seed: int,
     return out
 
 
-def _run_all(jobs: list[tuple], workers: int) -> list[dict[str, Any]]:
-    """``_one_run`` over ``jobs``, in order; ``workers > 1``: in that many processes."""
+def _run_all(jobs: list[tuple], workers: int, progress: bool = False,
+             label: str = "") -> list[dict[str, Any]]:
+    """``_one_run`` over ``jobs``, in order; ``workers > 1``: in that many processes.
+
+    With ``progress`` and workers, one bar counts the finished closed loops (the loops'
+    own per-step bars are off in worker processes)."""
     if workers <= 1 or len(jobs) <= 1:
         return [_one_run(*job) for job in jobs]
     import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    from tqdm.auto import tqdm
 
     # spawn: fresh interpreters (no forked CasADi/HiGHS state); results are identical
     # to the serial run because every job is self-contained and seeded.
     with ProcessPoolExecutor(max_workers=workers,
                              mp_context=multiprocessing.get_context("spawn")) as pool:
-        return list(pool.map(_one_run, *zip(*jobs, strict=True)))
+        futures = [pool.submit(_one_run, *job) for job in jobs]
+        with tqdm(total=len(futures), desc=f"{label} closed loops", unit="loop",
+                  disable=not progress, leave=False) as bar:
+            for _ in as_completed(futures):
+                bar.update(1)
+        return [f.result() for f in futures]
 
 
 def _one_variant(variant: str, repeats: int, steps: int, seed: int,
@@ -286,7 +297,8 @@ def _one_variant(variant: str, repeats: int, steps: int, seed: int,
     first: dict[str, Any] = {}
     estimates: dict[str, Any] = {}
     v_true = None
-    for (_, c, r, *_rest), out in zip(jobs, _run_all(jobs, workers), strict=True):
+    outs = _run_all(jobs, workers, progress, label=variant)
+    for (_, c, r, *_rest), out in zip(jobs, outs, strict=True):
         for k, val in out["values"].items():
             per[c].setdefault(k, []).append(float(val))
         for k, val in out["audit"].items():
