@@ -24,12 +24,16 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import casadi as ca  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from ampc.control import ALMPC, RMPC, ALMPCConfig  # noqa: E402
-from ampc.models import AGVPlant, PathReference, closed_loop_errors  # noqa: E402
+from ampc.models import (  # noqa: E402
+    AGVPlant,
+    PathReference,
+    closed_loop_errors,
+    trigonometric_path,
+)
 from ampc.sets import Polytope  # noqa: E402
 from ampc.sim import ConstraintSpec, simulate  # noqa: E402
 
@@ -39,27 +43,6 @@ WAYPOINTS = np.array([[1.0, 0.0], [0.6, 0.7], [-0.2, 0.6], [-0.9, 0.1],
 PERIOD = 60.0        # seconds per lap: slow enough for |v| <= 0.6, |omega| <= pi/8
 R_STAR = 0.55        # true head-point distance (unknown to the controllers)
 D_MAX = 0.004        # disturbance bound |d_p| <= D_MAX (the estimator's dead zone)
-
-
-def trigonometric_path(points: np.ndarray, period: float):
-    """``t -> (x_s, y_s)``: the trigonometric interpolant through ``points`` at
-    ``t = i period / n`` (CasADi operations, as :class:`PathReference` requires)."""
-    n = points.shape[0]
-    c = np.fft.fft(points, axis=0) / n           # points[j] = sum_k c[k] e^{2 pi i k j / n}
-    terms = [(0, 1.0)] + [(k, 2.0) for k in range(1, (n + 1) // 2)]
-    if n % 2 == 0:
-        terms.append((n // 2, 1.0))              # the Nyquist term, real on the grid
-
-    def path(t):
-        xy = [0.0, 0.0]
-        for k, weight in terms:
-            w = 2 * np.pi * k / period
-            for d in range(2):
-                xy[d] = xy[d] + weight * (c[k, d].real * ca.cos(w * t)
-                                          - c[k, d].imag * ca.sin(w * t))
-        return xy[0], xy[1]
-
-    return path
 
 
 def audit_clean(audit: dict[str, int | None]) -> bool:

@@ -78,3 +78,26 @@ def test_almpc_default_estimator_is_the_hand_wired_dead_zone_rls_of_alg_6_1() ->
     assert est.estimate.size < cfg.sigma_max  # it learned something
     with pytest.raises(ValueError, match="noise_bound"):
         ALMPC(cfg, lemniscate_reference()).default_estimator(-1.0)
+
+
+def test_trigonometric_path_passes_through_its_waypoints_and_refuses_bad_input() -> None:
+    """The interpolant of ``trigonometric_path`` meets every waypoint at t = i T / n."""
+    import casadi as ca
+    import numpy as np
+    import pytest
+
+    from ampc.models import trigonometric_path
+
+    for n in (4, 5):  # even (Nyquist term) and odd
+        pts = np.array([[np.cos(2 * np.pi * i / n) * (1 + 0.2 * i), np.sin(2 * np.pi * i / n)]
+                        for i in range(n)])
+        path = trigonometric_path(pts, 8.0)
+        for i in range(n):
+            xy = [float(ca.evalf(c)) for c in path(ca.DM(8.0 * i / n))]
+            np.testing.assert_allclose(xy, pts[i], atol=1e-12)
+    with pytest.raises(ValueError, match="points"):
+        trigonometric_path(np.zeros((1, 2)), 8.0)
+    with pytest.raises(ValueError, match="points"):
+        trigonometric_path(np.zeros((4, 3)), 8.0)
+    with pytest.raises(ValueError, match="period"):
+        trigonometric_path(np.eye(2), 0.0)

@@ -11,7 +11,6 @@ Inside
   run folder in ``OUT``.
 * :func:`run_config_campaign`: the Monte Carlo campaign / sweep of a configuration on the
   Dask machinery of :mod:`ampc.experiments.campaign`.
-* :func:`trigonometric_path`: the closed path through a unicycle's waypoints.
 
 What is built from each system kind
 -----------------------------------
@@ -38,9 +37,10 @@ What is built from each system kind
     (steps per solve), ``solves``.
 ``unicycle``
     :class:`~ampc.models.AGVPlant` (6.6) with the true ``r*``, :class:`~ampc.models.
-    PathReference` (6.3) of :func:`trigonometric_path`; controllers ``almpc`` (Algorithm
-    6.1 with :class:`~ampc.estimation.DeadZoneRLS` (6.11)) and ``rmpc``. ``R_0`` (the
-    parameter box) sets ``r_nominal`` (its centre) and ``sigma_max`` (its half-width).
+    PathReference` (6.3) of :func:`ampc.models.trigonometric_path`; controllers
+    ``almpc`` (Algorithm 6.1 with :class:`~ampc.estimation.DeadZoneRLS` (6.11)) and
+    ``rmpc``. ``R_0`` (the parameter box) sets ``r_nominal`` (its centre) and
+    ``sigma_max`` (its half-width).
     Metrics: ``J_p``, ``MSE_x``, ``MSE_u`` as in Sec. 6.5, and ``r_hat`` at the end.
 
 Campaigns
@@ -78,7 +78,6 @@ __all__ = [
     "run_config",
     "run_config_campaign",
     "run_document",
-    "trigonometric_path",
 ]
 
 #: File name of the closed-loop figure a configured run writes into its result folder.
@@ -86,31 +85,6 @@ FIGURE = "closed_loop.png"
 #: Half-width of the box standing in for "no disturbance" where an estimator needs a set
 #: (the set-membership update needs a bounded polytope ``W`` containing the origin).
 _NO_DISTURBANCE = 1e-9
-
-
-def trigonometric_path(points: np.ndarray, period: float) -> Any:
-    """``t -> (x_s, y_s)``: the trigonometric interpolant through ``points`` at
-    ``t = i period / n`` (CasADi operations, as :class:`~ampc.models.PathReference`
-    requires for eq. (6.3))."""
-    import casadi as ca
-
-    pts = np.asarray(points, dtype=float)
-    n = pts.shape[0]
-    c = np.fft.fft(pts, axis=0) / n           # pts[j] = sum_k c[k] e^{2 pi i k j / n}
-    terms = [(0, 1.0)] + [(k, 2.0) for k in range(1, (n + 1) // 2)]
-    if n % 2 == 0:
-        terms.append((n // 2, 1.0))              # the Nyquist term, real on the grid
-
-    def path(t: Any) -> tuple[Any, Any]:
-        xy: list[Any] = [0.0, 0.0]
-        for k, weight in terms:
-            w = 2 * np.pi * k / period
-            for d in range(2):
-                xy[d] = xy[d] + weight * (c[k, d].real * ca.cos(w * t)
-                                          - c[k, d].imag * ca.sin(w * t))
-        return xy[0], xy[1]
-
-    return path
 
 
 class _ZonotopeSamples:
@@ -443,7 +417,7 @@ def _run_unicycle(doc: Mapping[str, Any], label_suffix: str, spec: RunSpec, step
                   r_star: float) -> ExperimentOutput:
     from ampc.control import ALMPC, RMPC, ALMPCConfig
     from ampc.estimation import DeadZoneRLS
-    from ampc.models import AGVPlant, PathReference
+    from ampc.models import AGVPlant, PathReference, trigonometric_path
     from ampc.models.agv import agv_regression, input_error, position_error
     from ampc.sets import Polytope
     from ampc.sim import ConstraintSpec, simulate

@@ -28,6 +28,7 @@ from ampc.models.agv import (
     lemniscate_reference,
     position_error,
     tracking_error,
+    trigonometric_path,
 )
 from ampc.models.base import Plant, seed_rule
 from ampc.models.camera import PinholeCamera, image_moments
@@ -84,4 +85,5 @@ __all__ = [
     "position_error",
     "seed_rule",
     "tracking_error",
+    "trigonometric_path",
 ]

@@ -52,6 +52,7 @@ from ampc.models.base import Plant, seed_rule
 __all__ = [
     "AGVPlant",
     "PathReference",
+    "trigonometric_path",
     "agv_regression",
     "closed_loop_errors",
     "error_dynamics",
@@ -708,3 +709,39 @@ def closed_loop_errors(
     u_e = np.array([input_error(U[i], u_s[i], eta_s[i, 2] - X[i, 2], r)
                     for i in range(U.shape[0])]).reshape(U.shape[0], 2)
     return p_e, u_e
+
+
+def trigonometric_path(points: np.ndarray, period: float) -> Any:
+    """A closed path through waypoints for :class:`PathReference`, eq. (6.3).
+
+    The trigonometric interpolant through ``points`` (shape ``(n, 2)``) at the times
+    ``t = i period / n``, as ``t -> (x_s(t), y_s(t))`` written with CasADi operations
+    (smooth and periodic, so (6.3)'s derivatives exist everywhere).
+
+    Parameters
+    ----------
+    points : ndarray, shape (n, 2)
+        Waypoints, visited in order, ``n >= 2``, finite.
+    period : float
+        Time of one lap, > 0.
+    """
+    pts = as_matrix("points", points, (None, 2))
+    if pts.shape[0] < 2:
+        raise ValueError(f"points: expected at least 2 waypoints, got {pts.shape[0]}")
+    period = as_scalar("period", period, positive=True)
+    n = pts.shape[0]
+    c = np.fft.fft(pts, axis=0) / n           # pts[j] = sum_k c[k] e^{2 pi i k j / n}
+    terms = [(0, 1.0)] + [(k, 2.0) for k in range(1, (n + 1) // 2)]
+    if n % 2 == 0:
+        terms.append((n // 2, 1.0))           # the Nyquist term, real on the grid
+
+    def path(t: Any) -> tuple[Any, Any]:
+        xy: list[Any] = [0.0, 0.0]
+        for k, weight in terms:
+            w = 2 * np.pi * k / period
+            for d in range(2):
+                xy[d] = xy[d] + weight * (c[k, d].real * ca.cos(w * t)
+                                          - c[k, d].imag * ca.sin(w * t))
+        return xy[0], xy[1]
+
+    return path
