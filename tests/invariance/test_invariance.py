@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import scipy.optimize
 import scipy.spatial
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from ampc.errors import ConvergenceError, EmptySetError, InfeasibleProblemError
@@ -82,6 +82,7 @@ def max_violation(P, x):
 
 @settings(max_examples=20, deadline=None)
 @given(seed=st.integers(0, 2**31 - 1), n=st.integers(2, 3))
+@example(seed=362880, n=3)  # cddlib's Gordan LP failed on this bounded set (is_bounded)
 def test_mpi_is_invariant_and_inside_X(seed, n):
     rng = np.random.default_rng(seed)
     A = random_schur(rng, n)

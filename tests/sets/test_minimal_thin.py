@@ -68,3 +68,29 @@ def test_minimal_still_reports_genuine_implicit_equalities() -> None:
     m = P.minimal()
     assert m.n_constraints == 4
     np.testing.assert_allclose(np.sort(m.vertices, axis=0), [[0, 0.5], [1, 0.5]], atol=1e-12)
+
+
+
+def test_is_bounded_does_not_trust_a_failed_gordan_lp(monkeypatch) -> None:
+    """A Gordan LP that fails (cddlib called it infeasible for a bounded random 3-D MPI
+    set, hypothesis seed 362880 of ``test_mpi_is_invariant_and_inside_X``) does not make
+    a bounded set unbounded: the direct coordinate LPs decide."""
+    import numpy as np
+
+    import ampc.sets.polytope as polytope_module
+    from ampc.sets import Polytope
+    from ampc.sets.lp import LPResult
+
+    real_lp_max = polytope_module.lp_max
+
+    def failing_gordan(c, A, b, eq=frozenset()):
+        if eq:  # the Gordan LP is the only one with equality rows here
+            return LPResult("infeasible", float("nan"), None)
+        return real_lp_max(c, A, b, eq)
+
+    monkeypatch.setattr(polytope_module, "lp_max", failing_gordan)
+    box = Polytope(np.vstack([np.eye(3), -np.eye(3)]), np.ones(6))  # no cached flag
+    assert box.is_bounded
+    half = Polytope(np.array([[1.0, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1]]),
+                    np.ones(5))
+    assert not half.is_bounded

@@ -590,18 +590,23 @@ class Polytope:
                 m, n = A.shape
                 if m <= n or np.linalg.matrix_rank(A) < n:
                     bounded = False
-                elif m <= _GORDAN_ROWS_PER_DIM * n:
-                    # variables y (m): -y <= -1 and A^T y = 0
-                    G = np.vstack([-np.eye(m), A.T])
-                    h = np.concatenate([-np.ones(m), np.zeros(n)])
-                    eq = frozenset(range(m, m + n))
-                    bounded = lp_max(np.zeros(m), G, h, eq).status == "optimal"
                 else:
-                    ones = np.ones(m)
-                    bounded = all(
-                        lp_max(d, A, ones).status == "optimal"
-                        for d in np.vstack([np.eye(n), -np.eye(n)])
-                    )
+                    bounded = False
+                    if m <= _GORDAN_ROWS_PER_DIM * n:
+                        # variables y (m): -y <= -1 and A^T y = 0
+                        G = np.vstack([-np.eye(m), A.T])
+                        h = np.concatenate([-np.ones(m), np.zeros(n)])
+                        eq = frozenset(range(m, m + n))
+                        bounded = lp_max(np.zeros(m), G, h, eq).status == "optimal"
+                    if not bounded:
+                        # A feasible y certifies boundedness; its absence does not:
+                        # cddlib's float simplex called this LP infeasible for a bounded
+                        # random 3-D MPI set (HiGHS: feasible), so the direct test decides.
+                        ones = np.ones(m)
+                        bounded = all(
+                            lp_max(d, A, ones).status == "optimal"
+                            for d in np.vstack([np.eye(n), -np.eye(n)])
+                        )
             self._cache["bounded"] = bounded
         return bool(bounded)
 
