@@ -155,19 +155,26 @@ def random_problem(draw):
     return system, rng, wbar
 
 
-@settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(random_problem())
-def test_random_systems(case):
-    system, rng, wbar = case
+def _random_tube_problem(system, wbar, N):
+    """The tube problem of the random-system tests: |x_i| <= 5, |u| <= 1, Theta0 the unit
+    box, W the box of half-width wbar (none when 0); a design that fails is discarded."""
     F = np.vstack([np.eye(2) / 5, -np.eye(2) / 5, np.zeros((2, 2))])
     G = np.vstack([np.zeros((4, 1)), [[1.0]], [[-1.0]]])
     Theta0 = Polytope.box([-1, -1], [1, 1])
     W = None if wbar == 0 else Polytope.box(-wbar * np.ones(2), wbar * np.ones(2))
     try:
         pb = TubeMPCProblem(system, F=F, G=G, theta_set=Theta0, Q=np.eye(2), R=np.eye(1),
-                            N=5, disturbance_set=W, terminal_steps=1)
+                            N=N, disturbance_set=W, terminal_steps=1)
     except (ValueError, InfeasibleProblemError):
         assume(False)
+    return pb, F, G, Theta0, W
+
+
+@settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(random_problem())
+def test_random_systems(case):
+    system, rng, wbar = case
+    pb, F, G, Theta0, W = _random_tube_problem(system, wbar, N=5)
     theta = rng.uniform(-1, 1, size=2)
     ctrls = controllers(pb)
     d = rng.normal(size=2)
@@ -202,15 +209,7 @@ def test_shifted_candidate_is_feasible_after_estimate_update(case):
     constraints after the set shrinks and the point estimate moves anywhere in it -- for
     the elastic tubes (Alg. 3.1) and the homothetic tubes with free centres (RMPC2)."""
     system, rng, wbar = case
-    F = np.vstack([np.eye(2) / 5, -np.eye(2) / 5, np.zeros((2, 2))])
-    G = np.vstack([np.zeros((4, 1)), [[1.0]], [[-1.0]]])
-    Theta0 = Polytope.box([-1, -1], [1, 1])
-    W = None if wbar == 0 else Polytope.box(-wbar * np.ones(2), wbar * np.ones(2))
-    try:
-        pb = TubeMPCProblem(system, F=F, G=G, theta_set=Theta0, Q=np.eye(2), R=np.eye(1),
-                            N=4, disturbance_set=W, terminal_steps=1)
-    except (ValueError, InfeasibleProblemError):
-        assume(False)
+    pb, _, _, _, W = _random_tube_problem(system, wbar, N=4)
     assume(pb.design["affine"] is not None)
     theta = rng.uniform(-0.95, 0.95, size=2)
     for ctrl in (AdaptiveElasticTubeMPC(pb), HomotheticTubeMPC(pb)):
