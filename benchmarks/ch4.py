@@ -8,6 +8,8 @@ Measures
   controller (ST-AMPC, ST-RMPC, P-AMPC, P-RMPC) over a closed loop of ``--steps`` steps:
   median and 95th percentile of the wall time, and the CPU time per decision
   (``cpu_ms``, less sensitive to other jobs on the machine);
+* where ST-AMPC's time goes: single IPOPT solves per decision, their iterations
+  (median) and the milliseconds per iteration (median);
 * the scaling of one P1 solve (``M = 1``, protocol) with the number of scenarios
   (``paired`` 5, ``corners`` 20, ``corners+centre`` 25) and with the horizon
   (``N = 4, 6, 10``), on states drawn from the run;
@@ -64,6 +66,18 @@ class _Recorder:
         return sol
 
 
+class _SolveLog:
+    """Wraps ``nlp.solve``: iterations and seconds of every single NLP solve."""
+
+    def __init__(self, nlp, sink):
+        self.inner, self.sink = nlp.solve, sink
+
+    def __call__(self, *args):
+        sol = self.inner(*args)
+        self.sink.append((sol.iterations, sol.solve_time))
+        return sol
+
+
 def _reference(ctrl, problem, rng) -> float:
     """Best value of 10 starts (module docstring), the protocol's own value included."""
     x, M, beta, v, d, value = problem
@@ -91,11 +105,15 @@ def main() -> None:
     out: dict = {"median_ms": {}, "p95_ms": {}, "cpu_ms": {}, "estimator_ms": {},
                  "problems_per_decision": {}, "load_average_1min": os.getloadavg()[0]}
     problems: list = []
+    solves: list = []
+    decisions: dict = {}
     states = []
     for c in CONTROLLERS:
         ctrl = _controller(c, data)
         if c.startswith("ST"):
             ctrl.solve_p1 = _Recorder(ctrl, problems)
+        if c == "ST-AMPC":
+            ctrl.nlp.solve = _SolveLog(ctrl.nlp, solves)
         est = (ZonotopicSetMembership(ex.system, data["V"], data["D"], ex.delta_bar)
                if c == "ST-AMPC" else None)
         est_time = [0.0]
@@ -113,6 +131,7 @@ def main() -> None:
         cpu = time.process_time() - cpu0
         t = res.solve_time * 1e3
         n_dec = t.size
+        decisions[c] = n_dec
         out["median_ms"][c] = float(np.median(t))
         out["p95_ms"][c] = float(np.percentile(t, 95))
         out["cpu_ms"][c] = float(cpu / n_dec * 1e3)
@@ -124,6 +143,19 @@ def main() -> None:
               f"{out['p95_ms'][c]:8.1f} ms  cpu/decision {out['cpu_ms'][c]:7.1f} ms  "
               f"problems (M values)/decision {out['problems_per_decision'][c]:.2f}  estimator "
               f"{out['estimator_ms'][c]:.1f} ms  ({n_dec} decisions)", flush=True)
+    # where a decision's time goes: single IPOPT solves (ST-AMPC)
+    its = np.array([i for i, _ in solves], float)
+    secs = np.array([t for _, t in solves])
+    ok = its > 0
+    out["ST-AMPC_solves_per_decision"] = len(solves) / decisions["ST-AMPC"]
+    out["ST-AMPC_iterations_per_solve_median"] = float(np.median(its[ok])) if ok.any() else \
+        float("nan")
+    out["ST-AMPC_ms_per_iteration_median"] = float(np.median(secs[ok] / its[ok]) * 1e3) \
+        if ok.any() else float("nan")
+    print(f"ST-AMPC single solves: {len(solves)}, iterations median "
+          f"{out['ST-AMPC_iterations_per_solve_median']:.0f} (p90 "
+          f"{np.percentile(its[ok], 90):.0f}), "
+          f"{out['ST-AMPC_ms_per_iteration_median']:.2f} ms per iteration", flush=True)
     base = out["median_ms"]["P-RMPC"]
     out["ratio_vs_P-RMPC"] = {c: v / base for c, v in out["median_ms"].items()}
 

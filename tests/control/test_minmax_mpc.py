@@ -155,9 +155,14 @@ def _reference_value(ctrl, x, M, beta, v, d, seed) -> float:
     return min(values)
 
 
-def test_protocol_reaches_the_multistart_reference_on_drawn_problems() -> None:
-    """On problems drawn (seeded) from a closed loop, the protocol's optimal value, with
-    the warm starts it had in the loop, is within 1 % of the best of 10 starts."""
+def test_protocol_median_gap_to_the_multistart_reference_is_below_1pct() -> None:
+    """Issue target: on the problems of a closed loop, solved with the warm starts they
+    had there, the median gap of the protocol's optimal value to the best of 10 starts
+    is below 1 %; a chainless problem (M = H_max) gets its 5 starts.
+
+    Not asserted: a bound on every problem. The problems are strongly multimodal; in
+    this 8-step loop 4 of 21 problems end 3.7-5.1 % above the reference
+    (docs/reproduction.md, Ch.4 §4, solve quality)."""
     from ampc.models import NonlinearPlant
     from ampc.sim import simulate
     from ampc.sim.uncertainty import DriftingParameter, UniformBox
@@ -165,21 +170,62 @@ def test_protocol_reaches_the_multistart_reference_on_drawn_problems() -> None:
     ex, V, D, term, ctrl = _repaired(H_max=5, adaptive=False, name="ST-RMPC")
     drawn = []
     inner = ctrl.solve_p1
+    starts = []
+    solve = ctrl.nlp.solve
+
+    def counting(*args):
+        starts[-1] += 1
+        return solve(*args)
 
     def recording(x, M, beta, v, d, chain=None):
+        starts.append(0)
+        rollouts = [s for s in ctrl.config.starts if s not in ("chain", "warm")]
+        available = len(rollouts) + (M in ctrl._prev) + (chain is not None)
         sol = inner(x, M, beta, v, d, chain=chain)
-        drawn.append((x.copy(), M, beta, v.copy(), d.copy(), sol.value))
+        drawn.append((x.copy(), M, beta, v.copy(), d.copy(), sol.value, chain is None,
+                      available))
         return sol
 
+    ctrl.nlp.solve = counting
     ctrl.solve_p1 = recording
     lb, ub = ex.parameter_box()
     dm = REPAIRED["d_max"]
     plant = NonlinearPlant(ex.system, DriftingParameter(lb, ub, ex.delta_bar),
                            UniformBox([-dm, -dm], [dm, dm]), dt=ex.S)
     simulate(plant, ctrl, ex.x0, 8, seed=0)
-    pick = np.random.default_rng(0).choice(len(drawn), size=5, replace=False)
+    for (*_, chainless, available), n in zip(drawn, starts, strict=True):
+        need = ctrl.config.min_starts_without_chain if chainless else ctrl.config.min_starts
+        assert n >= min(need, available)
     ref_ctrl = _repaired(H_max=5, adaptive=False)[-1]
-    for i in pick:
-        x, M, beta, v, d, value = drawn[i]
-        best = _reference_value(ref_ctrl, x, M, beta, v, d, seed=int(i))
-        assert value <= best * 1.01 + 1e-9, (i, M, value, best)
+    gaps = []
+    for i, (x, M, beta, v, d, value, *_) in enumerate(drawn):
+        best = min(value, _reference_value(ref_ctrl, x, M, beta, v, d, seed=i))
+        gaps.append((value - best) / abs(best))
+    assert len(gaps) >= 15
+    assert np.median(gaps) < 0.01, np.round(gaps, 4)
+
+
+def test_reported_value_is_the_objective_of_a_feasible_point() -> None:
+    """V_N^M is recomputed from the solution: max_s J_s(u^s, x^s) (+ ρ Σ σ_s, here 0).
+
+    IPOPT relaxes the bounds σ_s >= 0 by ~1e-8; its own objective γ + ρ Σ σ then lies
+    ~ρ·S·1e-8 = 5e-4 below the worst scenario cost, more than the (4.7) tolerance."""
+    ex, V, D, term, ctrl = _repaired(H_max=5, adaptive=False, name="ST-RMPC")
+    nlp = ctrl.nlp
+    x = np.array([0.4, -0.2])
+    v, d = scenario_values(ctrl.V_poly, ctrl.V_box, D, ex.delta_bar, ctrl.N)
+    M, beta = 2, 1.07
+    sol = nlp.solve(x, M, beta, v, d, nlp.rollout(x, v, d, ctrl._law))
+    assert sol.status == "optimal"
+    S, N = v.shape[0], ctrl.N
+    U = sol.w[: S * N].reshape(S, N, 1)
+    weight = np.where(np.arange(N) < M, 1.0 / beta, 1.0)
+    costs = []
+    for s in range(S):
+        xs, J = x, 0.0
+        for j in range(N):
+            J += weight[j] * (xs @ ex.Q @ xs + U[s, j] @ ex.R @ U[s, j])
+            xs = ex.system.step(xs, U[s, j], v[s, j], d[s, j])
+        costs.append(J + xs @ term.P @ xs)
+    assert sol.value == pytest.approx(max(costs), rel=1e-7, abs=1e-7)
+    assert sol.slack == 0.0  # no slack needed here; a negative one is reported as 0

@@ -108,3 +108,24 @@ def test_parallel_repeats_give_the_serial_results(capsys: pytest.CaptureFixture)
         assert a["audit"] == b["audit"]
     np.testing.assert_array_equal(serial[0]["result"].input, parallel[0]["result"].input)
     np.testing.assert_array_equal(serial[0]["result"].sampled, parallel[0]["result"].sampled)
+
+
+def test_paired_claim_uses_the_per_seed_differences() -> None:
+    """Repeat r of both controllers runs on the same seed: the claim's paired interval is
+    that of the differences, which can exclude zero while the two means' intervals
+    overlap (and is not significant when the differences change sign)."""
+    rng = np.random.default_rng(0)
+    base = rng.uniform(1.0, 1.3, 8)  # seed-to-seed spread, shared by both controllers
+    per = {"ST-AMPC": {"H_s": list(base + 0.03 + rng.uniform(-0.005, 0.005, 8))},
+           "ST-RMPC": {"H_s": list(base)}}
+    metrics = {c: {"H_s": float(np.mean(v["H_s"])), "J_p": 800.0} for c, v in per.items()}
+    out = ch4._claim(metrics, per)["repaired"]
+    diff = np.array(per["ST-AMPC"]["H_s"]) - base
+    assert out["H_s_paired_difference"] == pytest.approx(diff.mean())
+    assert out["H_s_paired_difference_ci95"] == pytest.approx(ch4._ci95(diff))
+    assert out["higher_H_s_paired"]
+    # the unpaired intervals overlap: the means alone would not show it
+    ci_a, ci_r = ch4._ci95(np.array(per["ST-AMPC"]["H_s"])), ch4._ci95(base)
+    assert metrics["ST-AMPC"]["H_s"] - ci_a < metrics["ST-RMPC"]["H_s"] + ci_r
+    per["ST-AMPC"]["H_s"] = list(base + np.where(np.arange(8) % 2, 0.03, -0.03))
+    assert not ch4._claim(metrics, per)["repaired"]["higher_H_s_paired"]

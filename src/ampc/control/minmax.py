@@ -139,7 +139,8 @@ def adaptive_beta(beta_bar: float, xi_bar: float, xi: float) -> float:
 class MinMaxSolution:
     """One solve of :class:`ScenarioMinMaxNLP`.
 
-    ``value`` is the optimal objective ``γ + ρ Σ σ`` (the ``V_N^M`` compared by (4.7)),
+    ``value`` is the optimal objective ``γ + ρ Σ σ`` (the ``V_N^M`` compared by (4.7))
+    with the slacks clipped at zero (see :meth:`ScenarioMinMaxNLP.solve`),
     ``inputs`` the first scenario's inputs ``(N, n_u)`` (the shared open-loop part is the
     first ``M`` rows), ``states`` ``(S, N + 1, n_x)``, ``slack`` the largest slack.
     """
@@ -334,9 +335,15 @@ class ScenarioMinMaxNLP:
             if Xs is not None
             else np.full((S, N_ + 1, self.n_x), np.nan)
         )
-        slack = float(np.max(w[-S:])) if U is not None else float("nan")
+        # IPOPT relaxes the bounds σ >= 0 by ~1e-8 (its bound_relax_factor), and each
+        # σ_s ~ -1e-8 lowers γ + ρ Σ σ by ρ 1e-8: about 5e-4 here, more than the (4.7)
+        # comparison's tolerance.  The value is that of the feasible point with the slacks
+        # clipped at 0 (a negative σ_s only tightened scenario s's rows).
+        sig = np.maximum(w[-S:], 0.0) if U is not None else np.full(S, np.nan)
+        slack = float(np.max(sig))
         return MinMaxSolution(
-            value=float(res.f),
+            value=float(w[-S - 1] + self.penalty * np.sum(sig)) if U is not None else float(
+                res.f),
             gamma=float(w[-S - 1]) if U is not None else float("nan"),
             inputs=U[0] if U is not None else np.full((N_, self.n_u), np.nan),
             states=states,
@@ -383,6 +390,12 @@ class MinMaxConfig:
         How many of ``starts`` are always solved; a further one is tried only while no
         usable result without slack has been found.  A fixed count, never a time budget,
         so that the result does not depend on the machine's load.
+    min_starts_without_chain
+        The same count for a problem that has no ``"chain"`` start (``M = H_max``, and
+        every problem of a periodic controller).  There the basins are found from cold
+        starts only; on a problem drawn from the loop (``M = 5``) the local minima from
+        ten starts were 15.8, 49.5, 71, 100, 107 and 214, and of the rollouts only
+        ``u = -u_max`` reached 15.8 (``docs/reproduction.md``, Ch.4 §3).
     """
 
     H_max: int = 5
@@ -393,6 +406,7 @@ class MinMaxConfig:
     value_rtol: float = 1e-6
     starts: tuple[str, ...] = ("chain", "warm", "zero", "terminal_law", "upper", "lower")
     min_starts: int = 3
+    min_starts_without_chain: int = 5
     penalty: float = 1e4
     solver: str = "ipopt"
     name: str = "ST-AMPC"
@@ -407,10 +421,12 @@ class SelfTriggeredMinMaxMPC(Controller):
     ``H`` inputs open loop.  ``H_max = 1`` is the periodic P0 (``β = 1``).
 
     Solve protocol (the same for every controller, :meth:`solve_p1`): the starts of
-    ``config.starts`` in order -- the previous trigger's solution of the same ``M``
-    shifted by its ``H``, then rollouts of ``κ_f``, ``u = 0`` and ``u = ±u_max`` -- the
-    first ``config.min_starts`` always, a further one while no usable result without
-    slack has been found; the lowest usable objective is kept.  IPOPT with the adaptive
+    ``config.starts`` in order -- this instant's solution for ``M + 1`` (``"chain"``),
+    the previous trigger's solution of the same ``M`` shifted by its ``H``, then
+    rollouts of ``u = 0``, ``κ_f`` and ``u = ±u_max`` -- the first
+    ``config.min_starts`` always (``config.min_starts_without_chain`` for a problem
+    without a chain start), a further one while no usable result without slack has
+    been found; the lowest usable objective is kept.  IPOPT with the adaptive
     barrier update and an iteration cap only: no decision depends on time.
     """
 
@@ -440,6 +456,7 @@ class SelfTriggeredMinMaxMPC(Controller):
             raise ValueError(f"starts must be a non-empty tuple of {_START_NAMES}, "
                              f"got {cfg.starts!r}")
         as_int("min_starts", cfg.min_starts, minimum=1)
+        as_int("min_starts_without_chain", cfg.min_starts_without_chain, minimum=1)
         if H_max > 1 and not cfg.beta_bar > 1.0:
             raise ValueError(f"beta_bar must be > 1, got {cfg.beta_bar}")
         self.delta_bar = as_scalar("delta_bar", delta_bar, nonnegative=True)
@@ -534,7 +551,8 @@ class SelfTriggeredMinMaxMPC(Controller):
         """The solve protocol, the same for every controller and problem.
 
         The starts of ``config.starts`` are tried in order (an unavailable warm start is
-        skipped); the first ``config.min_starts`` are always solved, a further one only
+        skipped); the first ``config.min_starts`` (``config.min_starts_without_chain``
+        when there is no ``chain``) are always solved, a further one only
         while no usable result without slack has been found.  The usable result with the
         lowest objective is kept (ties: the earlier start).  Every decision is by count
         and by value, none by time.
@@ -542,8 +560,9 @@ class SelfTriggeredMinMaxMPC(Controller):
         cfg = self.config
         best = None
         tried = 0
+        need = cfg.min_starts if chain is not None else cfg.min_starts_without_chain
         for name in cfg.starts:
-            if tried >= cfg.min_starts and best is not None and best.slack <= _SLACK_TOL:
+            if tried >= need and best is not None and best.slack <= _SLACK_TOL:
                 break
             w0 = self._start(name, x, M, v, d, chain)
             if w0 is None:

@@ -321,7 +321,7 @@ def _one_variant(variant: str, repeats: int, steps: int, seed: int,
     for c in CONTROLLERS:
         audits[c][ASSUMPTIONS_HOLD] = holds
     return metrics, audits, first, {"estimates": estimates, "data": data, "v_true": v_true,
-                                     "assumptions": assumptions}
+                                     "assumptions": assumptions, "per_repeat": per}
 
 
 def _recording(cls: type) -> type:
@@ -346,6 +346,7 @@ def run(spec: RunSpec) -> ExperimentOutput:
     repeats, steps = p["repeats"], p["steps"]
     variants = {"both": ("repaired", "as_printed")}.get(p["variants"], (p["variants"],))
     results, metrics, audit, details, extra = {}, {}, {}, {"assumptions": {}}, {}
+    per_repeat: dict[str, dict[str, list[float]]] = {}
     for variant in variants:
         suffix = "" if variant == "repaired" else "/as_printed"
         met, aud, first, ext = _one_variant(variant, repeats, steps, spec.seed, spec.progress,
@@ -354,9 +355,10 @@ def run(spec: RunSpec) -> ExperimentOutput:
             results[c + suffix] = first[c]
             metrics[c + suffix] = met[c]
             audit[c + suffix] = aud[c]
+            per_repeat[c + suffix] = ext["per_repeat"][c]
         details["assumptions"][variant] = ext["assumptions"]
         extra[variant] = ext
-    details["claim"] = _claim(metrics)
+    details["claim"] = _claim(metrics, per_repeat)
     details["repeats"] = repeats
     details["steps"] = steps
     return ExperimentOutput(results=results, metrics=metrics, audit=audit, extra=extra,
@@ -364,17 +366,31 @@ def run(spec: RunSpec) -> ExperimentOutput:
                             summary_extra={"assumptions": details["assumptions"]})
 
 
-def _claim(metrics: Mapping[str, Mapping[str, float]]) -> dict[str, Any]:
-    """The claim: ST-AMPC samples less often than ST-RMPC (higher H_s), J_p within 10 %."""
+def _claim(metrics: Mapping[str, Mapping[str, float]],
+           per_repeat: Mapping[str, Mapping[str, list[float]]]) -> dict[str, Any]:
+    """The claim: ST-AMPC samples less often than ST-RMPC (higher H_s), J_p within 10 %.
+
+    Besides the means: the repeats are paired (repeat ``r`` of every controller runs on
+    the same seeded uncertainty sequences), so the per-repeat difference
+    ``H_s(ST-AMPC) - H_s(ST-RMPC)`` has its own 95 % Student-t interval, narrower than
+    the two intervals of the means; ``higher_H_s_paired`` is True when that interval
+    lies above zero.
+    """
     out = {}
     for suffix in ("", "/as_printed"):
         a, r = metrics.get("ST-AMPC" + suffix), metrics.get("ST-RMPC" + suffix)
         if a is None or r is None:
             continue
+        diff = (np.asarray(per_repeat["ST-AMPC" + suffix]["H_s"])
+                - np.asarray(per_repeat["ST-RMPC" + suffix]["H_s"]))
+        half = _ci95(diff)
         out["repaired" if not suffix else "as_printed"] = {
             "H_s_ST-AMPC": a["H_s"], "H_s_ST-RMPC": r["H_s"],
             "J_p_ratio": a["J_p"] / r["J_p"],
             "higher_H_s": bool(a["H_s"] > r["H_s"]),
+            "H_s_paired_difference": float(diff.mean()),
+            "H_s_paired_difference_ci95": half,
+            "higher_H_s_paired": bool(np.isfinite(half) and diff.mean() - half > 0),
             "J_p_within_10pct": bool(abs(a["J_p"] / r["J_p"] - 1.0) <= 0.10),
         }
     return out
