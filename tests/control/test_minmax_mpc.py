@@ -156,9 +156,9 @@ def _reference_value(ctrl, x, M, beta, v, d, seed) -> float:
 
 
 def test_protocol_median_gap_to_the_multistart_reference_is_below_1pct() -> None:
-    """Issue target: on the problems of a closed loop, solved with the warm starts they
-    had there, the median gap of the protocol's optimal value to the best of 10 starts
-    is below 1 %; a chainless problem (M = H_max) gets its 5 starts.
+    """Issue target: on problems drawn from a closed loop, solved with the warm starts
+    they had there, the median gap of the protocol's optimal value to the best of 10
+    starts is below 1 %; every problem got its starts (5 without a chain start).
 
     Not asserted: a bound on every problem. The problems are strongly multimodal; in
     this 8-step loop 4 of 21 problems end 3.7-5.1 % above the reference
@@ -197,11 +197,14 @@ def test_protocol_median_gap_to_the_multistart_reference_is_below_1pct() -> None
         need = ctrl.config.min_starts_without_chain if chainless else ctrl.config.min_starts
         assert n >= min(need, available)
     ref_ctrl = _repaired(H_max=5, adaptive=False)[-1]
+    assert len(drawn) >= 15
+    # 11 of the loop's problems, drawn seeded (the reference costs 10 solves each)
+    pick = np.sort(np.random.default_rng(0).choice(len(drawn), size=11, replace=False))
     gaps = []
-    for i, (x, M, beta, v, d, value, *_) in enumerate(drawn):
-        best = min(value, _reference_value(ref_ctrl, x, M, beta, v, d, seed=i))
+    for i in pick:
+        x, M, beta, v, d, value, *_ = drawn[i]
+        best = min(value, _reference_value(ref_ctrl, x, M, beta, v, d, seed=int(i)))
         gaps.append((value - best) / abs(best))
-    assert len(gaps) >= 15
     assert np.median(gaps) < 0.01, np.round(gaps, 4)
 
 
