@@ -341,10 +341,10 @@ class ScenarioMinMaxNLP:
         # clipped at 0 (a negative σ_s only tightened scenario s's rows).
         sig = np.maximum(w[-S:], 0.0) if U is not None else np.full(S, np.nan)
         slack = float(np.max(sig))
+        gamma = float(w[-S - 1]) if U is not None else float("nan")
         return MinMaxSolution(
-            value=float(w[-S - 1] + self.penalty * np.sum(sig)) if U is not None else float(
-                res.f),
-            gamma=float(w[-S - 1]) if U is not None else float("nan"),
+            value=gamma + self.penalty * float(np.sum(sig)) if U is not None else float(res.f),
+            gamma=gamma,
             inputs=U[0] if U is not None else np.full((N_, self.n_u), np.nan),
             states=states,
             slack=slack,

@@ -372,9 +372,9 @@ def _claim(metrics: Mapping[str, Mapping[str, float]],
 
     Besides the means: the repeats are paired (repeat ``r`` of every controller runs on
     the same seeded uncertainty sequences), so the per-repeat difference
-    ``H_s(ST-AMPC) - H_s(ST-RMPC)`` has its own 95 % Student-t interval, narrower than
-    the two intervals of the means; ``higher_H_s_paired`` is True when that interval
-    lies above zero.
+    ``H_s(ST-AMPC) - H_s(ST-RMPC)`` has its own 95 % Student-t interval (narrower than
+    the two intervals of the means when the seed-to-seed spread is shared, not
+    otherwise); ``higher_H_s_paired`` is True when that interval lies above zero.
     """
     out = {}
     for suffix in ("", "/as_printed"):
