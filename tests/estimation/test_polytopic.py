@@ -82,6 +82,21 @@ def test_true_parameter_always_inside_and_sets_never_grow(case, fixed):
 
 
 @SETTINGS
+@given(random_system())
+def test_fixed_directions_bounds_never_exceed_the_previous_ones(case):
+    """With fixed directions Theta_k and Theta_{k-1} share their rows, and Theta_k ⊆
+    Theta_{k-1} means each bound is at most the previous one, exactly (the support LP
+    alone overshot by 1.6e-7 in a random-mode case)."""
+    n = case["system"].n_theta
+    D = np.vstack([np.eye(n), -np.eye(n), np.ones((1, n)), -np.ones((1, n))])
+    _, sets, inside = _run(case, directions=D)
+    assert all(inside)
+    for a, b in zip(sets[:-1], sets[1:], strict=True):
+        assert np.array_equal(np.asarray(a.A), np.asarray(b.A))
+        assert np.all(np.asarray(b.b) <= np.asarray(a.b))
+
+
+@SETTINGS
 @given(random_system(), st.floats(1e-3, 0.05))
 def test_drift_keeps_a_drifting_parameter_inside(case, delta):
     """(2.17): with ``||theta_{k+1} - theta_k||_inf <= delta`` the set keeps theta_k."""

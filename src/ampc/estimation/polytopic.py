@@ -173,6 +173,12 @@ def set_membership_update(
     if directions is not None:
         D = directions
         b = support_lp(cap, D)
+        prev_A = np.asarray(previous.A)
+        if prev_A.shape == D.shape and np.array_equal(prev_A, D):
+            # cap ⊆ previous, so its support in a row of previous is at most that row's
+            # bound; the LP returns it only to its tolerance (1.6e-7 above it seen in a
+            # random-mode case), and Theta_k would stick out of Theta_{k-1}
+            b = np.minimum(b, np.asarray(previous.b))
         if drift > 0:
             b = b + drift * np.sum(np.abs(D), axis=1)  # support of drift * B_inf
         out = Polytope(D, b)
