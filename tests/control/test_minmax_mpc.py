@@ -158,11 +158,12 @@ def _reference_value(ctrl, x, M, beta, v, d, seed) -> float:
 def test_protocol_median_gap_to_the_multistart_reference_is_below_1pct() -> None:
     """Issue target: on problems drawn from a closed loop, solved with the warm starts
     they had there, the median gap of the protocol's optimal value to the best of 10
-    starts is below 1 %; every problem got its starts (5 without a chain start).
+    starts is below 1 %; every problem got its starts (2 with a chain start, 3 without).
 
     Not asserted: a bound on every problem. The problems are strongly multimodal; in
-    this 8-step loop 4 of 21 problems end 3.7-5.1 % above the reference
-    (docs/reproduction.md, Ch.4 §4, solve quality)."""
+    this 12-step loop 1 of 16 problems ends 2.7 % above the reference (with session 4's
+    protocol and one NLP for every M, 4 of the 21 problems of an 8-step loop ended
+    3.7-5.1 % above it; docs/reproduction.md, Ch.4 §4, solve quality)."""
     from ampc.models import NonlinearPlant
     from ampc.sim import simulate
     from ampc.sim.uncertainty import DriftingParameter, UniformBox
@@ -192,7 +193,7 @@ def test_protocol_median_gap_to_the_multistart_reference_is_below_1pct() -> None
     dm = REPAIRED["d_max"]
     plant = NonlinearPlant(ex.system, DriftingParameter(lb, ub, ex.delta_bar),
                            UniformBox([-dm, -dm], [dm, dm]), dt=ex.S)
-    simulate(plant, ctrl, ex.x0, 8, seed=0)
+    simulate(plant, ctrl, ex.x0, 12, seed=0)
     for (*_, chainless, available), n in zip(drawn, starts, strict=True):
         need = ctrl.config.min_starts_without_chain if chainless else ctrl.config.min_starts
         assert n >= min(need, available)
@@ -214,12 +215,11 @@ def test_reported_value_is_the_objective_of_a_feasible_point() -> None:
     IPOPT relaxes the bounds σ_s >= 0 by ~1e-8; its own objective γ + ρ Σ σ then lies
     ~ρ·S·1e-8 = 5e-4 below the worst scenario cost, more than the (4.7) tolerance."""
     ex, V, D, term, ctrl = _repaired(H_max=5, adaptive=False, name="ST-RMPC")
-    nlp = ctrl.nlp
     x = np.array([0.4, -0.2])
     v, d = scenario_values(ctrl.V_poly, ctrl.V_box, D, ex.delta_bar, ctrl.N)
     M, beta = 2, 1.07
-    sol = nlp.solve(x, M, beta, v, d, nlp.rollout(x, v, d, ctrl._law))
-    assert sol.status == "optimal"
+    sol = ctrl.solve_p1(x, M, beta, v, d)
+    assert sol is not None and sol.status == "optimal"
     S, N = v.shape[0], ctrl.N
     U = sol.w[: S * N].reshape(S, N, 1)
     weight = np.where(np.arange(N) < M, 1.0 / beta, 1.0)
@@ -232,3 +232,21 @@ def test_reported_value_is_the_objective_of_a_feasible_point() -> None:
         costs.append(J + xs @ term.P @ xs)
     assert sol.value == pytest.approx(max(costs), rel=1e-7, abs=1e-7)
     assert sol.slack == 0.0  # no slack needed here; a negative one is reported as 0
+
+
+def test_open_loop_inputs_are_shared_and_the_chain_start_is_feasible() -> None:
+    """P1 (4.6): the first M inputs are one input for every scenario; the solution for
+    M + 1 is feasible for M (one open-loop equality fewer), so with β = 1 V^M <= V^{M+1}."""
+    ex, V, D, term, ctrl = _repaired(H_max=5, adaptive=False, name="ST-RMPC")
+    nlp = ctrl.nlp
+    x = np.array([0.6, -0.3])
+    v, d = scenario_values(ctrl.V_poly, ctrl.V_box, D, ex.delta_bar, ctrl.N)
+    S, N = v.shape[0], ctrl.N
+    upper = nlp.solve(x, 4, 1.0, v, d, nlp.rollout(x, v, d, ctrl._law))
+    assert upper.status == "optimal" and upper.slack == 0.0
+    U = upper.w[: S * N].reshape(S, N)
+    assert np.all(U[:, :4] == U[:1, :4])  # shared: one variable, not equal to tolerance
+    assert np.ptp(U[:, 4:], axis=0).max() > 1e-6  # per-scenario (feedback) afterwards
+    lower = nlp.solve(x, 3, 1.0, v, d, upper.w)
+    assert lower.status == "optimal"
+    assert lower.value <= upper.value * (1 + 1e-9)

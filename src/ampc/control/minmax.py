@@ -1,10 +1,14 @@
 """Closed-loop min-max MPC as a scenario programme: P0 (2.14)-(2.15) and P1 (4.6).
 
-One CasADi NLP (on :class:`~ampc.control.ocp.nlp.ParametricNLP`) is built once per
-controller and serves every problem of Chapter 4: P1 with open-loop length
-``M ∈ {1, ..., H_max}`` and weight ``β`` (4.6), and P0 (= P1 with ``M = 1``, ``β = 1``).
-Each solve takes new parameter values: the measured state, ``M`` (as a 0/1 mask), the
-stage weights and the scenario values of ``v`` and ``d``.
+One CasADi NLP (on :class:`~ampc.control.ocp.nlp.ParametricNLP`) per open-loop length
+``M ∈ {1, ..., H_max}`` is built once per controller (on first use) and serves every
+problem of Chapter 4 with that ``M``: P1 with weight ``β`` (4.6), and P0 (= P1 with
+``M = 1``, ``β = 1``).  Each solve takes new parameter values: the measured state, the
+stage weights and the scenario values of ``v`` and ``d``.  In the NLP of ``M`` the first
+``M`` inputs are one variable shared by all scenarios.  (A single NLP for every ``M``
+with the coupling rows ``mask_l (u_l^s - u_l^1) = 0`` has rows that vanish for
+``l >= M``; IPOPT then regularises a rank-deficient Jacobian at every iteration, and on
+231 problems recorded from a closed loop it took 50 % more CPU.)
 
 Formulation (epigraph form)
 ---------------------------
@@ -15,7 +19,7 @@ epigraph variable ``γ`` and, for the exact-penalty softening, slacks ``σ``::
 
     min γ + ρ Σ σ
     s.t. x_{l+1}^s = F(x_l^s, u_l^s, v_l^s, d_l^s),  x_0^s = x_{t_k},
-         u_l^s = u_l^1                  for l < M        (open loop: one input for all)
+         u_l^s = u_l                    for l < M        (open loop: one input for all)
          Σ_{l<M} ℓ/β + Σ_{l>=M} ℓ + ℓ_f(x_N^s) <= γ    for every s
          |u_l^s| <= u_max,  |x_l^s| <= x_max + σ,  x_N^s' S x_N^s <= c + σ.
 
@@ -186,57 +190,6 @@ class ScenarioMinMaxNLP:
         self.u_max = as_vector("u_max", u_max, m, allow_scalar=True)
         self.terminal = terminal
         self.penalty = as_scalar("penalty", penalty, positive=True)
-        N_, S = self.N, self.S
-        x0 = ca.SX.sym("x0", n)
-        mask = ca.SX.sym("open_loop", N_)  # 1 for l < M
-        weight = ca.SX.sym("weight", N_)  # 1/β for l < M, else 1
-        vpar = ca.SX.sym("v", nv, N_ * S)
-        dpar = ca.SX.sym("d", n, N_ * S)
-        U = ca.SX.sym("U", m, N_ * S)
-        X = ca.SX.sym("X", n, N_ * S)
-        gamma = ca.SX.sym("gamma")
-        slack = ca.SX.sym("slack", S)
-        f = system.f_fun
-        g = system.g_fun
-        Qd, Rd, Pd, Sd = ca.DM(Qm), ca.DM(Rm), ca.DM(terminal.P), ca.DM(terminal.S)
-        cons, lbg, ubg = [], [], []
-        for s in range(S):
-            xk = x0
-            cost = 0
-            for l in range(N_):
-                j = s * N_ + l
-                uk = U[:, j]
-                vk, dk = vpar[:, j], dpar[:, j]
-                nxt = f(xk, uk) + ca.mtimes(g(xk, uk), vk) + dk
-                cons.append(X[:, j] - nxt)
-                lbg += [0.0] * n
-                ubg += [0.0] * n
-                cost = cost + weight[l] * (ca.bilin(Qd, xk, xk) + ca.bilin(Rd, uk, uk))
-                if s > 0:  # open loop: the same input in every scenario while l < M
-                    cons.append(mask[l] * (uk - U[:, l]))
-                    lbg += [0.0] * m
-                    ubg += [0.0] * m
-                xk = X[:, j]
-                # state box with slack: |x| <= x_max + slack_s
-                cons.append(ca.vertcat(xk - slack[s], -xk - slack[s]))
-                lbg += [-np.inf] * (2 * n)
-                ubg += list(self.x_max) * 2
-            cost = cost + ca.bilin(Pd, xk, xk)
-            cons.append(ca.bilin(Sd, xk, xk) - slack[s])
-            lbg.append(-np.inf)
-            ubg.append(terminal.level)
-            cons.append(cost - gamma)
-            lbg.append(-np.inf)
-            ubg.append(0.0)
-        w = ca.vertcat(ca.vec(U), ca.vec(X), gamma, slack)
-        self._nU, self._nX = m * N_ * S, n * N_ * S
-        lbw = np.r_[np.tile(-self.u_max, N_ * S), np.full(self._nX, -np.inf), 0.0, np.zeros(S)]
-        self._ubw_soft = np.r_[
-            np.tile(self.u_max, N_ * S), np.full(self._nX, np.inf), np.inf, np.full(S, np.inf)
-        ]
-        self._ubw_hard = self._ubw_soft.copy()
-        self._ubw_hard[-S:] = 0.0
-        obj = gamma + self.penalty * ca.sum1(slack)
         opts: dict[str, Any] = (
             # Adaptive barrier update (Mehrotra's probing): on problems drawn from the closed
             # loop it ends at the best local minimum of a 10-start reference more often
@@ -250,29 +203,109 @@ class ScenarioMinMaxNLP:
         #: The solver options (iteration caps only: no CPU- or wall-time limit, so that no
         #: result, and hence no triggering decision (4.7), depends on the machine's load).
         self.solver_options = dict(opts)
-        self.nlp = ParametricNLP(
-            w,
-            obj,
-            ca.vertcat(*cons),
-            {"x0": x0, "open_loop": mask, "weight": weight, "v": vpar, "d": dpar},
-            lbw=lbw,
-            ubw=self._ubw_hard,
-            lbg=np.array(lbg),
-            ubg=np.array(ubg),
-            solver=solver,
-            options=opts,
-            jit=jit,
-            feas_tol=1e-6,
-            name="minmax_scenarios",
-        )
-        self.soft = False
+        self._solver, self._jit = solver, bool(jit)
+        self._nU, self._nX = m * self.N * self.S, n * self.N * self.S
         self._F = system
         self._Q, self._R = Qm, Rm
+        self.soft = False
+        #: One NLP per open-loop length ``M``, each built once, on first use.
+        self._nlps: dict[int, ParametricNLP] = {}
+
+    def _build(self, M: int) -> ParametricNLP:
+        """P1 (4.6) with open-loop length ``M``: the first ``M`` inputs are one variable
+        shared by every scenario (no coupling rows that vanish for other ``M``)."""
+        n, m, nv = self.n_x, self.n_u, self.n_v
+        N_, S, T = self.N, self.S, self.terminal
+        x0 = ca.SX.sym("x0", n)
+        weight = ca.SX.sym("weight", N_)  # 1/β for l < M, else 1
+        vpar = ca.SX.sym("v", nv, N_ * S)
+        dpar = ca.SX.sym("d", n, N_ * S)
+        U_ol = ca.SX.sym("U_open_loop", m, M)
+        U_cl = ca.SX.sym("U_closed_loop", m, (N_ - M) * S)
+        X = ca.SX.sym("X", n, N_ * S)
+        gamma = ca.SX.sym("gamma")
+        slack = ca.SX.sym("slack", S)
+        f, g = self._F.f_fun, self._F.g_fun
+        Qd, Rd = ca.DM(self._Q), ca.DM(self._R)
+        Pd, Sd = ca.DM(T.P), ca.DM(T.S)
+        cons, lbg, ubg = [], [], []
+        for s in range(S):
+            xk = x0
+            cost = 0
+            for l in range(N_):
+                j = s * N_ + l
+                uk = U_ol[:, l] if l < M else U_cl[:, s * (N_ - M) + l - M]
+                nxt = f(xk, uk) + ca.mtimes(g(xk, uk), vpar[:, j]) + dpar[:, j]
+                cons.append(X[:, j] - nxt)
+                lbg += [0.0] * n
+                ubg += [0.0] * n
+                cost = cost + weight[l] * (ca.bilin(Qd, xk, xk) + ca.bilin(Rd, uk, uk))
+                xk = X[:, j]
+                # state box with slack: |x| <= x_max + slack_s
+                cons.append(ca.vertcat(xk - slack[s], -xk - slack[s]))
+                lbg += [-np.inf] * (2 * n)
+                ubg += list(self.x_max) * 2
+            cost = cost + ca.bilin(Pd, xk, xk)
+            cons.append(ca.bilin(Sd, xk, xk) - slack[s])
+            lbg.append(-np.inf)
+            ubg.append(T.level)
+            cons.append(cost - gamma)
+            lbg.append(-np.inf)
+            ubg.append(0.0)
+        w = ca.vertcat(ca.vec(U_ol), ca.vec(U_cl), ca.vec(X), gamma, slack)
+        n_u = m * (M + (N_ - M) * S)
+        lbw = np.r_[np.tile(-self.u_max, n_u // m), np.full(self._nX, -np.inf), 0.0,
+                    np.zeros(S)]
+        ubw = np.r_[np.tile(self.u_max, n_u // m), np.full(self._nX, np.inf), np.inf,
+                    np.full(S, np.inf if self.soft else 0.0)]
+        return ParametricNLP(
+            w,
+            gamma + self.penalty * ca.sum1(slack),
+            ca.vertcat(*cons),
+            {"x0": x0, "weight": weight, "v": vpar, "d": dpar},
+            lbw=lbw,
+            ubw=ubw,
+            lbg=np.array(lbg),
+            ubg=np.array(ubg),
+            solver=self._solver,
+            options=self.solver_options,
+            jit=self._jit,
+            feas_tol=1e-6,
+            name=f"minmax_scenarios_M{M}",
+        )
+
+    def problem(self, M: int) -> ParametricNLP:
+        """The NLP of open-loop length ``M`` (built on first use, then reused)."""
+        M = as_int("M", M, minimum=1)
+        if M > self.N:
+            raise ValueError(f"M must be in [1, N] = [1, {self.N}], got {M}")
+        if M not in self._nlps:
+            self._nlps[M] = self._build(M)
+        return self._nlps[M]
+
+    def _to_problem(self, w: np.ndarray, M: int) -> np.ndarray:
+        """Full layout (every scenario's inputs) -> the layout of ``problem(M)``: the
+        shared open-loop inputs are taken from scenario 1."""
+        U = w[: self._nU].reshape(self.S, self.N, self.n_u)
+        return np.r_[U[0, :M].reshape(-1), U[:, M:].reshape(-1), w[self._nU :]]
+
+    def _from_problem(self, z: np.ndarray, M: int) -> np.ndarray:
+        """The layout of ``problem(M)`` -> the full layout."""
+        S, N_, m = self.S, self.N, self.n_u
+        k = M * m
+        U = np.empty((S, N_, m))
+        U[:, :M] = z[:k].reshape(1, M, m)
+        U[:, M:] = z[k : k + (N_ - M) * S * m].reshape(S, N_ - M, m)
+        return np.r_[U.reshape(-1), z[k + (N_ - M) * S * m :]]
 
     def set_soft(self, soft: bool) -> None:
         """Exact-penalty softening of state and terminal constraints on (True) or off."""
         self.soft = bool(soft)
-        self.nlp.set_bounds(ubw=self._ubw_soft if soft else self._ubw_hard)
+        S = self.S
+        for nlp in self._nlps.values():
+            ubw = nlp.ubw.copy()
+            ubw[-S:] = np.inf if self.soft else 0.0
+            nlp.set_bounds(ubw=ubw)
 
     # -------------------------------------------------------------- initial guesses
 
@@ -316,18 +349,17 @@ class ScenarioMinMaxNLP:
     ) -> MinMaxSolution:
         """P1 with open-loop length ``M`` and weight ``β`` from the start ``w0``."""
         N_, S = self.N, self.S
-        mask = (np.arange(N_) < M).astype(float)
-        weight = np.where(mask > 0, 1.0 / beta, 1.0)
+        nlp = self.problem(M)
+        weight = np.where(np.arange(N_) < M, 1.0 / beta, 1.0)
         # ParametricNLP stacks matrices column-major: column j = s * N + l.
         params = {
             "x0": x0,
-            "open_loop": mask,
             "weight": weight,
             "v": v.reshape(S * N_, self.n_v).T,
             "d": d.reshape(S * N_, self.n_x).T,
         }
-        res = self.nlp.solve(params, w0=w0)
-        w = res.w
+        res = nlp.solve(params, w0=self._to_problem(np.asarray(w0, float), M))
+        w = self._from_problem(res.w, M)
         U = w[: self._nU].reshape(S, N_, self.n_u) if np.all(np.isfinite(w)) else None
         Xs = w[self._nU : self._nU + self._nX].reshape(S, N_, self.n_x) if U is not None else None
         states = (
@@ -387,15 +419,19 @@ class MinMaxConfig:
         ``κ_f``), ``"zero"``, ``"upper"``/``"lower"`` (rollouts of the saturated inputs
         ``±u_max``).
     min_starts
-        How many of ``starts`` are always solved; a further one is tried only while no
-        usable result without slack has been found.  A fixed count, never a time budget,
-        so that the result does not depend on the machine's load.
+        How many of ``starts`` are always solved (2: the chain and the warm start); a
+        further one is tried only while no usable result without slack has been found.
+        A fixed count, never a time budget, so that the result does not depend on the
+        machine's load.
     min_starts_without_chain
         The same count for a problem that has no ``"chain"`` start (``M = H_max``, and
-        every problem of a periodic controller).  There the basins are found from cold
-        starts only; on a problem drawn from the loop (``M = 5``) the local minima from
-        ten starts were 15.8, 49.5, 71, 100, 107 and 214, and of the rollouts only
-        ``u = -u_max`` reached 15.8 (``docs/reproduction.md``, Ch.4 §3).
+        every problem of a periodic controller): 3, the warm start and the rollouts of
+        ``u = 0`` and ``κ_f``.  Chosen on 488 problems recorded from five closed loops
+        and checked on 358 from four others: dropping the saturated rollouts
+        ``±u_max`` (the dearest starts) raised the best value on 1 of the 168 problems
+        without a chain (by 7 %) and on none of the 130 held out; dropping ``u = 0``
+        where there is a chain, on 3 of 320 (up to 19 %) and on none of 228 held out
+        (``docs/reproduction.md``, Ch.4 §3).
     """
 
     H_max: int = 5
@@ -405,8 +441,8 @@ class MinMaxConfig:
     d_points: str = "paired"
     value_rtol: float = 1e-6
     starts: tuple[str, ...] = ("chain", "warm", "zero", "terminal_law", "upper", "lower")
-    min_starts: int = 3
-    min_starts_without_chain: int = 5
+    min_starts: int = 2
+    min_starts_without_chain: int = 3
     penalty: float = 1e4
     solver: str = "ipopt"
     name: str = "ST-AMPC"

@@ -97,7 +97,7 @@ REPAIRED: dict[str, Any] = {
     "N": 10,
 }
 
-DEFAULTS = {"repeats": 6, "steps": 90, "variants": "both", "workers": 2}
+DEFAULTS = {"repeats": 12, "steps": 90, "variants": "both", "workers": 2}
 QUICK = {"repeats": 1, "steps": 6, "variants": "both", "workers": 1}
 #: The admissible values of the ``variants`` parameter.
 VARIANTS = ("both", "repaired", "as_printed")
