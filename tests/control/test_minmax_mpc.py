@@ -250,3 +250,23 @@ def test_open_loop_inputs_are_shared_and_the_chain_start_is_feasible() -> None:
     lower = nlp.solve(x, 3, 1.0, v, d, upper.w)
     assert lower.status == "optimal"
     assert lower.value <= upper.value * (1 + 1e-9)
+
+
+def test_first_input_starts_saturate_once_then_follow_the_terminal_law() -> None:
+    """``"upper_first"``/``"lower_first"``: ±u_max at l = 0, then κ_f, in every scenario."""
+    ex, V, D, term, ctrl = _repaired(
+        H_max=2, starts=("warm", "zero", "terminal_law", "upper_first", "lower_first"),
+        min_starts_without_chain=5)
+    x = np.array([0.6, -0.3])
+    v, d = scenario_values(ctrl.V_poly, ctrl.V_box, D, ex.delta_bar, ctrl.N)
+    S, N = v.shape[0], ctrl.N
+    for name, sign in (("upper_first", 1.0), ("lower_first", -1.0)):
+        w0 = ctrl._start(name, x, 1, v, d, None)
+        U = w0[: S * N].reshape(S, N)
+        X = w0[S * N : S * N + 2 * S * N].reshape(S, N, 2)
+        assert np.all(U[:, 0] == sign * ctrl.u_max[0])
+        for s in range(S):
+            for j in range(1, N):
+                assert U[s, j] == pytest.approx(ctrl._law(X[s, j - 1])[0], abs=1e-12)
+    sol = ctrl.solve_p1(x, 1, 1.0, v, d)
+    assert sol is not None and sol.status == "optimal"

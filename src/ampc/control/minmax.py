@@ -59,7 +59,8 @@ from ampc.sets import Polytope, Zonotope
 _SLACK_TOL = 1e-7
 
 #: The initial guesses the solve protocol knows (MinMaxConfig.starts).
-_START_NAMES = ("chain", "warm", "terminal_law", "zero", "upper", "lower")
+_START_NAMES = ("chain", "warm", "terminal_law", "zero", "upper", "lower", "upper_first",
+                "lower_first")
 
 __all__ = [
     "MinMaxConfig",
@@ -309,10 +310,12 @@ class ScenarioMinMaxNLP:
 
     # -------------------------------------------------------------- initial guesses
 
-    def rollout(self, x0: np.ndarray, v: np.ndarray, d: np.ndarray, law: Any) -> np.ndarray:
+    def rollout(self, x0: np.ndarray, v: np.ndarray, d: np.ndarray, law: Any,
+                first_input: Any = None) -> np.ndarray:
         """A primal start: ``law(x)`` (clipped to the input box) simulated in every
         scenario, with the epigraph variable and the slacks that make it feasible for
-        the inequality constraints."""
+        the inequality constraints; ``first_input``, when given, is applied at
+        ``l = 0`` instead of ``law``."""
         N_, S, n, m = self.N, self.S, self.n_x, self.n_u
         Qm, Rm, T = self._Q, self._R, self.terminal
         Us = np.empty((S, N_, m))
@@ -322,7 +325,8 @@ class ScenarioMinMaxNLP:
         for s in range(S):
             x = np.asarray(x0, float)
             for l in range(N_):
-                u = np.clip(law(x), -self.u_max, self.u_max)
+                u = np.clip(law(x) if l or first_input is None else first_input,
+                            -self.u_max, self.u_max)
                 Us[s, l] = u
                 cost[s] += x @ Qm @ x + u @ Rm @ u
                 x = np.clip(self._F.step(x, u, v[s, l], d[s, l]), -1e3, 1e3)
@@ -417,7 +421,11 @@ class MinMaxConfig:
         solution for ``M + 1``, feasible for ``M``), ``"warm"`` (the previous trigger's
         solution of the same ``M`` shifted by its ``H``), ``"terminal_law"`` (rollout of
         ``κ_f``), ``"zero"``, ``"upper"``/``"lower"`` (rollouts of the saturated inputs
-        ``±u_max``).
+        ``±u_max``), ``"upper_first"``/``"lower_first"`` (``±u_max`` at ``l = 0``, then
+        ``κ_f``; not in the default list: as a fourth start without a chain, after the
+        warm start, ``u = 0`` and ``κ_f``, ``"upper_first"`` left none of 130 held-out
+        problems more than 10⁻⁴ above the reference, against 4, for about 55 % more CPU
+        on those problems; ``docs/reproduction.md``, Ch.4 §3).
     min_starts
         How many of ``starts`` are always solved (2: the chain and the warm start); a
         further one is tried only while no usable result without slack has been found.
@@ -572,6 +580,9 @@ class SelfTriggeredMinMaxMPC(Controller):
             return chain
         if name == "warm":
             return self._prev.get(M)
+        if name in ("upper_first", "lower_first"):
+            sign = 1.0 if name == "upper_first" else -1.0
+            return self.nlp.rollout(x, v, d, self._law, first_input=sign * self.u_max)
         laws = {
             "terminal_law": self._law,
             "zero": lambda z: np.zeros(self.n_u),
