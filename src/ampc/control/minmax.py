@@ -254,10 +254,10 @@ class ScenarioMinMaxNLP:
             lbg.append(-np.inf)
             ubg.append(0.0)
         w = ca.vertcat(ca.vec(U_ol), ca.vec(U_cl), ca.vec(X), gamma, slack)
-        n_u = m * (M + (N_ - M) * S)
-        lbw = np.r_[np.tile(-self.u_max, n_u // m), np.full(self._nX, -np.inf), 0.0,
+        n_inputs = M + (N_ - M) * S  # input vectors: the shared ones, then per scenario
+        lbw = np.r_[np.tile(-self.u_max, n_inputs), np.full(self._nX, -np.inf), 0.0,
                     np.zeros(S)]
-        ubw = np.r_[np.tile(self.u_max, n_u // m), np.full(self._nX, np.inf), np.inf,
+        ubw = np.r_[np.tile(self.u_max, n_inputs), np.full(self._nX, np.inf), np.inf,
                     np.full(S, np.inf if self.soft else 0.0)]
         return ParametricNLP(
             w,
