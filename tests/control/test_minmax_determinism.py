@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from typing import Any
 
 import numpy as np
 
@@ -24,7 +25,8 @@ from ampc.sim.uncertainty import DriftingParameter, UniformBox
 STEPS = 7
 
 
-def _closed_loop(name: str, variant: str = "repaired") -> tuple[np.ndarray, np.ndarray]:
+def _closed_loop(name: str, variant: str = "repaired",
+                 controller: Any = None) -> tuple[np.ndarray, np.ndarray]:
     data = variant_data(variant)
     ex = data["example"]
     lb, ub = ex.parameter_box("positive")
@@ -33,7 +35,8 @@ def _closed_loop(name: str, variant: str = "repaired") -> tuple[np.ndarray, np.n
                            UniformBox([-dm, -dm], [dm, dm]), dt=ex.S)
     est = (ZonotopicSetMembership(ex.system, data["V"], data["D"], ex.delta_bar)
            if name == "ST-AMPC" else None)
-    res = simulate(plant, _controller(name, data), ex.x0, STEPS, estimator=est, seed=3)
+    ctrl = _controller(name, data) if controller is None else controller
+    res = simulate(plant, ctrl, ex.x0, STEPS, estimator=est, seed=3)
     return res.input.copy(), np.flatnonzero(res.sampled)
 
 
@@ -62,5 +65,17 @@ def test_same_closed_loop_twice_is_bit_identical_also_under_load() -> None:
         busy.kill()
         busy.wait()
     assert t1.size >= 2  # the loop triggered more than once
+    np.testing.assert_array_equal(t1, t2)
+    assert u1.tobytes() == u2.tobytes()
+
+
+def test_a_reused_controller_repeats_the_loop_of_a_new_one() -> None:
+    """The Ch.4 study reuses one controller per worker process for its repeats: after
+    ``simulate`` resets it, a second loop is bit-identical to the first (the NLPs keep
+    no state between solves, and the skipped x0 ∈ X_N check cannot change a decision)."""
+    data = variant_data("repaired")
+    ctrl = _controller("ST-AMPC", data)
+    u1, t1 = _closed_loop("ST-AMPC", controller=ctrl)
+    u2, t2 = _closed_loop("ST-AMPC", controller=ctrl)
     np.testing.assert_array_equal(t1, t2)
     assert u1.tobytes() == u2.tobytes()

@@ -270,3 +270,54 @@ def test_first_input_starts_saturate_once_then_follow_the_terminal_law() -> None
                 assert U[s, j] == pytest.approx(ctrl._law(X[s, j - 1])[0], abs=1e-12)
     sol = ctrl.solve_p1(x, 1, 1.0, v, d)
     assert sol is not None and sol.status == "optimal"
+
+
+def test_rollout_is_each_scenario_simulated_by_the_system_step() -> None:
+    """The batched rollout (f and g of every scenario in one call) is, bit for bit, each
+    scenario's sequence of ``system.step`` under the clipped law, with its cost, the
+    epigraph start and the slacks that make it feasible."""
+    ex, V, D, term, ctrl = _repaired(H_max=2)
+    nlp = ctrl.nlp
+    v, d = scenario_values(ctrl.V_poly, ctrl.V_box, D, ex.delta_bar, ctrl.N)
+    S, N = v.shape[0], ctrl.N
+    rng = np.random.default_rng(4)
+    for law, first in ((ctrl._law, None), (lambda z: np.array([9.0]), None),
+                       (ctrl._law, -ctrl.u_max)):
+        x0 = rng.uniform(-4.5, 4.5, 2)
+        w0 = nlp.rollout(x0, v, d, law, first_input=first)
+        U = w0[: S * N].reshape(S, N, 1)
+        X = w0[S * N : 3 * S * N].reshape(S, N, 2)
+        costs, slacks = [], []
+        for s in range(S):
+            x, cost, slack = x0.copy(), 0.0, 0.0
+            for j in range(N):
+                u = np.clip(law(x) if j or first is None else first, -ctrl.u_max, ctrl.u_max)
+                assert U[s, j].tobytes() == u.tobytes()
+                cost += x @ ex.Q @ x + u @ np.atleast_2d(ex.R) @ u
+                x = np.clip(ex.system.step(x, u, v[s, j], d[s, j]), -1e3, 1e3)
+                assert X[s, j].tobytes() == x.tobytes()
+                slack = max(slack, float(np.max(np.abs(x) - ctrl.x_max)))
+            costs.append(cost + x @ term.P @ x)
+            slacks.append(max(slack, float(x @ term.S @ x - term.level)))
+        assert w0[-S - 1] == pytest.approx(max(costs) * 1.01 + 1e-6, rel=1e-12)
+        np.testing.assert_allclose(w0[-S:], np.maximum(slacks, 0.0) + 1e-6, rtol=1e-12)
+
+
+def test_reset_checks_x0_in_XN_once_per_x0() -> None:
+    """soft=False: the x0 ∈ X_N solve runs at the first reset to an x0, not again for a
+    repeat from the same x0 (nothing else it depends on can change), and again for a new
+    x0; warm starts and the log are cleared every time."""
+    ex, V, D, term, ctrl = _repaired(H_max=1, soft=False)
+    calls = []
+    solve = ctrl.nlp.solve
+    ctrl.nlp.solve = lambda *a: calls.append(1) or solve(*a)  # type: ignore[method-assign]
+    ctrl.reset(ex.x0)
+    first = len(calls)
+    assert first >= 1
+    ctrl.act(ex.x0, 0)
+    assert ctrl._prev and ctrl.log
+    after_act = len(calls)
+    ctrl.reset(ex.x0.copy())
+    assert len(calls) == after_act and not ctrl._prev and not ctrl.log
+    ctrl.reset(np.array([3.9, 4.0]))
+    assert len(calls) > after_act

@@ -129,3 +129,18 @@ def test_paired_claim_uses_the_per_seed_differences() -> None:
     assert metrics["ST-AMPC"]["H_s"] - ci_a < metrics["ST-RMPC"]["H_s"] + ci_r
     per["ST-AMPC"]["H_s"] = list(base + np.where(np.arange(8) % 2, 0.03, -0.03))
     assert not ch4._claim(metrics, per)["repaired"]["higher_H_s_paired"]
+
+
+def test_one_pool_runs_the_dearest_loops_first_and_returns_each_variant_its_own(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """Both variants share one pool; the self-triggered loops of the repaired variant
+    (N = 10) go first, the periodic ones of ``as_printed`` last, and every variant gets
+    its loops back in the order of its jobs."""
+    ran: list[tuple] = []
+    monkeypatch.setattr(ch4, "_one_run", lambda *job: ran.append(job) or {"job": job})
+    loops = ch4._run_variants(("repaired", "as_printed"), 2, 3, 5, False, 1)
+    ranks = [ch4._cost_rank(job) for job in ran]
+    assert ranks == sorted(ranks) and ranks[0] == 0 and ranks[-1] == 3
+    assert ran[0][:2] == ("repaired", "ST-AMPC") and ran[-1][:2] == ("as_printed", "P-RMPC")
+    for v in ("repaired", "as_printed"):
+        assert [o["job"] for o in loops[v]] == ch4._jobs(v, 2, 3, 5, False)

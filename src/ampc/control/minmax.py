@@ -207,6 +207,7 @@ class ScenarioMinMaxNLP:
         self._solver, self._jit = solver, bool(jit)
         self._nU, self._nX = m * self.N * self.S, n * self.N * self.S
         self._F = system
+        self._f_map, self._g_map = system.f_fun.map(self.S), system.g_fun.map(self.S)
         self._Q, self._R = Qm, Rm
         self.soft = False
         #: One NLP per open-loop length ``M``, each built once, on first use.
@@ -316,24 +317,30 @@ class ScenarioMinMaxNLP:
         scenario, with the epigraph variable and the slacks that make it feasible for
         the inequality constraints; ``first_input``, when given, is applied at
         ``l = 0`` instead of ``law``."""
-        N_, S, n, m = self.N, self.S, self.n_x, self.n_u
+        N_, S, n, m, nv = self.N, self.S, self.n_x, self.n_u, self.n_v
         Qm, Rm, T = self._Q, self._R, self.terminal
         Us = np.empty((S, N_, m))
         Xs = np.empty((S, N_, n))
         cost = np.zeros(S)
         slack = np.zeros(S)
+        x = np.repeat(np.asarray(x0, float)[None, :], S, axis=0)
+        for l in range(N_):
+            for s in range(S):
+                Us[s, l] = np.clip(law(x[s]) if l or first_input is None else first_input,
+                                   -self.u_max, self.u_max)
+                cost[s] += x[s] @ Qm @ x[s] + Us[s, l] @ Rm @ Us[s, l]
+            # f and g of every scenario in one call each (the same arithmetic per
+            # scenario as AffineNonlinearSystem.step, a fifth of its cost here)
+            fx = np.asarray(self._f_map(x.T, Us[:, l].T))
+            gx = np.asarray(self._g_map(x.T, Us[:, l].T)).reshape(n, S, nv)
+            for s in range(S):
+                nxt = fx[:, s] + gx[:, s, :] @ v[s, l] if nv else fx[:, s]
+                x[s] = np.clip(nxt + d[s, l], -1e3, 1e3)
+                Xs[s, l] = x[s]
+                slack[s] = max(slack[s], float(np.max(np.abs(x[s]) - self.x_max)))
         for s in range(S):
-            x = np.asarray(x0, float)
-            for l in range(N_):
-                u = np.clip(law(x) if l or first_input is None else first_input,
-                            -self.u_max, self.u_max)
-                Us[s, l] = u
-                cost[s] += x @ Qm @ x + u @ Rm @ u
-                x = np.clip(self._F.step(x, u, v[s, l], d[s, l]), -1e3, 1e3)
-                Xs[s, l] = x
-                slack[s] = max(slack[s], float(np.max(np.abs(x) - self.x_max)))
-            cost[s] += x @ T.P @ x
-            slack[s] = max(slack[s], float(x @ T.S @ x - T.level))
+            cost[s] += x[s] @ T.P @ x[s]
+            slack[s] = max(slack[s], float(x[s] @ T.S @ x[s] - T.level))
         return np.r_[
             Us.reshape(-1), Xs.reshape(-1), cost.max() * 1.01 + 1e-6, np.maximum(slack, 0.0) + 1e-6
         ]
@@ -534,13 +541,16 @@ class SelfTriggeredMinMaxMPC(Controller):
         self.nlp.set_soft(True)
         self.x_max = self.nlp.x_max
         self.u_max = self.nlp.u_max
+        #: The last x0 verified to lie in X_N by :meth:`reset` (``soft=False``).
+        self._x0_in_XN: np.ndarray | None = None
         self.reset(np.zeros(self.n_x))
 
     def reset(self, x0: np.ndarray) -> None:
         """Clear warm starts and the log; ``x0`` must satisfy the state constraints.
 
         With ``soft=False`` the theorems (4.1, 4.2) need ``x0 ∈ X_N``: P0 (``M = 1``,
-        ``β = 1``, ``V_{t_0} = V``) is solved once by the protocol, and a result that
+        ``β = 1``, ``V_{t_0} = V``) is solved once by the protocol (once per ``x0``: a
+        reset to the last verified ``x0`` does not solve it again), and a result that
         needs slack raises :class:`~ampc.errors.InfeasibleProblemError` naming ``x0``
         (the same behaviour as the Ch.3 tube MPCs).  ``soft=True`` runs softened.
 
@@ -556,7 +566,9 @@ class SelfTriggeredMinMaxMPC(Controller):
             raise ValueError(f"x0 = {xv} lies outside the state constraints |x| <= {self.x_max}")
         self._prev: dict[int, np.ndarray] = {}
         self.log: list[dict[str, Any]] = []
-        if not self.config.soft:
+        # Everything the check depends on but x0 is fixed at construction, so a repeat
+        # from the same x0 (a seeded campaign) need not solve P0 again.
+        if not self.config.soft and not np.array_equal(xv, self._x0_in_XN):
             v, d = scenario_values(self.V_poly, self.V_box, self.D, self.delta_bar, self.N,
                                    d_points=self.config.d_points)
             sol = self.solve_p1(xv, 1, 1.0, v, d)
@@ -569,6 +581,7 @@ class SelfTriggeredMinMaxMPC(Controller):
                     "Theorem 4.1 needs x0 ∈ X_N. Use soft=True to run softened, a longer "
                     "horizon, or another x0"
                 )
+            self._x0_in_XN = xv.copy()
 
     def _law(self, x: np.ndarray) -> np.ndarray:
         return np.clip(self.terminal.K @ x, -self.u_max, self.u_max)

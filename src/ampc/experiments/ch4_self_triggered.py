@@ -37,10 +37,12 @@ solve of the triggering problem), ``N_s`` (triggers), ``T_delta = T_total / N_s`
 half-widths), ``softened_steps``, plus the audit counts.
 
 Run parameters (declared and checked by :class:`Ch4Parameters`): ``repeats`` (default
-6; the thesis's Table 4.1 has 20), ``steps`` (90), ``variants``
+20, as the thesis's Table 4.1), ``steps`` (90), ``variants``
 (``"both"``/``"repaired"``/``"as_printed"``), ``workers`` (processes for the seeded
 repeats, default 2; every repeat is self-contained and seeded, so the results do not
-depend on it; ``T_delta`` does, through the load).
+depend on it; ``T_delta`` does, through the load).  Both variants' closed loops share
+one process pool, the dearest first, and each worker builds each controller once and
+reuses it for its repeats (``simulate`` resets it; tested bit-identical to a new one).
 """
 
 from __future__ import annotations
@@ -97,7 +99,7 @@ REPAIRED: dict[str, Any] = {
     "N": 10,
 }
 
-DEFAULTS = {"repeats": 12, "steps": 90, "variants": "both", "workers": 2}
+DEFAULTS = {"repeats": 20, "steps": 90, "variants": "both", "workers": 2}
 QUICK = {"repeats": 1, "steps": 6, "variants": "both", "workers": 1}
 #: The admissible values of the ``variants`` parameter.
 VARIANTS = ("both", "repaired", "as_printed")
@@ -113,8 +115,8 @@ class Ch4Parameters(ExperimentParameters):
 
     repeats: int | None = parameter(
         None, ge=1,
-        doc=f"seeded repeats per controller (default {DEFAULTS['repeats']}; quick "
-            f"{QUICK['repeats']}; the thesis's Table 4.1 has 20)",
+        doc=f"seeded repeats per controller (default {DEFAULTS['repeats']}, as the "
+            f"thesis's Table 4.1; quick {QUICK['repeats']})",
     )
     steps: int | None = parameter(
         None, ge=1,
@@ -174,6 +176,21 @@ def _controller(name: str, data: Mapping[str, Any]) -> Any:
                                   cfg)
 
 
+#: Controllers built in this process, one per (variant, name).  ``simulate`` resets a
+#: controller before every loop (warm starts and log cleared; the NLPs hold no state
+#: between solves), so a repeat gives the same result on a reused controller as on a new
+#: one (tested), without building its NLPs and checking ``x0 ∈ X_N`` again.
+_PROCESS_CONTROLLERS: dict[tuple[str, str], Any] = {}
+
+
+def _process_controller(variant: str, name: str) -> Any:
+    """This process's controller ``name`` of ``variant`` (built on first use)."""
+    key = (variant, name)
+    if key not in _PROCESS_CONTROLLERS:
+        _PROCESS_CONTROLLERS[key] = _controller(name, variant_data(variant))
+    return _PROCESS_CONTROLLERS[key]
+
+
 def _ci95(values: np.ndarray) -> float:
     from scipy import stats
 
@@ -224,7 +241,7 @@ def _one_run(variant: str, c: str, r: int, steps: int, seed: int,
     lb, ub = ex.parameter_box("positive")
     cons = ConstraintSpec(state=Polytope.box(-ex.x_max, ex.x_max),
                           input=Polytope.box(-ex.u_max, ex.u_max))
-    ctrl = _controller(c, data)
+    ctrl = _process_controller(variant, c)
     plant = NonlinearPlant(ex.system, DriftingParameter(lb, ub, ex.delta_bar),
                            UniformBox([-data["d_max"]] * 2, [data["d_max"]] * 2), dt=ex.S)
     est = None
@@ -287,17 +304,42 @@ def _run_all(jobs: list[tuple], workers: int, progress: bool = False,
         return [f.result() for f in futures]
 
 
+def _jobs(variant: str, repeats: int, steps: int, seed: int,
+          progress: bool) -> list[tuple]:
+    """The closed loops of ``variant``: every controller, every repeat."""
+    return [(variant, c, r, steps, seed, progress) for c in CONTROLLERS for r in range(repeats)]
+
+
+def _cost_rank(job: tuple) -> int:
+    """Rough cost order of a job (0: dearest): self-triggered before periodic (five
+    problems per decision against one), the repaired variant (N = 10) before
+    ``as_printed`` (N = 6).  Dearest first, so that the pool ends on short loops."""
+    variant, c = job[0], job[1]
+    return 2 * (not c.startswith("ST")) + (variant != "repaired")
+
+
+def _run_variants(variants: tuple[str, ...], repeats: int, steps: int, seed: int,
+                  progress: bool, workers: int) -> dict[str, list[dict[str, Any]]]:
+    """Every variant's closed loops in one pool (no idle core between variants)."""
+    jobs = [job for v in variants
+            for job in _jobs(v, repeats, steps, seed, progress and workers <= 1)]
+    order = sorted(range(len(jobs)), key=lambda i: _cost_rank(jobs[i]))
+    outs = _run_all([jobs[i] for i in order], workers, progress, label="ch4")
+    by_job = dict(zip(order, outs, strict=True))
+    n = len(CONTROLLERS) * repeats
+    return {v: [by_job[k * n + i] for i in range(n)] for k, v in enumerate(variants)}
+
+
 def _one_variant(variant: str, repeats: int, steps: int, seed: int,
-                 progress: bool, workers: int = 1) -> tuple[dict, dict, dict, dict]:
+                 outs: list[dict[str, Any]]) -> tuple[dict, dict, dict, dict]:
+    """Aggregate ``variant``'s closed loops (``outs`` in the order of :func:`_jobs`)."""
     data = variant_data(variant)
-    jobs = [(variant, c, r, steps, seed, progress and workers <= 1)
-            for c in CONTROLLERS for r in range(repeats)]
+    jobs = _jobs(variant, repeats, steps, seed, False)
     per: dict[str, dict[str, list[float]]] = {c: {} for c in CONTROLLERS}
     audits: dict[str, dict[str, int]] = {c: {} for c in CONTROLLERS}
     first: dict[str, Any] = {}
     estimates: dict[str, Any] = {}
     v_true = None
-    outs = _run_all(jobs, workers, progress, label=variant)
     for (_, c, r, *_rest), out in zip(jobs, outs, strict=True):
         for k, val in out["values"].items():
             per[c].setdefault(k, []).append(float(val))
@@ -347,10 +389,11 @@ def run(spec: RunSpec) -> ExperimentOutput:
     variants = {"both": ("repaired", "as_printed")}.get(p["variants"], (p["variants"],))
     results, metrics, audit, details, extra = {}, {}, {}, {"assumptions": {}}, {}
     per_repeat: dict[str, dict[str, list[float]]] = {}
+    loops = _run_variants(variants, repeats, steps, spec.seed, spec.progress, p["workers"])
     for variant in variants:
         suffix = "" if variant == "repaired" else "/as_printed"
-        met, aud, first, ext = _one_variant(variant, repeats, steps, spec.seed, spec.progress,
-                                            p["workers"])
+        met, aud, first, ext = _one_variant(variant, repeats, steps, spec.seed,
+                                            loops[variant])
         for c in CONTROLLERS:
             results[c + suffix] = first[c]
             metrics[c + suffix] = met[c]
