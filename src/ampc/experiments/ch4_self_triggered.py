@@ -37,7 +37,8 @@ solve of the triggering problem), ``N_s`` (triggers), ``T_delta = T_total / N_s`
 half-widths), ``softened_steps``, plus the audit counts.
 
 Run parameters (declared and checked by :class:`Ch4Parameters`): ``repeats`` (default
-20, as the thesis's Table 4.1), ``steps`` (90), ``variants``
+12, so that ``make reproduce`` stays within 30 min; the thesis's Table 4.1 has 20:
+``--set repeats=20``), ``steps`` (90), ``variants``
 (``"both"``/``"repaired"``/``"as_printed"``), ``workers`` (processes for the seeded
 repeats, default 2; every repeat is self-contained and seeded, so the results do not
 depend on it; ``T_delta`` does, through the load).  Both variants' closed loops share
@@ -99,7 +100,7 @@ REPAIRED: dict[str, Any] = {
     "N": 10,
 }
 
-DEFAULTS = {"repeats": 20, "steps": 90, "variants": "both", "workers": 2}
+DEFAULTS = {"repeats": 12, "steps": 90, "variants": "both", "workers": 2}
 QUICK = {"repeats": 1, "steps": 6, "variants": "both", "workers": 1}
 #: The admissible values of the ``variants`` parameter.
 VARIANTS = ("both", "repaired", "as_printed")
@@ -115,8 +116,8 @@ class Ch4Parameters(ExperimentParameters):
 
     repeats: int | None = parameter(
         None, ge=1,
-        doc=f"seeded repeats per controller (default {DEFAULTS['repeats']}, as the "
-            f"thesis's Table 4.1; quick {QUICK['repeats']})",
+        doc=f"seeded repeats per controller (default {DEFAULTS['repeats']}; quick "
+            f"{QUICK['repeats']}; the thesis's Table 4.1 has 20)",
     )
     steps: int | None = parameter(
         None, ge=1,
