@@ -520,12 +520,21 @@ class RobustFeedbackResult:
         The cost bound ``x0' P x0 <= gamma`` when ``x0`` was given, otherwise 1.
     status : str
         Solver status.
+    decrease_margin : float
+        ``min_j λ_min(P - Φ_j' P Φ_j)`` of the returned ``K`` and ``P``, ``Φ_j = A_j + B_j K``
+        (recomputed from them, not taken from the solver): positive, or the function
+        raises, so ``x' P x`` is a common Lyapunov function of every vertex.
+    cost_margin : float
+        ``min_j λ_min(P - Φ_j' P Φ_j - Q - K'RK)``: ``>= 0`` up to the solver's accuracy
+        (``-1e-6 max|P|`` at worst in the tests); the cost bound holds with this margin.
     """
 
     K: np.ndarray
     P: np.ndarray
     gamma: float
     status: str
+    decrease_margin: float = float("nan")
+    cost_margin: float = float("nan")
 
 
 def robust_state_feedback(
@@ -630,4 +639,18 @@ def robust_state_feedback(
     g = float(gamma.value) if isinstance(gamma, cp.Variable) else 1.0
     K = np.linalg.solve(Yv.T, L.value.T).T
     P = g * np.linalg.inv(Yv)
-    return RobustFeedbackResult(K=K, P=0.5 * (P + P.T), gamma=g, status=str(prob.status))
+    P = 0.5 * (P + P.T)
+    # The solver may return "optimal_inaccurate": the certificate is checked on the
+    # returned K and P themselves before the gain is handed out as stabilising.
+    QK = Q + K.T @ R @ K
+    phis = [Aj + Bj @ K for Aj, Bj in pairs]
+    decrease = min(_psd_violation(P - F.T @ P @ F) for F in phis)
+    cost = min(_psd_violation(P - F.T @ P @ F - QK) for F in phis)
+    if not (np.all(np.isfinite(P)) and _psd_violation(P) > 0 and decrease > 0):
+        raise InfeasibleProblemError(
+            f"robust state feedback LMI: the returned gain is not certified stabilising "
+            f"(min eig of P - Φ_j'PΦ_j over the vertices: {decrease:.3g}); status "
+            f"{prob.status!r}"
+        )
+    return RobustFeedbackResult(K=K, P=P, gamma=g, status=str(prob.status),
+                                decrease_margin=decrease, cost_margin=cost)

@@ -301,6 +301,12 @@ def test_robust_state_feedback_certificate_on_thesis_example():
     for A, B in pairs:
         Phi = A + B @ res.K
         assert min_eig(res.P - Phi.T @ res.P @ Phi - QK) >= -1e-6 * np.abs(res.P).max()
+    # the reported margins are those of the returned K and P
+    margins = [(min_eig(res.P - F.T @ res.P @ F), min_eig(res.P - F.T @ res.P @ F - QK))
+               for F in (A + B @ res.K for A, B in pairs)]
+    assert res.decrease_margin == pytest.approx(min(m[0] for m in margins), abs=1e-12)
+    assert res.cost_margin == pytest.approx(min(m[1] for m in margins), abs=1e-12)
+    assert res.decrease_margin > 0
     x0 = np.array([8.0, 8.0])
     res_x0 = robust_state_feedback(pairs, Q, R, x0=x0, u_max=4.0)
     assert x0 @ res_x0.P @ x0 <= res_x0.gamma * (1 + 1e-6)
@@ -324,6 +330,25 @@ def test_robust_state_feedback_errors():
     bad = [(np.diag([1.5, 0.5]), np.array([[0.0], [1.0]]))]
     with pytest.raises(InfeasibleProblemError):
         robust_state_feedback(bad, np.eye(2), np.eye(1))
+
+
+def test_robust_state_feedback_refuses_a_solver_answer_that_is_no_certificate(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """The gain is checked on the returned K and P, not on the solver's word: an answer
+    that does not stabilise a vertex (here K = 0 for an unstable one, as an inaccurate
+    solve could return) raises instead of being handed out."""
+    import ampc.lmi as lmi_mod
+
+    def inaccurate_solve(prob, var, what):
+        for v in prob.variables():
+            square = v.ndim == 2 and v.shape[0] == v.shape[1]
+            v.value = np.eye(v.shape[0]) if square else np.zeros(v.shape)
+        return np.eye(2)
+
+    monkeypatch.setattr(lmi_mod, "solve_lmi", inaccurate_solve)
+    unstable = [(np.diag([1.5, 0.5]), np.array([[1.0], [1.0]]))]
+    with pytest.raises(InfeasibleProblemError, match="not certified stabilising"):
+        robust_state_feedback(unstable, np.eye(2), np.eye(1))
 
 
 def test_terminal_cost_matrix_bounds_true_cost_inside_parameter_set():
