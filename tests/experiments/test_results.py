@@ -7,13 +7,14 @@ import importlib
 import json
 import os
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from ampc.experiments.registry import RunSpec
-from ampc.experiments.report import relative_difference, write_report
+from ampc.experiments.report import FAILURES_FILE, relative_difference, write_report
 from ampc.experiments.results import (
     SUMMARY_KEYS,
     dumps_strict,
@@ -281,3 +282,24 @@ def test_a_controller_whose_assumptions_fail_is_listed_apart_not_hidden() -> Non
              "C": {"solver_failures": 3}}
     assert audit_problems(audit) == ["A: 1 constraint violations", "C: 3 solver failures"]
     assert audit_problems(audit, without_guarantee=True) == ["B: 2 constraint violations"]
+
+
+def test_a_rebuilt_report_keeps_the_failures_until_the_experiment_runs(tmp_path: Path) -> None:
+    """``ampc reproduce`` records its failed experiments beside the report; a report
+    rebuilt after another run (``failures=None``, as ``ampc run --config`` does) still
+    lists them, until the failed experiment itself has written a newer summary."""
+    folder = _write(toy.TOY_OK, tmp_path)
+    write_report(tmp_path, [load_summary(folder)], failures={"broken": "ValueError: no"})
+    assert json.loads((tmp_path / FAILURES_FILE).read_text()) == {"broken": "ValueError: no"}
+    text = write_report(tmp_path, [load_summary(folder)]).read_text()
+    assert "**broken**: ValueError: no" in text
+    (tmp_path / "broken").mkdir()
+    time.sleep(0.01)
+    (tmp_path / "broken" / "summary.json").write_text("{}")
+    text = write_report(tmp_path, [load_summary(folder)]).read_text()
+    assert "broken" not in text
+    assert json.loads((tmp_path / FAILURES_FILE).read_text()) == {}
+    # a clean reproduce clears the record
+    write_report(tmp_path, [load_summary(folder)], failures={"x": "boom"})
+    write_report(tmp_path, [load_summary(folder)], failures={})
+    assert "boom" not in write_report(tmp_path, [load_summary(folder)]).read_text()

@@ -71,6 +71,7 @@ from ampc.experiments.results import (
 from ampc.sim.result import UNCLEAN_KEYS
 
 __all__ = [
+    "FAILURES_FILE",
     "LARGE_DIFFERENCE",
     "REPORT_FILE",
     "REPORT_HTML_FILE",
@@ -86,6 +87,9 @@ __all__ = [
 REPORT_FILE = "report.md"
 #: The same report as one self-contained page (no network access needed to view it).
 REPORT_HTML_FILE = "report.html"
+#: The failed experiments the report lists (``{name: error}``), kept beside it so that
+#: a report rebuilt later (``ampc run --config`` into the same folder) still lists them.
+FAILURES_FILE = "failures.json"
 #: The title of both files.
 REPORT_TITLE = "ampc reproduction report"
 #: A relative difference above this carries its reason and a link in the report.
@@ -397,10 +401,37 @@ def write_report(
         The run summaries (as :func:`ampc.experiments.results.load_summary` returns them),
         in the order they should appear.
     failures
-        ``{experiment: error text}`` of experiments that did not finish.
+        ``{experiment: error text}`` of experiments that did not finish; recorded in
+        ``out_dir/failures.json``. ``None`` (a report rebuilt after one more run): the
+        recorded failures, less those experiments whose ``summary.json`` was written
+        after the record (they have run since).
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    summaries = list(summaries)
+    failures = _recorded_failures(out_dir) if failures is None else dict(failures)
+    atomic_write_text(out_dir / FAILURES_FILE, json.dumps(failures, indent=2) + "\n")
     blocks = report_blocks(out_dir, summaries, failures)
     atomic_write_text(out_dir / REPORT_HTML_FILE, render_html(blocks, REPORT_TITLE, out_dir))
     return atomic_write_text(out_dir / REPORT_FILE, render_markdown(blocks))
+
+
+def _recorded_failures(out_dir: Path) -> dict[str, str]:
+    """``out_dir/failures.json`` without the experiments that have run since."""
+    from ampc.experiments.results import SUMMARY_FILE
+
+    record = out_dir / FAILURES_FILE
+    try:
+        recorded = json.loads(record.read_text(encoding="utf-8"))
+        when = record.stat().st_mtime
+    except (OSError, ValueError):
+        return {}
+    if not isinstance(recorded, dict):
+        return {}
+    out = {}
+    for name, error in recorded.items():
+        summary = out_dir / str(name) / SUMMARY_FILE
+        if summary.is_file() and summary.stat().st_mtime > when:
+            continue
+        out[str(name)] = str(error)
+    return out
