@@ -642,11 +642,13 @@ def robust_state_feedback(
     P = 0.5 * (P + P.T)
     # The solver may return "optimal_inaccurate": the certificate is checked on the
     # returned K and P themselves before the gain is handed out as stabilising.
-    QK = Q + K.T @ R @ K
-    phis = [Aj + Bj @ K for Aj, Bj in pairs]
-    decrease = min(_psd_violation(P - F.T @ P @ F) for F in phis)
-    cost = min(_psd_violation(P - F.T @ P @ F - QK) for F in phis)
-    if not (np.all(np.isfinite(P)) and _psd_violation(P) > 0 and decrease > 0):
+    decrease = cost = -np.inf
+    if np.all(np.isfinite(P)) and np.all(np.isfinite(K)):
+        QK = Q + K.T @ R @ K
+        gaps = [P - F.T @ P @ F for F in (Aj + Bj @ K for Aj, Bj in pairs)]
+        decrease = min(_psd_violation(G) for G in gaps)
+        cost = min(_psd_violation(G - QK) for G in gaps)
+    if not (decrease > 0 and _psd_violation(P) > 0):
         raise InfeasibleProblemError(
             f"robust state feedback LMI: the returned gain is not certified stabilising "
             f"(min eig of P - Φ_j'PΦ_j over the vertices: {decrease:.3g}); status "

@@ -184,11 +184,12 @@ def _controller(name: str, data: Mapping[str, Any]) -> Any:
 _PROCESS_CONTROLLERS: dict[tuple[str, str], Any] = {}
 
 
-def _process_controller(variant: str, name: str) -> Any:
-    """This process's controller ``name`` of ``variant`` (built on first use)."""
+def _process_controller(variant: str, name: str, data: Mapping[str, Any]) -> Any:
+    """This process's controller ``name`` of ``variant`` (built from ``data``, the
+    variant's :func:`variant_data`, on first use)."""
     key = (variant, name)
     if key not in _PROCESS_CONTROLLERS:
-        _PROCESS_CONTROLLERS[key] = _controller(name, variant_data(variant))
+        _PROCESS_CONTROLLERS[key] = _controller(name, data)
     return _PROCESS_CONTROLLERS[key]
 
 
@@ -242,7 +243,7 @@ def _one_run(variant: str, c: str, r: int, steps: int, seed: int,
     lb, ub = ex.parameter_box("positive")
     cons = ConstraintSpec(state=Polytope.box(-ex.x_max, ex.x_max),
                           input=Polytope.box(-ex.u_max, ex.u_max))
-    ctrl = _process_controller(variant, c)
+    ctrl = _process_controller(variant, c, data)
     plant = NonlinearPlant(ex.system, DriftingParameter(lb, ub, ex.delta_bar),
                            UniformBox([-data["d_max"]] * 2, [data["d_max"]] * 2), dt=ex.S)
     est = None

@@ -65,6 +65,7 @@ from ampc.experiments.results import (
     ASSUMPTIONS_HOLD,
     AUDIT_KEYS,
     DETAILS_FILE,
+    SUMMARY_FILE,
     atomic_write_text,
     audit_problems,
 )
@@ -408,7 +409,6 @@ def write_report(
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    summaries = list(summaries)
     failures = _recorded_failures(out_dir) if failures is None else dict(failures)
     atomic_write_text(out_dir / FAILURES_FILE, json.dumps(failures, indent=2) + "\n")
     blocks = report_blocks(out_dir, summaries, failures)
@@ -418,8 +418,6 @@ def write_report(
 
 def _recorded_failures(out_dir: Path) -> dict[str, str]:
     """``out_dir/failures.json`` without the experiments that have run since."""
-    from ampc.experiments.results import SUMMARY_FILE
-
     record = out_dir / FAILURES_FILE
     try:
         recorded = json.loads(record.read_text(encoding="utf-8"))
