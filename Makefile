@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 DOCS_STAMP := $(VENV)/.docs-installed
 
-.PHONY: test reproduce lint bench docs clean
+.PHONY: test test-full reproduce lint bench docs clean
 
 # pip shows what it downloads and installs (no --quiet): a first install takes minutes.
 $(STAMP): pyproject.toml
@@ -18,9 +18,18 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 	@echo "==> installed"
 
-test: $(STAMP)
-	$(BIN)/ruff check src tests benchmarks examples
-	$(BIN)/python -m pytest -q -p no:cacheprovider
+# The suite runs on every core (pytest-xdist) with one BLAS thread per worker, so that two
+# workers do not oversubscribe a 2-core machine; the same environment wherever it runs.
+PYTEST := OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1 MPLBACKEND=Agg \
+	$(BIN)/python -m pytest -q -p no:cacheprovider -n auto --dist loadgroup
+
+# The fast tier: every guarantee and code path in reduced form (about four minutes on 2 cores).
+test: lint
+	$(PYTEST) -m "not slow"
+
+# Both tiers: also the long Monte Carlo runs and full-length studies marked `slow`.
+test-full: lint
+	$(PYTEST)
 
 reproduce: $(STAMP)
 	@echo "==> running every thesis experiment into results/ (report: results/report.md)"

@@ -70,10 +70,6 @@ def constraints() -> tuple[np.ndarray, np.ndarray]:
     return F, G
 
 
-def audit_clean(audit: dict[str, int | None]) -> bool:
-    """Every audited count is zero (``None``: not checked)."""
-    return all(v in (0, None) for v in audit.values())
-
 
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -116,7 +112,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         results[label] = res
         J = m.cumulative_quadratic_cost(res.state, res.input, Q, R)
         audit = res.audit.as_dict()
-        clean = clean and audit_clean(audit)
+        clean = clean and res.audit.clean
         size = "" if res.set_size is None else (
             f"   set size {res.set_size[0]:.4g} -> {res.set_size[-1]:.4g}")
         print(f"{label:22s} J = {J:9.4f}{size}   audit {audit}")

@@ -76,10 +76,6 @@ def system() -> AffineNonlinearSystem:
     return AffineNonlinearSystem(f, g, 2, 1, 2)
 
 
-def audit_clean(audit: dict[str, int | None]) -> bool:
-    """Every audited count is zero (``None``: not checked)."""
-    return all(v in (0, None) for v in audit.values())
-
 
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -123,7 +119,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         J_p = m.cumulative_quadratic_cost(res.state, res.input, Q, R)
         H_s = steps / m.number_of_solves(res.sampled)
         audit = res.audit.as_dict()
-        clean = clean and audit_clean(audit)
+        clean = clean and res.audit.clean
         print(f"{label:20s} J_p = {J_p:8.4f}  H_s = {H_s:5.2f}   audit {audit}")
 
     fig, axes = plt.subplots(3, 1, sharex=True, figsize=(7, 7))

@@ -45,10 +45,6 @@ R_STAR = 0.55        # true head-point distance (unknown to the controllers)
 D_MAX = 0.004        # disturbance bound |d_p| <= D_MAX (the estimator's dead zone)
 
 
-def audit_clean(audit: dict[str, int | None]) -> bool:
-    """Every audited count is zero (``None``: not checked)."""
-    return all(v in (0, None) for v in audit.values())
-
 
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -83,7 +79,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         J_p = 0.02 * float(np.sum(pe**2)) + 0.1 * float(np.sum(du**2))
         r_hat = "" if res.theta_hat is None else f"  r_hat = {res.theta_hat[-1, 0]:.3f}"
         audit = res.audit.as_dict()
-        clean = clean and audit_clean(audit)
+        clean = clean and res.audit.clean
         print(f"{label:6s} J_p = {J_p:.4f}  MSE_x = {mse_x:.2e}  MSE_u = {mse_u:.2e}{r_hat}"
               f"   audit {audit}")
 

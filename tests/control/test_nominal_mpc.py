@@ -302,22 +302,11 @@ def test_nmpc_validation():
         nl.act(np.ones(1), 0)
 
 
-def test_nmpc_old_keyword_names_still_work_with_a_deprecation_warning():
+def test_nmpc_refuses_unknown_keywords():
     P, _ = dare_terminal(A_STAR, B_STAR, EX.Q, EX.R)
     model = AffineNonlinearSystem.from_linear(A_STAR, B_STAR)
-    new = NonlinearMPC(model, EX.Q, EX.R, 4, terminal_cost=P, input_constraints=U_TIGHT,
-                       terminal_set=XF)
-    with pytest.warns(DeprecationWarning) as record:
-        old = NonlinearMPC(model, EX.Q, EX.R, 4, P=P, input_bounds=U_TIGHT,
-                           terminal_polytope=XF)
-    assert sorted(str(w.message).split("'")[1] for w in record) == [
-        "P", "input_bounds", "terminal_polytope"]
-    x0 = np.array([2.0, 1.0])
-    np.testing.assert_allclose(old.solve(x0)[0], new.solve(x0)[0], atol=1e-9)
-    with pytest.raises(TypeError, match="both"):
-        NonlinearMPC(model, EX.Q, EX.R, 4, P, input_constraints=U_TIGHT, input_bounds=U_TIGHT)
-    with pytest.raises(TypeError, match="unexpected"):
-        NonlinearMPC(model, EX.Q, EX.R, 4, P, horizon=3)
+    with pytest.raises(TypeError, match="unexpected keyword argument 'input_bounds'"):
+        NonlinearMPC(model, EX.Q, EX.R, 4, P, input_bounds=U_TIGHT)
 
 
 def test_nmpc_tracks_a_constant_reference_given_as_states():

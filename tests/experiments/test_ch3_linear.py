@@ -16,6 +16,9 @@ from ampc.experiments.ch3_linear import (
 from ampc.experiments.registry import ParameterError, RunSpec
 from ampc.models import ch3_linear_example
 
+# The module-scoped quick run is computed once: every test of this file on one worker.
+pytestmark = pytest.mark.xdist_group("ch3-quick-run")
+
 
 @pytest.fixture(scope="module")
 def quick():

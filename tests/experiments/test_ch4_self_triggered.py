@@ -10,6 +10,9 @@ import pytest
 from ampc.experiments import ch4_self_triggered as ch4
 from ampc.experiments.registry import ParameterError, RunSpec, get, load_all
 
+# The module-scoped quick run is computed once: every test of this file on one worker.
+pytestmark = pytest.mark.xdist_group("ch4-quick-run")
+
 
 @pytest.fixture(scope="module")
 def quick_output():

@@ -130,10 +130,14 @@ def _campaign_parameters() -> list[dict]:
     ]
 
 
-@pytest.mark.slow
-def test_campaign_of_20_seeded_disturbances_and_initial_poses():
-    """20 seeds: disturbance sequences and initial poses; zero constraint violations and
-    every target point inside the *real* image at every plant step.
+@pytest.mark.parametrize("seeds", [
+    (0, 3),  # one random and one constant disturbance
+    pytest.param(tuple(s for s in range(20) if s not in (0, 3)), marks=pytest.mark.slow),
+])
+def test_campaign_of_20_seeded_disturbances_and_initial_poses(seeds):
+    """20 seeds (two in the fast tier, the other 18 in the slow one): disturbance sequences
+    and initial poses; zero constraint violations and every target point inside the *real*
+    image at every plant step.
 
     Reduced in length (4 s: the NMPC phase, where the velocity and visibility bounds are
     active); the full-length runs are ``ampc campaign ch5-ibvs``. The thesis's constraints
@@ -142,7 +146,9 @@ def test_campaign_of_20_seeded_disturbances_and_initial_poses():
     virtual-image box alone did not (seed 5, see the next test).
     """
     e = get("ch5-ibvs")
-    for seed, params in enumerate(_campaign_parameters()):
+    settings = _campaign_parameters()
+    for seed in seeds:
+        params = settings[seed]
         out = e.run(RunSpec(seed=seed, parameters=params))
         a = out.audit["RNMPC"]
         assert a["constraint_violations"] == 0, (seed, params)

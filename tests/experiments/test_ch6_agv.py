@@ -78,15 +78,17 @@ def test_parameters_override_and_validation():
     assert out.metrics["ALMPC"]["M"] == 30 and out.extra["r_star"] == 0.8
 
 
-def test_campaign_of_30_seeded_runs_guarantees_hold(tmp_path):
-    """30 runs, r* sampled in R0, seeded disturbances, on 2 Dask workers (quick length)."""
+@pytest.mark.parametrize("runs", [4, pytest.param(30, marks=pytest.mark.slow)])
+def test_campaign_of_30_seeded_runs_guarantees_hold(tmp_path, runs):
+    """30 runs (4 in the fast tier), r* sampled in R0, seeded disturbances, on 2 Dask
+    workers (quick length)."""
     from ampc.experiments.campaign import read_runs, run_campaign
 
-    summary = run_campaign("ch6-agv", runs=30, out_dir=tmp_path, workers=2, quick=True)
-    assert summary.ok == 30 and summary.failed == 0
-    runs = read_runs(tmp_path)
-    assert len({r["parameters"]["r_star"] for r in runs}) == 30
-    for r in runs:
+    summary = run_campaign("ch6-agv", runs=runs, out_dir=tmp_path, workers=2, quick=True)
+    assert summary.ok == runs and summary.failed == 0
+    runs_read = read_runs(tmp_path)
+    assert len({r["parameters"]["r_star"] for r in runs_read}) == runs
+    for r in runs_read:
         for name in ("ALMPC", "RMPC"):
             a = r["audit"][name]
             assert a["constraint_violations"] == 0
@@ -138,15 +140,16 @@ def test_almpc_advantage_in_every_one_of_30_seeds_at_full_length(tmp_path):
             assert r["audit"][name]["set_growth_steps"] == 0
 
 
-@pytest.mark.slow
-def test_almpc_advantage_over_rmpc_at_full_length():
-    """Table 6.1 claim: ALMPC J_p and MSE_x at least 25 % below RMPC's, r* = 0.47.
+@pytest.mark.parametrize("seeds", [(0,), pytest.param((1, 2, 3, 4), marks=pytest.mark.slow)])
+def test_almpc_advantage_over_rmpc_at_full_length(seeds):
+    """Table 6.1 claim: ALMPC J_p and MSE_x at least 25 % below RMPC's, r* = 0.47, in each
+    of seeds 0-4 (seed 0 in the fast tier).
 
     The claim is made over the table's run (M ~ 1300); over short runs the initial
     transient (identical for both) dominates J_p and the J_p advantage is smaller
     (about 10 % at M = 300, 25-30 % from M ~ 700, see docs/reproduction.md).
     """
-    for seed in range(5):
+    for seed in seeds:
         out = ch6_agv.run(RunSpec(seed=seed))
         a, r = out.metrics["ALMPC"], out.metrics["RMPC"]
         assert a["J_p"] <= 0.75 * r["J_p"]

@@ -12,6 +12,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from ampc.experiments import registry
 from ampc.experiments.registry import (
     Claim,
     Experiment,
@@ -211,3 +212,11 @@ def test_a_claim_is_a_reduction_in_words_with_a_verdict() -> None:
     assert claim.verdict(0.0, 0.32, quick=False).startswith("not reproduced")
     assert claim.verdict(0.4, 0.32, quick=True).startswith("not comparable")
     assert claim.verdict(None, 0.32, quick=False).startswith("not checked")
+
+
+def test_a_listed_experiment_module_that_cannot_be_imported_is_an_error(monkeypatch) -> None:
+    """A study missing from the registry is an error naming its module, never a silent skip."""
+    monkeypatch.setattr(registry, "EXPERIMENT_MODULES",
+                        (*registry.EXPERIMENT_MODULES, "no_such_study"))
+    with pytest.raises(ImportError, match=r"ampc\.experiments\.no_such_study"):
+        registry.load_all()

@@ -27,7 +27,6 @@ applied silently: the declared fallback of :class:`~ampc.control.ocp.FallbackPol
 from __future__ import annotations
 
 import time
-import warnings
 from collections.abc import Callable
 from typing import Any
 
@@ -99,24 +98,6 @@ def _common_args(Q: Any, R: Any, N: Any, n_x: int, n_u: int) -> tuple[np.ndarray
     if np.min(np.linalg.eigvalsh(0.5 * (Rm + Rm.T))) <= 0:
         raise ValueError("R must be positive definite")
     return 0.5 * (Qm + Qm.T), 0.5 * (Rm + Rm.T), int(N)
-
-
-#: Old keyword names of NonlinearMPC, accepted with a DeprecationWarning.
-_NMPC_ALIASES = {"P": "terminal_cost", "state_bounds": "state_constraints",
-                 "input_bounds": "input_constraints", "terminal_polytope": "terminal_set",
-                 "ipopt_options": "options"}
-
-
-def _renamed(kwargs: dict[str, Any], aliases: dict[str, str], given: dict[str, Any]) -> None:
-    """Move deprecated keyword ``kwargs`` onto their new names in ``given`` (in place)."""
-    for old, value in kwargs.items():
-        if old not in aliases:
-            raise TypeError(f"unexpected keyword argument {old!r}")
-        new = aliases[old]
-        if given.get(new) is not None:
-            raise TypeError(f"both {old!r} and its new name {new!r} given")
-        warnings.warn(f"{old!r} is deprecated, use {new!r}", DeprecationWarning, stacklevel=3)
-        given[new] = value
 
 
 # ------------------------------------------------------------------------- linear MPC
@@ -415,17 +396,12 @@ class NonlinearMPC(Controller):
         feas_tol: float = 1e-6,
         options: dict[str, Any] | None = None,
         name: str = "NMPC",
-        **deprecated: Any,
     ) -> None:
-        given = {"terminal_cost": terminal_cost, "state_constraints": state_constraints,
-                 "input_constraints": input_constraints, "terminal_set": terminal_set,
-                 "options": options}
-        _renamed(deprecated, _NMPC_ALIASES, given)
-        if given["terminal_cost"] is None:
+        if terminal_cost is None:
             raise TypeError("NonlinearMPC needs terminal_cost (the weight P of l_f)")
         F_fun, n_x, n_u, n_p = self._model_function(model)
         Qm, Rm, N = _common_args(Q, R, N, n_x, n_u)
-        Pm = _mat("terminal_cost", given["terminal_cost"], (n_x, n_x))
+        Pm = _mat("terminal_cost", terminal_cost, (n_x, n_x))
         self.n_x, self.n_u, self.n_p, self.N, self.name = n_x, n_u, n_p, N, name
         self.Q, self.R, self.P = Qm, Rm, Pm
         self.F = F_fun
@@ -434,9 +410,9 @@ class NonlinearMPC(Controller):
             if v_nominal is None
             else as_vector("v_nominal", v_nominal, n_p, allow_scalar=True)
         )
-        x_hs = halfspaces("state_constraints", given["state_constraints"], n_x)
-        u_hs = halfspaces("input_constraints", given["input_constraints"], n_u)
-        f_hs = halfspaces("terminal_set", given["terminal_set"], n_x)
+        x_hs = halfspaces("state_constraints", state_constraints, n_x)
+        u_hs = halfspaces("input_constraints", input_constraints, n_u)
+        f_hs = halfspaces("terminal_set", terminal_set, n_x)
         if terminal_level is not None:
             as_scalar("terminal_level", terminal_level, positive=True)
         Pf = Pm if terminal_matrix is None else _mat("terminal_matrix", terminal_matrix, (n_x, n_x))
@@ -449,7 +425,7 @@ class NonlinearMPC(Controller):
         self._fallback = FallbackPolicy(*box_of(u_hs, n_u))
         self._w_sizes = [(N + 1, n_x), (N, n_u)]
         self.nlp = self._build(F_fun, x_hs, u_hs, f_hs, Pf, terminal_level, path_constraint,
-                               solver, jit, tol, max_iter, feas_tol, given["options"])
+                               solver, jit, tol, max_iter, feas_tol, options)
         self._prev: dict[str, np.ndarray] | None = None
 
     def _check_reference(self, reference: Reference) -> Reference:

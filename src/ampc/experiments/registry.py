@@ -629,16 +629,17 @@ def load_all() -> None:
     Raises
     ------
     ImportError
-        When a module named in :data:`EXTRA_MODULES_ENV` cannot be imported (a user's
-        explicit request, so it is not skipped silently).
+        When a module of :data:`EXPERIMENT_MODULES` or one named in
+        :data:`EXTRA_MODULES_ENV` cannot be imported; the message names the module (a
+        registry with a study missing is never returned silently).
     """
     for module in EXPERIMENT_MODULES:
         try:
             importlib.import_module(f"ampc.experiments.{module}")
-        except ModuleNotFoundError as exc:
-            # A module listed but not yet written is skipped; a broken import is not.
-            if exc.name != f"ampc.experiments.{module}":
-                raise
+        except ImportError as exc:
+            raise ImportError(
+                f"cannot import the experiment module 'ampc.experiments.{module}': {exc}"
+            ) from exc
     for module in extra_modules():
         try:
             importlib.import_module(module)
