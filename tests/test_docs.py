@@ -101,7 +101,7 @@ def _constant_has_docstring(package: str, name: str) -> bool:
 
     Documented means an attribute docstring (a string literal right after the
     assignment, which mkdocstrings shows) or a ``#:`` comment right above it (the
-    convention of older modules of the code base).
+    convention of some modules of the code base).
     """
     module = importlib.import_module(package)
     files = [Path(module.__file__)]
@@ -295,6 +295,75 @@ def test_the_getting_started_loop_is_short_and_its_audit_clean(tmp_path, monkeyp
     assert namespace["run"].audit.clean
     printed = out.getvalue().splitlines()[0]
     assert f"```text\n{printed}\n```" in page  # the page shows what the loop prints
+
+
+# ------------------------------------------------------------------ the reproduction notes
+
+REPRODUCTION = DOCS / "reproduction.md"
+HEADING = re.compile(r"^(#{1,6}) (.+?)\s*$", re.M)
+
+
+def markdown_slug(heading: str) -> str:
+    """The anchor MkDocs (Python-Markdown's ``toc``) gives a heading."""
+    import unicodedata
+
+    text = unicodedata.normalize("NFKD", heading).encode("ascii", "ignore").decode("ascii")
+    text = re.sub(r"[^\w\s-]", "", text).strip().lower()
+    return re.sub(r"[-\s]+", "-", text)
+
+
+def reproduction_anchors() -> set[str]:
+    """Anchors of the headings of docs/reproduction.md that MkDocs and GitHub agree on.
+
+    A heading that occurs more than once gets a numbered anchor, differently numbered by
+    the two, so only headings that occur once count."""
+    from ampc.experiments.report import _slug
+
+    headings = [m[2] for m in HEADING.finditer(FENCE.sub("", REPRODUCTION.read_text("utf-8")))]
+    unique = [h for h in headings if headings.count(h) == 1]
+    return {markdown_slug(h) for h in unique} & {_slug(h) for h in unique}
+
+
+def test_every_study_links_to_a_heading_of_the_reproduction_notes() -> None:
+    """The report links each study to its section (``reproduction_section``): the heading
+    exists once, and both MkDocs and GitHub give it the anchor the report writes."""
+    from ampc.experiments import get, names
+    from ampc.experiments.registry import load_all
+    from ampc.experiments.report import _slug
+
+    load_all()
+    text = FENCE.sub("", REPRODUCTION.read_text(encoding="utf-8"))
+    headings = [m[2] for m in HEADING.finditer(text)]
+    sections = {n: get(n).reproduction_section for n in names()}
+    assert any(sections.values())
+    for name, section in sections.items():
+        if section:
+            assert headings.count(section) == 1, (name, section)
+            assert _slug(section) in reproduction_anchors(), (name, section)
+
+
+def test_every_link_into_the_reproduction_notes_names_a_heading() -> None:
+    pages = [*guide_pages(), ROOT / "README.md"]
+    links = [(p.name, a) for p in pages
+             for a in re.findall(r"reproduction\.md#([\w-]+)", p.read_text(encoding="utf-8"))]
+    assert links
+    anchors = reproduction_anchors()
+    assert [link for link in links if link[1] not in anchors] == []
+
+
+def test_no_text_is_about_how_or_when_the_work_was_done() -> None:
+    """Docs, sources, tests, examples and benchmarks state what is true now: no numbered
+    work periods and no tracker references (git keeps the history)."""
+    words = ("sess" + "ions?", "iss" + "ues?", "PR")
+    history = re.compile(r"\b(?:" + "|".join(words) + r") #?\d|\(#\d+\)", re.I)
+    roots = [ROOT / d for d in ("docs", "src", "tests", "examples", "benchmarks")]
+    files = [ROOT / "README.md", *(p for r in roots for p in sorted(r.rglob("*"))
+                                   if p.suffix in {".py", ".md", ".yml", ".yaml", ".toml"})]
+    hits = [f"{p.relative_to(ROOT)}:{n}: {line.strip()}"
+            for p in files for n, line in enumerate(p.read_text("utf-8").splitlines(), 1)
+            if history.search(line)]
+    assert hits == []
+    assert history.search("measured in s" + "ession 3") and history.search("see (" + "#12)")
 
 
 # ------------------------------------------------------------------ the build

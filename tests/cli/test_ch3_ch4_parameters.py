@@ -1,4 +1,4 @@
-"""``ch3-linear`` and ``ch4-self-triggered`` refuse a bad ``--set`` before any work (issue 8).
+"""``ch3-linear`` and ``ch4-self-triggered`` refuse a bad ``--set`` before any work.
 
 Each case runs ``python -m ampc run`` in a subprocess: exit 2, one line naming the key and
 what was expected, and no output folder left behind.

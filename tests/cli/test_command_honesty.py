@@ -1,4 +1,4 @@
-"""The command never misleads (issue 8): each case through ``python -m ampc`` in a subprocess.
+"""The command never misleads: each case through ``python -m ampc`` in a subprocess.
 
 Every case checks the exit code, the message and that nothing partial was left behind
 (no result folder, no campaign row) when the command was refused.

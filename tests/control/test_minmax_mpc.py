@@ -156,14 +156,14 @@ def _reference_value(ctrl, x, M, beta, v, d, seed) -> float:
 
 
 def test_protocol_median_gap_to_the_multistart_reference_is_below_1pct() -> None:
-    """Issue target: on problems drawn from a closed loop, solved with the warm starts
-    they had there, the median gap of the protocol's optimal value to the best of 10
-    starts is below 1 %; every problem got its starts (2 with a chain start, 3 without).
+    """On problems drawn from a closed loop, solved with the warm starts they had there,
+    the median gap of the protocol's optimal value to the best of 10 starts is below 1 %;
+    every problem got its starts (2 with a chain start, 3 without).
 
-    Not asserted: a bound on every problem. The problems are strongly multimodal; in
-    this 12-step loop 1 of 16 problems ends 2.7 % above the reference (with session 4's
-    protocol and one NLP for every M, 4 of the 21 problems of an 8-step loop ended
-    3.7-5.1 % above it; docs/reproduction.md, Ch.4 §4, solve quality)."""
+    Not asserted: a bound on every problem. The problems are strongly multimodal: in
+    this 12-step loop 1 of 16 problems ends 2.7 % above the reference, and on 100
+    problems drawn from the self-triggered loops 2 % end more than 1 % above it
+    (docs/reproduction.md, Ch.4, speed)."""
     from ampc.models import NonlinearPlant
     from ampc.sim import simulate
     from ampc.sim.uncertainty import DriftingParameter, UniformBox

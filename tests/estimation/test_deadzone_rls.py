@@ -436,11 +436,13 @@ def _edge_worst_case(seed):
     return initial_state(theta0, sigma0, psi0), hs, gs, dbar, theta_star
 
 
-# the seeds of range(5000) on which the former per-update allowance raised (all ten)
-_FORMERLY_RAISING = [1063, 1125, 1136, 1315, 1317, 2067, 2231, 3309, 3853, 4015]
+# the seeds of range(5000) whose consistent data a rounding allowance per update (instead
+# of the error bound of the whole recursion) declares inconsistent: all ten of them
+_SEEDS_A_PER_UPDATE_ALLOWANCE_REJECTS = [1063, 1125, 1136, 1315, 1317, 2067, 2231, 3309,
+                                         3853, 4015]
 
 
-@pytest.mark.parametrize("seeds", [_FORMERLY_RAISING, range(400)])
+@pytest.mark.parametrize("seeds", [_SEEDS_A_PER_UPDATE_ALLOWANCE_REJECTS, range(400)])
 def test_worst_case_consistent_data_never_raise(seeds):
     """Monte Carlo, fixed seeds: the worst case of the noise bound never empties the set,
     and the true parameter stays in R(k) enlarged by its rounding bound."""

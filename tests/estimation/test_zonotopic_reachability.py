@@ -138,6 +138,6 @@ def test_remark_4_1_zonotopes_intersect_to_the_polytope(seed: int, n: int) -> No
 
 
 def test_G_F_contains_the_exact_image_nearly_degenerate_case() -> None:
-    """Regression: seed 1, scale 1e-9 (found by hypothesis): the image of an X vertex lies
-    inside G_F by 4e-11 (support function), but HiGHS reported a distance of 1.1e-9."""
+    """Seed 1, scale 1e-9 of the hypothesis test: the image of an X vertex lies inside G_F
+    by 4e-11 (support function), while HiGHS reports a distance of 1.1e-9."""
     test_G_F_contains_the_exact_image.hypothesis.inner_test(seed=1, scale=1e-9)

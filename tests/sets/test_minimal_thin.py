@@ -1,12 +1,12 @@
 """``Polytope.minimal`` keeps a tiny but full-dimensional set as it is.
 
-Regression for a failure found with random hypothesis examples
-(``tests/estimation/test_polytopic.py::test_drift_keeps_a_drifting_parameter_inside``):
-the set-membership update ``Theta_{k-1} cap L_k`` under worst-case noise was a triangle
+The case is a hypothesis example of
+``tests/estimation/test_polytopic.py::test_drift_keeps_a_drifting_parameter_inside``:
+the set-membership update ``Theta_{k-1} cap L_k`` under worst-case noise is a triangle
 of Chebyshev radius 3.4e-9 (full-dimensional at ``TOL = 1e-9``). cddlib's float
-canonicalisation, whose zero tolerance is coarser, declared three implicit equalities;
-the three lines miss each other by 3.4e-9, so the "minimal" set was empty at ``TOL``,
-and the vertex enumeration of the following Minkowski sum failed in qhull.
+canonicalisation, whose zero tolerance is coarser, declares three implicit equalities;
+the three lines miss each other by 3.4e-9, so that "minimal" set would be empty at
+``TOL`` and the vertex enumeration of the following Minkowski sum would fail in qhull.
 """
 
 from __future__ import annotations

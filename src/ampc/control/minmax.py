@@ -430,9 +430,9 @@ class MinMaxConfig:
         ``κ_f``), ``"zero"``, ``"upper"``/``"lower"`` (rollouts of the saturated inputs
         ``±u_max``), ``"upper_first"``/``"lower_first"`` (``±u_max`` at ``l = 0``, then
         ``κ_f``; not in the default list: as a fourth start without a chain, after the
-        warm start, ``u = 0`` and ``κ_f``, ``"upper_first"`` left none of 130 held-out
-        problems more than 10⁻⁴ above the reference, against 4, for about 55 % more CPU
-        on those problems; ``docs/reproduction.md``, Ch.4 §3).
+        warm start, ``u = 0`` and ``κ_f``, ``"upper_first"`` brings all of 130 recorded
+        problems within 10⁻⁴ of the reference (4 stay above without it), for about 55 %
+        more CPU on them; ``docs/reproduction.md``, Ch.4, the solve protocol).
     min_starts
         How many of ``starts`` are always solved (2: the chain and the warm start); a
         further one is tried only while no usable result without slack has been found.
@@ -441,12 +441,12 @@ class MinMaxConfig:
     min_starts_without_chain
         The same count for a problem that has no ``"chain"`` start (``M = H_max``, and
         every problem of a periodic controller): 3, the warm start and the rollouts of
-        ``u = 0`` and ``κ_f``.  Chosen on 488 problems recorded from five closed loops
-        and checked on 358 from four others: dropping the saturated rollouts
-        ``±u_max`` (the dearest starts) raised the best value on 1 of the 168 problems
-        without a chain (by 7 %) and on none of the 130 held out; dropping ``u = 0``
-        where there is a chain, on 3 of 320 (up to 19 %) and on none of 228 held out
-        (``docs/reproduction.md``, Ch.4 §3).
+        ``u = 0`` and ``κ_f``.  The saturated rollouts ``±u_max`` (the dearest starts)
+        are left out because, on problems recorded from closed loops, they improve the
+        best value on 1 of 168 problems without a chain (by 7 %) and on none of 130
+        others; ``u = 0`` is left out where there is a chain because it improves it on
+        3 of 320 (up to 19 %) and on none of 228 others (``docs/reproduction.md``,
+        Ch.4, the solve protocol).
     """
 
     H_max: int = 5

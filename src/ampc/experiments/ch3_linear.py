@@ -489,6 +489,6 @@ EXPERIMENT = register(
             "T_stp >= 23 (no controller beats the clairvoyant MPC); M0, gamma0 follow from "
             "Prop. 3.2 as printed as 12 and 0.962, not 3 and 0.4266"
         ),
-        reproduction_section="Experiment `ch3-linear` (tube MPCs of Ch.3, issue 9)",
+        reproduction_section="Chapter 3 (Section 3.5, experiment `ch3-linear`)",
     )
 )

@@ -26,8 +26,8 @@ converted by the declared type (``"2.5"`` is not an integer; ``"abc"`` is not a 
 non-finite numbers are refused). ``ampc show NAME`` lists the declared parameters with
 types, defaults and ranges (:meth:`ExperimentParameters.describe`).
 
-An experiment that declares only ``parameter_names`` (the older form) still works: its
-keys are checked, its values are passed on as given (number-like text as floats).
+An experiment may declare only ``parameter_names`` (names without types): its keys are
+checked, its values are passed on as given (number-like text as floats).
 
 :func:`load_all` imports the experiment modules listed in :data:`EXPERIMENT_MODULES` so
 that the registry is complete; the command line, ``ampc reproduce`` and campaigns use
@@ -509,7 +509,7 @@ class Experiment:
         before any work (:meth:`check_parameters`, :meth:`resolve_parameters`).
     parameter_names
         The names :attr:`RunSpec.parameters` may use; derived from ``parameters`` when it
-        is given. Without ``parameters`` (the older form) only the names are checked.
+        is given. Without ``parameters`` only the names are checked.
     claims
         The thesis's comparative claims (:class:`Claim`), which the report leads with.
     difference_note
@@ -585,7 +585,7 @@ class Experiment:
         return parameters_from_mapping(self.parameters, parameters)
 
     def describe_parameters(self) -> list[ParameterInfo]:
-        """The parameters ``ampc show`` lists (names only for the older form)."""
+        """The parameters ``ampc show`` lists (names only without ``parameters``)."""
         if self.parameters is not None:
             return describe_parameters(self.parameters)
         return [ParameterInfo(n, "float | str", None, "any", "") for n in self.parameter_names]

@@ -14,8 +14,8 @@ Numerics
   (``HalfspaceIntersection`` around the Chebyshev centre, ``ConvexHull``). Sets of
   lower dimension (a segment in R^2, ``P ⊖ P``, a polytope cut by an equality) are
   first reduced to their affine hull, so qhull only ever sees full-dimensional input.
-  (cddlib's float double-description method was tried first and silently lost
-  vertices on Minkowski sums in R^3, depending on its row order.)
+  (cddlib's float double-description method is not used for this: it can silently
+  lose vertices on Minkowski sums in R^3, depending on its row order.)
 - Redundancy removal (:meth:`Polytope.minimal`) is cddlib's LP-based canonicalisation
   (``cdd.matrix_canonicalize``, which also finds implicit equalities).
 - The small LPs (support function, Chebyshev ball, emptiness, boundedness, implicit
