@@ -572,7 +572,7 @@ class Experiment:
                 f"{self.name!r} (known: {known})"
             )
         if self.parameters is None:
-            return {key: _legacy_value(value) for key, value in parameters.items()}
+            return {key: _undeclared_value(value) for key, value in parameters.items()}
         declared = parameters_from_mapping(self.parameters, parameters)
         return {key: getattr(declared, key) for key in parameters}
 
@@ -591,7 +591,7 @@ class Experiment:
         return [ParameterInfo(n, "float | str", None, "any", "") for n in self.parameter_names]
 
 
-def _legacy_value(value: Any) -> Any:
+def _undeclared_value(value: Any) -> Any:
     """Command-line text of an undeclared parameter: a float when it reads as one."""
     if not isinstance(value, str):
         return value
