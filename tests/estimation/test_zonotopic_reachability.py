@@ -116,6 +116,8 @@ def test_G_F_validates_its_arguments() -> None:
         reach(Polytope.box([0, 0], [1, 1]), [0.0], V, D)
     with pytest.raises(TypeError, match="V must be a Zonotope"):
         reach(Zonotope([0.0, 0.0]), [0.0], Polytope.box([0, 0], [1, 1]), D)
+    with pytest.raises(TypeError, match="V must be a Zonotope"):
+        reach.point_image([0.0, 0.0], [0.0], None, D)
     with pytest.raises(TypeError, match="system must provide"):
         ZonotopicReachability(object())
 

@@ -17,6 +17,7 @@ of Section 3.4.1 is ``theta_set.intersect(theta_bar_prev)``.
 from __future__ import annotations
 
 import math
+from typing import cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -47,7 +48,8 @@ def _spd_cholesky(value: ArrayLike, name: str, dim: int) -> tuple[FloatArray, Fl
     """Return ``(symmetrised Q, lower Cholesky factor L)``; ``Q = L L'``."""
     q = as_spd(name, value, dim)
     try:
-        chol = np.linalg.cholesky(q)
+        # numpy's stubs type cholesky's factor as floating[Any]; q is float64.
+        chol = cast(FloatArray, np.linalg.cholesky(q))
     except np.linalg.LinAlgError:
         raise ValueError(f"{name} must be positive definite") from None
     diag = np.diag(chol)
@@ -151,6 +153,9 @@ class Ellipsoid:
     """
 
     __slots__ = ("_center", "_shape", "_chol")
+    _center: FloatArray
+    _shape: FloatArray
+    _chol: FloatArray
     __array_ufunc__ = None
 
     def __init__(self, center: ArrayLike, shape: ArrayLike) -> None:

@@ -13,7 +13,7 @@ same LP. The tests check these LPs against scipy's HiGHS as an independent solve
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, cast
 
 import cdd
 import numpy as np
@@ -73,13 +73,14 @@ def lp_max(
         if np.any(c != 0.0):
             return LPResult("unbounded", float("inf"), None)
         return LPResult("optimal", 0.0, np.zeros(n))
-    # cdd's row layout is [b_i, -A_i] meaning b_i - A_i x >= 0.
+    # cdd's row layout is [b_i, -A_i] meaning b_i - A_i x >= 0.  pycddlib's stubs ask
+    # for (nested) Sequences; it iterates an ndarray the same way.
     mat = cdd.matrix_from_array(
-        np.hstack([b.reshape(-1, 1), -A]),
+        cast("list[list[float]]", np.hstack([b.reshape(-1, 1), -A])),
         lin_set=equalities,
         rep_type=cdd.RepType.INEQUALITY,
         obj_type=cdd.LPObjType.MAX,
-        obj_func=np.concatenate([[0.0], c]),
+        obj_func=cast("list[float]", np.concatenate([[0.0], c])),
     )
     lp = cdd.linprog_from_matrix(mat)
     try:

@@ -41,7 +41,7 @@ vertices and a box is beyond a float convex hull (qhull precision errors, raised
 from __future__ import annotations
 
 import math
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, cast
 
 import cdd
 import numpy as np
@@ -155,7 +155,9 @@ def _same_dim(who: str, p: int, q: int) -> None:
 
 
 def _h_matrix(A: FloatArray, b: FloatArray) -> cdd.Matrix:
-    return cdd.matrix_from_array(np.hstack([b.reshape(-1, 1), -A]), rep_type=cdd.RepType.INEQUALITY)
+    # pycddlib's stubs ask for nested Sequences; it iterates an ndarray the same way.
+    rows = cast("list[list[float]]", np.hstack([b.reshape(-1, 1), -A]))
+    return cdd.matrix_from_array(rows, rep_type=cdd.RepType.INEQUALITY)
 
 
 def _rows_from_cdd(mat: cdd.Matrix, n: int) -> tuple[FloatArray, FloatArray]:
@@ -292,7 +294,8 @@ def _vertices_of_rows(A: FloatArray, b: FloatArray) -> FloatArray:
     if not eq:  # pragma: no cover - radius ~ 0 implies an implicit equality
         raise RuntimeError("Polytope.vertices: thin set without implicit equalities")
     A_e, b_e = A[eq], b[eq]
-    x0 = np.linalg.lstsq(A_e, b_e, rcond=None)[0]
+    # numpy's stubs type lstsq's solution as floating[Any]; the inputs are float64.
+    x0 = cast(FloatArray, np.linalg.lstsq(A_e, b_e, rcond=None)[0])
     _, s, Vt = np.linalg.svd(A_e)
     rank = int(np.sum(s > 1e-9 * max(1.0, float(s[0]))))
     Z = Vt[rank:].T  # (n, n - rank) basis of the affine hull's directions
@@ -850,6 +853,7 @@ class Polytope:
     def translate(self, v: ArrayLike) -> Polytope:
         """``P + v = {x + v : x ∈ P} = {y : A y <= b + A v}`` (exact)."""
         v_ = _vector(v, "v", "Polytope.translate", self.dim)
+        cache: dict[str, Any]
         cache = {k: self._cache[k] for k in ("empty", "bounded", "is_minimal") if k in self._cache}
         if "vertices" in self._cache:
             cache["vertices"] = read_only(self._cache["vertices"] + v_, copy=False)
@@ -876,7 +880,9 @@ class Polytope:
         if self.is_empty:
             return Polytope.empty(p)
         if p == n and np.linalg.cond(M_) < _INV_COND_MAX:
-            A_new = np.linalg.solve(M_.T, self._A.T).T
+            # numpy's stubs type solve's result as floating[Any]; the inputs are float64.
+            A_new = cast(FloatArray, np.linalg.solve(M_.T, self._A.T).T)
+            cache: dict[str, Any]
             cache = {k: self._cache[k] for k in ("empty", "bounded") if k in self._cache}
             if "vertices" in self._cache:
                 cache["vertices"] = read_only(self._cache["vertices"] @ M_.T, copy=False)
@@ -956,6 +962,7 @@ class Polytope:
     def scale(self, a: float) -> Polytope:
         """``a P = {a x : x ∈ P} = {y : A y <= a b}`` for a scalar ``a > 0``."""
         a_ = as_scalar("Polytope.scale: a", a, positive=True)
+        cache: dict[str, Any]
         cache = {k: self._cache[k] for k in ("empty", "bounded", "is_minimal") if k in self._cache}
         if "vertices" in self._cache:
             cache["vertices"] = read_only(self._cache["vertices"] * a_, copy=False)

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import Any, cast
 
 import casadi as ca
 import numpy as np
@@ -235,7 +235,8 @@ def interval_evaluate(
         ins = fun.instruction_input(k)
         outs = fun.instruction_output(k)
         if op == ca.OP_CONST:
-            c = np.float64(fun.instruction_constant(k))
+            # A numpy scalar stands in for a 0-d array: the interval rules are elementwise.
+            c = cast(FloatArray, np.float64(fun.instruction_constant(k)))
             work[outs[0]] = (c, c)
         elif op == ca.OP_INPUT:
             work[outs[0]] = (los[ins[0]][ins[1]], his[ins[0]][ins[1]])
@@ -385,6 +386,8 @@ class ZonotopicReachability:
         fp = np.asarray(self._f(pp, uu), dtype=float).reshape(self.n_x)
         img = Zonotope(fp) + D
         if self.n_v:
+            if V is None:
+                raise TypeError(f"V must be a Zonotope of dimension {self.n_v}")
             G = np.asarray(self._g(pp, uu), dtype=float).reshape(self.n_x, self.n_v)
             img = img + V.linear_map(G)
         return img

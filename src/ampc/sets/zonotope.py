@@ -139,6 +139,8 @@ class Zonotope:
     """
 
     __slots__ = ("_center", "_generators")
+    _center: FloatArray
+    _generators: FloatArray
     # Make ``ndarray @ Zonotope`` and ``ndarray + Zonotope`` defer to this class.
     __array_ufunc__ = None
 
