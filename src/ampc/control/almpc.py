@@ -405,7 +405,9 @@ class RobustnessConstraintNLP:
         _, _, J, eta, pe = self._prediction(w, params)
         return J, eta, pe
 
-    def _prediction(self, w: Any, params: Any) -> tuple[np.ndarray, ...]:
+    def _prediction(
+        self, w: Any, params: Any
+    ) -> tuple[np.ndarray, np.ndarray, float, np.ndarray, np.ndarray]:
         """``(u (T, 2) clipped onto U, s >= 0, J_T, eta (T+1, 3), p_e (T+1, 2))`` at ``w``."""
         out = self._predict(w=w, p=params)[1]["out"]
         T, n = self.T, self.T + 1

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -480,7 +481,7 @@ class Theorem61Data:
     lambda_max_P_minus_Q_bar: float = field(init=False)
 
     def __post_init__(self) -> None:
-        values: dict[str, object] = {
+        values: dict[str, Any] = {
             "T": as_int("T", self.T),
             "dt": as_scalar("dt", self.dt, positive=True),
             "v_max": as_scalar("v_max", self.v_max, positive=True),
@@ -498,8 +499,8 @@ class Theorem61Data:
             *(values[k] for k in ("T", "dt", "v_max", "omega_max", "r_max", "sigma_max", "d_max"))
         )
         P, Q, R, K = (values[k] for k in ("P", "Q", "R", "K"))
-        Q_bar = Q + K.T @ R @ K  # type: ignore[operator, union-attr]
-        lmin, lmax, lmax_pq = _eig_terms(P, Q_bar)  # type: ignore[arg-type]
+        Q_bar = Q + K.T @ R @ K
+        lmin, lmax, lmax_pq = _eig_terms(P, Q_bar)
         values.update(
             L_check=L_check, Delta_check=Delta_check, Q_bar=read_only(Q_bar),
             lambda_min_P=lmin, lambda_max_P=lmax, lambda_max_P_minus_Q_bar=lmax_pq,

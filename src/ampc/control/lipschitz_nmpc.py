@@ -583,7 +583,7 @@ class LipschitzRobustNMPC(Controller):
         x0 = ca.SX.sym("x0", n)
         soft = self.cfg.terminal_penalty is not None
         sig = ca.SX.sym("sigma", 1)
-        J = 0
+        J: ca.SX | int = 0
         g = []
         prev = x0
         for j in range(N):
@@ -604,7 +604,8 @@ class LipschitzRobustNMPC(Controller):
         J = J + ca.mtimes([eN.T, ca.DM(self.P), eN])
         # (5.9e) scaled by eps^2: ||x_hat_N||_P^2 / eps^2 - 1 <= sigma
         term = ca.mtimes([eN.T, ca.DM(self.P), eN]) / self.epsilon**2 - 1.0
-        J = J + (float(self.cfg.terminal_penalty) if soft else 0.0) * sig
+        penalty = self.cfg.terminal_penalty
+        J = J + (float(penalty) if penalty is not None else 0.0) * sig
         term = term - sig
         g.append(term)
         g.extend(g_path)
@@ -637,9 +638,11 @@ class LipschitzRobustNMPC(Controller):
             return opts
 
         problem = (w, J, ca.vertcat(*g), {"x0": x0})
-        bounds = {"lbw": lbw, "lbg": lbg, "ubg": ubg}
-        common = {"solver": self.cfg.solver, "jit": self.cfg.jit}
-        self.nlp = ParametricNLP(
+        bounds: dict[str, Any] = {"lbw": lbw, "lbg": lbg, "ubg": ubg}
+        common: dict[str, Any] = {"solver": self.cfg.solver, "jit": self.cfg.jit}
+        # mypy takes two ** unpackings after *problem to refill w, f, g, parameters (a mypy
+        # limitation: the keys are the bounds and solver settings only).
+        self.nlp = ParametricNLP(  # type: ignore[misc]
             *problem,
             ubw=ubw,
             **bounds,
@@ -650,7 +653,7 @@ class LipschitzRobustNMPC(Controller):
         # the hard problem (sigma = 0), its own solver: capped iterations for the re-solve
         self._ubw_hard = np.concatenate([ubw[:-1], [0.0]])
         self.nlp_hard = (
-            ParametricNLP(
+            ParametricNLP(  # type: ignore[misc]
                 *problem,
                 ubw=self._ubw_hard,
                 **bounds,
@@ -677,6 +680,7 @@ class LipschitzRobustNMPC(Controller):
     def initial_guess(self, x0: np.ndarray) -> np.ndarray:
         """A dynamically consistent start: the nominal model under the clipped terminal law."""
         x = as_vector("x0", x0, self.n_x)
+        X: list[np.ndarray]
         U, X = [], []
         for _ in range(self.N):
             u = np.clip(self.terminal_law(x), self.u_lo, self.u_hi)

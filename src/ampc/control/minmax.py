@@ -229,11 +229,12 @@ class ScenarioMinMaxNLP:
         slack = ca.SX.sym("slack", S)
         f, g = self._F.f_fun, self._F.g_fun
         Qd, Rd = ca.DM(self._Q), ca.DM(self._R)
+        assert T.S is not None  # TerminalIngredients.__post_init__ fills S (default P)
         Pd, Sd = ca.DM(T.P), ca.DM(T.S)
         cons, lbg, ubg = [], [], []
         for s in range(S):
             xk = x0
-            cost = 0
+            cost: ca.SX | int = 0
             for l in range(N_):
                 j = s * N_ + l
                 uk = U_ol[:, l] if l < M else U_cl[:, s * (N_ - M) + l - M]
@@ -568,7 +569,8 @@ class SelfTriggeredMinMaxMPC(Controller):
         self.log: list[dict[str, Any]] = []
         # Everything the check depends on but x0 is fixed at construction, so a repeat
         # from the same x0 (a seeded campaign) need not solve P0 again.
-        if not self.config.soft and not np.array_equal(xv, self._x0_in_XN):
+        known = self._x0_in_XN
+        if not self.config.soft and (known is None or not np.array_equal(xv, known)):
             v, d = scenario_values(self.V_poly, self.V_box, self.D, self.delta_bar, self.N,
                                    d_points=self.config.d_points)
             sol = self.solve_p1(xv, 1, 1.0, v, d)
@@ -665,9 +667,9 @@ class SelfTriggeredMinMaxMPC(Controller):
         sols: dict[int, MinMaxSolution | None] = {}
         link = None
         for M in range(self.H_max, 0, -1):
-            sols[M] = self.solve_p1(xv, M, beta, v, d, chain=link)
-            if sols[M] is not None:
-                link = sols[M].w
+            sols[M] = sol_M = self.solve_p1(xv, M, beta, v, d, chain=link)
+            if sol_M is not None:
+                link = sol_M.w
         n_solves = len(sols)
         base = sols[1]
         values = {M: (s.value if s is not None else np.nan) for M, s in sols.items()}

@@ -76,6 +76,7 @@ class TerminalIngredients:
     def contains(self, x: Any, tol: float = 0.0) -> bool:
         """``x'Sx <= level (1 + tol)``."""
         xv = as_vector("x", x, self.P.shape[0])
+        assert self.S is not None  # __post_init__ fills S (default P)
         return bool(xv @ self.S @ xv <= self.level * (1.0 + tol))
 
 
@@ -285,6 +286,7 @@ def check_terminal_ingredients(
     """
     n = int(system.n_x)
     P, S, K, c = ingredients.P, ingredients.S, ingredients.K, ingredients.level
+    assert S is not None  # TerminalIngredients.__post_init__ fills S (default P)
     if P.shape != (n, n):
         raise ValueError(f"P must be {n}x{n} for this system, got {P.shape}")
     Qm = as_spd("Q", Q, semidefinite=True)

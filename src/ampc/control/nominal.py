@@ -261,7 +261,7 @@ class LinearMPC(Controller):
             for M, col0 in blocks:
                 for i in range(M.shape[0]):
                     for j in np.flatnonzero(M[i]):
-                        add(r0 + i, col0 + j, M[i, j])
+                        add(r0 + i, col0 + int(j), M[i, j])
             lower.append(np.full(h.size, -np.inf))
             upper.append(np.asarray(h, dtype=float))
             r0 += h.size
@@ -475,7 +475,7 @@ class NonlinearMPC(Controller):
         Xr = ca.MX.sym("x_ref", n_x, N + 1)
         Ur = ca.MX.sym("u_ref", n_u, N)
         Qd, Rd, Pd = ca.DM(self.Q), ca.DM(self.R), ca.DM(self.P)
-        J = 0
+        J: ca.MX | int = 0
         g_dyn, g_path = [X[:, 0] - x0], []
         for k in range(N):
             xk, uk = X[:, k], U[:, k]

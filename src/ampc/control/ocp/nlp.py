@@ -155,6 +155,12 @@ class ParametricNLP:
         Name of the CasADi solver.
     """
 
+    # Set by set_bounds (from __init__ on), always full float vectors.
+    lbw: np.ndarray
+    ubw: np.ndarray
+    lbg: np.ndarray
+    ubg: np.ndarray
+
     def __init__(
         self, w: Any, f: Any, g: Any, parameters: Mapping[str, Any], *, lbw: Any = None,
         ubw: Any = None, lbg: Any = None, ubg: Any = None, solver: str = "ipopt",
@@ -251,7 +257,7 @@ class ParametricNLP:
                    ubg: Any = None) -> None:
         """Replace any of the bounds (full vectors); ``lb <= ub`` is checked."""
         cur = {k: getattr(self, k, None) for k in ("lbw", "ubw", "lbg", "ubg")}
-        new = dict(cur)
+        new: dict[str, Any] = dict(cur)
         for key, v, n in (("lbw", lbw, self.n_w), ("ubw", ubw, self.n_w),
                           ("lbg", lbg, self.n_g), ("ubg", ubg, self.n_g)):
             if v is not None:
@@ -350,10 +356,12 @@ class BufferedFunction:
         self._buf, self._eval = f.buffer()
         self._in = {f.name_in(i): np.zeros(f.nnz_in(i)) for i in range(f.n_in())}
         self._out = {f.name_out(i): np.zeros(f.nnz_out(i)) for i in range(f.n_out())}
+        # casadi's stub wants a separate byte size, which the binding takes from the buffer
+        # itself (a third argument raises); ndarray is a Buffer to mypy only from 3.12 on.
         for i, a in enumerate(self._in.values()):
-            self._buf.set_arg(i, memoryview(a))
+            self._buf.set_arg(i, memoryview(a))  # type: ignore[call-arg, arg-type]
         for i, r in enumerate(self._out.values()):
-            self._buf.set_res(i, memoryview(r))
+            self._buf.set_res(i, memoryview(r))  # type: ignore[call-arg, arg-type]
 
     def __call__(self, **inputs: Any) -> tuple[int, dict[str, np.ndarray]]:
         """``(return code, results by name)``; ``inputs``: arrays (ravelled) or scalars."""

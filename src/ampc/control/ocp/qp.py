@@ -256,6 +256,8 @@ class _SplitRowsBackend(_Backend):
     ``_P`` and ``_rows`` (vector and matrix data by the backend's keyword names)."""
 
     q_name = "q"
+    rows: _RowSplit
+    s: Any  # the solver object (clarabel.DefaultSolver, piqp.SparseSolver)
 
     def __init__(self, qp: ParametricQP, settings: dict[str, Any]) -> None:
         super().__init__(qp, settings)
@@ -428,7 +430,8 @@ class _HiGHS(_Backend):
             self.h.changeColsCost(qp.n, np.arange(qp.n, dtype=np.int32), qp.q)
         if bounds:
             inf = self.hp.kHighsInf
-            self.h.changeRowsBounds(qp.m, np.arange(qp.m, dtype=np.int32),
+            # The vectorised setter exists in highspy but not in its stubs.
+            self.h.changeRowsBounds(qp.m, np.arange(qp.m, dtype=np.int32),  # type: ignore[attr-defined]
                                     np.maximum(qp.l, -inf), np.minimum(qp.u, inf))
         if A:
             C = qp.A.tocoo()
