@@ -434,9 +434,9 @@ def aggregate(runs: Iterable[Mapping[str, Any]]) -> dict[str, Any]:
             failures.append({"run": run["run_index"], "seed": run["seed"], "error": run["error"]})
             continue
         ok += 1
-        for controller, metrics in run["metrics"].items():
+        for controller, run_metrics in run["metrics"].items():
             per = values.setdefault(controller, {})
-            for metric, value in metrics.items():
+            for metric, value in run_metrics.items():
                 column = per.setdefault(metric, [])
                 if isinstance(value, int | float) and math.isfinite(value):
                     column.append(float(value))

@@ -250,6 +250,7 @@ def _data_checks(d: dict[str, Any], p: Ch3Parameters, results: Mapping[str, Any]
     x0 = np.array([p.x0_1, p.x0_2])
     A, B = ex.system.A(theta), ex.system.B(theta)
     T = p.steps
+    assert T is not None  # filled by Ch3Parameters.resolved
     lb = {t: lq_lower_bound(A, B, ex.Q, ex.R, x0, t) / t for t in range(1, 61)}
     t_min = min((t for t, v in lb.items() if v <= THESIS["Alg3.1"]["J_p"]), default=None)
     # the clairvoyant nominal MPC (knows theta*) as the practical reference
@@ -312,11 +313,13 @@ def run(spec: RunSpec) -> ExperimentOutput:
     from ampc.sim import metrics as m
 
     p = _parameters(spec)
+    # Ch3Parameters.resolved fills these None defaults
+    assert p.steps is not None and p.campaign_runs is not None and p.campaign_steps is not None
     d = design(p)
     ex, pb, ctrls = d["example"], d["problem"], d["controllers"]
     theta = np.array([p.theta_1, p.theta_2])
     x0 = np.array([p.x0_1, p.x0_2])
-    results, regions0, regions_f, sets = {}, {}, {}, {}
+    results, regions0, regions_f = {}, {}, {}
     for name, c in ctrls.items():
         regions0[name] = c.feasible_region("initial", n_rays=p.n_rays)
         results[name] = _closed_loop(d, c, theta, x0, p.steps, spec.seed, spec.progress)
@@ -328,7 +331,7 @@ def run(spec: RunSpec) -> ExperimentOutput:
         inter = inter & regions0[name]
     inter = inter.minimal()
     rng = np.random.default_rng(np.random.SeedSequence([spec.seed, 3]))
-    costs = {n: [] for n in CONTROLLERS}
+    costs: dict[str, list[float]] = {n: [] for n in CONTROLLERS}
     runs = []
     campaign_audit = {n: {"constraint_violations": 0, "solver_failures": 0,
                           "estimator_excluded_truth": 0} for n in CONTROLLERS}

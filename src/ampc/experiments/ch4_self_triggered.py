@@ -245,7 +245,8 @@ def _one_run(variant: str, c: str, r: int, steps: int, seed: int,
                           input=Polytope.box(-ex.u_max, ex.u_max))
     ctrl = _process_controller(variant, c, data)
     plant = NonlinearPlant(ex.system, DriftingParameter(lb, ub, ex.delta_bar),
-                           UniformBox([-data["d_max"]] * 2, [data["d_max"]] * 2), dt=ex.S)
+                           UniformBox(np.full(2, -data["d_max"]), np.full(2, data["d_max"])),
+                           dt=ex.S)
     est = None
     if c == "ST-AMPC":
         est = ZonotopicSetMembership(ex.system, data["V"], data["D"], ex.delta_bar)
@@ -338,7 +339,7 @@ def _one_variant(variant: str, repeats: int, steps: int, seed: int,
     data = variant_data(variant)
     jobs = _jobs(variant, repeats, steps, seed, False)
     per: dict[str, dict[str, list[float]]] = {c: {} for c in CONTROLLERS}
-    audits: dict[str, dict[str, int]] = {c: {} for c in CONTROLLERS}
+    audits: dict[str, dict[str, int | None]] = {c: {} for c in CONTROLLERS}
     first: dict[str, Any] = {}
     estimates: dict[str, Any] = {}
     v_true = None
@@ -389,6 +390,7 @@ def run(spec: RunSpec) -> ExperimentOutput:
     p = declared.resolved(spec.quick)
     repeats, steps = p["repeats"], p["steps"]
     variants = {"both": ("repaired", "as_printed")}.get(p["variants"], (p["variants"],))
+    details: dict[str, Any]
     results, metrics, audit, details, extra = {}, {}, {}, {"assumptions": {}}, {}
     per_repeat: dict[str, dict[str, list[float]]] = {}
     loops = _run_variants(variants, repeats, steps, spec.seed, spec.progress, p["workers"])

@@ -490,7 +490,7 @@ def _design_core(study: IBVSStudy, kappa: float) -> dict[str, Any]:
     L_P = lipschitz_constant_p([ibvs_state_jacobian(r, zb) for r in (-um[3], um[3])], P)
     L_2 = max(np.linalg.norm(ibvs_state_jacobian(r, zb), 2) for r in (-um[3], um[3]))
     xi = sup_p_norm_on_box(ibvs_rhs_bound(xm, um, zb), P)
-    common = {
+    common: dict[str, Any] = {
         "P": P,
         "L": study.lipschitz,
         "delta": study.delta,
@@ -810,7 +810,7 @@ def run_vision(spec: RunSpec) -> ExperimentOutput:
         or [np.array([np.nan])]
     )
     meas, true = np.array(plant.log.measured_x), np.array(plant.log.true_x)
-    vision = {
+    vision: dict[str, Any] = {
         "feature_error_median_px": float(np.nanmedian(errs)),
         "feature_error_max_px": float(np.nanmax(errs)),
         "moment_error_max": [float(v) for v in np.max(np.abs(meas - true), axis=0)[:4]],

@@ -240,6 +240,7 @@ def run_controller(
     )
     m = closed_loop_metrics(res, ref, r)
     if est is not None:
+        assert res.theta_hat is not None and res.set_size is not None  # simulate ran est
         m["r_hat"] = res.theta_hat[:, 0].copy()
         m["sigma"] = res.set_size.copy()
     else:
@@ -318,6 +319,7 @@ def run(spec: RunSpec) -> ExperimentOutput:
 
 
 # --------------------------------------------------------------------------- figures
+_STYLE: dict[str, dict[str, Any]]
 _STYLE = {"ALMPC": {"color": "tab:blue", "ls": "-"}, "RMPC": {"color": "tab:red", "ls": "-."}}
 
 

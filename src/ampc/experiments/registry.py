@@ -50,12 +50,15 @@ import typing
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 
 from ampc.errors import AmpcError
 from ampc.sim.result import SimulationResult
+
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
 
 __all__ = [
     "EXPERIMENT_MODULES",
@@ -235,9 +238,9 @@ def _convert(name: str, kind: type, optional: bool, meta: Mapping[str, Any], val
                 raise refuse()
         else:
             converted = number
-        bounds = (("ge", lambda v, b: v >= b), ("gt", lambda v, b: v > b),
+        checks = (("ge", lambda v, b: v >= b), ("gt", lambda v, b: v > b),
                   ("le", lambda v, b: v <= b), ("lt", lambda v, b: v < b))
-        for key, holds in bounds:
+        for key, holds in checks:
             if meta.get(key) is not None and not holds(converted, meta[key]):
                 raise refuse()
     if meta.get("choices") and converted not in meta["choices"]:
@@ -245,7 +248,7 @@ def _convert(name: str, kind: type, optional: bool, meta: Mapping[str, Any], val
     return converted
 
 
-_P = TypeVar("_P")
+_P = TypeVar("_P", bound="DataclassInstance")
 
 #: Metadata names accepted besides those :func:`parameter` writes (for dataclasses
 #: written with ``field(metadata=...)`` directly).
@@ -453,7 +456,8 @@ class ExperimentOutput:
     results
         Closed-loop log per controller name.
     metrics
-        ``{controller: {metric: value}}``, the metrics the thesis table reports (and ours).
+        ``{controller: {metric: value}}``, the metrics the thesis table reports (and ours);
+        ``None`` where a metric is undefined for the run.
     audit
         ``{controller: {constraint_violations, solver_failures, estimator_excluded_truth,
         slack_steps, set_growth_steps, ...}}`` (integers; ``None``: not checked), usually
@@ -471,7 +475,7 @@ class ExperimentOutput:
     """
 
     results: Mapping[str, SimulationResult]
-    metrics: Mapping[str, Mapping[str, float]]
+    metrics: Mapping[str, Mapping[str, float | None]]
     audit: Mapping[str, Mapping[str, int | None]]
     extra: Mapping[str, Any] = field(default_factory=dict)
     details: Mapping[str, Any] = field(default_factory=dict)
@@ -530,7 +534,7 @@ class Experiment:
     figures: Callable[[ExperimentOutput, Path], list[str]]
     sample_parameters: Callable[[np.random.Generator], dict[str, float]] | None = None
     parameter_names: tuple[str, ...] = ()
-    parameters: type | None = None
+    parameters: type[DataclassInstance] | None = None
     claims: tuple[Claim, ...] = ()
     difference_note: str = ""
     reproduction_section: str = ""

@@ -281,7 +281,8 @@ def trajectory_arrays(results: Mapping[str, SimulationResult]) -> dict[str, np.n
 
 
 def _save_npz(path: Path, arrays: Mapping[str, np.ndarray]) -> None:
-    atomic_write(path, lambda handle: np.savez_compressed(handle, **arrays))
+    # mypy cannot rule out a key "allow_pickle" in **arrays; the keys are "name/field".
+    atomic_write(path, lambda handle: np.savez_compressed(handle, **arrays))  # type: ignore[arg-type]
 
 
 def _remove_leftovers(out_dir: Path, name: str) -> None:

@@ -203,7 +203,7 @@ def _run_linear(doc: Mapping[str, Any], label_suffix: str, spec: RunSpec, steps:
     N = int(doc.get("horizon", DEFAULT_HORIZON))
     x0 = _mat(doc["initial_state"])
     dt = float(s.get("dt", 1.0))
-    problems: dict[tuple[Any, ...], Any] = {}
+    problems: dict[str, Any] = {}
 
     def problem(c: Mapping[str, Any]) -> Any:
         # only the settings given: the library's defaults are the schema's
@@ -220,7 +220,7 @@ def _run_linear(doc: Mapping[str, Any], label_suffix: str, spec: RunSpec, steps:
     results, metrics, audit = {}, {}, {}
     for c in doc["controllers"]:
         label, kind = c["label"] + label_suffix, c["type"]
-        estimator = None
+        estimator: PolytopicSetMembership | FilteredRLSEstimator | None = None
         solver = {"solver": c["solver"]} if "solver" in c else {}
         if kind == "nominal":
             theta = (_mat(c["theta"]) if "theta" in c else
@@ -263,6 +263,7 @@ def _run_linear(doc: Mapping[str, Any], label_suffix: str, spec: RunSpec, steps:
                     estimator = PolytopicSetMembership(system, pb.Theta0, W_est,
                                                        directions=directions)
                 else:
+                    given: dict[str, Any]
                     given = {k: float(est[k]) for k in ("lam", "Gamma0") if k in est}
                     estimator = FilteredRLSEstimator(system, Theta0, disturbance_set=W_poly,
                                                      **given)
