@@ -79,6 +79,7 @@ def _finite_matrix(name: str, M: object) -> np.ndarray:
 
 def _matrix_family(name: str, A: object) -> list[np.ndarray]:
     """One square matrix or a non-empty list of equally sized square matrices."""
+    mats: list[object]
     if isinstance(A, np.ndarray) and A.ndim == 2:
         mats = [A]
     elif isinstance(A, Sequence | np.ndarray) and len(A) > 0 and np.ndim(A[0]) == 2:
@@ -87,7 +88,7 @@ def _matrix_family(name: str, A: object) -> list[np.ndarray]:
         mats = [A]  # a nested list describing one matrix
     else:
         raise ValueError(f"{name} must be a square matrix or a non-empty list of them")
-    out = []
+    out: list[np.ndarray] = []
     for i, M in enumerate(mats):
         label = name if len(mats) == 1 else f"{name}[{i}]"
         arr = _finite_matrix(label, M)
@@ -351,7 +352,7 @@ def is_invariant(
     as_scalar("lam", lam, positive=True)
     as_scalar("tol", tol, nonnegative=True)
     H, h = S_unit.A, S_unit.b
-    shift = np.zeros(len(h))
+    shift: float | np.ndarray = np.zeros(len(h))
     if W is not None:
         shift = _unit_polytope("W", W, n).support(H, allow_unbounded=True)
     for M in mats:

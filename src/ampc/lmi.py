@@ -636,7 +636,12 @@ def robust_state_feedback(
         objective = cp.Minimize(cp.trace(X))
     prob = cp.Problem(objective, cons)
     Yv = solve_lmi(prob, Y, "robust state feedback LMI")
-    g = float(gamma.value) if isinstance(gamma, cp.Variable) else 1.0
+    # solve_lmi returned, so the problem was solved and every variable has a value
+    assert L.value is not None
+    g = 1.0
+    if isinstance(gamma, cp.Variable):
+        assert gamma.value is not None
+        g = float(gamma.value)
     K = np.linalg.solve(Yv.T, L.value.T).T
     P = g * np.linalg.inv(Yv)
     P = 0.5 * (P + P.T)

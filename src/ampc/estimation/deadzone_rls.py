@@ -454,6 +454,7 @@ class DeadZoneRLS(Estimator):
         st = self.state
         # Built once per state (the controller and the engine both ask every step).
         if self._estimate_of is st:
+            assert self._estimate is not None  # set together with _estimate_of
             return self._estimate
         hw = st.half_widths
         if st.n == 1:

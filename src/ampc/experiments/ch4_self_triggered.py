@@ -372,7 +372,7 @@ def _one_variant(variant: str, repeats: int, steps: int, seed: int,
 def _recording(cls: type) -> type:
     """``cls`` that also keeps its set after every update (``history``, for Fig. 4.4)."""
 
-    class Recording(cls):  # type: ignore[misc, valid-type]
+    class Recording(cls):
         def reset(self) -> None:
             super().reset()
             self.history: list[Any] = []

@@ -292,6 +292,7 @@ def terminal_control_law(p_e: Any, theta_e: Any, u_s: Any, r_hat: Any, K: Any) -
     p_e, theta_e, u_s, r_hat = _prepare(
         sym, [(p_e, 2, "p_e"), (theta_e, 0, "theta_e"), (u_s, 2, "u_s"), (r_hat, 0, "r_hat")]
     )
+    k_mat: ca.SX | ca.MX | ca.DM | np.ndarray
     if isinstance(K, _CASADI_TYPES):
         if K.shape != (2, 2):
             raise ValueError(f"K must have shape (2, 2), got {K.shape}")

@@ -30,7 +30,8 @@ def seed_rule(seed: int | None, default: int | None) -> int | None:
     ValueError
         When ``seed`` is neither ``None`` nor an integer ``>= 0``.
     """
-    return default if as_seed("seed", seed) is None else int(seed)  # type: ignore[arg-type]
+    checked = as_seed("seed", seed)
+    return default if checked is None else checked
 
 
 class Plant(abc.ABC):

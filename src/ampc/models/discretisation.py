@@ -65,7 +65,7 @@ def as_casadi_function(
         raise ValueError("input_names and sizes must have equal lengths")
     last_err: Exception | None = None
     for Sym in (ca.SX, ca.MX):
-        args = [Sym.sym(nm, s) for nm, s in zip(names, sizes, strict=True)]
+        args: list[Any] = [Sym.sym(nm, s) for nm, s in zip(names, sizes, strict=True)]
         try:
             out = _to_sx_column(fun(*args), name)
             return ca.Function(name, args, [out], names, ["out"])

@@ -492,7 +492,7 @@ class AccelerationDisturbance:
     def reset(self, seed: int | None) -> None:
         """Restart the sequence from ``seed``."""
         self._rng = as_rng(seed)
-        self._cache = {}
+        self._cache: dict[int, np.ndarray] = {}
         direction = self._rng.normal(size=3)
         self._constant = self.bound * direction / np.linalg.norm(direction)
 

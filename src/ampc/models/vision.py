@@ -124,14 +124,15 @@ def render_image(
             polys.append(np.round((q - 0.5) * 16).astype(np.int32))
         if polys:
             cv2.fillPoly(img, polys, int(settings.foreground), lineType=cv2.LINE_AA, shift=4)
-    out = img.astype(np.float32)
+    out: np.ndarray = img.astype(np.float32)
     if settings.blur_sigma > 0:
         out = cv2.GaussianBlur(out, (0, 0), settings.blur_sigma)
     if settings.noise_std > 0:
         gen = rng if rng is not None else np.random.default_rng(0)
         noise = np.empty((H, W), np.float32)
         cv2.setRNGSeed(int(gen.integers(0, 2**31 - 1)))
-        cv2.randn(noise, 0.0, float(settings.noise_std))
+        # OpenCV takes scalars for mean/stddev; its stubs ask for arrays.
+        cv2.randn(noise, 0.0, float(settings.noise_std))  # type: ignore[call-overload]
         out = out + noise
     return np.clip(out, 0, 255).astype(np.uint8)
 

@@ -1019,8 +1019,8 @@ class Polytope:
 
     # ----------------------------------------------------------------- operators
 
-    def __add__(self, other: object) -> Polytope:
-        return self.minkowski_sum(other)  # type: ignore[arg-type]
+    def __add__(self, other: Polytope | ArrayLike) -> Polytope:
+        return self.minkowski_sum(other)
 
     __radd__ = __add__
 
@@ -1032,8 +1032,8 @@ class Polytope:
             return NotImplemented
         return self.intersect(other)
 
-    def __rmatmul__(self, M: object) -> Polytope:
-        return self.linear_map(M)  # type: ignore[arg-type]
+    def __rmatmul__(self, M: ArrayLike) -> Polytope:
+        return self.linear_map(M)
 
     def __mul__(self, a: object) -> Polytope:
         if not np.isscalar(a):

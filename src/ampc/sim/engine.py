@@ -263,7 +263,7 @@ def simulate(
 
     true_par = None
     if truths and all(t is not None for t in truths):
-        true_par = np.vstack(truths)
+        true_par = np.vstack([t for t in truths if t is not None])  # all are, see above
     growth = (
         count_set_growth(np.array(set_size))
         if estimator is not None and getattr(estimator, "set_monotone", False)

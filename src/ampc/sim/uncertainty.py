@@ -20,7 +20,7 @@ Every generator has ``sequence(steps, rng) -> (steps, dim)`` and ``contains(v, t
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -55,7 +55,10 @@ def _point(v: Any, dim: int) -> np.ndarray:
 class _IID:
     """Mixin: ``sequence`` from ``sample`` for i.i.d. generators."""
 
-    dim: int
+    if TYPE_CHECKING:  # a field or a property of each generator
+
+        @property
+        def dim(self) -> int: ...
 
     def sample(self, k: int, rng: np.random.Generator) -> np.ndarray:  # pragma: no cover
         raise NotImplementedError
@@ -117,7 +120,7 @@ class UniformBox(_IID):
         return cls(-b, b)
 
     @property
-    def dim(self) -> int:  # type: ignore[override]
+    def dim(self) -> int:
         """Dimension of the samples."""
         return int(self.lower.size)
 
@@ -187,7 +190,7 @@ class VertexSwitching(_IID):
         return cls(np.where(idx == 1, box.upper, box.lower))
 
     @property
-    def dim(self) -> int:  # type: ignore[override]
+    def dim(self) -> int:
         """Dimension of the samples."""
         return int(self.vertices.shape[1])
 
