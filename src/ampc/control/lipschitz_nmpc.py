@@ -640,8 +640,8 @@ class LipschitzRobustNMPC(Controller):
         problem = (w, J, ca.vertcat(*g), {"x0": x0})
         bounds: dict[str, Any] = {"lbw": lbw, "lbg": lbg, "ubg": ubg}
         common: dict[str, Any] = {"solver": self.cfg.solver, "jit": self.cfg.jit}
-        # mypy takes two ** unpackings after *problem to refill w, f, g, parameters (a mypy
-        # limitation: the keys are the bounds and solver settings only).
+        # mypy assumes two ** unpackings may also fill w, f, g, parameters (given by
+        # *problem); their keys are bounds and solver settings only.
         self.nlp = ParametricNLP(  # type: ignore[misc]
             *problem,
             ubw=ubw,
