@@ -35,8 +35,10 @@ reproduce: $(STAMP)
 	@echo "==> running every thesis experiment into results/ (report: results/report.md)"
 	$(BIN)/ampc reproduce --out results
 
+# ruff over every Python file; mypy over the library (its settings: pyproject.toml).
 lint: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks examples
+	$(BIN)/mypy src
 
 bench: $(STAMP)
 	@echo "==> installing the benchmark extras"
