@@ -1,0 +1,219 @@
+"""Controllers exported to C: compiled with the system compiler, driven through ctypes,
+compared with the Python controller in closed loop (inputs, fallback, no heap use).
+
+Tolerance of the input comparison (QP path). The Python LinearMPC solves with DAQP
+(exact active set, primal tolerance 1e-9); the exported step with OSQP's embedded ADMM,
+which stops when the primal and dual residuals are below ``eps = eps_abs + eps_rel s``
+(``s`` the largest of the data norms it scales by, here <= 1e3). A gradient error ``eps``
+moves the minimiser of a ``mu``-strongly convex QP by at most ``eps / mu`` in each of the
+``n_z`` coordinates; ``mu = 2 lambda_min(R)`` bounds the curvature in the inputs. The
+test uses ``10 sqrt(n_z) (eps + 1e-9) / mu`` (factor 10: the primal side of the KKT
+perturbation, of the same order).
+"""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ampc.control import LinearMPC, SolveStatus, halfspaces
+from ampc.control.export import CompiledStep, ExportError, build, export_controller
+from ampc.control.export.qp import EXPORT_OSQP_SETTINGS
+from ampc.models import ch3_linear_example
+
+HAVE_CC = (shutil.which("make") is not None
+           and (shutil.which("cc") is not None or shutil.which("gcc") is not None))
+needs_cc = pytest.mark.skipif(not HAVE_CC, reason="no C compiler (cc/gcc) and make on "
+                              "the PATH: the exported C cannot be compiled here")
+
+EX = ch3_linear_example()
+A_STAR = EX.system.A(EX.theta_true)
+B_STAR = EX.system.B(EX.theta_true)
+U_BOX = (np.array([[1.0], [-1.0]]), np.array([1.5, 1.5]))  # |u| <= 1.5: active at x0
+XF = (np.vstack([np.eye(2), -np.eye(2)]), np.full(4, 3.0))
+X0 = np.array([8.0, 8.0])
+
+#: malloc/calloc/realloc/free wrapped by the linker (-Wl,--wrap) around the export's
+#: objects: every heap call inside ampc_step is counted
+COUNTER_C = r"""
+#include <stddef.h>
+static long n_alloc = 0;
+void *__real_malloc(size_t n);
+void *__real_calloc(size_t n, size_t s);
+void *__real_realloc(void *p, size_t n);
+void __real_free(void *p);
+void *__wrap_malloc(size_t n) { ++n_alloc; return __real_malloc(n); }
+void *__wrap_calloc(size_t n, size_t s) { ++n_alloc; return __real_calloc(n, s); }
+void *__wrap_realloc(void *p, size_t n) { ++n_alloc; return __real_realloc(p, n); }
+void __wrap_free(void *p) { ++n_alloc; __real_free(p); }
+long ampc_test_alloc_count(void) { return n_alloc; }
+/* a heap call through the same wrapping: shows the counter sees one */
+void *malloc(size_t n);
+void free(void *p);
+void ampc_test_probe(void) { void *volatile p = malloc(8); free(p); }
+"""
+
+
+def counted_library(folder: Path) -> Path:
+    """``libampc.so`` relinked from the built objects with the heap calls counted."""
+    objs = sorted(str(p) for p in folder.rglob("*.o"))
+    (folder / "counter.c").write_text(COUNTER_C)
+    out = folder / "libampc_counted.so"
+    cc = "cc" if shutil.which("cc") else "gcc"
+    subprocess.run([cc, "-shared", "-fPIC", "-O2", "-o", str(out), str(folder / "counter.c"),
+                    *objs, "-Wl,--wrap=malloc,--wrap=calloc,--wrap=realloc,--wrap=free",
+                    "-lm"], check=True, capture_output=True)
+    return out
+
+
+def with_counter(step: CompiledStep):
+    import ctypes
+
+    step.lib.ampc_test_alloc_count.restype = ctypes.c_long
+    step.lib.ampc_test_probe.restype = None
+    return step
+
+
+def linear_mpc() -> LinearMPC:
+    return LinearMPC(A_STAR, B_STAR, EX.Q, EX.R, EX.N, EX.state_constraints, U_BOX, XF)
+
+
+def qp_input_tol(mpc: LinearMPC) -> float:
+    eps = EXPORT_OSQP_SETTINGS["eps_abs"] + EXPORT_OSQP_SETTINGS["eps_rel"] * 1e3
+    mu = 2.0 * float(np.min(np.linalg.eigvalsh(mpc.R)))
+    return 10.0 * np.sqrt(mpc.qp.n) * (eps + 1e-9) / mu
+
+
+@pytest.fixture(scope="module")
+def linear_export(tmp_path_factory):
+    if not HAVE_CC:
+        pytest.skip("no C compiler (cc/gcc) and make on the PATH")
+    folder = tmp_path_factory.mktemp("export") / "linear_mpc"
+    res = export_controller(linear_mpc(), folder)
+    build(res.path)
+    return res, counted_library(res.path)
+
+
+@needs_cc
+def test_linear_mpc_closed_loop_matches_python(linear_export):
+    res, counted = linear_export
+    mpc = linear_mpc()
+    c = with_counter(CompiledStep(res.path, counted))
+    tol = qp_input_tol(mpc)
+    assert tol < 1e-4  # a meaningful comparison, not a loose one
+    rng = np.random.default_rng(3)
+    x = X0.copy()
+    mpc.reset(x)
+    c.reset()
+    c.lib.ampc_test_probe()
+    assert c.lib.ampc_test_alloc_count() == 2  # the counter sees heap calls
+    before = c.lib.ampc_test_alloc_count()
+    for k in range(25):
+        a = mpc.act(x, k)
+        u_c, info = c.step(x)
+        assert a.info.status == SolveStatus.OPTIMAL
+        assert info["status"] == "optimal" and info["fallback"] is None
+        assert info["primal_residual"] <= mpc.qp.residual_tol
+        np.testing.assert_allclose(u_c, a.inputs[0], atol=tol, rtol=0)
+        assert abs(info["cost"] - a.info.cost) <= 1e-6 * (1.0 + abs(a.info.cost))
+        w = rng.uniform(-0.05, 0.05, 2)
+        x = A_STAR @ x + B_STAR @ a.inputs[0] + w
+    assert c.lib.ampc_test_alloc_count() == before, "ampc_step allocated on the heap"
+
+
+@needs_cc
+def test_linear_mpc_own_closed_loop_meets_constraints(linear_export):
+    res, _ = linear_export
+    c = CompiledStep(res.path)
+    c.reset()
+    H, h = halfspaces("state_constraints", EX.state_constraints, 2)
+    x = X0.copy()
+    for _ in range(30):
+        u, info = c.step(x)
+        assert info["status"] == "optimal"
+        assert abs(u[0]) <= 1.5 + 1e-7
+        x = A_STAR @ x + B_STAR @ u
+        assert np.all(H @ x <= h + 1e-7)
+    assert np.linalg.norm(x) < 1e-2  # regulated to the origin
+
+
+@needs_cc
+def test_linear_mpc_fallback_matches_python(linear_export):
+    """Infeasible states: both apply the shifted previous plan, then the terminal law."""
+    res, _ = linear_export
+    mpc = linear_mpc()
+    c = CompiledStep(res.path)
+    tol = qp_input_tol(mpc)
+    x = X0.copy()
+    mpc.reset(x)
+    c.reset()
+    for k in range(2):
+        a = mpc.act(x, k)
+        c.step(x)
+        x = A_STAR @ x + B_STAR @ a.inputs[0]
+    far = np.array([60.0, -60.0])  # outside the feasible region: the QP is infeasible
+    seen = []
+    for k in range(2, 2 + EX.N + 1):
+        a = mpc.act(far, k)
+        u_c, info = c.step(far)
+        assert a.info.status == SolveStatus.FALLBACK
+        assert info["status"] == "fallback"
+        assert info["fallback"] == a.info.fallback
+        assert np.isnan(info["cost"])
+        np.testing.assert_allclose(u_c, a.inputs[0], atol=tol, rtol=0)
+        seen.append(info["fallback"])
+    assert seen[0] == "shifted_previous" and seen[-1] == "terminal_law"
+    # a solve that succeeds again is applied, and the plan is renewed
+    a = mpc.act(x, 20)
+    u_c, info = c.step(x)
+    assert info["status"] == "optimal"
+    np.testing.assert_allclose(u_c, a.inputs[0], atol=tol, rtol=0)
+    # after a reset there is no plan: the terminal law at once, as in Python
+    mpc.reset(x)
+    c.reset()
+    a = mpc.act(far, 0)
+    u_c, info = c.step(far)
+    assert info["fallback"] == a.info.fallback == "terminal_law"
+    np.testing.assert_allclose(u_c, a.inputs[0], atol=1e-12, rtol=0)
+
+
+@needs_cc
+def test_invalid_state_is_refused(linear_export):
+    res, _ = linear_export
+    c = CompiledStep(res.path)
+    with pytest.raises(ValueError, match="invalid state"):
+        c.step([np.nan, 0.0])
+
+
+def test_export_writes_one_documented_entry_point(tmp_path):
+    res = export_controller(linear_mpc(), tmp_path / "out")
+    header = (res.path / "ampc.h").read_text()
+    assert "int ampc_step(const double *state, const double *parameters," in header
+    assert {"Makefile", "ampc.h", "ampc_step.c", "ampc_data.c", "ampc_export.json"} <= set(
+        res.files)
+    assert res.manifest["n_x"] == 2 and res.manifest["n_p"] == 0
+    assert res.source_bytes > 0
+    with pytest.raises(FileExistsError, match="not empty"):
+        export_controller(linear_mpc(), tmp_path / "out")
+
+
+def test_unsupported_controller_is_refused_in_one_line(tmp_path):
+    from ampc.control.base import Controller
+
+    class Explicit(Controller):
+        n_x, n_u = 1, 1
+
+        def reset(self, x0):
+            pass
+
+        def act(self, x, k, estimate=None):
+            raise NotImplementedError
+
+    with pytest.raises(ExportError) as err:
+        export_controller(Explicit(), tmp_path / "x")
+    assert "\n" not in str(err.value) and "Explicit" in str(err.value)
+    assert not (tmp_path / "x").exists()
