@@ -445,6 +445,8 @@ class NonlinearMPC(Controller):
             if not isinstance(path_constraint, ca.Function) or path_constraint.n_in() != 2:
                 raise TypeError("path_constraint must be a casadi.Function h(x, u)")
         self.K = K
+        #: solver tolerance, iteration limit and accepted violation (the exported SQP's)
+        self.tol, self.max_iter, self.feas_tol = float(tol), int(max_iter), float(feas_tol)
         self.reference = self._check_reference(reference)
         self._fallback = FallbackPolicy(*box_of(u_hs, n_u))
         self._w_sizes = [(N + 1, n_x), (N, n_u)]

@@ -17,7 +17,6 @@ fallback when the solve is not usable.
 from __future__ import annotations
 
 import os
-import shutil
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
