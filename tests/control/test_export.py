@@ -20,10 +20,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ampc.control import LinearMPC, SolveStatus, halfspaces
+from ampc.control import LinearMPC, NonlinearMPC, SolveStatus, halfspaces
 from ampc.control.export import CompiledStep, ExportError, build, export_controller
 from ampc.control.export.qp import EXPORT_OSQP_SETTINGS
-from ampc.models import ch3_linear_example
+from ampc.models import ch3_linear_example, ch4_nonlinear_example
 
 HAVE_CC = (shutil.which("make") is not None
            and (shutil.which("cc") is not None or shutil.which("gcc") is not None))
@@ -217,3 +217,122 @@ def test_unsupported_controller_is_refused_in_one_line(tmp_path):
         export_controller(Explicit(), tmp_path / "x")
     assert "\n" not in str(err.value) and "Explicit" in str(err.value)
     assert not (tmp_path / "x").exists()
+
+
+# ------------------------------------------------------------------- NonlinearMPC
+
+NL = ch4_nonlinear_example()
+NL_U = (np.array([[1.0], [-1.0]]), np.array([1.5, 1.5]))
+NL_X = (np.vstack([np.eye(2), -np.eye(2)]), np.full(4, 5.0))
+NL_X0 = np.array([0.5, -0.3])
+
+
+def nonlinear_mpc(solver: str) -> NonlinearMPC:
+    return NonlinearMPC(NL.system, NL.Q, NL.R, NL.N, NL.P, NL_X, NL_U, NL.c_f,
+                        terminal_gain=NL.K_f, solver=solver)
+
+
+def nlp_input_tol(mpc: NonlinearMPC) -> float:
+    """Both solvers stop at a KKT residual <= ``tol`` (IPOPT: its scaled NLP error and
+    ``constr_viol_tol``; the generated SQP: ``tol_pr``, ``tol_du``): each solution is within
+    ``tol / mu`` per coordinate of the KKT point, ``mu = 2 lambda_min(R)``; the test
+    allows 10 sqrt(n_w) times the sum of the two."""
+    mu = 2.0 * float(np.min(np.linalg.eigvalsh(mpc.R)))
+    return 10.0 * np.sqrt(mpc.nlp.n_w) * 2.0 * mpc.tol / mu
+
+
+@pytest.fixture(scope="module")
+def nonlinear_export(tmp_path_factory):
+    if not HAVE_CC:
+        pytest.skip("no C compiler (cc/gcc) and make on the PATH")
+    folder = tmp_path_factory.mktemp("export") / "nonlinear_mpc"
+    res = export_controller(nonlinear_mpc("ipopt"), folder)
+    build(res.path)
+    return res, counted_library(res.path)
+
+
+@needs_cc
+@pytest.mark.parametrize("solver", ["ipopt", "sqp"])
+def test_nonlinear_mpc_closed_loop_matches_python(nonlinear_export, solver):
+    """The same NLP: the Python controller with IPOPT (exported as SQP) or with SQP."""
+    res, counted = nonlinear_export
+    assert res.manifest["python_solver"] == "ipopt"  # exported from the IPOPT controller
+    mpc = nonlinear_mpc(solver)
+    c = with_counter(CompiledStep(res.path, counted))
+    tol = nlp_input_tol(mpc)
+    assert tol < 1e-5
+    x = NL_X0.copy()
+    mpc.reset(x)
+    c.reset()
+    before = c.lib.ampc_test_alloc_count()
+    for k in range(12):
+        a = mpc.act(x, k)
+        u_c, info = c.step(x)
+        assert a.info.status == SolveStatus.OPTIMAL and info["status"] == "optimal"
+        assert info["primal_residual"] <= mpc.feas_tol
+        np.testing.assert_allclose(u_c, a.inputs[0], atol=tol, rtol=0)
+        assert abs(info["cost"] - a.info.cost) <= 1e-6 * (1.0 + abs(a.info.cost))
+        assert info["iterations"] >= 1
+        x = NL.system.step(x, a.inputs[0])
+    assert c.lib.ampc_test_alloc_count() == before, "ampc_step allocated on the heap"
+
+
+@needs_cc
+def test_nonlinear_mpc_parameters_are_the_estimate_and_reference(nonlinear_export):
+    """p_model = theta_hat of the estimate; a reference window tracked as in Python.
+
+    Compared with the SQP controller: with this estimate and reference the NLP has two
+    local minima, and IPOPT converges to the other one (cost 58.9 against 50.2) -- the
+    exported step solves the same NLP, by the same method as ``solver="sqp"``."""
+    from ampc.estimation import ParameterEstimate
+
+    res, _ = nonlinear_export
+    N, n_x = NL.N, 2
+    x_ref = np.tile([0.2, -0.1], (N + 1, 1))
+    u_ref = np.zeros((N, 1))
+    mpc = NonlinearMPC(NL.system, NL.Q, NL.R, NL.N, NL.P, NL_X, NL_U, NL.c_f,
+                       terminal_gain=NL.K_f, reference=x_ref[:1].repeat(40, axis=0),
+                       solver="sqp")
+    c = CompiledStep(res.path)
+    assert c.n_p == 2 + (N + 1) * n_x + N
+    theta_hat = np.array([0.3, -0.3])
+    p = np.concatenate([theta_hat, x_ref.ravel(), u_ref.ravel()])
+    x = NL_X0.copy()
+    mpc.reset(x)
+    c.reset()
+    tol = nlp_input_tol(mpc)
+    for k in range(6):
+        a = mpc.act(x, k, ParameterEstimate(theta_hat))
+        u_c, info = c.step(x, p)
+        assert info["status"] == "optimal"
+        np.testing.assert_allclose(u_c, a.inputs[0], atol=tol, rtol=0)
+        x = NL.system.step(x, a.inputs[0])
+
+
+@needs_cc
+def test_nonlinear_mpc_fallback_matches_python(nonlinear_export):
+    res, _ = nonlinear_export
+    mpc = nonlinear_mpc("sqp")
+    c = CompiledStep(res.path)
+    tol = nlp_input_tol(mpc)
+    x = NL_X0.copy()
+    mpc.reset(x)
+    c.reset()
+    for k in range(2):
+        a = mpc.act(x, k)
+        c.step(x)
+        x = NL.system.step(x, a.inputs[0])
+    far = np.array([7.0, 0.0])  # x_0 outside the state box: the NLP is infeasible
+    names = []
+    for k in range(2, 2 + NL.N + 1):
+        a = mpc.act(far, k)
+        u_c, info = c.step(far)
+        assert a.info.status == SolveStatus.FALLBACK and info["status"] == "fallback"
+        assert info["fallback"] == a.info.fallback
+        np.testing.assert_allclose(u_c, a.inputs[0], atol=tol, rtol=0)
+        names.append(info["fallback"])
+    assert names[0] == "shifted_previous" and names[-1] == "terminal_law"
+    a = mpc.act(x, 20)
+    u_c, info = c.step(x)  # cold start again after the failures, as in Python
+    assert info["status"] == "optimal"
+    np.testing.assert_allclose(u_c, a.inputs[0], atol=tol, rtol=0)

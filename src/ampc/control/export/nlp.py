@@ -16,6 +16,7 @@ limit was reached at a point within ``feas_tol``; else the declared fallback.
 
 from __future__ import annotations
 
+import os
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -125,14 +126,7 @@ def write_nlp_step(step: NLPStep, path: Path) -> dict[str, Any]:
     cg = ca.CodeGenerator("ampc_solver.c", {"with_header": True})
     for fun in (solver, kkt, model):
         cg.add(fun)
-    cwd = Path.cwd()
-    import os
-
-    os.chdir(path)
-    try:
-        cg.generate()
-    finally:
-        os.chdir(cwd)
+    cg.generate(f"{path}{os.sep}")
     code, counted = _patch_iterations((path / "ampc_solver.c").read_text(encoding="utf-8"))
     write_text(path / "ampc_solver.c", code)
 
