@@ -13,6 +13,7 @@ perturbation, of the same order).
 
 from __future__ import annotations
 
+import functools
 import shutil
 import subprocess
 from pathlib import Path
@@ -336,3 +337,131 @@ def test_nonlinear_mpc_fallback_matches_python(nonlinear_export):
     u_c, info = c.step(x)  # cold start again after the failures, as in Python
     assert info["status"] == "optimal"
     np.testing.assert_allclose(u_c, a.inputs[0], atol=tol, rtol=0)
+
+
+# ------------------------------------------------------------------- tube MPCs
+
+@functools.cache
+def tube_example(disturbance: float):
+    from ampc.control import TubeMPCProblem
+    from ampc.sets import Ellipsoid, Polytope
+
+    ex = ch3_linear_example()
+    F, G = ex.mixed_constraints
+    W = Polytope.box(-disturbance * np.ones(2), disturbance * np.ones(2))
+    pb = TubeMPCProblem(ex.system, F=F, G=G, theta_set=Ellipsoid.ball(np.zeros(2), 1.0),
+                        Q=ex.Q, R=ex.R, N=ex.N, K=ex.K, disturbance_set=W, terminal_steps=2)
+    return ex, pb
+
+
+def tube_controllers():
+    from ampc.control import AdaptiveElasticTubeMPC, ElasticTubeMPC, HomotheticTubeMPC
+
+    _, pb = tube_example(0.02)
+    return {"RMPC1": lambda: ElasticTubeMPC(pb), "RMPC2": lambda: HomotheticTubeMPC(pb),
+            "Remark3.4": lambda: AdaptiveElasticTubeMPC(pb, simplified=True)}
+
+
+def tube_input_tol(ctrl) -> float:
+    eps = EXPORT_OSQP_SETTINGS["eps_abs"] + EXPORT_OSQP_SETTINGS["eps_rel"] * 1e3
+    n = ctrl.n_x
+    mu = 2.0 * float(np.min(np.linalg.eigvalsh(np.asarray(ctrl.data["W"])[n:, n:])))
+    return 10.0 * np.sqrt(ctrl.qp.nz) * (eps + 1e-9) / mu
+
+
+class _Exports(dict):
+    """Tube exports built on first use (one compile per controller and module)."""
+
+    def __init__(self, factory):
+        super().__init__()
+        self.factory = factory
+
+    def __missing__(self, name):
+        folder = self.factory.mktemp("export") / name
+        res = export_controller(tube_controllers()[name](), folder)
+        build(res.path)
+        self[name] = (res, counted_library(res.path))
+        return self[name]
+
+
+@pytest.fixture(scope="module")
+def tube_exports(tmp_path_factory):
+    if not HAVE_CC:
+        pytest.skip("no C compiler (cc/gcc) and make on the PATH")
+    return _Exports(tmp_path_factory)
+
+
+@needs_cc
+@pytest.mark.parametrize("name", [pytest.param("RMPC1", marks=pytest.mark.slow), "RMPC2",
+                                  pytest.param("Remark3.4", marks=pytest.mark.slow)])
+def test_tube_mpc_closed_loop_matches_python(tube_exports, name):
+    """Closed loop with the set-membership estimator: the C step gets theta_hat and the
+    vertices the Python controller used (its estimator-side work stays in Python)."""
+    from ampc.control.export.steps import tube_parameters
+    from ampc.estimation import PolytopicSetMembership
+
+    ex, pb = tube_example(0.02)
+    res, counted = tube_exports[name]
+    ctrl = tube_controllers()[name]()
+    c = with_counter(CompiledStep(res.path, counted))
+    tol = tube_input_tol(ctrl)
+    assert tol < 1e-4
+    W = pb.disturbance_set
+    est = PolytopicSetMembership(ex.system, pb.Theta0, W, directions=pb.Theta0.A)
+    A, B = ex.system.A(ex.theta_true), ex.system.B(ex.theta_true)
+    rng = np.random.default_rng(4)
+    x = np.asarray(ex.x0, dtype=float)
+    ctrl.reset(x)
+    c.reset()
+    est.reset()
+    before = c.lib.ampc_test_alloc_count()
+    for k in range(15):
+        a = ctrl.act(x, k, est.estimate if ctrl.uses_estimate else None)
+        p = tube_parameters(ctrl)
+        u_c, info = c.step(x, p if p.size else None)
+        assert a.info.status == SolveStatus.OPTIMAL, (k, a.info.solver_status)
+        assert info["status"] == "optimal", (k, info)
+        assert info["primal_residual"] <= 1e-7
+        np.testing.assert_allclose(u_c, a.inputs[0], atol=tol, rtol=0)
+        assert abs(info["cost"] - a.info.cost) <= 1e-6 * (1.0 + abs(a.info.cost))
+        x_next = A @ x + B @ a.inputs[0] + rng.uniform(-0.02, 0.02, 2)
+        est.update(x, a.inputs, x_next)
+        x = x_next
+    assert c.lib.ampc_test_alloc_count() == before, "ampc_step allocated on the heap"
+
+
+@needs_cc
+def test_tube_mpc_fallback_matches_python(tube_exports):
+    """The candidate of Theorem 3.1 (u = K x + shifted v, then v = 0), as in Python."""
+    from ampc.control.export.steps import tube_parameters
+    from ampc.estimation import PolytopicSetMembership
+
+    ex, pb = tube_example(0.02)
+    res, _ = tube_exports["RMPC2"]
+    ctrl = tube_controllers()["RMPC2"]()
+    est = PolytopicSetMembership(ex.system, pb.Theta0, pb.disturbance_set,
+                                 directions=pb.Theta0.A)
+    c = CompiledStep(res.path)
+    tol = tube_input_tol(ctrl)
+    x = np.asarray(ex.x0, dtype=float)
+    ctrl.reset(x)
+    c.reset()
+    a = ctrl.act(x, 0, est.estimate)
+    c.step(x, tube_parameters(ctrl))
+    far = np.array([50.0, -50.0])  # infeasible: OSQP detects it, both apply the candidate
+    for k in range(1, pb.N + 3):
+        a = ctrl.act(far, k, est.estimate)
+        u_c, info = c.step(far, tube_parameters(ctrl))
+        assert a.info.status == SolveStatus.FALLBACK and info["status"] == "fallback"
+        assert info["fallback"] == a.info.fallback == "shifted_previous"
+        np.testing.assert_allclose(u_c, a.inputs[0], atol=tol, rtol=0)
+
+
+def test_tube_mpc_with_online_lmi_is_refused(tmp_path):
+    from ampc.control import AdaptiveElasticTubeMPC
+
+    _, pb = tube_example(0.02)
+    with pytest.raises(ExportError, match="LMI") as err:
+        export_controller(AdaptiveElasticTubeMPC(pb), tmp_path / "alg31")
+    assert "\n" not in str(err.value)
+    assert not (tmp_path / "alg31").exists()

@@ -113,6 +113,17 @@ class Controller(abc.ABC):
     #: :func:`ampc.sim.simulate` then refuses to start without an ``estimator``.
     requires_estimate: bool = False
 
+    def export(self, path: Any, *, overwrite: bool = False) -> Any:
+        """Write this controller's online step as C sources into the folder ``path``.
+
+        See :func:`ampc.control.export.export_controller` (which this calls) for what is
+        written and which controllers can be exported; returns its
+        :class:`~ampc.control.export.ExportResult`.
+        """
+        from ampc.control.export import export_controller
+
+        return export_controller(self, path, overwrite=overwrite)
+
     @abc.abstractmethod
     def reset(self, x0: np.ndarray) -> None:
         """Prepare for a new closed-loop run from ``x0`` (clear warm starts)."""

@@ -99,8 +99,8 @@ def _plan(controller: Any) -> tuple[str, Any]:
         "is one QP or NLP (LinearMPC, NonlinearMPC, the tube MPCs) can be exported")
 
 
-def export_controller(controller: Any, path: str | Path, *, overwrite: bool = False
-                      ) -> ExportResult:
+def export_controller(controller: Any, path: str | Path, *, overwrite: bool = False,
+                      settings: dict[str, Any] | None = None) -> ExportResult:
     """Write the C sources of ``controller``'s online step into the folder ``path``.
 
     Parameters
@@ -111,6 +111,10 @@ def export_controller(controller: Any, path: str | Path, *, overwrite: bool = Fa
     path
         A folder that does not exist yet (or is empty); with ``overwrite=True`` an
         existing folder is replaced.
+    settings
+        QP path only: OSQP settings of the generated solver over
+        :data:`~ampc.control.export.qp.EXPORT_OSQP_SETTINGS` (e.g. ``max_iter``, the
+        worst-case iteration count of a step).
 
     Raises
     ------
@@ -128,14 +132,19 @@ def export_controller(controller: Any, path: str | Path, *, overwrite: bool = Fa
     if target.is_dir() and any(target.iterdir()) and not overwrite:
         raise FileExistsError(f"path {str(target)!r} is not empty (pass overwrite=True "
                               "to replace it)")
+    if settings is not None and not isinstance(settings, dict):
+        raise TypeError("settings must be a dict of OSQP settings")
     kind, step = _plan(controller)  # refuses before anything is written
+    if settings and kind != "qp":
+        raise ValueError(f"settings apply to the QP path only; {type(controller).__name__} "
+                         "is exported as an NLP")
     target.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", dir=target.parent))
     try:
         if kind == "qp":
             from ampc.control.export.qp import write_qp_step
 
-            solver_info = write_qp_step(step, tmp)
+            solver_info = write_qp_step(step, tmp, settings)
         else:
             from ampc.control.export.nlp import write_nlp_step
 

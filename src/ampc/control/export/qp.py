@@ -34,7 +34,12 @@ __all__ = ["QPStep", "affine_map", "write_qp_step"]
 OSQP_INFTY = 1e30
 
 #: ADMM settings of the generated solver (no polishing in OSQP's embedded modes, so the
-#: tolerances are tighter than the Python backends' to meet the same residual check)
+#: tolerances are tighter than the Python backends' to meet the same residual check).
+#: ``max_iter`` bounds the worst case of a step: a warm-started solve of the exported
+#: problems takes tens to hundreds of iterations, a cold one up to thousands (RMPC2's
+#: first solve: ~7400), and an infeasible one may run to the limit (OSQP's infeasibility
+#: test does not fire on every problem); lower it through ``settings`` for a hard
+#: real-time bound -- an unconverged solve then fails the check and the fallback is applied.
 EXPORT_OSQP_SETTINGS: dict[str, Any] = {
     "eps_abs": 1e-9, "eps_rel": 1e-9, "eps_prim_inf": 1e-7, "eps_dual_inf": 1e-7,
     "max_iter": 20000, "polishing": False, "adaptive_rho": True,
@@ -74,6 +79,11 @@ class QPStep:
         Largest primal residual of a solution reported optimal.
     name
         The controller's name (in the header).
+    notes
+        Lines added to the header's documentation.
+    plan_pads_zero
+        Keep applying the shifted plan, padded with zeros, once it is used up (the tube
+        MPCs' candidate of Theorem 3.1) instead of switching to the terminal law.
     """
 
     qp: ParametricQP
@@ -93,6 +103,7 @@ class QPStep:
     residual_tol: float
     name: str
     notes: tuple[str, ...] = field(default_factory=tuple)
+    plan_pads_zero: bool = False
 
 
 @dataclass(frozen=True)
@@ -181,9 +192,15 @@ def _clip_inf(v: np.ndarray) -> np.ndarray:
     return np.clip(v, -OSQP_INFTY, OSQP_INFTY)
 
 
-def write_qp_step(step: QPStep, path: Path) -> dict[str, Any]:
-    """Write the C sources of ``step`` into the (new, empty) folder ``path``."""
+def write_qp_step(step: QPStep, path: Path, settings: dict[str, Any] | None = None
+                  ) -> dict[str, Any]:
+    """Write the C sources of ``step`` into the (new, empty) folder ``path``.
+
+    ``settings`` override :data:`EXPORT_OSQP_SETTINGS` (OSQP setting names).
+    """
     import osqp
+
+    osqp_settings = {**EXPORT_OSQP_SETTINGS, **(settings or {})}
 
     amap = affine_map(step)
     qp = step.qp
@@ -192,7 +209,7 @@ def write_qp_step(step: QPStep, path: Path) -> dict[str, Any]:
     matrices = bool(amap.maps["Ax"].nnz or amap.maps["Px"].nnz)
     solver = osqp.OSQP()
     solver.setup(qp.P, qp.q, qp.A, _clip_inf(qp.l), _clip_inf(qp.u), verbose=False,
-                 **EXPORT_OSQP_SETTINGS)
+                 **osqp_settings)
     osqp_dir = path / "osqp"
     with open(os.devnull, "w") as sink, _redirect_stdout(sink):
         solver.codegen(str(osqp_dir), parameters="matrices" if matrices else "vectors",
@@ -229,6 +246,7 @@ def write_qp_step(step: QPStep, path: Path) -> dict[str, Any]:
         "AMPC_NNZ_A": qp.A.nnz, "AMPC_NNZ_P": qp.P.nnz, "AMPC_N_PLAN": N,
         "AMPC_MATRIX_UPDATES": int(matrices),
         "AMPC_HAS_TERMINAL_LAW": int(step.terminal_gain is not None),
+        "AMPC_PLAN_PADS_ZERO": int(step.plan_pads_zero),
     }
     write_text(path / "ampc_data.h", _data_header(defines))
     write_text(path / "ampc_data.c", "".join(data))
@@ -245,7 +263,7 @@ def write_qp_step(step: QPStep, path: Path) -> dict[str, Any]:
     write_text(path / "Makefile", makefile(
         srcs, "-I. -Iosqp -Iosqp/inc/public -Iosqp/inc/private"))
     return {"solver": "osqp", "matrix_updates": matrices, "n_z": qp.n, "n_con": qp.m,
-            "osqp_settings": dict(EXPORT_OSQP_SETTINGS)}
+            "osqp_settings": osqp_settings}
 
 
 class _redirect_stdout:
