@@ -465,3 +465,107 @@ def test_tube_mpc_with_online_lmi_is_refused(tmp_path):
         export_controller(AdaptiveElasticTubeMPC(pb), tmp_path / "alg31")
     assert "\n" not in str(err.value)
     assert not (tmp_path / "alg31").exists()
+
+
+# ------------------------------------------------------------------- ALMPC / RMPC
+
+def almpc_controller(kind: str, solver: str):
+    from ampc.control.almpc import ALMPC, RMPC, ALMPCConfig
+    from ampc.models.agv import lemniscate_reference
+
+    return (ALMPC if kind == "ALMPC" else RMPC)(ALMPCConfig(solver=solver),
+                                                 lemniscate_reference())
+
+
+@pytest.fixture(scope="module")
+def almpc_export(tmp_path_factory):
+    if not HAVE_CC:
+        pytest.skip("no C compiler (cc/gcc) and make on the PATH")
+    folder = tmp_path_factory.mktemp("export") / "almpc"
+    res = export_controller(almpc_controller("ALMPC", "ipopt"), folder)
+    build(res.path)
+    return res, counted_library(res.path)
+
+
+#: input tolerance against each Python solver of (6.16) (tol 1e-12): the SQP controller
+#: runs the same method from the same start (agreement to rounding; 1e3 x tol allowed);
+#: IPOPT solves the problem with its bounds relaxed by bound_relax_factor = 1e-8 (then
+#: clipped), so its inputs differ from the exact KKT point by that order: 100 x 1e-8.
+ALMPC_TOL = {"sqp": 1e-9, "ipopt": 1e-6}
+
+
+@needs_cc
+@pytest.mark.parametrize("kind,solver", [("ALMPC", "sqp"), ("ALMPC", "ipopt"),
+                                         ("RMPC", "sqp")])
+def test_almpc_closed_loop_matches_python(almpc_export, kind, solver):
+    """The dead-zone RLS estimate enters as parameters (r_hat and the radii (6.15))."""
+    from ampc.control.export.steps import almpc_parameters
+    from ampc.models.agv import euler_step
+
+    res, counted = almpc_export
+    ctl = almpc_controller(kind, solver)
+    est = ctl.default_estimator(0.004)
+    c = with_counter(CompiledStep(res.path, counted))
+    x = np.array([0.2, -0.2, np.pi / 2])
+    rng = np.random.default_rng(0)
+    ctl.reset(x)
+    c.reset()
+    est.reset()
+    before = c.lib.ampc_test_alloc_count()
+    slack_seen = False
+    for k in range(12):
+        e = est.estimate
+        a = ctl.act(x, k, e)
+        u_c, info = c.step(x, almpc_parameters(ctl, k, e))
+        assert a.info.status == SolveStatus.OPTIMAL and info["status"] == "optimal"
+        np.testing.assert_allclose(u_c, a.inputs[0], atol=ALMPC_TOL[solver], rtol=0)
+        assert abs(info["cost"] - a.info.cost) <= 1e3 * ALMPC_TOL[solver]
+        assert info["slack_active"] == a.info.slack_active
+        slack_seen |= info["slack_active"]
+        d = rng.uniform(-0.002, 0.002, 3) * np.array([1.0, 1.0, 0.0])
+        x_next = euler_step(x, a.inputs[0], 0.68, 0.1) + d
+        est.update(x, a.inputs, x_next)
+        x = x_next
+    assert slack_seen  # the soft robustness constraints were active at the start
+    assert c.lib.ampc_test_alloc_count() == before, "ampc_step allocated on the heap"
+
+
+@needs_cc
+def test_almpc_terminal_law_is_6_13(almpc_export):
+    """The generated fallback law equals the Python (6.13) around the reference."""
+    import ctypes
+
+    from ampc.control.export.steps import almpc_parameters
+    from ampc.estimation import ParameterEstimate
+    from ampc.models.agv import position_error, terminal_control_law
+
+    res, _ = almpc_export
+    ctl = almpc_controller("ALMPC", "sqp")
+    lib = ctypes.CDLL(str((res.path / "libampc.so").resolve()))
+    c = ctl.config
+    for k in (0, 7):
+        p = almpc_parameters(ctl, k, ParameterEstimate(theta_hat=np.array([0.62]),
+                                                       radius=0.1))
+        eta = np.array([0.3, -0.1, 1.2])
+        eta_s, u_s = ctl.reference.window(k, c.T, c.dt)
+        r_hat = p[3 * (c.T + 1) + 2 * c.T]
+        want = terminal_control_law(position_error(eta, eta_s[0]), eta_s[0, 2] - eta[2],
+                                    u_s[0], r_hat, c.K)
+        full = np.concatenate([eta, p])
+        out = np.zeros(2)
+        dp = ctypes.POINTER(ctypes.c_double)
+        args = (dp * 2)(eta.ctypes.data_as(dp), full.ctypes.data_as(dp))
+        outs = (dp * 1)(out.ctypes.data_as(dp))
+        iw = (ctypes.c_longlong * 64)()
+        w = (ctypes.c_double * 4096)()
+        assert lib.ampc_terminal(args, outs, iw, w, 0) == 0
+        np.testing.assert_allclose(out, np.ravel(want), atol=1e-12)
+
+
+def test_rmpc_exports_the_almpc_problem(tmp_path):
+    """RMPC is the ALMPC's NLP with other parameter values: the same generated solver."""
+    a = export_controller(almpc_controller("ALMPC", "sqp"), tmp_path / "a")
+    r = export_controller(almpc_controller("RMPC", "sqp"), tmp_path / "r")
+    assert (a.path / "ampc_solver.c").read_text() == (r.path / "ampc_solver.c").read_text()
+    # on the prior (r0_bar, sigma_check) alpha of (6.14) is RMPC's 1/xi_alpha: the same data
+    np.testing.assert_allclose(a.manifest["p_default"], r.manifest["p_default"], rtol=1e-12)

@@ -90,7 +90,11 @@ def _plan(controller: Any) -> tuple[str, Any]:
         from ampc.control.export.steps import nonlinear_mpc_step
 
         return "nlp", nonlinear_mpc_step(controller)
-    if isinstance(controller, ALMPC | LipschitzRobustNMPC):
+    if isinstance(controller, ALMPC):
+        from ampc.control.export.steps import almpc_step
+
+        return "nlp", almpc_step(controller)
+    if isinstance(controller, LipschitzRobustNMPC):
         raise ExportError(
             f"cannot export {type(controller).__name__}: its online step (the NLP and its "
             "soft-constraint/robustness logic) has no C generator in ampc")
@@ -194,7 +198,8 @@ def build(path: str | Path, *, cflags: str = "-O2", timeout: float = 600.0) -> P
 class _Info(ctypes.Structure):
     _fields_ = [("status", ctypes.c_int), ("fallback", ctypes.c_int),
                 ("solver_status", ctypes.c_int), ("iterations", ctypes.c_int),
-                ("primal_residual", ctypes.c_double), ("cost", ctypes.c_double)]
+                ("primal_residual", ctypes.c_double), ("cost", ctypes.c_double),
+                ("slack_active", ctypes.c_int)]
 
 
 STATUS_NAMES = {0: "optimal", 1: "suboptimal", 2: "fallback"}
@@ -256,4 +261,5 @@ class CompiledStep:
             "status": STATUS_NAMES.get(i.status, str(i.status)),
             "fallback": FALLBACK_NAMES.get(i.fallback, str(i.fallback)),
             "solver_status": int(i.solver_status), "iterations": int(i.iterations),
-            "primal_residual": float(i.primal_residual), "cost": float(i.cost)}
+            "primal_residual": float(i.primal_residual), "cost": float(i.cost),
+            "slack_active": bool(i.slack_active)}

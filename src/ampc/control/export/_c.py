@@ -102,6 +102,8 @@ typedef struct {{
   int iterations;         /* solver iterations */
   double primal_residual; /* largest constraint violation, recomputed from the solution */
   double cost;            /* the MPC cost of the solution (NaN on fallback) */
+  int slack_active;       /* 1 when an exact-penalty slack is non-zero (the hard problem
+                             was infeasible and the soft one was solved) */
 }} ampc_info;
 
 int ampc_step(const double *state, const double *parameters, double *input_out,

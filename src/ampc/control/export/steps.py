@@ -17,7 +17,8 @@ from ampc.control.export.qp import QPStep
 if TYPE_CHECKING:
     from ampc.control.export.nlp import NLPStep
 
-__all__ = ["linear_mpc_step", "nonlinear_mpc_step", "tube_mpc_step", "tube_parameters"]
+__all__ = ["almpc_parameters", "almpc_step", "linear_mpc_step", "nonlinear_mpc_step",
+           "tube_mpc_step", "tube_parameters"]
 
 
 def linear_mpc_step(mpc: Any) -> QPStep:
@@ -145,7 +146,10 @@ def nonlinear_mpc_step(mpc: Any) -> NLPStep:
     reference window ``x_ref`` ``(N+1, n_x)``, ``u_ref`` ``(N, n_u)`` row by row (default
     zero: regulation) -- what ``act`` computes from the estimate and ``k``.
     """
-    from ampc.control.export.nlp import NLPStep
+    import casadi as ca
+
+    from ampc.control.export.nlp import NLPStep, shift_index
+    from ampc.control.ocp.nlp import default_options
 
     nlp = mpc.nlp
     n_x, n_u, N, n_m = mpc.n_x, mpc.n_u, mpc.N, mpc.n_p
@@ -156,14 +160,102 @@ def nonlinear_mpc_step(mpc: Any) -> NLPStep:
                ("u_ref", N * n_u, f"reference inputs u_ref[0..{N - 1}], row by row")]
     n_p = n_m + (N + 1) * n_x + N * n_u
     p_default = np.concatenate([mpc.v_nominal, np.zeros((N + 1) * n_x + N * n_u)])
+    # the terminal law of act: u = u_ref_0 + K (x - x_ref_0), p = [x0, p_model, x_ref, u_ref]
+    xs, ps = ca.SX.sym("x", n_x), ca.SX.sym("p", n_x + n_p)
+    xr0 = ps[n_x + n_m:n_x + n_m + n_x]
+    ur0 = ps[n_x + n_m + (N + 1) * n_x:n_x + n_m + (N + 1) * n_x + n_u]
+    law = ur0 + (ca.mtimes(ca.DM(mpc.K), xs - xr0) if mpc.K is not None else 0)
+    n_w, n_g = nlp.n_w, nlp.n_g
     fb = mpc._fallback
     return NLPStep(
         problem=dict(nlp._problem), lbw=nlp.lbw.copy(), ubw=nlp.ubw.copy(),
-        lbg=nlp.lbg.copy(), ubg=nlp.ubg.copy(), model=mpc.F, n_x=n_x, n_u=n_u, n_p=n_p,
-        N=N, n_model=n_m, w_sizes=tuple(mpc._w_sizes), g_sizes=tuple(mpc._g_sizes),
-        terminal_gain=None if mpc.K is None else np.asarray(mpc.K, dtype=float),
-        u_lower=fb.u_lower.copy(), u_upper=fb.u_upper.copy(), tol=mpc.tol,
-        max_iter=mpc.max_iter, feas_tol=mpc.feas_tol, python_solver=nlp.solver,
-        p_default=p_default, parameter_layout=tuple(layout), name=mpc.name,
+        lbg=nlp.lbg.copy(), ubg=nlp.ubg.copy(), n_x=n_x, n_u=n_u, n_p=n_p,
+        options=default_options("sqp", mpc.tol, mpc.max_iter), feas_tol=mpc.feas_tol,
+        terminal=ca.Function("terminal", [xs, ps], [law]), cost=None,
+        input_offset=n_x * (N + 1), n_plan=N, clip_plan=False,
+        shift_w=shift_index(tuple(mpc._w_sizes), n_w),
+        shift_lam_w=shift_index(tuple(mpc._w_sizes), n_w),
+        shift_lam_g=shift_index(tuple(mpc._g_sizes), n_g), state_in_w=0,
+        rollout=(mpc.F, None if mpc.K is None else np.asarray(mpc.K, dtype=float), n_m),
+        slack=None, u_lower=fb.u_lower.copy(), u_upper=fb.u_upper.copy(),
+        python_solver=nlp.solver, p_default=p_default, parameter_layout=tuple(layout),
+        name=mpc.name,
         notes=("Problem (2.12), multiple shooting: w = [x_0..x_N, u_0..u_{N-1}].",),
     )
+
+
+def almpc_parameters(mpc: Any, k: int, estimate: Any = None) -> np.ndarray:
+    """The runtime parameters of an exported ALMPC/RMPC at instant ``k``.
+
+    ``[eta_s (T+1, 3), u_s (T, 2), r_hat, b (T+1)]`` -- the reference window, the model
+    parameter and the radii (6.15) with ``alpha(k)`` of (6.14), as ``act`` computes them
+    from the estimate (for RMPC: ``r0_bar`` and ``alpha = 1/xi_alpha``).
+    """
+    c = mpc.config
+    r_hat, _, alpha = mpc.model_parameters(estimate)
+    bounds = alpha * c.epsilon * mpc._bound_shape / c.T
+    eta_s, u_s = mpc.reference.window(int(k), c.T, c.dt)
+    return mpc.nlp.stack(np.zeros(3), eta_s, u_s, r_hat, bounds)[3:]
+
+
+def almpc_step(mpc: Any) -> NLPStep:
+    """:class:`~ampc.control.ALMPC` / :class:`~ampc.control.RMPC`: the NLP (6.16).
+
+    Parameters ``[eta_s, u_s, r_hat, b]`` (:func:`almpc_parameters`); the input is
+    clipped onto ``U``; the fallback's terminal law is (6.13) around the reference. The
+    Python controller's second solve with IPOPT after a failed SQP solve is not exported:
+    the generated step applies the declared fallback at once.
+    """
+    import casadi as ca
+
+    from ampc.control.export.nlp import NLPStep, shift_index
+    from ampc.control.ocp.nlp import default_options
+    from ampc.models.agv import position_error, terminal_control_law
+
+    c = mpc.config
+    T = c.T
+    rc = mpc.nlp
+    nlp = rc._solver
+    n_w, n_g = rc.n_w, rc.n_g
+    n_p = (T + 1) * 3 + 2 * T + 1 + (T + 1)
+    es, ps = ca.SX.sym("eta", 3), ca.SX.sym("p", 3 + n_p)
+    eta_s0 = ps[3:6]
+    u_s0 = ps[3 + 3 * (T + 1):3 + 3 * (T + 1) + 2]
+    r_hat = ps[3 + 3 * (T + 1) + 2 * T]
+    law = terminal_control_law(position_error(es, eta_s0), eta_s0[2] - es[2], u_s0, r_hat,
+                               c.K)
+    wv, pv = nlp._problem["x"], nlp._problem["p"]
+    J = rc._predict.f(wv, pv)[2 * T + T + 1]  # J_T at the clipped inputs (predict's layout)
+    u_max = np.array([c.v_max, c.omega_max])
+    layout = (("eta_s", 3 * (T + 1), f"reference poses eta_s[0..{T}], row by row"),
+              ("u_s", 2 * T, f"reference inputs u_s[0..{T - 1}], row by row"),
+              ("r_hat", 1, "model parameter (ALMPC: the estimate; RMPC: r0_bar)"),
+              ("b", T + 1, "robustness radii b_0..b_T of (6.15)"))
+    p_default = _almpc_default(mpc)
+    return NLPStep(
+        problem=dict(nlp._problem), lbw=rc._lbx.copy(), ubw=rc._ubx_soft.copy(),
+        lbg=nlp.lbg.copy(), ubg=nlp.ubg.copy(), n_x=3, n_u=2, n_p=n_p,
+        options=default_options("sqp", c.tol, max_iter=100), feas_tol=c.feas_tol,
+        terminal=ca.Function("terminal", [es, ps], [law]),
+        cost=ca.Function("cost", [wv, pv], [J]), input_offset=0, n_plan=T, clip_plan=True,
+        shift_w=shift_index(((T, 2), (T + 1, 1)), n_w), shift_lam_w=np.arange(n_w),
+        shift_lam_g=np.arange(n_g), state_in_w=-1, rollout=None,
+        slack=(2 * T, T + 1, float(c.slack_tol)), u_lower=-u_max, u_upper=u_max,
+        python_solver=rc.solver_name, p_default=p_default, parameter_layout=layout,
+        name=mpc.name,
+        notes=("Problem (6.16) with soft robustness constraints: w = [u_0..u_{T-1}, s_0..s_T].",
+               "A failed SQP solve applies the fallback (the Python controller first retries",
+               "with IPOPT, which has no C generator)."),
+    )
+
+
+def _almpc_default(mpc: Any) -> np.ndarray:
+    """Parameters at ``k = 0`` on the prior (``r0_bar``, ``sigma_check``)."""
+    c = mpc.config
+    from ampc.control.almpc import _shrinkage
+
+    alpha = (1.0 / c.xi_alpha if not mpc.adaptive
+             else _shrinkage(c.sigma_max, c.xi_e, c.xi_alpha, c.sigma_max))
+    bounds = alpha * c.epsilon * mpc._bound_shape / c.T
+    eta_s, u_s = mpc.reference.window(0, c.T, c.dt)
+    return mpc.nlp.stack(np.zeros(3), eta_s, u_s, c.r_nominal, bounds)[3:]
