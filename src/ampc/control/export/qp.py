@@ -207,6 +207,9 @@ def write_qp_step(step: QPStep, path: Path, settings: dict[str, Any] | None = No
     p0 = np.asarray(step.p_default, dtype=float)
     step.load(np.zeros(step.n_x), p0)
     matrices = bool(amap.maps["Ax"].nnz or amap.maps["Px"].nnz)
+    # matrices that depend on the parameters only are refactored only when they change
+    mat_cols = np.concatenate([amap.maps["Ax"].indices, amap.maps["Px"].indices])
+    matrices_on_state = bool(np.any(mat_cols < step.n_x))
     solver = osqp.OSQP()
     solver.setup(qp.P, qp.q, qp.A, _clip_inf(qp.l), _clip_inf(qp.u), verbose=False,
                  **osqp_settings)
@@ -245,6 +248,7 @@ def write_qp_step(step: QPStep, path: Path, settings: dict[str, Any] | None = No
         "AMPC_N_THETA": step.n_x + step.n_p, "AMPC_N_Z": qp.n, "AMPC_N_CON": qp.m,
         "AMPC_NNZ_A": qp.A.nnz, "AMPC_NNZ_P": qp.P.nnz, "AMPC_N_PLAN": N,
         "AMPC_MATRIX_UPDATES": int(matrices),
+        "AMPC_MATRIX_ON_STATE": int(matrices_on_state),
         "AMPC_HAS_TERMINAL_LAW": int(step.terminal_gain is not None),
         "AMPC_PLAN_PADS_ZERO": int(step.plan_pads_zero),
     }
@@ -325,6 +329,8 @@ static double plan[AMPC_N_PLAN * AMPC_N_U > 0 ? AMPC_N_PLAN * AMPC_N_U : 1];
 static int have_plan = 0;
 static int plan_age = 0;
 static int need_cold_start = 0;
+static double last_p[AMPC_N_P > 0 ? AMPC_N_P : 1];
+static int have_matrices = 0;
 
 /* out = base + M theta, M in CSR */
 static void affine(int rows, const double *base, const int *ptr, const int *idx,
@@ -340,6 +346,7 @@ static void affine(int rows, const double *base, const int *ptr, const int *idx,
 void ampc_reset(void) {
   have_plan = 0;
   plan_age = 0;
+  have_matrices = 0;
   osqp_cold_start(&ampc_solver);
 }
 
@@ -376,7 +383,7 @@ static double objective(const OSQPFloat *z) {
 
 int ampc_step(const double *state, const double *parameters, double *input_out,
               ampc_info *info_out) {
-  int i, j, status;
+  int i, j, status, matrices_changed;
   double res;
   const OSQPFloat *z;
   ampc_info info;
@@ -393,17 +400,25 @@ int ampc_step(const double *state, const double *parameters, double *input_out,
   affine(AMPC_N_Z, ampc_q_base, ampc_q_map_ptr, ampc_q_map_idx, ampc_q_map_val, q_buf);
   affine(AMPC_N_CON, ampc_l_base, ampc_l_map_ptr, ampc_l_map_idx, ampc_l_map_val, l_buf);
   affine(AMPC_N_CON, ampc_u_base, ampc_u_map_ptr, ampc_u_map_idx, ampc_u_map_val, u_buf);
-  affine(AMPC_NNZ_A, ampc_Ax_base, ampc_Ax_map_ptr, ampc_Ax_map_idx, ampc_Ax_map_val, ax_buf);
-  affine(AMPC_NNZ_P, ampc_Px_base, ampc_Px_map_ptr, ampc_Px_map_idx, ampc_Px_map_val, px_buf);
   for (i = 0; i < AMPC_N_CON; ++i)
     if (l_buf[i] > u_buf[i]) return AMPC_ERROR_ARGUMENT; /* as ParametricQP: l <= u */
+  matrices_changed = !have_matrices || AMPC_MATRIX_ON_STATE;
+  for (i = 0; i < AMPC_N_P && !matrices_changed; ++i)
+    if (theta[AMPC_N_X + i] != last_p[i]) matrices_changed = 1;
+  if (matrices_changed) {
+    affine(AMPC_NNZ_A, ampc_Ax_base, ampc_Ax_map_ptr, ampc_Ax_map_idx, ampc_Ax_map_val, ax_buf);
+    affine(AMPC_NNZ_P, ampc_Px_base, ampc_Px_map_ptr, ampc_Px_map_idx, ampc_Px_map_val, px_buf);
+  }
 
   memset(&info, 0, sizeof info);
   osqp_update_data_vec(&ampc_solver, q_buf, l_buf, u_buf);
 #if AMPC_MATRIX_UPDATES
-  osqp_update_data_mat(&ampc_solver, px_buf, OSQP_NULL, AMPC_NNZ_P, ax_buf, OSQP_NULL,
-                       AMPC_NNZ_A);
+  if (matrices_changed) /* a new factorisation only when the matrices changed */
+    osqp_update_data_mat(&ampc_solver, px_buf, OSQP_NULL, AMPC_NNZ_P, ax_buf, OSQP_NULL,
+                         AMPC_NNZ_A);
 #endif
+  for (i = 0; i < AMPC_N_P; ++i) last_p[i] = theta[AMPC_N_X + i];
+  have_matrices = 1;
   if (need_cold_start) { /* the iterates of a failed solve are no warm start */
     osqp_cold_start(&ampc_solver);
     need_cold_start = 0;
