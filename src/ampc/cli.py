@@ -23,6 +23,11 @@ FILE [--quick] [--workers W] [--scheduler ADDR] [--retry-failed] [--out DIR]``
     The closed loop / the campaign and sweep of a configuration file (``docs/config.md``,
     :mod:`ampc.experiments.config`, :mod:`ampc.experiments.user_config`); ``NAME`` and
     ``--config`` are exclusive, and the file is validated before anything is written.
+``ampc export --config FILE --controller LABEL --out DIR [--build] [--overwrite]``
+    The online step of one controller of a configuration file as C sources (header
+    ``ampc.h`` with ``ampc_step``, data, solver, Makefile; :mod:`ampc.control.export`),
+    compiled with ``--build``. A controller that cannot be exported is refused in one
+    line naming what cannot be, and nothing is written.
 ``ampc config-schema``
     The JSON Schema of configuration files.
 
@@ -215,6 +220,23 @@ def build_parser() -> argparse.ArgumentParser:
         "--out", metavar="DIR", default=None,
         help=f"campaign folder (default {_DEFAULT_OUT}/campaigns/NAME/)",
     )
+    export = sub.add_parser(
+        "export", help="write a controller's online step as C sources",
+        description="Write the online step of one controller of a configuration file as "
+        "self-contained C sources into DIR: ampc.h (the entry point ampc_step), the step, "
+        "its fixed data, the generated solver and a Makefile (libampc.a, libampc.so). "
+        "See docs/guide/export.md.",
+    )
+    export.add_argument("--config", metavar="FILE", required=True,
+                        help="configuration file (see docs/config.md)")
+    export.add_argument("--controller", metavar="LABEL", required=True,
+                        help="label of the controller in the file's 'controllers' list")
+    export.add_argument("--out", metavar="DIR", required=True,
+                        help="folder to write (must not exist or be empty)")
+    export.add_argument("--build", action="store_true",
+                        help="compile it with make and the system C compiler")
+    export.add_argument("--overwrite", action="store_true",
+                        help="replace DIR if it exists")
     sub.add_parser(
         "config-schema", help="print the JSON Schema of configuration files",
         description="Print the JSON Schema (draft 2020-12) of the configuration files of "
@@ -566,6 +588,36 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
     return _audit_verdict(audit, f"campaign {name}")
 
 
+def _cmd_export(args: argparse.Namespace) -> int:
+    from ampc.control.export import ExportError, build, export_controller
+    from ampc.experiments.user_config import config_controller
+
+    config = _load_config(args.config)  # a bad file: usage error, nothing written
+    target = Path(args.out)
+    if target.exists() and (not target.is_dir() or any(target.iterdir())) and not args.overwrite:
+        raise UsageError(f"--out {_shown(args.out)} exists and is not an empty folder "
+                         "(pass --overwrite to replace it)")
+    try:
+        controller = config_controller(config, args.controller)
+    except KeyError as exc:
+        raise UsageError(str(exc.args[0])) from None
+    try:
+        result = export_controller(controller, target, overwrite=args.overwrite)
+    except ExportError as exc:
+        raise UsageError(str(exc)) from None
+    m = result.manifest
+    print(f"{args.controller}: wrote {result.path} ({len(result.files)} files, "
+          f"{result.source_bytes / 1024:.0f} KiB of C; solver {m['solver']})")
+    print(f"  entry point: ampc_step(state[{m['n_x']}], parameters[{m['n_p']}], "
+          f"input_out[{m['n_u']}], info_out) in {result.path / 'ampc.h'}")
+    if args.build:
+        lib = build(result.path)
+        print(f"  built {lib} and {lib.with_suffix('.a')}")
+    else:
+        print(f"  build: make -C {result.path}")
+    return EXIT_OK
+
+
 def _cmd_config_schema(args: argparse.Namespace) -> int:
     import json
 
@@ -609,7 +661,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             return EXIT_OK
         commands = {"list": _cmd_list, "show": _cmd_show, "run": _cmd_run,
                     "reproduce": _cmd_reproduce, "campaign": _cmd_campaign,
-                    "config-schema": _cmd_config_schema}
+                    "export": _cmd_export, "config-schema": _cmd_config_schema}
         return commands[args.command](args)
     except UsageError as exc:
         print(f"ampc: error: {exc}", file=sys.stderr)

@@ -61,7 +61,7 @@ import functools
 import json
 import os
 import warnings
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -74,6 +74,7 @@ from ampc.experiments.registry import Experiment, ExperimentOutput, RunSpec
 __all__ = [
     "FIGURE",
     "ConfigStudy",
+    "config_controller",
     "config_experiment",
     "run_config",
     "run_config_campaign",
@@ -85,6 +86,9 @@ FIGURE = "closed_loop.png"
 #: Half-width of the box standing in for "no disturbance" where an estimator needs a set
 #: (the set-membership update needs a bounded polytope ``W`` containing the origin).
 _NO_DISTURBANCE = 1e-9
+
+#: ``(label, controller) -> run its closed loop?`` (see :func:`run_document`)
+OnController = Callable[[str, Any], bool] | None
 
 
 class _ZonotopeSamples:
@@ -174,7 +178,8 @@ def _weights(doc: Mapping[str, Any], n: int, m: int) -> tuple[np.ndarray, np.nda
 
 
 def _run_linear(doc: Mapping[str, Any], label_suffix: str, spec: RunSpec, steps: int,
-                theta_true: np.ndarray) -> ExperimentOutput:
+                theta_true: np.ndarray, on_controller: OnController = None
+                ) -> ExperimentOutput:
     from ampc.control import (
         AdaptiveElasticTubeMPC,
         ElasticTubeMPC,
@@ -266,6 +271,8 @@ def _run_linear(doc: Mapping[str, Any], label_suffix: str, spec: RunSpec, steps:
                     given = {k: float(est[k]) for k in ("lam", "Gamma0") if k in est}
                     estimator = FilteredRLSEstimator(system, Theta0, disturbance_set=W_poly,
                                                      **given)
+        if on_controller is not None and not on_controller(label, ctrl):
+            continue
         plant = LinearParametricPlant(system, theta_true=theta_true, disturbance=w_gen, dt=dt)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)
@@ -340,7 +347,8 @@ def _affine_system(s: Mapping[str, Any]) -> Any:
 
 
 def _run_affine(doc: Mapping[str, Any], label_suffix: str, spec: RunSpec, steps: int,
-                v_initial: np.ndarray | None) -> ExperimentOutput:
+                v_initial: np.ndarray | None, on_controller: OnController = None
+                ) -> ExperimentOutput:
     from ampc.control import MinMaxConfig, SelfTriggeredMinMaxMPC
     from ampc.control.minmax_design import (
         TerminalIngredients,
@@ -396,6 +404,8 @@ def _run_affine(doc: Mapping[str, Any], label_suffix: str, spec: RunSpec, steps:
                 cfg_kw[opt] = c[opt]
         ctrl = SelfTriggeredMinMaxMPC(system, Q, R, N, term, V, D, delta, x_max, u_max,
                                       MinMaxConfig(**cfg_kw))
+        if on_controller is not None and not on_controller(label, ctrl):
+            continue
         plant = NonlinearPlant(system, DriftingParameter(lo, hi, delta, initial=v_initial),
                                d_gen, dt=dt)
         est = ZonotopicSetMembership(system, V, D, delta) if adaptive else None
@@ -414,7 +424,7 @@ def _run_affine(doc: Mapping[str, Any], label_suffix: str, spec: RunSpec, steps:
 
 
 def _run_unicycle(doc: Mapping[str, Any], label_suffix: str, spec: RunSpec, steps: int,
-                  r_star: float) -> ExperimentOutput:
+                  r_star: float, on_controller: OnController = None) -> ExperimentOutput:
     from ampc.control import ALMPC, RMPC, ALMPCConfig
     from ampc.estimation import DeadZoneRLS
     from ampc.models import AGVPlant, PathReference, trigonometric_path
@@ -445,6 +455,8 @@ def _run_unicycle(doc: Mapping[str, Any], label_suffix: str, spec: RunSpec, step
                               functools.partial(agv_regression, dt=cfg.dt))
         else:
             ctrl, est = RMPC(cfg, ref, name=label), None
+        if on_controller is not None and not on_controller(label, ctrl):
+            continue
         box = Polytope.box([-cfg.v_max, -cfg.omega_max], [cfg.v_max, cfg.omega_max])
         input_bounds = [(-cfg.v_max, cfg.v_max), (-cfg.omega_max, cfg.omega_max)]
         res = simulate(plant, ctrl, eta0, steps, estimator=est,
@@ -469,7 +481,8 @@ def _run_unicycle(doc: Mapping[str, Any], label_suffix: str, spec: RunSpec, step
 
 
 def run_document(doc: Mapping[str, Any], spec: RunSpec, *, label_suffix: str = "",
-                 sample_truth: bool = False) -> ExperimentOutput:
+                 sample_truth: bool = False, on_controller: OnController = None
+                 ) -> ExperimentOutput:
     """The closed loops of one validated configuration document.
 
     Parameters
@@ -483,6 +496,10 @@ def run_document(doc: Mapping[str, Any], spec: RunSpec, *, label_suffix: str = "
         Appended to every controller label (`` @ key=value`` of a sweep point).
     sample_truth
         Draw the true parameter uniformly in the parameter set from the seed.
+    on_controller
+        Called with ``(label, controller)`` once each controller is built, before its
+        closed loop; the loop runs only when it returns true (``ampc export`` builds a
+        controller this way without running any loop).
     """
     sim = doc["simulation"]
     steps = int(sim.get("quick_steps", min(sim["steps"], 5))) if spec.quick else int(
@@ -498,12 +515,13 @@ def run_document(doc: Mapping[str, Any], spec: RunSpec, *, label_suffix: str = "
         truth = _sample_in(S, np.random.default_rng([int(spec.seed), 7]))
     if kind == "linear_parametric":
         assert truth is not None  # validated
-        output = _run_linear(doc, label_suffix, spec, steps, truth)
+        output = _run_linear(doc, label_suffix, spec, steps, truth, on_controller)
     elif kind == "affine_nonlinear":
-        output = _run_affine(doc, label_suffix, spec, steps, truth)
+        output = _run_affine(doc, label_suffix, spec, steps, truth, on_controller)
     else:
         assert truth is not None
-        output = _run_unicycle(doc, label_suffix, spec, steps, float(truth[0]))
+        output = _run_unicycle(doc, label_suffix, spec, steps, float(truth[0]),
+                               on_controller)
     if sample_truth:
         details = {**output.details, "true_parameter": truth}
         output = ExperimentOutput(output.results, output.metrics, output.audit,
@@ -649,3 +667,38 @@ def run_config_campaign(
         quick=quick, base_seed=int(camp.get("seed", 0)), progress=progress,
         sample=False, retry_failed=retry_failed, definition=config.digest,
     )
+
+
+class _Built(Exception):
+    def __init__(self, controller: Any) -> None:
+        super().__init__("built")
+        self.controller = controller
+
+
+def config_controller(config: UserConfig, label: str) -> Any:
+    """The controller labelled ``label`` of a configuration file, built, no loop run.
+
+    The controller of the base document (the first sweep point), built as
+    ``ampc run --config`` builds it.
+
+    Raises
+    ------
+    KeyError
+        No controller has that label (the message lists the labels).
+    """
+    doc = config.points[0][1]
+    labels = [str(c["label"]) for c in doc["controllers"]]
+    if label not in labels:
+        raise KeyError(f"no controller labelled {label!r} in {config.name!r} "
+                       f"(labels: {', '.join(repr(x) for x in labels)})")
+
+    def take(name: str, controller: Any) -> bool:
+        if name == label:
+            raise _Built(controller)
+        return False
+
+    try:
+        run_document(doc, RunSpec(seed=0, quick=True), on_controller=take)
+    except _Built as built:
+        return built.controller
+    raise KeyError(f"controller {label!r} was not built")  # pragma: no cover

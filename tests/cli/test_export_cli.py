@@ -1,0 +1,38 @@
+"""``ampc export``: a controller of a configuration file written as C sources."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from ampc import cli
+
+EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "mass_spring_damper.yaml"
+
+
+def test_export_writes_the_sources_of_a_config_controller(tmp_path, capsys):
+    out = tmp_path / "homothetic"
+    rc = cli.main(["export", "--config", str(EXAMPLE), "--controller",
+                   "homothetic (adaptive)", "--out", str(out)])
+    assert rc == 0
+    manifest = json.loads((out / "ampc_export.json").read_text())
+    assert manifest["controller"] == "HomotheticTubeMPC" and manifest["n_x"] == 2
+    assert [p["name"] for p in manifest["parameters"]] == ["theta_hat", "vertices"]
+    assert "int ampc_step(const double *state" in (out / "ampc.h").read_text()
+    assert "entry point: ampc_step(state[2]" in capsys.readouterr().out
+
+
+def test_export_refusals_are_one_line_and_write_nothing(tmp_path, capsys):
+    for label, message in (("adaptive (Alg. 3.1)", "LMI (SDP)"),
+                           ("nope", "no controller labelled 'nope'")):
+        out = tmp_path / "x"
+        rc = cli.main(["export", "--config", str(EXAMPLE), "--controller", label,
+                       "--out", str(out)])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert rc == 2 and len(err) == 1 and message in err[0], err
+        assert not out.exists()
+    (tmp_path / "full").mkdir()
+    (tmp_path / "full" / "f").write_text("x")
+    rc = cli.main(["export", "--config", str(EXAMPLE), "--controller", "elastic (robust)",
+                   "--out", str(tmp_path / "full")])
+    assert rc == 2 and "not an empty folder" in capsys.readouterr().err
