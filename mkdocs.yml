@@ -65,6 +65,7 @@ nav:
   - Guide:
       - Sets and invariant sets: guide/sets.md
       - Estimators: guide/estimators.md
+      - Controllers exported to C: guide/export.md
   - Controllers:
       - Overview and comparison: controllers/index.md
       - Nominal MPC: controllers/nominal.md
@@ -85,6 +86,7 @@ nav:
       - ampc.estimation: api/estimation.md
       - ampc.control: api/control.md
       - ampc.control.ocp: api/control_ocp.md
+      - ampc.control.export: api/control_export.md
       - ampc.control.tube.design: api/control_tube_design.md
       - ampc.control.minmax_design: api/control_minmax_design.md
       - ampc.control.lipschitz_nmpc: api/control_lipschitz_nmpc.md
