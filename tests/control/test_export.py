@@ -569,3 +569,90 @@ def test_rmpc_exports_the_almpc_problem(tmp_path):
     assert (a.path / "ampc_solver.c").read_text() == (r.path / "ampc_solver.c").read_text()
     # on the prior (r0_bar, sigma_check) alpha of (6.14) is RMPC's 1/xi_alpha: the same data
     np.testing.assert_allclose(a.manifest["p_default"], r.manifest["p_default"], rtol=1e-12)
+
+
+# ------------------------------------------------------------------- LipschitzRobustNMPC
+
+def lipschitz_nmpc(**cfg):
+    import casadi as ca
+
+    from ampc.control.lipschitz_nmpc import (
+        LipschitzNMPCConfig,
+        LipschitzRobustNMPC,
+        linearise,
+        terminal_ingredients,
+    )
+    from ampc.models.quadrotor import ibvs_dynamics, ibvs_study
+
+    st = ibvs_study()
+    xr, ur = np.array([*st.s_ref, 0.0, 0.0, 0.0]), np.zeros(4)
+    x, u = ca.SX.sym("x", 7), ca.SX.sym("u", 4)
+    f = ca.Function("f", [x, u], [ibvs_dynamics(x, u, st.desired_depth)])
+    Q, R = np.diag(st.Q), np.diag(st.R)
+    ti = terminal_ingredients(*linearise(f, xr, ur), Q, R, kappa=0.1)
+    xm, um = np.array(st.x_max), np.array(st.u_max)
+    return LipschitzRobustNMPC(
+        f, x_r=xr, u_r=ur, x_bounds=(-xm, xm), u_bounds=(-um, um), Q=Q, R=R, P=ti.P,
+        K=ti.K, epsilon=st.epsilon, L=st.lipschitz, omega_bar=st.omega_bar,
+        delta=st.delta, horizon_steps=4, config=LipschitzNMPCConfig(**cfg))
+
+
+@pytest.fixture(scope="module")
+def lipschitz_export(tmp_path_factory):
+    if not HAVE_CC:
+        pytest.skip("no C compiler (cc/gcc) and make on the PATH")
+    folder = tmp_path_factory.mktemp("export") / "lipschitz"
+    res = export_controller(lipschitz_nmpc(), folder)
+    build(res.path)
+    return res, counted_library(res.path)
+
+
+@needs_cc
+def test_lipschitz_nmpc_closed_loop_matches_python(lipschitz_export):
+    """Algorithm 5.1 from a far start: softened steps with the hard re-solve, then the
+    unsoftened ones; the same generated SQP as the Python fast path (to its iteration
+    limit, where one side may stop one iteration earlier: both usable, inputs within
+    10 tol / (2 lambda_min(R)))."""
+    res, counted = lipschitz_export
+    ctl = lipschitz_nmpc()
+    c = with_counter(CompiledStep(res.path, counted))
+    tol = 10 * 1e-8 / (2 * float(np.min(np.linalg.eigvalsh(ctl.R))))
+    x = np.array([0.881, 0.764, 3.0, 0.174, 0.0, 0.0, 0.0])
+    ctl.reset(x)
+    c.reset()
+    rng = np.random.default_rng(0)
+    before = c.lib.ampc_test_alloc_count()
+    softened = []
+    for k in range(14):
+        a = ctl.act(x, k)
+        u_c, info = c.step(x)
+        assert a.info.status in (SolveStatus.OPTIMAL, SolveStatus.SUBOPTIMAL)
+        assert info["status"] in ("optimal", "suboptimal")
+        assert info["slack_active"] == a.info.slack_active
+        np.testing.assert_allclose(u_c, a.inputs[0], atol=tol, rtol=0)
+        softened.append(info["slack_active"])
+        x = np.asarray(ctl.F(x, a.inputs[0])[0]).ravel() + rng.uniform(-1e-3, 1e-3, 7)
+    assert softened[0]  # the far start needs the soft terminal constraint
+    assert c.lib.ampc_test_alloc_count() == before, "ampc_step allocated on the heap"
+
+
+@needs_cc
+def test_lipschitz_nmpc_dual_mode_is_latched(lipschitz_export):
+    res, _ = lipschitz_export
+    ctl = lipschitz_nmpc()
+    c = CompiledStep(res.path)
+    x = ctl.x_r + 1e-3 * np.ones(7)
+    ctl.reset(x)
+    c.reset()
+    a = ctl.act(x, 0)
+    u_c, info = c.step(x)
+    assert a.info.status == SolveStatus.NO_SOLVE and info["status"] == "no_solve"
+    np.testing.assert_allclose(u_c, a.inputs[0], atol=1e-12)
+    far = ctl.x_r + np.array([0.5, 0, 0, 0, 0, 0, 0])
+    assert c.step(far)[1]["status"] == "no_solve"  # latched, as Algorithm 5.1
+
+
+def test_lipschitz_nmpc_wall_clock_guard_is_refused(tmp_path):
+    with pytest.raises(ExportError, match="deadline") as err:
+        export_controller(lipschitz_nmpc(deadline=0.05), tmp_path / "l")
+    assert "\n" not in str(err.value) and not (tmp_path / "l").exists()

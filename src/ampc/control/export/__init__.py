@@ -16,8 +16,11 @@ Two paths, both through the generators of libraries ampc already uses:
 
 * QP (:class:`~ampc.control.LinearMPC`, the tube MPCs): OSQP's embedded code generation
   (:mod:`ampc.control.export.qp`);
-* NLP (:class:`~ampc.control.NonlinearMPC`): CasADi's code generation of an SQP solver
-  (``sqpmethod`` + ``qrqp``) of the same NLP (:mod:`ampc.control.export.nlp`).
+* NLP (:class:`~ampc.control.NonlinearMPC`, :class:`~ampc.control.ALMPC` /
+  :class:`~ampc.control.RMPC`, the SQP fast path of
+  :class:`~ampc.control.LipschitzRobustNMPC`): CasADi's code generation of an SQP solver
+  (``sqpmethod`` + ``qrqp``) of the same NLP (:mod:`ampc.control.export.nlp`,
+  :mod:`ampc.control.export.lipschitz`).
 
 What a controller computes outside its QP/NLP (an estimator's LP-based set update, the
 LMI/SDP of a terminal cost, IPOPT itself) is not generated: the step takes its results
@@ -71,6 +74,19 @@ class ExportResult:
     source_bytes: int
 
 
+@dataclass(frozen=True)
+class _LipschitzStep:
+    """The manifest fields of an exported LipschitzRobustNMPC (no runtime parameter)."""
+
+    controller: Any
+    n_x: int
+    n_u: int
+    name: str
+    n_p: int = 0
+    parameter_layout: tuple[tuple[str, int, str], ...] = ()
+    p_default: tuple[float, ...] = ()
+
+
 def _plan(controller: Any) -> tuple[str, Any]:
     """``("qp", QPStep)`` or ``("nlp", NLPStep)`` for ``controller``, or ExportError."""
     from ampc.control.almpc import ALMPC
@@ -95,12 +111,15 @@ def _plan(controller: Any) -> tuple[str, Any]:
 
         return "nlp", almpc_step(controller)
     if isinstance(controller, LipschitzRobustNMPC):
-        raise ExportError(
-            f"cannot export {type(controller).__name__}: its online step (the NLP and its "
-            "soft-constraint/robustness logic) has no C generator in ampc")
+        from ampc.control.export.lipschitz import check_exportable
+
+        check_exportable(controller)
+        return "lipschitz", _LipschitzStep(controller, controller.n_x, controller.n_u,
+                                           controller.name)
     raise ExportError(
         f"cannot export {type(controller).__name__}: only controllers whose online step "
-        "is one QP or NLP (LinearMPC, NonlinearMPC, the tube MPCs) can be exported")
+        "is one QP or NLP (LinearMPC, NonlinearMPC, the tube MPCs, ALMPC/RMPC, "
+        "LipschitzRobustNMPC) can be exported")
 
 
 def export_controller(controller: Any, path: str | Path, *, overwrite: bool = False,
@@ -110,8 +129,11 @@ def export_controller(controller: Any, path: str | Path, *, overwrite: bool = Fa
     Parameters
     ----------
     controller
-        A :class:`~ampc.control.LinearMPC`, :class:`~ampc.control.NonlinearMPC` or tube
-        MPC (:class:`~ampc.control.tube.TubeMPC`).
+        A :class:`~ampc.control.LinearMPC`, :class:`~ampc.control.NonlinearMPC`, tube MPC
+        (:class:`~ampc.control.tube.TubeMPC`; not Algorithm 3.1 with its online LMI),
+        :class:`~ampc.control.ALMPC` / :class:`~ampc.control.RMPC` or
+        :class:`~ampc.control.LipschitzRobustNMPC` (without ``deadline``, ``presolve``
+        or an infeasibility certificate).
     path
         A folder that does not exist yet (or is empty); with ``overwrite=True`` an
         existing folder is replaced.
@@ -149,6 +171,10 @@ def export_controller(controller: Any, path: str | Path, *, overwrite: bool = Fa
             from ampc.control.export.qp import write_qp_step
 
             solver_info = write_qp_step(step, tmp, settings)
+        elif kind == "lipschitz":
+            from ampc.control.export.lipschitz import write_lipschitz_step
+
+            solver_info = write_lipschitz_step(step.controller, tmp)
         else:
             from ampc.control.export.nlp import write_nlp_step
 
@@ -202,7 +228,7 @@ class _Info(ctypes.Structure):
                 ("slack_active", ctypes.c_int)]
 
 
-STATUS_NAMES = {0: "optimal", 1: "suboptimal", 2: "fallback"}
+STATUS_NAMES = {0: "optimal", 1: "suboptimal", 2: "fallback", 3: "no_solve"}
 FALLBACK_NAMES = {0: None, 1: "shifted_previous", 2: "terminal_law", 3: "zero_input"}
 
 

@@ -85,6 +85,7 @@ extern "C" {{
 #define AMPC_OPTIMAL 0
 #define AMPC_SUBOPTIMAL 1
 #define AMPC_FALLBACK 2
+#define AMPC_NO_SOLVE 3 /* no optimisation at this instant (a dual-mode terminal law) */
 
 /* ampc_info.fallback */
 #define AMPC_FALLBACK_NONE 0
@@ -96,7 +97,7 @@ extern "C" {{
 #define AMPC_ERROR_ARGUMENT (-1)
 
 typedef struct {{
-  int status;             /* AMPC_OPTIMAL, AMPC_SUBOPTIMAL or AMPC_FALLBACK */
+  int status;             /* AMPC_OPTIMAL, AMPC_SUBOPTIMAL, AMPC_FALLBACK or AMPC_NO_SOLVE */
   int fallback;           /* AMPC_FALLBACK_* (AMPC_FALLBACK_NONE unless status is FALLBACK) */
   int solver_status;      /* the solver's own status code */
   int iterations;         /* solver iterations */

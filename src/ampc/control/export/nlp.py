@@ -111,10 +111,11 @@ def shift_index(sizes: tuple[tuple[int, int], ...] | None, n: int) -> np.ndarray
 
 
 def _patch_iterations(code: str) -> tuple[str, bool]:
-    """Expose sqpmethod's iteration counter (the generated code keeps it local)."""
+    """Expose sqpmethod's iteration counter (the generated code keeps it local): every
+    generated solver writes its count of the last call into ``ampc_sqp_iterations``."""
     pat = re.compile(r"\n(\s*)casadi_copy\(d_nlp\.z, (\d+), d_nlp\.x\);")
     hits = pat.findall(code)
-    if len(hits) != 1 or "iter_count" not in code:
+    if not hits or "iter_count" not in code:
         return code, False
     code = pat.sub(lambda m: f"\n{m.group(1)}ampc_sqp_iterations = iter_count;"
                    f"\n{m.group(1)}casadi_copy(d_nlp.z, {m.group(2)}, d_nlp.x);", code)
