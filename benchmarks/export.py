@@ -11,7 +11,9 @@ the same run:
 * ``RMPC2`` -- the homothetic tube MPC of Ch.3 with the set-membership estimator;
   Python ``act`` includes its estimator-side work (set intersection, vertices,
   projection), which the C step takes as parameters;
-* ``ALMPC`` -- Alg. 6.1 on the lemniscate (Ch.6), Python on SQP, with dead-zone RLS.
+* ``ALMPC`` -- Alg. 6.1 on the lemniscate (Ch.6), Python on SQP, with dead-zone RLS;
+* ``LipschitzRobustNMPC`` -- Alg. 5.1 on the Ch.5 IBVS model (``N = 4``) from a far
+  start (softened steps with the hard re-solve first), Python on its SQP fast path.
 
 Printed per controller: median and p95 per-step time (ms) of each side, the ratio of the
 medians ``C / Python``, the largest input difference, and the generated code's size
@@ -147,6 +149,28 @@ def main(steps: int = STEPS) -> dict[str, Any]:
     out["ALMPC"] = {**_loop(al, c, np.array([0.2, -0.2, np.pi / 2]), steps, al_advance,
                             estimate=lambda k: rls.estimate,
                             parameters=lambda k, e: almpc_parameters(al, k, e)), **size}
+    import casadi as ca
+
+    from ampc.control.lipschitz_nmpc import LipschitzRobustNMPC, linearise, terminal_ingredients
+    from ampc.models.quadrotor import ibvs_dynamics, ibvs_study
+
+    st = ibvs_study()
+    xr, ur = np.array([*st.s_ref, 0.0, 0.0, 0.0]), np.zeros(4)
+    xs, us = ca.SX.sym("x", 7), ca.SX.sym("u", 4)
+    f = ca.Function("f", [xs, us], [ibvs_dynamics(xs, us, st.desired_depth)])
+    Qi, Ri = np.diag(st.Q), np.diag(st.R)
+    ti = terminal_ingredients(*linearise(f, xr, ur), Qi, Ri, kappa=0.1)
+    xm, um = np.array(st.x_max), np.array(st.u_max)
+    lip = LipschitzRobustNMPC(
+        f, x_r=xr, u_r=ur, x_bounds=(-xm, xm), u_bounds=(-um, um), Q=Qi, R=Ri, P=ti.P,
+        K=ti.K, epsilon=st.epsilon, L=st.lipschitz, omega_bar=st.omega_bar,
+        delta=st.delta, horizon_steps=4)
+    c, size = _export(lip, root, "lipschitz")
+    rng3 = np.random.default_rng(3)
+    out["LipschitzRobustNMPC"] = {**_loop(
+        lip, c, np.array([0.881, 0.764, 3.0, 0.174, 0.0, 0.0, 0.0]), steps,
+        lambda x, u, k: np.asarray(lip.F(x, u[0])[0]).ravel()
+        + rng3.uniform(-1e-3, 1e-3, 7)), **size}
     return out
 
 
