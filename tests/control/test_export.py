@@ -182,6 +182,50 @@ def test_linear_mpc_fallback_matches_python(linear_export):
     np.testing.assert_allclose(u_c, a.inputs[0], atol=1e-12, rtol=0)
 
 
+DRIVER_C = r"""
+#include <stdio.h>
+#include "ampc.h"
+
+int main(void) {
+  double x[AMPC_N_STATE] = {8.0, 8.0}, u[AMPC_N_INPUT];
+  ampc_info info;
+  int k;
+  ampc_reset();
+  for (k = 0; k < 3; ++k) {
+    if (ampc_step(x, NULL, u, &info) != 0) return 1;
+    printf("%.17g %d %d\n", u[0], info.status, info.fallback);
+    x[0] = 0.5 * x[0];
+    x[1] = 0.5 * x[1];
+  }
+  return 0;
+}
+"""
+
+
+@needs_cc
+def test_static_library_links_into_a_c_program(linear_export):
+    """The documented call from C: a program linked with libampc.a, as ampc.h shows."""
+    res, _ = linear_export
+    folder = res.path
+    (folder / "driver.c").write_text(DRIVER_C)
+    cc = "cc" if shutil.which("cc") else "gcc"
+    exe = folder / "driver"
+    subprocess.run([cc, "-std=c99", "-Wall", "-Werror", "-I", str(folder), "-o", str(exe),
+                    str(folder / "driver.c"), str(folder / "libampc.a"), "-lm"],
+                   check=True, capture_output=True)
+    lines = subprocess.run([str(exe)], check=True, capture_output=True,
+                           text=True).stdout.split("\n")
+    c = CompiledStep(res.path)
+    c.reset()
+    x = np.array([8.0, 8.0])
+    for line in lines[:3]:
+        u_txt, status, fallback = line.split()
+        u_ct, info = c.step(x)
+        assert float(u_txt) == u_ct[0]  # the same code, statically linked: bit-identical
+        assert (int(status), int(fallback)) == (0, 0)
+        x = 0.5 * x
+
+
 @needs_cc
 def test_invalid_state_is_refused(linear_export):
     res, _ = linear_export
