@@ -15,10 +15,12 @@ the same run:
 * ``LipschitzRobustNMPC`` -- Alg. 5.1 on the Ch.5 IBVS model (``N = 4``) from a far
   start (softened steps with the hard re-solve first), Python on its SQP fast path.
 
-Printed per controller: median and p95 per-step time (ms) of each side, the ratio of the
-medians ``C / Python``, the largest input difference, and the generated code's size
+Printed per controller: median and p95 per-step wall time (ms) of each side, the ratio
+of the medians ``C / Python``, the same for the process CPU time (less sensitive to other
+jobs on a shared machine), the largest input difference, and the generated code's size
 (C sources and headers, and the built ``libampc.so``). The last line printed is one JSON
-object with ``ratio_c_vs_python`` per controller.
+object with ``ratio_c_vs_python`` (wall medians) and ``ratio_c_vs_python_cpu`` per
+controller.
 
 Run: ``.venv/bin/python benchmarks/export.py [steps]`` (needs make and a C compiler).
 """
@@ -57,22 +59,28 @@ def _loop(ctrl: Any, c: CompiledStep, x0: np.ndarray, steps: int,
     x = np.asarray(x0, dtype=float).copy()
     ctrl.reset(x)
     c.reset()
-    t_py, t_c, diff = [], [], 0.0
+    t_py, t_c, cpu_py, cpu_c, diff = [], [], [], [], 0.0
+    wall, cpu = time.perf_counter, time.process_time
     for k in range(steps):
         e = estimate(k)
-        t0 = time.perf_counter()
+        t0, c0 = wall(), cpu()
         a = ctrl.act(x, k, e)
-        t1 = time.perf_counter()
+        t1, c1 = wall(), cpu()
         p = parameters(k, e)
-        t2 = time.perf_counter()
+        t2, c2 = wall(), cpu()
         u, _ = c.step(x, p)
-        t3 = time.perf_counter()
+        t3, c3 = wall(), cpu()
         t_py.append(t1 - t0)
         t_c.append(t3 - t2)
+        cpu_py.append(c1 - c0)
+        cpu_c.append(c3 - c2)
         diff = max(diff, float(np.max(np.abs(u - a.inputs[0]))))
         x = advance(x, a.inputs, k)
     py, cc = _stats(t_py), _stats(t_c)
+    py_cpu, c_cpu = _stats(cpu_py), _stats(cpu_c)
     return {"python": py, "c": cc, "ratio_c_vs_python": cc["median_ms"] / py["median_ms"],
+            "python_cpu": py_cpu, "c_cpu": c_cpu,
+            "ratio_c_vs_python_cpu": c_cpu["median_ms"] / max(py_cpu["median_ms"], 1e-9),
             "max_input_difference": diff}
 
 
@@ -182,8 +190,12 @@ if __name__ == "__main__":
     for name, r in res.items():
         print(f"  {name:20s} python median {r['python']['median_ms']:8.3f} ms "
               f"p95 {r['python']['p95_ms']:8.3f} | C median {r['c']['median_ms']:8.3f} ms "
-              f"p95 {r['c']['p95_ms']:8.3f} | ratio {r['ratio_c_vs_python']:.3f} | "
+              f"p95 {r['c']['p95_ms']:8.3f} | ratio {r['ratio_c_vs_python']:.3f} | CPU median "
+              f"{r['python_cpu']['median_ms']:.3f} / {r['c_cpu']['median_ms']:.3f} ms, ratio "
+              f"{r['ratio_c_vs_python_cpu']:.3f} | "
               f"max |du| {r['max_input_difference']:.1e} | sources "
               f"{r['source_bytes'] / 1024:.0f} KiB, libampc.so {r['library_bytes'] / 1024:.0f} KiB")
-    print(json.dumps({"ratio_c_vs_python": {k: r["ratio_c_vs_python"] for k, r in res.items()},
-                      "controllers": res}))
+    print(json.dumps({
+        "ratio_c_vs_python": {k: r["ratio_c_vs_python"] for k, r in res.items()},
+        "ratio_c_vs_python_cpu": {k: r["ratio_c_vs_python_cpu"] for k, r in res.items()},
+        "controllers": res}))
