@@ -7,7 +7,8 @@ from pathlib import Path
 
 from ampc import cli
 
-EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "mass_spring_damper.yaml"
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
+EXAMPLE = EXAMPLES / "mass_spring_damper.yaml"
 
 
 def test_export_writes_the_sources_of_a_config_controller(tmp_path, capsys):
@@ -36,3 +37,11 @@ def test_export_refusals_are_one_line_and_write_nothing(tmp_path, capsys):
     rc = cli.main(["export", "--config", str(EXAMPLE), "--controller", "elastic (robust)",
                    "--out", str(tmp_path / "full")])
     assert rc == 2 and "not an empty folder" in capsys.readouterr().err
+
+
+def test_export_of_the_self_triggered_min_max_mpc_names_the_scheduler(tmp_path, capsys):
+    rc = cli.main(["export", "--config", str(EXAMPLES / "pendulum_drift.yaml"),
+                   "--controller", "ST-AMPC (adaptive)", "--out", str(tmp_path / "st")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "scheduler" in err[0], err
+    assert not (tmp_path / "st").exists()

@@ -91,6 +91,7 @@ def _plan(controller: Any) -> tuple[str, Any]:
     """``("qp", QPStep)`` or ``("nlp", NLPStep)`` for ``controller``, or ExportError."""
     from ampc.control.almpc import ALMPC
     from ampc.control.lipschitz_nmpc import LipschitzRobustNMPC
+    from ampc.control.minmax import SelfTriggeredMinMaxMPC
     from ampc.control.nominal import LinearMPC, NonlinearMPC
     from ampc.control.tube.controllers import TubeMPC
 
@@ -116,6 +117,10 @@ def _plan(controller: Any) -> tuple[str, Any]:
         check_exportable(controller)
         return "lipschitz", _LipschitzStep(controller, controller.n_x, controller.n_u,
                                            controller.name)
+    if isinstance(controller, SelfTriggeredMinMaxMPC):
+        raise ExportError(
+            f"cannot export {controller.name}: the self-triggering scheduler (4.7) chooses "
+            "among several scenario min-max NLPs online, and that choice has no C generator")
     raise ExportError(
         f"cannot export {type(controller).__name__}: only controllers whose online step "
         "is one QP or NLP (LinearMPC, NonlinearMPC, the tube MPCs, ALMPC/RMPC, "
