@@ -16,7 +16,6 @@ fallback when the solve is not usable.
 
 from __future__ import annotations
 
-import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -214,9 +213,8 @@ def write_qp_step(step: QPStep, path: Path, settings: dict[str, Any] | None = No
     solver.setup(qp.P, qp.q, qp.A, _clip_inf(qp.l), _clip_inf(qp.u), verbose=False,
                  **osqp_settings)
     osqp_dir = path / "osqp"
-    with open(os.devnull, "w") as sink, _redirect_stdout(sink):
-        solver.codegen(str(osqp_dir), parameters="matrices" if matrices else "vectors",
-                       prefix="ampc_", extension_name=None, force_rewrite=True)
+    solver.codegen(str(osqp_dir), parameters="matrices" if matrices else "vectors",
+                   prefix="ampc_", extension_name=None, force_rewrite=True)
     for leftover in ("emosqp.c", "Makefile"):  # OSQP's demo program and its own build
         (osqp_dir / leftover).unlink(missing_ok=True)
 
@@ -268,24 +266,6 @@ def write_qp_step(step: QPStep, path: Path, settings: dict[str, Any] | None = No
         srcs, "-I. -Iosqp -Iosqp/inc/public -Iosqp/inc/private"))
     return {"solver": "osqp", "matrix_updates": matrices, "n_z": qp.n, "n_con": qp.m,
             "osqp_settings": osqp_settings}
-
-
-class _redirect_stdout:
-    """Silence the C library's own prints (OSQP's codegen writes progress to fd 1)."""
-
-    def __init__(self, sink: Any) -> None:
-        self.sink = sink
-
-    def __enter__(self) -> None:
-        import sys
-
-        sys.stdout.flush()
-        self.saved = os.dup(1)
-        os.dup2(self.sink.fileno(), 1)
-
-    def __exit__(self, *exc: Any) -> None:
-        os.dup2(self.saved, 1)
-        os.close(self.saved)
 
 
 def _data_header(defines: dict[str, int]) -> str:
