@@ -34,8 +34,11 @@ Exit codes (:data:`EXIT_CODES`): 0 success with a clean audit; 1 an experiment o
 failed; 2 a usage error (unknown experiment, bad option or parameter value, unwritable
 folder, a folder or database of something else); 3 the runs finished and their results
 are written, but the guarantee audit is not clean (constraint violations, solver
-failures, the true parameter outside the estimated set, a set that grew); 130
-interrupted. User errors are one line ``ampc: error: ...`` on stderr, never a traceback
+failures, the true parameter outside the estimated set, a set that grew); 4 the runs
+finished and are written, but a run broke a premise of the guarantee (the true parameter
+outside the prior set, a disturbance outside the declared set, a parameter drifting
+faster than its rate bound), so its results are without a guarantee (3 wins when both
+apply); 130 interrupted. User errors are one line ``ampc: error: ...`` on stderr, never a traceback
 (``--debug`` shows tracebacks of failures). ``ampc`` (console script) and
 ``python -m ampc`` both call :func:`main`.
 """
@@ -52,11 +55,12 @@ from pathlib import Path
 
 from ampc import __version__
 
-__all__ = ["EXIT_AUDIT", "EXIT_CODES", "build_parser", "main"]
+__all__ = ["EXIT_AUDIT", "EXIT_CODES", "EXIT_NO_GUARANTEE", "build_parser", "main"]
 
 _DEFAULT_OUT = "results"
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_AUDIT, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+EXIT_NO_GUARANTEE = 4
 #: What each exit code of ``ampc`` means.
 EXIT_CODES: dict[int, str] = {
     EXIT_OK: "success, guarantee audit clean",
@@ -64,6 +68,9 @@ EXIT_CODES: dict[int, str] = {
     EXIT_USAGE: "usage error (bad option or parameter value, unknown experiment, "
     "unwritable or foreign folder); nothing written",
     EXIT_AUDIT: "finished and written, but the guarantee audit is not clean",
+    EXIT_NO_GUARANTEE: "finished and written, but a run broke a premise of the guarantee "
+    "(true parameter outside the prior set, disturbance outside its set, rate bound "
+    "exceeded): without a guarantee",
     EXIT_INTERRUPTED: "interrupted (Ctrl-C); finished results are kept",
 }
 
@@ -146,7 +153,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="run one experiment",
         description="Run one experiment and write DIR/NAME/ (summary.json, trajectories.npz, "
         "figures); print its metrics and guarantee audit. Exit code 3 when the audit is not "
-        "clean (results are still written). 'ampc run NAME --help' lists NAME's "
+        "clean, 4 when a run broke a premise of the guarantee (results are still written). "
+        "'ampc run NAME --help' lists NAME's "
         "parameters.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -165,7 +173,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="run every experiment and write the report",
         description="Run every registered experiment, then write DIR/report.md. A failing "
         "experiment is reported and the others still run (exit code 1; 3 when all finished "
-        "but an audit is not clean).",
+        "but an audit is not clean; 4 when a run broke a premise of the guarantee).",
     )
     _add_common(reproduce, f"results folder (default {_DEFAULT_OUT}/)")
 
@@ -176,7 +184,8 @@ def build_parser() -> argparse.ArgumentParser:
         "run is recorded in DIR/campaign.sqlite, statistics of runs 0..N-1 in "
         "DIR/campaign.json. Running again into the same folder resumes (recorded runs are "
         "skipped; --retry-failed runs the failed ones again). Exit code 1 when a run "
-        "failed, 3 when the audit totals are not clean.",
+        "failed, 3 when the audit totals are not clean, 4 when a run broke a premise of the "
+        "guarantee.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     campaign.add_argument("name", metavar="NAME", nargs="?", default=None,
@@ -314,15 +323,21 @@ def _one_line(exc: BaseException) -> str:
 
 
 def _audit_verdict(audit: typing.Mapping[str, typing.Mapping[str, typing.Any]], what: str) -> int:
-    """Print whether ``audit`` is clean; the exit code (0 or :data:`EXIT_AUDIT`)."""
-    from ampc.experiments.results import audit_problems
+    """Print whether ``audit`` is clean and its premises held; the exit code (0,
+    :data:`EXIT_AUDIT`, or :data:`EXIT_NO_GUARANTEE`)."""
+    from ampc.experiments.results import audit_problems, premise_problems
 
     problems = audit_problems(audit)
-    if not problems:
-        return EXIT_OK
-    print(f"ampc: audit not clean ({what}): {'; '.join(problems)} "
-          f"(exit code {EXIT_AUDIT})", file=sys.stderr)
-    return EXIT_AUDIT
+    broken = premise_problems(audit)
+    code = EXIT_AUDIT if problems else EXIT_NO_GUARANTEE if broken else EXIT_OK
+    if broken:
+        print(f"ampc: without a guarantee ({what}): the premises did not hold: "
+              f"{'; '.join(broken)}" + ("" if problems else f" (exit code {code})"),
+              file=sys.stderr)
+    if problems:
+        print(f"ampc: audit not clean ({what}): {'; '.join(problems)} "
+              f"(exit code {EXIT_AUDIT})", file=sys.stderr)
+    return code
 
 
 def _name_or_config(args: argparse.Namespace, command: str) -> None:
@@ -466,7 +481,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
     from ampc.experiments import registry
     from ampc.experiments.report import write_report
-    from ampc.experiments.results import audit_problems, load_summary
+    from ampc.experiments.results import audit_problems, load_summary, premise_problems
 
     out = _OutputFolder(args.out or _DEFAULT_OUT)
     names = registry.names()
@@ -500,6 +515,11 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         print(f"ampc: audit not clean in {', '.join(unclean)} (see {report}; exit code "
               f"{EXIT_AUDIT})", file=sys.stderr)
         return EXIT_AUDIT
+    broken = [s["experiment"] for s in summaries if premise_problems(s["audit"])]
+    if broken:
+        print(f"ampc: without a guarantee in {', '.join(broken)}: a premise did not hold "
+              f"(see {report}; exit code {EXIT_NO_GUARANTEE})", file=sys.stderr)
+        return EXIT_NO_GUARANTEE
     return EXIT_OK
 
 

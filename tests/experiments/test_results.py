@@ -63,7 +63,8 @@ def test_run_folder_has_exactly_the_summary_keys_and_files(tmp_path: Path) -> No
     assert set(summary["metrics"]["P"]) == {"J", "seed", "a"}
     assert summary["audit"] == {
         "P": {"constraint_violations": 0, "solver_failures": 0, "estimator_excluded_truth": 0,
-        "slack_steps": 0, "set_growth_steps": 0}
+        "slack_steps": 0, "set_growth_steps": 0, "parameter_outside_prior": None,
+        "disturbance_outside_set": None, "parameter_rate_exceeded": None}
     }
     assert set(summary["timing"]["P"]) == {"median_ms", "p95_ms", "max_ms"}
     assert summary["timing"]["P"]["median_ms"] <= summary["timing"]["P"]["max_ms"]
@@ -269,8 +270,9 @@ def test_summary_keeps_every_audit_count_and_none_for_not_checked(tmp_path: Path
     counts = audit_counts(output)["P"]
     assert counts == {"constraint_violations": None, "solver_failures": 0,
                       "estimator_excluded_truth": 0, "slack_steps": 2, "set_growth_steps": 1,
-                      "extra_count": 4}
-    assert all(type(v) is int for k, v in counts.items() if k != "constraint_violations")
+                      "parameter_outside_prior": None, "disturbance_outside_set": None,
+                      "parameter_rate_exceeded": None, "extra_count": 4}
+    assert all(type(v) is int for v in counts.values() if v is not None)
     assert audit_problems({"P": counts}) == ["P: 1 set growth steps"]  # slack is not a problem
 
 

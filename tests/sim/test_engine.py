@@ -10,6 +10,7 @@ from ampc.estimation import Estimator, ParameterEstimate
 from ampc.models import Plant
 from ampc.sim import ConstraintSpec, simulate
 from ampc.sim.engine import count_constraint_violations
+from ampc.sim.result import PREMISE_KEYS
 
 
 class Box:
@@ -201,10 +202,12 @@ def test_without_constraints_the_constraint_audit_is_not_checked_rather_than_zer
     assert count_constraint_violations(res.state, res.input, None) is None
     assert res.audit.clean  # nothing checked failed; "not checked" is reported as such
     counts = res.audit.as_dict()
-    # no estimator either: its containment check is "not checked" too, the rest counted
+    # no estimator and no premises either: those checks are "not checked" too, the rest
+    # counted
     assert counts["estimator_excluded_truth"] is None
+    assert all(counts[k] is None for k in PREMISE_KEYS)
     assert all(isinstance(counts[k], int) for k in counts
-               if k not in ("constraint_violations", "estimator_excluded_truth"))
+               if k not in ("constraint_violations", "estimator_excluded_truth", *PREMISE_KEYS))
     checked = simulate(ScalarPlant(a=1.0), Gain(g=2.0), [1.0], 4,
                        constraints=ConstraintSpec(input=Box([-1.5], [1.5])))
     assert checked.audit.constraint_violations == 4 and not checked.audit.clean

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from ampc._validation import read_only
+from ampc.models.base import Premises
 from ampc.sets import Ellipsoid, Polytope, Zonotope
 
 __all__ = ["Estimator", "ParameterEstimate"]
@@ -101,6 +102,17 @@ class Estimator(abc.ABC):
     #: instant at which it grew. False for sets that may grow (drifting parameters).
     set_monotone: bool = False
 
+    @property
+    def premises(self) -> Premises | None:
+        """The assumptions the estimator's guarantee (the true parameter in its set)
+        rests on: its prior set, disturbance set and rate bound.
+
+        :func:`ampc.sim.simulate` checks the true system against them (the audit's
+        ``parameter_outside_prior``, ``disturbance_outside_set``,
+        ``parameter_rate_exceeded``). ``None`` (the default): none declared.
+        """
+        return None
+
     @abc.abstractmethod
     def reset(self) -> None:
         """Return to the prior (initial estimate and initial set)."""
@@ -121,8 +133,10 @@ class Estimator(abc.ABC):
         Raises
         ------
         ampc.errors.EmptySetError
-            When the estimated set becomes empty, which means an assumption of the
-            estimator (disturbance bound, parameter drift bound) was violated.
+            When the data are inconsistent with the estimator's assumptions
+            (:attr:`premises`: prior set, disturbance bound, parameter drift bound), at
+            the first update where that is detectable: the estimated set became empty
+            (or, for estimators that can tell, the point estimate left its own set).
         """
 
     @property

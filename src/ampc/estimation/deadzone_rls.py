@@ -73,6 +73,7 @@ import numpy as np
 from ampc._validation import as_matrix, as_scalar, as_spd, as_vector, read_only
 from ampc.errors import EmptySetError
 from ampc.estimation.base import Estimator, ParameterEstimate
+from ampc.models.base import Premises
 from ampc.sets import Ellipsoid, Polytope
 
 __all__ = [
@@ -428,6 +429,21 @@ class DeadZoneRLS(Estimator):
         h, g = self.regressor(x_prev, u[-1], x)
         self.state = deadzone_rls_step(self.state, h, g, self.noise_bound)
         self.n_updates += 1
+
+    @property
+    def premises(self) -> Premises | None:
+        """``theta* in R(0)``, the prior set (the noise bound is on the regression's
+        residual, whose coordinates only the regressor knows: declare the plant's
+        disturbance set to :func:`ampc.sim.simulate` instead)."""
+        prior = self._prior_set()
+        return None if prior is None else Premises(parameter_set=prior)
+
+    def _prior_set(self) -> Any:
+        st = self._prior
+        hw = st.half_widths
+        if st.n == 1:
+            return Polytope.box(st.theta_hat - hw, st.theta_hat + hw)
+        return _ellipsoid(st)
 
     @property
     def theta_hat(self) -> np.ndarray:

@@ -48,6 +48,7 @@ from ampc._validation import as_matrix, as_scalar, as_spd, as_vector
 from ampc.errors import EmptySetError
 from ampc.estimation.base import Estimator, ParameterEstimate
 from ampc.estimation.polytopic import support_lp
+from ampc.models.base import Premises
 from ampc.sets import Ellipsoid, Polytope
 from ampc.sets.ellipsoid import default_directions
 
@@ -288,6 +289,15 @@ class FilteredRLSEstimator(Estimator):
         self.x_tilde = xk - x_hat
         if self._rls_step():  # a frozen step keeps the same estimate object
             self._estimate = self._make_estimate()
+
+    @property
+    def premises(self) -> Premises:
+        """``theta* in Theta_0`` and the disturbance in ``disturbance_set``; without one,
+        no disturbance at all (Lemma 3.1 assumes ``x+ = A(theta*) x + B(theta*) u``)."""
+        W = self.disturbance_set
+        if W is None:
+            W = Polytope.box(np.zeros(self.n_x), np.zeros(self.n_x))
+        return Premises(parameter_set=self.theta_set, disturbance_set=W)
 
     @property
     def estimate(self) -> ParameterEstimate:

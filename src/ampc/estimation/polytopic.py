@@ -43,6 +43,7 @@ import numpy as np
 from ampc._validation import as_matrix, as_scalar, as_vector
 from ampc.errors import EmptySetError
 from ampc.estimation.base import Estimator, ParameterEstimate
+from ampc.models.base import Premises
 from ampc.sets import Ellipsoid, Polytope
 from ampc.sets.lp import lp_max
 
@@ -310,6 +311,14 @@ class PolytopicSetMembership(Estimator):
             prior=self.theta_set, directions=self._directions,
         )
         self._estimate = self._make_estimate()
+
+    @property
+    def premises(self) -> Premises:
+        """``theta_k in Theta_0``, every disturbance in ``W`` and, with a drift,
+        ``||theta_{k+1} - theta_k||_inf <= drift`` (the box of (2.17))."""
+        return Premises(parameter_set=self.theta_set, disturbance_set=self.disturbance_set,
+                        parameter_rate=self.drift if self.drift > 0 else None,
+                        rate_norm=float("inf"))
 
     @property
     def estimate(self) -> ParameterEstimate:

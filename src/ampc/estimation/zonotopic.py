@@ -55,6 +55,7 @@ from scipy.optimize import linprog
 from ampc._validation import as_int, as_matrix, as_scalar, as_vector
 from ampc.errors import EmptySetError
 from ampc.estimation.base import Estimator, ParameterEstimate
+from ampc.models.base import Premises
 from ampc.sets import Polytope, Zonotope
 from ampc.sets.reachability import ZonotopicReachability, polytope_as_zonotope_intersection
 
@@ -143,7 +144,8 @@ class ZonotopicSetMembership(Estimator):
     V
         Known parameter set, a :class:`~ampc.sets.Zonotope` (e.g. ``Zonotope.from_box``).
     D
-        Known disturbance set, a :class:`~ampc.sets.Zonotope`.
+        Known disturbance set, a :class:`~ampc.sets.Zonotope` containing the origin (as
+        the polytopic estimator's ``W``; a known offset belongs in ``f``).
     delta_bar
         Rate bound ``δ̄ >= 0`` of Assumption 4.1.
     order
@@ -185,6 +187,12 @@ class ZonotopicSetMembership(Estimator):
                 raise ValueError(f"{name} must have dimension {dim}, got {Z.dim}")
         if int(system.n_v) < 1:
             raise ValueError("ZonotopicSetMembership needs a system with n_v >= 1")
+        if not bool(np.all(D.contains(np.zeros(D.dim), tol=1e-12))):
+            raise ValueError(
+                "D must contain the origin (Assumption 4.1 bounds ||d_t|| <= d_bar around "
+                f"the disturbance-free model f(0, 0) = 0), got the centre {D.center.tolist()}; "
+                "put a known offset of the disturbance into f instead"
+            )
         self.delta_bar = as_scalar("delta_bar", delta_bar, nonnegative=True)
         if order not in ("sound", "as_printed"):
             raise ValueError(f"order must be 'sound' or 'as_printed', got {order!r}")
@@ -210,6 +218,13 @@ class ZonotopicSetMembership(Estimator):
     def current_set(self) -> Polytope:
         """``V_{t_k}``."""
         return self._set
+
+    @property
+    def premises(self) -> Premises:
+        """Assumption 4.1 as the update uses it: ``v_t ∈ V``, ``d_t ∈ D`` and
+        ``||v_{t+1} - v_t||_inf <= δ̄`` (the box ``δ̄ B`` of (4.4b), (4.5))."""
+        return Premises(parameter_set=self.V, disturbance_set=self.D,
+                        parameter_rate=self.delta_bar, rate_norm=float("inf"))
 
     @property
     def estimate(self) -> ParameterEstimate:

@@ -234,7 +234,7 @@ def _one_run(variant: str, c: str, r: int, steps: int, seed: int,
     from ampc.estimation.zonotopic import ZonotopicSetMembership
     from ampc.models import NonlinearPlant
     from ampc.sets import Polytope
-    from ampc.sim import ConstraintSpec, simulate
+    from ampc.sim import ConstraintSpec, Premises, simulate
     from ampc.sim import metrics as m
     from ampc.sim.uncertainty import DriftingParameter, UniformBox
 
@@ -254,8 +254,11 @@ def _one_run(variant: str, c: str, r: int, steps: int, seed: int,
             ex.system, data["V"].to_polytope(), data["D"].to_polytope(),
             drift=ex.delta_bar)
     t0 = time.perf_counter()
+    # Assumption 4.1, for every controller (the robust ones have no estimator to say it)
+    premises = Premises(parameter_set=data["V"], disturbance_set=data["D"],
+                        parameter_rate=ex.delta_bar)
     res = simulate(plant, ctrl, ex.x0, steps, estimator=est, constraints=cons,
-                   seed=seed + r, progress=progress)
+                   seed=seed + r, progress=progress, premises=premises)
     wall = time.perf_counter() - t0
     n_s = float(m.number_of_solves(res.sampled))
     t_total = float(np.sum(res.solve_time))

@@ -65,7 +65,7 @@ from ampc.models.agv import (
     position_error,
 )
 from ampc.sets.polytope import Polytope
-from ampc.sim import ConstraintSpec, simulate
+from ampc.sim import ConstraintSpec, Premises, UniformBall, simulate
 from ampc.sim.result import SimulationResult
 
 __all__ = [
@@ -234,9 +234,13 @@ def run_controller(
     else:
         ctl, est = RMPC(cfg, ref), None
     box = Polytope.box([-cfg.v_max, -cfg.omega_max], [cfg.v_max, cfg.omega_max])
+    # Assumption 6.1 for both controllers: r* in R0, ||d|| <= d_check with d = [d_x, d_y, 0]
+    premises = Premises(parameter_set=Polytope.box([lo], [hi]),
+                        disturbance_set=UniformBall(DEFAULTS["d_max"], 3))
     res = simulate(
         plant, ctl, np.asarray(DEFAULTS["x0"], dtype=float), int(M), estimator=est,
         constraints=ConstraintSpec(input=box), seed=seed, progress=progress,
+        premises=premises,
     )
     m = closed_loop_metrics(res, ref, r)
     if est is not None:

@@ -303,6 +303,16 @@ def config_schema() -> dict[str, Any]:
                  "disturbance": _set_schema(("box", "zonotope", "disc", "none"),
                                             "W (linear), D (nonlinear), disc (unicycle)")},
                 ("parameter_set",), "uncertainty sets and the true parameter"),
+            "plant": _obj(
+                {"true_parameter": _described(_VEC, "the plant's true parameter, may lie "
+                                              "outside uncertainty.parameter_set (not "
+                                              "affine_nonlinear)"),
+                 "disturbance": _set_schema(("box", "zonotope", "disc", "none"),
+                                            "the plant's disturbance, may exceed "
+                                            "uncertainty.disturbance")},
+                (), "the true system where it departs from the declared uncertainty: a "
+                "test beyond the premises of the guarantee; the audit counts the broken "
+                "premises and the run is reported without a guarantee (exit code 4)"),
             "initial_state": _VEC,
             "cost": _obj({"Q": _described(_MAT, "n_x x n_x, symmetric PSD (default I)"),
                           "R": _described(_MAT, "n_u x n_u, symmetric PD (default I)")},
@@ -631,6 +641,26 @@ def _dimensions(doc: dict) -> tuple[int, int, int]:
     return n, m, p
 
 
+def _check_plant(doc: dict, kind: str, n: int, p: int, allowed: tuple[str, ...]) -> None:
+    """``plant``: the true system where it departs from the declared uncertainty."""
+    plant = doc.get("plant", {})
+    if "true_parameter" in plant:
+        if kind == "affine_nonlinear":
+            raise ConfigError("plant.true_parameter: not for system.kind affine_nonlinear "
+                              "(its parameter drifts inside the box V; use "
+                              "uncertainty.true_parameter for its start)")
+        theta = _vector("plant.true_parameter", plant["true_parameter"], p)
+        if kind == "unicycle" and theta[0] <= 0:
+            raise ConfigError("plant.true_parameter: expected r* > 0")
+    if "disturbance" in plant:
+        dist = plant["disturbance"]
+        if dist["type"] not in allowed:
+            raise ConfigError(f"plant.disturbance.type: expected one of {', '.join(allowed)} "
+                              f"for system.kind {kind}, got {dist['type']!r}")
+        if dist["type"] in ("box", "zonotope"):
+            build_set("plant.disturbance", dist, n)
+
+
 def _check_semantics(doc: dict) -> None:
     kind = doc["system"]["kind"]
     n, m, p = _dimensions(doc)
@@ -664,6 +694,7 @@ def _check_semantics(doc: dict) -> None:
                           f"{', '.join(allowed)} for system.kind {kind}, got {dist['type']!r}")
     if dist["type"] in ("box", "zonotope"):
         build_set("uncertainty.disturbance", dist, n, origin=True)
+    _check_plant(doc, kind, n, p, allowed)
 
     cons = doc.get("constraints", {})
     if kind == "unicycle":

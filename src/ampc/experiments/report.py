@@ -69,7 +69,7 @@ from ampc.experiments.results import (
     atomic_write_text,
     audit_problems,
 )
-from ampc.sim.result import UNCLEAN_KEYS
+from ampc.sim.result import PREMISE_KEYS, UNCLEAN_KEYS, audit_status
 
 __all__ = [
     "FAILURES_FILE",
@@ -242,13 +242,9 @@ def _details_list(details: Mapping[str, Any]) -> BulletList:
 
 
 def _audit_status(counts: Mapping[str, int | None]) -> str:
-    """``unguaranteed`` (assumptions computed to fail), ``unclean``, ``clean``, or
-    ``unchecked`` when none of the guarantee counts was checked."""
-    if counts.get(ASSUMPTIONS_HOLD) == 0:
-        return "unguaranteed"
-    if any(counts.get(key) for key in UNCLEAN_KEYS):
-        return "unclean"
-    return "unchecked" if all(counts.get(k) is None for k in UNCLEAN_KEYS) else "clean"
+    """``unguaranteed`` (premises broken or computed to fail), ``unclean``, ``clean``, or
+    ``unchecked`` (:func:`ampc.sim.result.audit_status`)."""
+    return audit_status(counts)
 
 
 def _audit_table(audit: Mapping[str, Mapping[str, int | None]]) -> Table:
@@ -261,7 +257,8 @@ def _audit_table(audit: Mapping[str, Mapping[str, int | None]]) -> Table:
         row_status.append(_audit_status(counts))
         cell_status.append((None, *(
             "unchecked" if counts.get(k) is None
-            else "unclean" if k in UNCLEAN_KEYS and counts.get(k) else None
+            else "unclean" if k in UNCLEAN_KEYS and counts.get(k)
+            else "unguaranteed" if k in PREMISE_KEYS and counts.get(k) else None
             for k in AUDIT_KEYS)))
     return Table(header, tuple(rows), tuple(row_status), tuple(cell_status))
 
@@ -293,11 +290,16 @@ def _experiment_blocks(
         blocks.append(Paragraph(
             (Strong("Guarantee audit clean"), " (every count that was checked is zero)."),
             status="clean"))
-    unguaranteed = audit_problems(audit, without_guarantee=True)
+    unguaranteed = [c for c, counts in audit.items() if _audit_status(counts) == "unguaranteed"]
     if unguaranteed:
+        counted = audit_problems(audit, without_guarantee=True)
         blocks.append(Paragraph((
-            "Without a guarantee (the assumptions of the theory were computed to fail for "
-            "these, ", Code(f"{ASSUMPTIONS_HOLD} = 0"), f"): {'; '.join(unguaranteed)}.",
+            "Without a guarantee (the premises of the theory did not hold for these: "
+            "broken in the run, counted under ", Code("parameter outside prior"), ", ",
+            Code("disturbance outside set"), ", ", Code("parameter rate exceeded"),
+            ", or computed to fail, ", Code(f"{ASSUMPTIONS_HOLD} = 0"),
+            f"): {', '.join(unguaranteed)}",
+            f"; their counts: {'; '.join(counted)}." if counted else ".",
         ), status="unguaranteed"))
     if experiment is not None:
         blocks += _claim_blocks(experiment, summary)
@@ -369,7 +371,8 @@ def report_blocks(
                      for s in summaries)
         status = tuple(
             "unclean" if audit_problems(s.get("audit") or {}) else
-            "unguaranteed" if audit_problems(s.get("audit") or {}, without_guarantee=True)
+            "unguaranteed" if any(_audit_status(c) == "unguaranteed"
+                                  for c in (s.get("audit") or {}).values())
             else "clean" if s.get("audit") else None
             for s in summaries)
         blocks.append(Table(_cells("Experiment", "Run", "Seed"), rows, status))

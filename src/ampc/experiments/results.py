@@ -47,7 +47,13 @@ import numpy as np
 
 from ampc._files import atomic_write, atomic_write_bytes, atomic_write_text
 from ampc.experiments.registry import Experiment, ExperimentOutput, RunSpec
-from ampc.sim.result import UNCLEAN_KEYS, SimulationResult
+from ampc.sim.result import (
+    ASSUMPTIONS_HOLD,
+    PREMISE_KEYS,
+    UNCLEAN_KEYS,
+    SimulationResult,
+    premises_broken,
+)
 
 __all__ = [
     "ASSUMPTIONS_HOLD",
@@ -64,6 +70,7 @@ __all__ = [
     "build_summary",
     "dumps_strict",
     "load_summary",
+    "premise_problems",
     "timing_stats",
     "to_jsonable",
     "trajectory_arrays",
@@ -93,10 +100,12 @@ AUDIT_KEYS: tuple[str, ...] = (
     "estimator_excluded_truth",
     "slack_steps",
     "set_growth_steps",
+    *PREMISE_KEYS,
 )
-"""The audit counts reported per controller (integers; ``null``: not checked)."""
-ASSUMPTIONS_HOLD = "assumptions_hold"
-"""Audit key (1/0) a study sets where it checked the theory's assumptions for a controller."""
+"""The audit counts reported per controller (integers; ``null``: not checked): the
+guarantee's counts, then the premises checked in the run (:data:`ampc.sim.result.
+PREMISE_KEYS`). ``ASSUMPTIONS_HOLD`` (1/0, :data:`ampc.sim.result.ASSUMPTIONS_HOLD`) is
+added by a study where it computed whether the theory's assumptions hold."""
 #: The array fields of :class:`~ampc.sim.result.SimulationResult` saved per controller.
 _ARRAY_FIELDS: tuple[str, ...] = (
     "time",
@@ -214,20 +223,34 @@ def audit_problems(
     """What breaks a guarantee in an audit: ``["MPC: 3 solver failures", ...]`` (empty: clean).
 
     A count in :data:`ampc.sim.result.UNCLEAN_KEYS` above zero is a problem; ``None``
-    (not checked) and slack steps are not. A controller whose audit records
-    ``ASSUMPTIONS_HOLD = 0`` (the study computed that the theory's assumptions fail for
-    it, e.g. Ch.4 on the printed terminal ingredients) has no guarantee to break: its
-    counts are listed with ``without_guarantee=True`` instead.
+    (not checked) and slack steps are not. A controller without a guarantee
+    (:func:`ampc.sim.result.premises_broken`: the run broke a premise, or the study
+    computed ``ASSUMPTIONS_HOLD = 0``, e.g. Ch.4 on the printed terminal ingredients)
+    has no guarantee to break: its counts (the broken premises first) are listed with
+    ``without_guarantee=True`` instead.
     """
     problems = []
+    keys = (*PREMISE_KEYS, *UNCLEAN_KEYS) if without_guarantee else UNCLEAN_KEYS
     for controller, counts in audit.items():
-        if (counts.get(ASSUMPTIONS_HOLD) == 0) != without_guarantee:
+        if premises_broken(counts) != without_guarantee:
             continue
-        for key in UNCLEAN_KEYS:
+        for key in keys:
             value = counts.get(key)
             if value:
                 problems.append(f"{controller}: {int(value)} {key.replace('_', ' ')}")
     return problems
+
+
+def premise_problems(audit: Mapping[str, Mapping[str, int | None]]) -> list[str]:
+    """The premises the runs broke: ``["MPC: 8 parameter outside prior", ...]``.
+
+    Only the counts checked in the run (:data:`ampc.sim.result.PREMISE_KEYS`), not a
+    study's computed ``ASSUMPTIONS_HOLD = 0`` (a known property of the design it runs on
+    purpose). Empty when every checked premise held.
+    """
+    return [f"{controller}: {int(counts[key])} {key.replace('_', ' ')}"
+            for controller, counts in audit.items()
+            for key in PREMISE_KEYS if counts.get(key)]
 
 
 def build_summary(

@@ -154,17 +154,28 @@ def _linear_constraints(doc: Mapping[str, Any], n: int, m: int
     return X, U, np.vstack(F_rows), np.vstack(G_rows)
 
 
-def _disturbance(doc: Mapping[str, Any], n: int) -> tuple[Any, Any]:
-    """``(set, generator)`` of the additive disturbance (``(None, None)``: none)."""
+def _disturbance(doc: Mapping[str, Any], n: int, *, plant: bool = False) -> tuple[Any, Any]:
+    """``(set, generator)`` of the declared additive disturbance (``(None, None)``: none);
+    with ``plant``, of the plant's own (``plant.disturbance``, default the declared one)."""
     from ampc.sim import UniformBox
 
+    path = "uncertainty.disturbance"
     spec = doc["uncertainty"].get("disturbance", {"type": "none"})
+    if plant and "disturbance" in doc.get("plant", {}):
+        path, spec = "plant.disturbance", doc["plant"]["disturbance"]
     if spec["type"] == "none":
         return None, None
-    S = build_set("uncertainty.disturbance", spec, n)
+    S = build_set(path, spec, n)
     if spec["type"] == "box":
         return S, UniformBox(spec["lower"], spec["upper"])
     return S, _ZonotopeSamples(S)
+
+
+def _zero_set(n: int) -> Any:
+    """``{0}``: the declared disturbance set of a configuration without one."""
+    from ampc.sets import Polytope
+
+    return Polytope.box(np.zeros(n), np.zeros(n))
 
 
 def _weights(doc: Mapping[str, Any], n: int, m: int) -> tuple[np.ndarray, np.ndarray]:
@@ -185,7 +196,7 @@ def _run_linear(doc: Mapping[str, Any], label_suffix: str, spec: RunSpec, steps:
     from ampc.estimation import FilteredRLSEstimator, PolytopicSetMembership
     from ampc.models import LinearParametricPlant, LinearParametricSystem
     from ampc.sets import Ellipsoid, Polytope
-    from ampc.sim import ConstraintSpec, simulate
+    from ampc.sim import ConstraintSpec, Premises, simulate
     from ampc.sim import metrics as mt
 
     s = doc["system"]
@@ -196,8 +207,11 @@ def _run_linear(doc: Mapping[str, Any], label_suffix: str, spec: RunSpec, steps:
     B_list = tuple(_mat(b) for b in s["B"]) if "B" in s else (np.zeros((n, m)),) * p
     system = LinearParametricSystem(A0, A_list, B0, B_list)
     Theta0 = build_set("uncertainty.parameter_set", doc["uncertainty"]["parameter_set"], p)
-    W, w_gen = _disturbance(doc, n)
+    W, _ = _disturbance(doc, n)
+    _, w_gen = _disturbance(doc, n, plant=True)
     W_poly = None if W is None else (W if isinstance(W, Polytope) else W.to_polytope())
+    premises = Premises(parameter_set=Theta0,
+                        disturbance_set=W if W is not None else _zero_set(n))
     X, U, F, G = _linear_constraints(doc, n, m)
     Q, R = _weights(doc, n, m)
     N = int(doc.get("horizon", DEFAULT_HORIZON))
@@ -271,7 +285,7 @@ def _run_linear(doc: Mapping[str, Any], label_suffix: str, spec: RunSpec, steps:
             warnings.simplefilter("ignore", UserWarning)
             res = simulate(plant, ctrl, x0, steps, estimator=estimator,
                            constraints=ConstraintSpec(mixed=(F, G)), seed=spec.seed,
-                           progress=spec.progress, weights=(Q, R))
+                           progress=spec.progress, weights=(Q, R), premises=premises)
         results[label] = res
         metrics[label] = {
             "J": mt.cumulative_quadratic_cost(res.state, res.input, Q, R),
@@ -350,7 +364,7 @@ def _run_affine(doc: Mapping[str, Any], label_suffix: str, spec: RunSpec, steps:
     from ampc.estimation import ZonotopicSetMembership
     from ampc.models import NonlinearPlant
     from ampc.sets import Polytope, Zonotope
-    from ampc.sim import ConstraintSpec, DriftingParameter, simulate
+    from ampc.sim import ConstraintSpec, DriftingParameter, Premises, simulate
     from ampc.sim import metrics as mt
 
     s, unc, cons = doc["system"], doc["uncertainty"], doc["constraints"]
@@ -358,7 +372,8 @@ def _run_affine(doc: Mapping[str, Any], label_suffix: str, spec: RunSpec, steps:
     n, m = system.n_x, system.n_u
     lo, hi = _mat(unc["parameter_set"]["lower"]), _mat(unc["parameter_set"]["upper"])
     V = Zonotope.from_box(lo, hi)
-    D_set, d_gen = _disturbance(doc, n)
+    D_set, _ = _disturbance(doc, n)
+    _, d_gen = _disturbance(doc, n, plant=True)
     if D_set is None:
         D = Zonotope(np.zeros(n))
     elif isinstance(D_set, Polytope):
@@ -400,7 +415,9 @@ def _run_affine(doc: Mapping[str, Any], label_suffix: str, spec: RunSpec, steps:
                                d_gen, dt=dt)
         est = ZonotopicSetMembership(system, V, D, delta) if adaptive else None
         res = simulate(plant, ctrl, x0, steps, estimator=est, constraints=box,
-                       seed=spec.seed, progress=spec.progress, weights=(Q, R))
+                       seed=spec.seed, progress=spec.progress, weights=(Q, R),
+                       premises=Premises(parameter_set=V, disturbance_set=D,
+                                         parameter_rate=delta))
         results[label] = res
         solves = int(mt.number_of_solves(res.sampled))
         metrics[label] = {"J_p": mt.cumulative_quadratic_cost(res.state, res.input, Q, R),
@@ -420,14 +437,20 @@ def _run_unicycle(doc: Mapping[str, Any], label_suffix: str, spec: RunSpec, step
     from ampc.models import AGVPlant, PathReference, trigonometric_path
     from ampc.models.agv import agv_regression, input_error, position_error
     from ampc.sets import Polytope
-    from ampc.sim import ConstraintSpec, simulate
+    from ampc.sim import ConstraintSpec, Premises, UniformBall, simulate
 
     s, unc = doc["system"], doc["uncertainty"]
     lo = float(unc["parameter_set"]["lower"][0])
     hi = float(unc["parameter_set"]["upper"][0])
     dist = unc.get("disturbance", {"type": "none"})
     d_max = float(dist.get("radius", 0.0)) if dist["type"] == "disc" else 0.0
-    kind = dist.get("distribution", "uniform_disc") if dist["type"] == "disc" else "none"
+    true_dist = doc.get("plant", {}).get("disturbance", dist)
+    d_true = float(true_dist.get("radius", 0.0)) if true_dist["type"] == "disc" else 0.0
+    kind = (true_dist.get("distribution", "uniform_disc") if true_dist["type"] == "disc"
+            else "none")
+    # Assumption 6.1: r* in R_0 and ||d|| <= d_check, d = [d_x, d_y, 0]
+    premises = Premises(parameter_set=Polytope.box([lo], [hi]),
+                        disturbance_set=UniformBall(d_max, 3))
     ref = PathReference(trigonometric_path(_mat(s["waypoints"]), float(s["period"])),
                         name=str(doc["name"]))
     offset = _mat(s.get("start_offset", [0.0, 0.0, 0.0]))
@@ -438,7 +461,7 @@ def _run_unicycle(doc: Mapping[str, Any], label_suffix: str, spec: RunSpec, step
         label = c["label"] + label_suffix
         settings = {k: v for k, v in c.items() if k not in ("type", "label", "estimator")}
         cfg = ALMPCConfig(**settings, r_nominal=0.5 * (lo + hi), sigma_max=0.5 * (hi - lo))
-        plant = AGVPlant(r_star, dt=cfg.dt, disturbance_bound=d_max, disturbance=kind)
+        plant = AGVPlant(r_star, dt=cfg.dt, disturbance_bound=d_true, disturbance=kind)
         if c["type"] == "almpc":
             ctrl: Any = ALMPC(cfg, ref, name=label)
             est = DeadZoneRLS(cfg.r_nominal, cfg.sigma_max, d_max,
@@ -449,7 +472,7 @@ def _run_unicycle(doc: Mapping[str, Any], label_suffix: str, spec: RunSpec, step
         input_bounds = [(-cfg.v_max, cfg.v_max), (-cfg.omega_max, cfg.omega_max)]
         res = simulate(plant, ctrl, eta0, steps, estimator=est,
                        constraints=ConstraintSpec(input=box), seed=spec.seed,
-                       progress=spec.progress)
+                       progress=spec.progress, premises=premises)
         results[label] = res
         eta_s = ref.state(np.arange(steps + 1) * res.dt)
         u_s = ref.input(np.arange(steps + 1) * res.dt)
@@ -490,6 +513,8 @@ def run_document(doc: Mapping[str, Any], spec: RunSpec, *, label_suffix: str = "
     kind = doc["system"]["kind"]
     unc = doc["uncertainty"]
     truth = _mat(unc["true_parameter"]) if "true_parameter" in unc else None
+    if "true_parameter" in doc.get("plant", {}):
+        truth = _mat(doc["plant"]["true_parameter"])
     if sample_truth:
         p = len(unc["parameter_set"].get("lower", unc["parameter_set"].get("center", [])))
         if unc["parameter_set"]["type"] == "polytope":

@@ -1,6 +1,7 @@
 """ampc.models: system classes, discretisation and the thesis's example plants.
 
-* :mod:`ampc.models.base` -- the :class:`Plant` interface and the seed rule;
+* :mod:`ampc.models.base` -- the :class:`Plant` interface, the seed rule and the
+  :class:`Premises` a run is audited against;
 * :mod:`ampc.models.linear` -- :class:`LinearParametricSystem` (eq. (3.1)) and
   :class:`LinearParametricPlant`,
   :class:`LinearPlant` (no uncertain parameters);
@@ -30,7 +31,7 @@ from ampc.models.agv import (
     tracking_error,
     trigonometric_path,
 )
-from ampc.models.base import Plant, seed_rule
+from ampc.models.base import Plant, Premises, seed_rule
 from ampc.models.camera import PinholeCamera, image_moments
 from ampc.models.discretisation import as_casadi_function, discretise_euler, discretise_rk4
 from ampc.models.examples import (
@@ -69,6 +70,7 @@ __all__ = [
     "LinearPlant",
     "NonlinearPlant",
     "Plant",
+    "Premises",
     "PathReference",
     "agv_regression",
     "as_casadi_function",

@@ -621,6 +621,10 @@ class AGVPlant(Plant):
         """``[r*]`` (constant)."""
         return np.array([self.r_star])
 
+    def applied_disturbance(self, k: int) -> np.ndarray | None:
+        """``d(k) = [d_x, d_y, 0]`` of the latest :meth:`step` (``None`` before it)."""
+        return None if self.last_disturbance is None else self.last_disturbance.copy()
+
 
 def agv_regression(
     eta_prev: np.ndarray, u_prev: np.ndarray, eta: np.ndarray, dt: float

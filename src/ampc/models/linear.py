@@ -296,6 +296,10 @@ class SequencePlant(Plant):
         """The additive disturbance at step ``k``."""
         return self._disturbances[k]
 
+    def applied_disturbance(self, k: int) -> np.ndarray:
+        """The additive disturbance at step ``k`` (:meth:`disturbance`)."""
+        return self.disturbance(k)
+
 
 class LinearParametricPlant(SequencePlant):
     """True linear plant ``x_{k+1} = A(theta_k) x_k + B(theta_k) u_k + w_k`` (eq. (3.1)).

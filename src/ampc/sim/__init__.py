@@ -4,12 +4,13 @@
 * :mod:`ampc.sim.uncertainty` -- seeded bounded disturbance / parameter generators;
 * :mod:`ampc.sim.metrics` -- the metrics of the thesis's tables;
 * :mod:`ampc.sim.result` -- :class:`SimulationResult`, :class:`Audit`,
-  :class:`ConstraintSpec`.
+  :class:`ConstraintSpec`; :class:`Premises` (from :mod:`ampc.models.base`), the
+  assumptions a run is audited against.
 """
 
 from ampc.sim import metrics, uncertainty
 from ampc.sim.engine import count_constraint_violations, simulate
-from ampc.sim.result import Audit, ConstraintSpec, SimulationResult
+from ampc.sim.result import Audit, ConstraintSpec, Premises, SimulationResult
 from ampc.sim.uncertainty import (
     DriftingParameter,
     UniformBall,
@@ -23,6 +24,7 @@ __all__ = [
     "Audit",
     "ConstraintSpec",
     "DriftingParameter",
+    "Premises",
     "SimulationResult",
     "UniformBall",
     "UniformBox",

@@ -11,7 +11,9 @@ each sampling instant ``k`` it
    at ``steps``;
 
 and logs every step into a :class:`~ampc.sim.result.SimulationResult` with the guarantee
-:class:`~ampc.sim.result.Audit` and the metrics of :mod:`ampc.sim.metrics`.
+:class:`~ampc.sim.result.Audit` and the metrics of :mod:`ampc.sim.metrics`. At every
+plant step it also checks the true system against the declared
+:class:`~ampc.models.base.Premises` (prior parameter set, disturbance set, rate bound).
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ import numpy as np
 from ampc._validation import as_int, as_scalar, as_vector
 from ampc.control.base import ControlAction, Controller, SolveStatus
 from ampc.estimation.base import Estimator
-from ampc.models.base import Plant
+from ampc.models.base import Plant, Premises
 from ampc.sim import metrics as _metrics
 from ampc.sim.result import Audit, ConstraintSpec, SimulationResult
 
@@ -90,6 +92,47 @@ def count_constraint_violations(
     return int(n + _violates(constraints, x[-1], None))
 
 
+class _PremiseCheck:
+    """Counts the plant steps at which the true system broke a declared premise.
+
+    Each count stays ``None`` while nothing was checked (no such premise declared, or
+    the plant reports no true parameter / no disturbance).
+    """
+
+    def __init__(self, premises: Premises) -> None:
+        self.premises = premises
+        self.outside_prior: int | None = None
+        self.outside_disturbance: int | None = None
+        self.rate_exceeded: int | None = None
+        self._previous: np.ndarray | None = None
+
+    @staticmethod
+    def _add(count: int | None, broken: bool) -> int:
+        return (count or 0) + int(broken)
+
+    def step(self, plant: Plant, k: int) -> None:
+        """Check the parameter acting over step ``k`` and the disturbance it added."""
+        p = self.premises
+        if p.parameter_set is not None or p.parameter_rate is not None:
+            truth = plant.true_parameter(k)
+            theta = None if truth is None else np.asarray(truth, dtype=float).ravel()
+            if theta is not None and p.parameter_set is not None:
+                inside = _contains(p.parameter_set, theta, p.tol)
+                self.outside_prior = self._add(self.outside_prior, not inside)
+            if theta is not None and p.parameter_rate is not None and self._previous is not None:
+                change = float(np.linalg.norm(theta - self._previous, ord=p.rate_norm))
+                self.rate_exceeded = self._add(self.rate_exceeded,
+                                               change > p.parameter_rate + p.tol)
+            elif theta is not None and p.parameter_rate is not None:
+                self.rate_exceeded = self.rate_exceeded or 0
+            self._previous = theta
+        if p.disturbance_set is not None:
+            d = plant.applied_disturbance(k)
+            if d is not None:
+                inside = _contains(p.disturbance_set, np.asarray(d, dtype=float).ravel(), p.tol)
+                self.outside_disturbance = self._add(self.outside_disturbance, not inside)
+
+
 def simulate(
     plant: Plant,
     controller: Controller,
@@ -100,6 +143,7 @@ def simulate(
     seed: int | None = None,
     progress: bool = False,
     weights: tuple[np.ndarray, np.ndarray] | None = None,
+    premises: Premises | None = None,
 ) -> SimulationResult:
     """Run one closed loop for ``steps`` plant steps.
 
@@ -129,6 +173,14 @@ def simulate(
     weights
         ``(Q, R)``: when given, the metrics include the cumulative and the average
         quadratic cost (Sec. 3.5) of the run.
+    premises
+        The assumptions the run's guarantee rests on (:class:`~ampc.models.base.Premises`:
+        prior parameter set, disturbance set, rate bound), checked against the true
+        system at every plant step. A premise not given here is taken from the
+        estimator's :attr:`~ampc.estimation.base.Estimator.premises`; one that neither
+        declares is not checked (its audit count is ``None``). A run that breaks one is
+        "without a guarantee" (:attr:`Audit.guaranteed` is False, :attr:`Audit.clean`
+        too).
 
     Returns
     -------
@@ -140,7 +192,7 @@ def simulate(
     Raises
     ------
     TypeError
-        For a plant, controller, estimator or constraints of the wrong type.
+        For a plant, controller, estimator, constraints or premises of the wrong type.
     ValueError
         For invalid ``x0``, ``steps`` or ``plant.dt``, and for a missing ``estimator``
         when the controller declares ``requires_estimate`` (checked before any work).
@@ -169,6 +221,12 @@ def simulate(
     as_int("steps", steps)
     if constraints is not None and not isinstance(constraints, ConstraintSpec):
         raise TypeError("constraints must be an ampc.sim.ConstraintSpec or None")
+    if premises is not None and not isinstance(premises, Premises):
+        raise TypeError("premises must be an ampc.sim.Premises or None")
+    declared = premises if premises is not None else Premises()
+    if estimator is not None:
+        declared = declared.merged(estimator.premises)
+    check = _PremiseCheck(declared)
     steps = int(steps)
     n_x = int(getattr(plant, "n_x", np.asarray(x0).size))
     n_u = int(plant.n_u)
@@ -241,6 +299,7 @@ def simulate(
                 U[k] = row
                 x_next = np.asarray(plant.step(X[k].copy(), row.copy(), k), dtype=float)
                 X[k + 1] = as_vector(f"plant.step(x, u, {k})", x_next.ravel(), n_x)
+                check.step(plant, k)
                 k += 1
                 if bar is not None:
                     bar.update(1)
@@ -276,10 +335,14 @@ def simulate(
         estimator_excluded_truth=excluded if checked else None,
         slack_steps=slack,
         set_growth_steps=growth,
+        parameter_outside_prior=check.outside_prior,
+        disturbance_outside_set=check.outside_disturbance,
+        parameter_rate_exceeded=check.rate_exceeded,
         tolerances={
             "constraint": float(constraints.tol) if constraints is not None else float("nan"),
             "estimator_contains": 1e-9,
             "set_growth_relative": SET_GROWTH_RTOL,
+            "premises": float(declared.tol),
         },
     )
 

@@ -12,7 +12,20 @@ from typing import Any, Protocol
 
 import numpy as np
 
-__all__ = ["UNCLEAN_KEYS", "Audit", "ConstraintSpec", "SimulationResult", "SupportsContains"]
+from ampc.models.base import Premises
+
+__all__ = [
+    "ASSUMPTIONS_HOLD",
+    "PREMISE_KEYS",
+    "UNCLEAN_KEYS",
+    "Audit",
+    "ConstraintSpec",
+    "Premises",
+    "SimulationResult",
+    "SupportsContains",
+    "audit_status",
+    "premises_broken",
+]
 
 #: The audit counts of which any non-zero value breaks a guarantee (an unclean audit).
 #: ``slack_steps`` are not among them: an active exact-penalty slack is designed behaviour.
@@ -23,6 +36,42 @@ UNCLEAN_KEYS: tuple[str, ...] = (
     "set_growth_steps",
 )
 
+#: The audit counts of the guarantee's premises, checked in the run: a non-zero one means
+#: the assumptions the guarantee rests on did not hold, so the run has no guarantee
+#: ("without a guarantee"): its other counts prove nothing either way.
+PREMISE_KEYS: tuple[str, ...] = (
+    "parameter_outside_prior",
+    "disturbance_outside_set",
+    "parameter_rate_exceeded",
+)
+
+#: Audit key (1/0) a study sets where it computed, before the run, whether the theory's
+#: assumptions hold for a controller (e.g. Ch.4 on the printed terminal ingredients).
+ASSUMPTIONS_HOLD = "assumptions_hold"
+
+
+def premises_broken(counts: Mapping[str, Any]) -> bool:
+    """Whether an audit's counts say the guarantee's premises did not hold.
+
+    True when the run counted a broken premise (:data:`PREMISE_KEYS` above zero) or the
+    study computed that the assumptions fail (``ASSUMPTIONS_HOLD = 0``): such a run is
+    "without a guarantee".
+    """
+    return counts.get(ASSUMPTIONS_HOLD) == 0 or any(counts.get(k) for k in PREMISE_KEYS)
+
+
+def audit_status(counts: Mapping[str, Any]) -> str:
+    """The verdict of one controller's audit counts (the one definition of "clean").
+
+    ``"unguaranteed"`` when the premises did not hold (:func:`premises_broken`);
+    otherwise ``"unclean"`` when a count of :data:`UNCLEAN_KEYS` is above zero,
+    ``"unchecked"`` when none of them was checked (all ``None``), else ``"clean"``.
+    """
+    if premises_broken(counts):
+        return "unguaranteed"
+    if any(counts.get(key) for key in UNCLEAN_KEYS):
+        return "unclean"
+    return "unchecked" if all(counts.get(k) is None for k in UNCLEAN_KEYS) else "clean"
 
 class SupportsContains(Protocol):
     """Anything with ``contains(point, tol)`` (all :mod:`ampc.sets` classes)."""
@@ -76,6 +125,17 @@ class Audit:
     set_growth_steps
         Instants at which the estimated set grew although its estimator declares
         ``set_monotone`` (the thesis proves it never grows, e.g. Lemma 6.1).
+    parameter_outside_prior
+        Plant steps at which the true parameter was outside the declared prior set
+        (:attr:`Premises.parameter_set`); ``None`` when not checked (no prior declared,
+        or no true parameter).
+    disturbance_outside_set
+        Plant steps at which the disturbance the plant added was outside the declared
+        set (:attr:`Premises.disturbance_set`); ``None`` when not checked (none
+        declared, or a plant that does not report its disturbance).
+    parameter_rate_exceeded
+        Plant steps ``k`` at which ``||theta_{k+1} - theta_k||`` exceeded the declared
+        rate bound (:attr:`Premises.parameter_rate`); ``None`` when not checked.
     tolerances
         The tolerances used, by name.
     """
@@ -85,24 +145,49 @@ class Audit:
     estimator_excluded_truth: int | None = 0
     slack_steps: int = 0
     set_growth_steps: int = 0
+    parameter_outside_prior: int | None = None
+    disturbance_outside_set: int | None = None
+    parameter_rate_exceeded: int | None = None
     tolerances: Mapping[str, float] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, int | None]:
         """Every count, as it goes into ``summary.json`` (``None``: not checked)."""
-        cv = self.constraint_violations
-        ex = self.estimator_excluded_truth
+
+        def count(value: int | None) -> int | None:
+            return None if value is None else int(value)
+
         return {
-            "constraint_violations": None if cv is None else int(cv),
+            "constraint_violations": count(self.constraint_violations),
             "solver_failures": int(self.solver_failures),
-            "estimator_excluded_truth": None if ex is None else int(ex),
+            "estimator_excluded_truth": count(self.estimator_excluded_truth),
             "slack_steps": int(self.slack_steps),
             "set_growth_steps": int(self.set_growth_steps),
+            **{key: count(getattr(self, key)) for key in PREMISE_KEYS},
         }
 
     @property
+    def assumption_violations(self) -> int | None:
+        """Total of the premise counts (:data:`PREMISE_KEYS`); ``None``: none checked."""
+        counts = [getattr(self, key) for key in PREMISE_KEYS]
+        checked = [int(c) for c in counts if c is not None]
+        return sum(checked) if checked else None
+
+    @property
+    def guaranteed(self) -> bool:
+        """Whether the run has a guarantee: no premise was found broken."""
+        return not premises_broken(self.as_dict())
+
+    @property
+    def status(self) -> str:
+        """``"clean"``, ``"unclean"``, ``"unguaranteed"`` or ``"unchecked"``
+        (:func:`audit_status`)."""
+        return audit_status(self.as_dict())
+
+    @property
     def clean(self) -> bool:
-        """No violation, failure, excluded truth or set growth (slack steps are allowed)."""
-        return not any(self.as_dict()[key] for key in UNCLEAN_KEYS)
+        """The premises held and there was no violation, failure, excluded truth or set
+        growth (slack steps are allowed; a count that was not checked is no violation)."""
+        return self.status in ("clean", "unchecked")
 
 
 @dataclass(frozen=True)
