@@ -10,6 +10,7 @@ __all__ = [
     "AmpcError",
     "ConvergenceError",
     "EmptySetError",
+    "InconsistentDataError",
     "InfeasibleProblemError",
     "UnboundedSetError",
 ]
@@ -21,6 +22,16 @@ class AmpcError(Exception):
 
 class EmptySetError(AmpcError, ValueError):
     """A set is empty where a non-empty one is needed (an estimator's set, an operand)."""
+
+
+class InconsistentDataError(EmptySetError):
+    """An estimator's data contradict its assumptions (the true parameter in the prior
+    set, the disturbance bound, the drift bound): no parameter explains them.
+
+    Raised at the first update at which the estimator can tell (its set became empty, or
+    its point estimate left the set the theory proves it stays in). A subclass of
+    :class:`EmptySetError`, which callers may catch instead.
+    """
 
 
 class UnboundedSetError(AmpcError, ValueError):

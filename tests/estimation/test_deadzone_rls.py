@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ampc.errors import EmptySetError
+from ampc.errors import EmptySetError, InconsistentDataError
 from ampc.estimation import (
     DeadZoneRLS,
     DeadZoneRLSState,
@@ -219,7 +219,7 @@ def test_empty_set_raised_iff_measurement_inconsistent(n, sigma0, dbar, sign_x, 
     offset = edge * (1 + gap) if empty else edge * (1 - 1e-6) * min(gap, 1.0)
     h = g @ state.theta_hat + np.copysign(offset, sign_x if sign_x != 0 else 1.0)
     if empty:
-        with pytest.raises(EmptySetError, match="Assumption 6.1"):
+        with pytest.raises(InconsistentDataError, match="Assumption 6.1"):
             deadzone_rls_step(state, h, g, dbar)
     else:
         new = deadzone_rls_step(state, h, g, dbar)

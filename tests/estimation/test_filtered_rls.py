@@ -176,3 +176,92 @@ def test_theta_star_outside_theta0_is_a_clear_error():
             x_next = s.step(x, u, theta_out)
             est.update(x, u[None, :], x_next)
             x = x_next
+
+
+class _WithoutConsistencyCheck(FilteredRLSEstimator):
+    """The estimator as it would run without the check of theta_hat (the reference)."""
+
+    def _check_consistent(self, theta_new: np.ndarray) -> None:
+        return None
+
+
+def _outside_own_set(est: FilteredRLSEstimator) -> bool:
+    P = est.estimate.set
+    return bool(np.max(P.A @ est.theta_hat - P.b) > 1e-9)
+
+
+@SETTINGS
+@given(random_case(), st.floats(1.2, 4.0))
+def test_inconsistent_data_raise_before_any_wrong_set_is_returned(case, factor):
+    """theta* outside Theta_0 (a ball around theta_hat_0 with Gamma_0 = beta I, so that
+    Theta_bar is the intersection of the Pol(Theta_hat_j)): every update either raises
+    InconsistentDataError or returns a set that holds its own point estimate, and it
+    raises no later than the unchecked estimator's set empties."""
+    from ampc.errors import InconsistentDataError
+
+    s = case["system"]
+    r0 = float(case["rng"].uniform(0.3, 1.5))
+    Theta0 = Ellipsoid.ball(np.zeros(s.n_theta), r0)
+    z = case["rng"].normal(size=s.n_theta)
+    theta_out = factor * r0 * z / np.linalg.norm(z)
+    kw = dict(K_e=case["K_e"], lam=case["lam"], Gamma0=case["beta"])
+    checked = FilteredRLSEstimator(s, Theta0, **kw)
+    reference = _WithoutConsistencyCheck(s, Theta0, **kw)
+    rng = case["rng"]
+    x = rng.normal(size=s.n_x)
+    detected = emptied = None
+    for k in range(1, 41):
+        u = rng.normal(size=s.n_u)
+        xn = s.step(x, u, theta_out)
+        if detected is None:
+            try:
+                checked.update(x, u[None, :], xn)
+                assert not _outside_own_set(checked), k
+            except InconsistentDataError:
+                detected = k
+        try:
+            reference.update(x, u[None, :], xn)
+        except InconsistentDataError:
+            emptied = k
+            break
+        if detected is None:
+            # the check passes exactly while the reference returns the same estimate
+            assert np.allclose(reference.theta_hat, checked.theta_hat)
+        x = np.clip(xn, -5, 5)
+    if emptied is not None:
+        assert detected is not None and detected <= emptied
+
+
+def test_theta_star_outside_theta0_is_found_before_the_set_empties():
+    """On the Sec. 3.5 example with theta* outside Theta_0 the check of theta_hat raises
+    at the first update whose estimate lies outside its own set, several updates before
+    the unchecked set empties (which would return wrong sets until then)."""
+    from ampc.errors import InconsistentDataError
+
+    ex = ch3_linear_example()
+    Theta0 = Ellipsoid.ball(ex.theta_center, ex.theta_radius)
+    theta_out = np.array([1.5, 0.5])
+    checked = FilteredRLSEstimator(ex.system, Theta0, lam=ex.lam, Gamma0=ex.Gamma0)
+    reference = _WithoutConsistencyCheck(ex.system, Theta0, lam=ex.lam, Gamma0=ex.Gamma0)
+    rng = np.random.default_rng(0)
+    x = rng.uniform(-5, 5, 2)
+    first_wrong = detected = emptied = None
+    for k in range(1, 31):
+        u = rng.uniform(-3, 3, 1)
+        xn = ex.system.step(x, u, theta_out)
+        if detected is None:
+            try:
+                checked.update(x, u[None, :], xn)
+            except InconsistentDataError as exc:
+                detected = k
+                assert "theta* is not in Theta_0" in str(exc)
+        try:
+            reference.update(x, u[None, :], xn)
+        except InconsistentDataError:
+            emptied = k
+            break
+        if first_wrong is None and _outside_own_set(reference):
+            first_wrong = k
+        x = xn
+    assert detected is not None and emptied is not None and first_wrong is not None
+    assert detected <= first_wrong < emptied

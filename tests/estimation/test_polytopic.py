@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ampc.errors import EmptySetError
+from ampc.errors import InconsistentDataError
 from ampc.estimation import PolytopicSetMembership, set_membership_update
 from ampc.estimation.polytopic import support_lp
 from ampc.models import LinearParametricSystem, ch3_linear_example
@@ -139,7 +139,8 @@ def test_empty_set_names_assumption():
     est = PolytopicSetMembership(ex.system, Ellipsoid.ball(np.zeros(2), 1.0), W)
     x, u = np.array([5.0, 5.0]), np.array([1.0])
     x_next = ex.system.step(x, u, np.array([3.0, -3.0]))  # theta* far outside Theta_0
-    with pytest.raises(EmptySetError, match="assumption"):
+    # at this first update already: no parameter of Theta_0 explains the measurement
+    with pytest.raises(InconsistentDataError, match="assumption"):
         est.update(x, u[None, :], x_next)
 
 

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ampc.errors import EmptySetError
+from ampc.errors import EmptySetError, InconsistentDataError
 from ampc.estimation.zonotopic import ZonotopicSetMembership, polytope_diameter
 from ampc.models import AffineNonlinearSystem, ch4_nonlinear_example
 from ampc.sets import Polytope, Zonotope
@@ -148,7 +148,7 @@ def test_data_breaking_the_rate_bound_raise_naming_the_assumption(interval: int)
     xn = xs
     for _ in range(interval):
         xn = ex.system.step(xn, [0.0], v_b, [0.0, 0.0])
-    with pytest.raises(EmptySetError, match="rate bound"):
+    with pytest.raises(InconsistentDataError, match="rate bound"):
         est.update(xs, u, xn)
 
 
@@ -157,8 +157,28 @@ def test_disturbance_outside_D_raises() -> None:
     est = ZonotopicSetMembership(
         sys, Zonotope.from_box([0.0], [1.0]), Zonotope.from_box([-0.01], [0.01]), 0.01
     )
-    with pytest.raises(EmptySetError, match="d_t ∈ D"):
+    with pytest.raises(InconsistentDataError, match="d_t ∈ D"):
         est.update([0.0], [[0.0]], [0.5])  # u = 0: x+ - x = d = 0.5
+
+
+def test_disturbance_set_must_contain_the_origin_as_for_the_polytopic_estimator() -> None:
+    """As PolytopicSetMembership refuses a W without the origin, D must contain it."""
+    from ampc.estimation import PolytopicSetMembership
+
+    sys = _uv_system()
+    V = Zonotope.from_box([0.0], [1.0])
+    with pytest.raises(ValueError, match="D must contain the origin"):
+        ZonotopicSetMembership(sys, V, Zonotope.from_box([0.01], [0.02]), 0.01)
+    with pytest.raises(ValueError, match="contain the origin"):
+        PolytopicSetMembership(sys, Polytope.box([0.0], [1.0]), Polytope.box([0.01], [0.02]))
+    ZonotopicSetMembership(sys, V, Zonotope.from_box([0.0], [0.02]), 0.01)  # on its edge
+
+
+def test_premises_are_assumption_4_1() -> None:
+    ex, V, D = _ch4()
+    p = ZonotopicSetMembership(ex.system, V, D, ex.delta_bar).premises
+    assert p.parameter_set is V and p.disturbance_set is D
+    assert p.parameter_rate == ex.delta_bar and p.rate_norm == float("inf")
 
 
 def test_estimate_fields_and_reset() -> None:

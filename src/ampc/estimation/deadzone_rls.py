@@ -71,7 +71,7 @@ from typing import Any
 import numpy as np
 
 from ampc._validation import as_matrix, as_scalar, as_spd, as_vector, read_only
-from ampc.errors import EmptySetError
+from ampc.errors import InconsistentDataError
 from ampc.estimation.base import Estimator, ParameterEstimate
 from ampc.models.base import Premises
 from ampc.sets import Ellipsoid, Polytope
@@ -260,7 +260,7 @@ def deadzone_rls_step(
         )
     G = float(g @ state.psi @ g)
     if not G > 0:
-        raise EmptySetError(
+        raise InconsistentDataError(
             "dead-zone RLS: Assumption 6.1 violated (noise bound): the regressor is zero "
             f"(G = g' psi g = {G:.3g}) but |h_tilde| = {abs(h_tilde):.6g} exceeds "
             f"d_check = {dbar:.6g}, so |d| = |h - g' theta| > d_check for every theta"
@@ -284,7 +284,7 @@ def deadzone_rls_step(
         if s2 + eps_next >= 0:
             s2 = 0.0
         else:
-            raise EmptySetError(
+            raise InconsistentDataError(
                 "dead-zone RLS: Assumption 6.1 violated: the estimated set R(k+1) is empty "
                 f"(sigma_hat^2 = {s2:.6g} < 0 after the update from "
                 f"sigma_hat^2 = {state.sigma_hat_sq:.6g}, beyond the rounding bound "

@@ -45,7 +45,7 @@ from typing import Any
 import numpy as np
 
 from ampc._validation import as_matrix, as_scalar, as_spd, as_vector
-from ampc.errors import EmptySetError
+from ampc.errors import InconsistentDataError
 from ampc.estimation.base import Estimator, ParameterEstimate
 from ampc.estimation.polytopic import support_lp
 from ampc.models.base import Premises
@@ -53,6 +53,10 @@ from ampc.sets import Ellipsoid, Polytope
 from ampc.sets.ellipsoid import default_directions
 
 __all__ = ["FilteredRLSEstimator", "pol_directions"]
+
+#: Relative tolerance of the consistency check of ``theta_hat`` (rounding of the RLS step;
+#: on consistent data the estimate stays inside by 5e-11 or more in a random search).
+_CONSISTENCY_RTOL = 1e-8
 
 
 def pol_directions(theta_set: Polytope | Ellipsoid, n_directions: int | None = None) -> np.ndarray:
@@ -192,6 +196,9 @@ class FilteredRLSEstimator(Estimator):
         self.eta = np.zeros(self.n_x)
         self.x_tilde = np.zeros(self.n_x)
         self.b = self.b0.copy()
+        # the intersection of the Pol(Theta_hat_j) alone (without Pol(Theta_0)): the set
+        # that consistent data keep theta_hat in (_check_consistent)
+        self.b_hat = np.full(self.b0.shape, np.inf)
         self.updates = 0
         # Gamma_bar = Gamma / V is kept instead of Gamma: Gamma_k -> 0 along unexcited
         # directions (forgetting), V_k -> 0 too, their ratio -- the ellipsoid -- does not;
@@ -245,20 +252,50 @@ class FilteredRLSEstimator(Estimator):
         # Gamma_{k+1} = lam Gamma_k + w'w, divided by V_{k+1} = lam V_k
         Gb = self.Gamma_bar + (w.T @ w) / V_new
         Gb = 0.5 * (Gb + Gb.T)
-        self.theta_hat = th_k + np.linalg.solve(Gb, w.T @ (self.x_tilde - self.eta)) / V_new
+        theta_new = th_k + np.linalg.solve(Gb, w.T @ (self.x_tilde - self.eta)) / V_new
+        if self.claims_bound:
+            self._check_consistent(theta_new)
+        self.theta_hat = theta_new
         self.Gamma_bar, self.V = Gb, V_new
         self.updates += 1
         if self.claims_bound:
             h = self._ellipsoid_support(self.directions)
             b = np.minimum(self.b, h)
             if Polytope(self.directions, b).is_empty:
-                raise EmptySetError(
+                raise InconsistentDataError(
                     "FilteredRLSEstimator: Theta_bar_k is empty -- theta* is not in Theta_0 "
                     "or the plant is not x+ = A(theta*) x + B(theta*) u (Lemma 3.1 assumes "
                     "no disturbance)"
                 )
             self.b = b
+            self.b_hat = np.minimum(self.b_hat, h)
         return True
+
+    def _check_consistent(self, theta_new: np.ndarray) -> None:
+        """Refuse ``theta_hat_{k+1}`` outside a set that consistent data keep it in.
+
+        With ``theta* in Theta_hat_0`` and the plant ``x+ = A(theta*) x + B(theta*) u``,
+        the RLS cost of (3.9) is ``Q_k(theta) = lam^k Q_0(theta) + sum_i lam^(k-1-i)
+        ||w_i (theta - theta*)||^2 - C_k`` with ``C_k >= 0``; from ``Q_{k+1}(theta_hat_{k+1})
+        = 0 <= Q_{k+1}(theta*)`` follows ``Q_j(theta_hat_{k+1}) <= lam^j V_0 = V_j`` for every
+        ``j <= k``: the new estimate lies in every earlier ellipsoid ``Theta_hat_j`` of
+        (3.10), hence in the intersection of their ``Pol(.)``. An estimate outside the
+        latest ellipsoid or that intersection proves the data inconsistent, one update
+        or more before the intersection empties.
+        """
+        d = theta_new - self.theta_hat
+        level = float(d @ self.Gamma_bar @ d)  # Q_k(theta_hat_{k+1}) / V_k
+        excess = self.directions @ theta_new - self.b_hat
+        slack = _CONSISTENCY_RTOL * (1.0 + np.abs(self.b_hat))
+        if level > 1.0 + _CONSISTENCY_RTOL or np.any(excess > slack):
+            raise InconsistentDataError(
+                f"FilteredRLSEstimator: at update {self.updates + 1} the estimate "
+                f"theta_hat = {np.round(theta_new, 6).tolist()} left the set that Lemma 3.1 "
+                "keeps it in (the earlier ellipsoids Theta_hat_j of (3.10): level "
+                f"{level:.6g} > 1 or {float(np.max(excess)):.3g} outside their Pol(.)) -- "
+                "theta* is not in Theta_0 or the plant is not x+ = A(theta*) x + B(theta*) u "
+                "(Lemma 3.1 assumes no disturbance)"
+            )
 
     def update(self, x_prev: np.ndarray, inputs: np.ndarray, x: np.ndarray) -> None:
         """One step with ``(x_{k-1}, u_{k-1}, x_k)``.

@@ -41,7 +41,7 @@ from typing import Any
 import numpy as np
 
 from ampc._validation import as_matrix, as_scalar, as_vector
-from ampc.errors import EmptySetError
+from ampc.errors import EmptySetError, InconsistentDataError
 from ampc.estimation.base import Estimator, ParameterEstimate
 from ampc.models.base import Premises
 from ampc.sets import Ellipsoid, Polytope
@@ -158,14 +158,14 @@ def set_membership_update(
     scale = 1.0 + np.abs(b_L) + norms
     zero = norms <= 1e-12 * scale
     if np.any(b_L[zero] < -_ROUND * scale[zero]):
-        raise EmptySetError(
+        raise InconsistentDataError(
             "set-membership update: the measurement is outside f(x,u) (+) W with a zero "
             "regressor -- the disturbance bound W (or the model) is violated"
         )
     A_L, b_L = A_L[~zero], b_L[~zero] + _ROUND * scale[~zero]
     cap = Polytope(np.vstack([previous.A, A_L]), np.concatenate([previous.b, b_L]))
     if cap.is_empty:
-        raise EmptySetError(
+        raise InconsistentDataError(
             "set-membership update: Theta_{k-1} cap L_k is empty -- an assumption is "
             "violated (theta* in Theta_0, the disturbance bound W"
             + (", the drift bound" if drift > 0 else "")

@@ -53,7 +53,7 @@ import numpy as np
 from scipy.optimize import linprog
 
 from ampc._validation import as_int, as_matrix, as_scalar, as_vector
-from ampc.errors import EmptySetError
+from ampc.errors import EmptySetError, InconsistentDataError
 from ampc.estimation.base import Estimator, ParameterEstimate
 from ampc.models.base import Premises
 from ampc.sets import Polytope, Zonotope
@@ -302,7 +302,7 @@ class ZonotopicSetMembership(Estimator):
         d = d + _RESIDUAL_RTOL * (np.abs(d) + np.abs(C) @ np.abs(y) + scale)
         informative = np.linalg.norm(rows, axis=1) > _ZERO_ROW_TOL * scale
         if np.any(d[~informative] < 0.0):
-            raise EmptySetError(
+            raise InconsistentDataError(
                 "ZonotopicSetMembership: the measured state is not reachable for any "
                 "parameter: the data violate d_t ∈ D (Assumption 4.1)"
             )
@@ -334,7 +334,7 @@ class ZonotopicSetMembership(Estimator):
             inter = prior & L
             final_inflation = H * self.delta_bar
         if inter.is_empty:
-            raise EmptySetError(
+            raise InconsistentDataError(
                 "ZonotopicSetMembership: the parameter set became empty: no parameter "
                 "sequence with ||v_{t+1} - v_t|| <= delta_bar "
                 f"(= {self.delta_bar:g}), v_t ∈ V and d_t ∈ D explains the data; "
