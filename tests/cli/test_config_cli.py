@@ -1,5 +1,5 @@
 """``ampc run --config``, ``ampc campaign --config`` and ``ampc config-schema`` as a user
-calls them (subprocesses): output, files and exit codes 0, 1, 2 and 3."""
+calls them (subprocesses): output, files and exit codes 0, 1, 2, 3 and 4."""
 
 from __future__ import annotations
 
@@ -63,6 +63,55 @@ def test_run_config_unclean_audit_exit_3(tmp_path):
     assert "audit not clean (wrong-model)" in done.stderr
     summary = load_summary(tmp_path / "res" / "wrong-model")
     assert summary["audit"]["MPC"]["constraint_violations"] > 0
+
+
+def _premise_case(tmp_path: Path, name: str, plant: dict) -> tuple:
+    doc = json.loads(json.dumps(SMALL))
+    doc["name"] = name
+    doc["uncertainty"]["disturbance"] = {"type": "box", "lower": [-0.001, -0.001],
+                                         "upper": [0.001, 0.001]}
+    doc["plant"] = plant
+    done = _ampc("run", "--config", str(_file(tmp_path, doc)), "--quick", "--out", "res",
+                 cwd=tmp_path)
+    return done, load_summary(tmp_path / "res" / name)
+
+
+def test_run_config_true_parameter_outside_the_prior_exit_4_without_a_guarantee(tmp_path):
+    """The plant's theta* = 1.5 outside Theta_0 = [-1, 1]: the run finishes and is written,
+    but it is reported without a guarantee, in the summary, the reports and exit code 4."""
+    done, summary = _premise_case(tmp_path, "wrong-prior", {"true_parameter": [1.5]})
+    assert done.returncode == 4, done.stderr
+    assert ("ampc: without a guarantee (wrong-prior): the premises did not hold: MPC: 3 "
+            "parameter outside prior (exit code 4)") in done.stderr
+    audit = summary["audit"]["MPC"]
+    assert audit["parameter_outside_prior"] == 3  # every step of the quick run
+    assert audit["disturbance_outside_set"] == 0
+    report = (tmp_path / "res" / "report.md").read_text(encoding="utf-8")
+    assert "Without a guarantee" in report and "MPC: 3 parameter outside prior" in report
+    assert "Guarantee audit clean" not in report
+    page = (tmp_path / "res" / "report.html").read_text(encoding="utf-8")
+    assert '<tr class="unguaranteed"><td>MPC</td>' in page
+
+
+def test_run_config_disturbance_outside_its_set_exit_4_without_a_guarantee(tmp_path):
+    """The plant's disturbance is 100 times the declared W."""
+    box = {"type": "box", "lower": [-0.1, -0.1], "upper": [0.1, 0.1]}
+    done, summary = _premise_case(tmp_path, "big-w", {"disturbance": box})
+    assert done.returncode == 4, done.stderr
+    assert "without a guarantee (big-w)" in done.stderr
+    audit = summary["audit"]["MPC"]
+    assert audit["disturbance_outside_set"] > 0 and audit["parameter_outside_prior"] == 0
+    # the same loop within its premises is clean (run in-process: the CLI's exit 0 on a
+    # clean audit is test_run_config_clean_exit_0)
+    from ampc.experiments.config import validate_config
+    from ampc.experiments.registry import RunSpec
+    from ampc.experiments.user_config import run_document
+
+    doc = json.loads(json.dumps(SMALL))
+    doc["uncertainty"]["disturbance"] = box
+    output = run_document(validate_config(doc).document, RunSpec(seed=0, quick=True))
+    assert output.audit["MPC"]["disturbance_outside_set"] == 0
+    assert output.results["MPC"].audit.clean
 
 
 def test_run_config_failure_exit_1_writes_nothing(tmp_path):

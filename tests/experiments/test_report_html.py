@@ -12,6 +12,8 @@ from html.parser import HTMLParser
 from pathlib import Path
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from ampc.experiments.document import (
     BulletList,
@@ -222,3 +224,93 @@ def test_ampc_reproduce_writes_report_html_beside_report_md(
     assert "report.html" in capsys.readouterr().out
     text = (tmp_path / REPORT_HTML_FILE).read_text(encoding="utf-8")
     assert "<h2>toy-ok</h2>" in text and "data:image/png;base64," in text
+
+
+# ------------------------------------------------------------------- report.md escaping
+
+_MD_HOSTILE = (
+    "R | 9 | 9 | 9 | 9 | 9",
+    "<img src=x onerror=alert(1)>",
+    "[x](javascript:alert(1))",
+    "![i](javascript:alert(1))",
+    "<javascript:alert(1)>",
+    "&lt;b&gt; &#60;script&#62; &amp;",
+    "`code` ``two`` **bold** _it_ ~~del~~ \\| \\",
+    "- item\n# heading\n---\n| a | b |\n|---|---|",
+    "    indented 1. x 2) y",
+    "$\\frac{1}{$",
+)
+_MD_ALPHABET = st.sampled_from(list("|[]()<>`*_~#!&\\-+=.:;$ \n") + list("abcJp019<>"))
+_LABEL = st.one_of(st.sampled_from(_MD_HOSTILE), st.text(_MD_ALPHABET, min_size=1, max_size=40),
+                   st.lists(st.sampled_from(_MD_HOSTILE), min_size=1, max_size=3).map("".join))
+
+
+def _markdown_tokens(text: str) -> list:
+    markdown_it = pytest.importorskip("markdown_it", reason="markdown-it-py (extra 'dev')")
+    # CommonMark with GFM tables and raw HTML recognised (so that any HTML would show)
+    return markdown_it.MarkdownIt("commonmark", {"html": True}).enable("table").parse(text)
+
+
+def _text_of(inline) -> str:
+    return "".join(t.content for t in inline.children or () if t.type in ("text", "code_inline"))
+
+
+@settings(max_examples=60, deadline=None)
+@given(label=_LABEL, message=_LABEL)
+def test_report_md_renders_user_text_as_text(tmp_path_factory, label: str, message: str):
+    """A controller label, metric name and error message of any text cannot change a
+    table's column count, inject an HTML tag or make a link: report.md shows it as text
+    (its line breaks as spaces)."""
+    from ampc.experiments.results import AUDIT_KEYS
+
+    tmp_path = tmp_path_factory.mktemp("md")
+    summary = _summary("fuzz", {label: {"constraint_violations": 0, "solver_failures": 1}})
+    summary["metrics"] = {label: {label: 1.0}}
+    summary["timing"] = {label: {"median_ms": 1.0, "p95_ms": 2.0, "max_ms": 3.0}}
+    text = write_report(tmp_path, [summary], failures={label: message}).read_text("utf-8")
+    tokens = _markdown_tokens(text)
+    assert not [t for t in tokens if t.type == "html_block"]
+    inlines = [t for t in tokens if t.type == "inline"]
+    children = [c for t in inlines for c in t.children or ()]
+    assert not [c for c in children if c.type in ("html_inline", "image")]
+    hrefs = [c.attrs.get("href", "") for c in children if c.type == "link_open"]
+    assert all("reproduction.md" in h and ":" not in h for h in hrefs), hrefs
+    # every row of a table has its header's column count: experiments (3), thesis vs
+    # ours (5), audit (1 + AUDIT_KEYS), timing (4)
+    tables: list[list[int]] = []
+    for t in tokens:
+        if t.type == "table_open":
+            tables.append([])
+        elif t.type == "tr_open":
+            tables[-1].append(0)
+        elif t.type in ("th_open", "td_open"):
+            tables[-1][-1] += 1
+    assert [sorted(set(rows)) for rows in tables] == [[3], [5], [1 + len(AUDIT_KEYS)], [4]]
+    assert [len(rows) for rows in tables] == [2, 2, 2, 2]  # header and the one row
+    shown = re.sub(r"[\r\n]+", " ", label).strip()
+    cells = [_text_of(t) for t in inlines]
+    # the label is shown verbatim: the controller and metric cells, audit, timing
+    assert cells.count(shown) >= 4 if shown else True
+    # no heading or list item other than the report's own
+    assert sum(t.type == "heading_open" for t in tokens) == 3  # title, failures, fuzz
+
+
+def test_report_md_tables_keep_their_columns_for_a_forged_label(tmp_path: Path) -> None:
+    """A label forging five audit columns stays one cell: the real counts stay in
+    their columns."""
+    from ampc.experiments.results import AUDIT_KEYS
+
+    label = "R | 9 | 9 | 9 | 9 | 9"
+    summary = _summary("forged", {label: {"constraint_violations": 0, "solver_failures": 0}})
+    text = write_report(tmp_path, [summary]).read_text("utf-8")
+    tokens = _markdown_tokens(text)
+    rows, cells = [], []
+    for t in tokens:
+        if t.type == "tr_open":
+            cells = []
+        elif t.type == "inline":
+            cells.append(_text_of(t))
+        elif t.type == "tr_close":
+            rows.append(cells)
+    audit_rows = [r for r in rows if len(r) == 1 + len(AUDIT_KEYS)]
+    assert [r[:3] for r in audit_rows[1:]] == [[label, "0", "0"]]  # after the header

@@ -331,7 +331,8 @@ def run(spec: RunSpec) -> ExperimentOutput:
     costs = {n: [] for n in CONTROLLERS}
     runs = []
     campaign_audit = {n: {"constraint_violations": 0, "solver_failures": 0,
-                          "estimator_excluded_truth": 0} for n in CONTROLLERS}
+                          "estimator_excluded_truth": 0, "parameter_outside_prior": 0,
+                          "disturbance_outside_set": 0} for n in CONTROLLERS}
     for i in range(p.campaign_runs):
         r = np.sqrt(rng.uniform())
         a1, a2 = rng.uniform(0, 2 * np.pi, size=2)
@@ -343,12 +344,12 @@ def run(spec: RunSpec) -> ExperimentOutput:
             res = _closed_loop(d, ctrls[n], th, xi0, p.campaign_steps, spec.seed * 1000 + i)
             costs[n].append(m.cumulative_quadratic_cost(res.state, res.input, ex.Q, ex.R))
             for key, val in res.audit.as_dict().items():
-                if key in campaign_audit[n]:
+                if key in campaign_audit[n] and val is not None:
                     campaign_audit[n][key] += int(val)
     C = {n: np.array(v) for n, v in costs.items()}
     prop = pb.design["prop32"]
     metrics: dict[str, dict[str, float]] = {}
-    audit: dict[str, dict[str, int]] = {}
+    audit: dict[str, dict[str, int | None]] = {}
     for n in CONTROLLERS:
         res = results[n]
         if p.campaign_runs:
@@ -370,7 +371,7 @@ def run(spec: RunSpec) -> ExperimentOutput:
             "campaign_win_rate": win if n != "Alg3.1" else float("nan"),
         }
         a = res.audit.as_dict()
-        audit[n] = {k: int(v) for k, v in a.items()}
+        audit[n] = {k: None if v is None else int(v) for k, v in a.items()}
         for k, v in campaign_audit[n].items():
             audit[n][f"campaign_{k}"] = v
     alg_f = regions_f["Alg3.1"]

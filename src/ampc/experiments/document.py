@@ -179,25 +179,102 @@ Block = Heading | Paragraph | BulletList | Table | Figure
 
 # ------------------------------------------------------------------------------ Markdown
 
+#: A link target that names a URL scheme (``https:``, ``javascript:``, ``C:``): never a
+#: live link in either rendering.
+_SCHEME = re.compile(r"^\s*[A-Za-z][A-Za-z0-9+.\-]*:")
 
-def _inline_md(text: Inline) -> str:
+
+_LINE_BREAKS = re.compile(r"[\r\n\x0b\x0c\x1c-\x1e\x85\u2028\u2029]+")
+#: Characters escaped with a backslash wherever they stand in Markdown text: emphasis,
+#: code, links and images, table cells, strikethrough, headings, the escape itself.
+_MD_PUNCTUATION = frozenset("\\`*[]|~#")
+#: Characters written as HTML entities: no raw HTML tag, comment or entity can form.
+_MD_ENTITIES = {"&": "&amp;", "<": "&lt;", ">": "&gt;"}
+#: A block starting with one of these would open a list, a thematic break, a setext
+#: heading or an indented code block.
+_BLOCK_START = re.compile(r"^(?:([-+=])|\d{1,9}([.)]))")
+#: URL characters kept as they are in a link target; every other one is %-encoded.
+_URL_SAFE = frozenset("ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789"
+                      "-._~/#%=&?,;@+")
+
+
+def _one_line(text: object) -> str:
+    """``text`` with every line break a space: an inline piece never ends a block."""
+    return _LINE_BREAKS.sub(" ", str(text))
+
+
+def _escape_md(text: object) -> str:
+    """Plain text as Markdown that renders as exactly that text (no markup forms).
+
+    Backslash-escapes the punctuation of :data:`_MD_PUNCTUATION`, writes ``& < >`` as
+    entities (no HTML passes), and escapes ``_`` unless it stands between two letters or
+    digits (where it cannot open emphasis, e.g. ``J_p``).
+    """
+    t = _one_line(text)
+    out = []
+    for i, c in enumerate(t):
+        if c in _MD_ENTITIES:
+            out.append(_MD_ENTITIES[c])
+        elif c in _MD_PUNCTUATION:
+            out.append("\\" + c)
+        elif c == "_" and not (0 < i < len(t) - 1 and t[i - 1].isalnum() and t[i + 1].isalnum()):
+            out.append("\\_")
+        else:
+            out.append(c)
+    return "".join(out)
+
+
+def _block_md_start(line: str) -> str:
+    """A rendered block line that cannot open a list, a thematic break or a code block."""
+    stripped = line.lstrip(" \t")
+    m = _BLOCK_START.match(stripped)
+    if m is not None:
+        at = m.start(1) if m.group(1) else m.start(2)
+        stripped = f"{stripped[:at]}\\{stripped[at:]}"
+    # leading blanks would indent the block into code: kept as character references
+    return "&#32;" * (len(line) - len(line.lstrip(" \t"))) + stripped
+
+
+def _url_md(href: str) -> str:
+    """A link target %-encoded to the characters that need no Markdown escaping."""
+    return "".join(c if c in _URL_SAFE else "".join(f"%{b:02X}" for b in c.encode("utf-8"))
+                   for c in _one_line(href))
+
+
+def _code_md(text: str, in_table: bool) -> str:
+    """A code span that holds ``text`` verbatim (fenced by more backticks than it has)."""
+    t = _one_line(text)
+    if in_table:  # GFM splits cells at every unescaped pipe, inside code spans too
+        t = t.replace("|", "\\|")
+    runs = [len(r) for r in re.findall(r"`+", t)]
+    fence = "`" * (max(runs, default=0) + 1)
+    pad = " " if t.startswith(("`", " ")) or t.endswith(("`", " ")) else ""
+    return f"{fence}{pad}{t}{pad}{fence}" if t else ""
+
+
+def _inline_md(text: Inline, in_table: bool = False) -> str:
     parts = []
     for piece in text:
         if isinstance(piece, Strong):
-            parts.append(f"**{piece.text}**")
+            inner = _escape_md(piece.text)
+            parts.append(f"**{inner}**" if inner.strip() else inner)
         elif isinstance(piece, Code):
-            parts.append(f"`{piece.text}`")
+            parts.append(_code_md(piece.text, in_table))
         elif isinstance(piece, Link):
-            parts.append(f"[{piece.text}]({piece.href})")
+            if _SCHEME.match(piece.href):
+                # A URL or an absolute path on another drive: text, never a live reference.
+                parts.append(f"{_escape_md(piece.text)} ({_code_md(piece.href, in_table)})")
+            else:
+                parts.append(f"[{_escape_md(piece.text)}]({_url_md(piece.href)})")
         else:
-            parts.append(str(piece))
+            parts.append(_escape_md(piece))
     return "".join(parts)
 
 
 def _list_md(items: BulletList, depth: int = 0) -> list[str]:
     lines = []
     for item in items.items:
-        lines.append(f"{'  ' * depth}- {_inline_md(item.text)}")
+        lines.append(f"{'  ' * depth}- {_block_md_start(_inline_md(item.text))}")
         if item.children is not None:
             lines += _list_md(item.children, depth + 1)
     return lines
@@ -207,16 +284,19 @@ def _block_md(block: Block) -> list[str]:
     if isinstance(block, Heading):
         return [f"{'#' * block.level} {_inline_md(block.text)}"]
     if isinstance(block, Paragraph):
-        return [_inline_md(block.text)]
+        return [_block_md_start(_inline_md(block.text))]
     if isinstance(block, BulletList):
         return _list_md(block)
     if isinstance(block, Table):
-        header = [_inline_md(c) for c in block.header]
+        header = [_inline_md(c, in_table=True) for c in block.header]
         lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
-        lines += ["| " + " | ".join(_inline_md(c) for c in row) + " |" for row in block.rows]
+        lines += ["| " + " | ".join(_inline_md(c, in_table=True) for c in row) + " |"
+                  for row in block.rows]
         return lines
     if isinstance(block, Figure):
-        return [f"![{block.alt}]({block.src})"]
+        if _SCHEME.match(block.src):
+            return [_block_md_start(f"{_escape_md(block.alt)} ({_code_md(block.src, False)})")]
+        return [f"![{_escape_md(block.alt)}]({_url_md(block.src)})"]
     raise TypeError(f"not a report block: {type(block).__name__}")
 
 
@@ -268,7 +348,6 @@ td.note { color: #57606a; }
 
 # Nothing but inline styles and data: images may load; no script, no font, no request.
 _CSP = "default-src 'none'; img-src data:; style-src 'unsafe-inline'"
-_SCHEME = re.compile(r"^[A-Za-z][A-Za-z0-9+.\-]*:")
 
 
 def _esc(text: object) -> str:
