@@ -27,7 +27,7 @@ from matplotlib.figure import Figure
 from ampc._files import atomic_write_bytes
 from ampc.sim.result import SimulationResult
 
-__all__ = ["save_figure", "state_input_figure", "time_series_figure"]
+__all__ = ["plain_text", "save_figure", "state_input_figure", "time_series_figure"]
 
 _DPI = 120
 
@@ -41,6 +41,14 @@ def save_figure(fig: Figure, path: str | os.PathLike[str]) -> Path:
     buffer = io.BytesIO()
     fig.savefig(buffer, format="png", dpi=_DPI)
     return atomic_write_bytes(path, buffer.getvalue())
+
+
+def plain_text(text: str) -> str:
+    """``text`` as matplotlib draws it literally: ``$`` escaped (no mathtext to parse, so
+    ``$\\frac{1}{$`` is shown, not an error) and a leading ``_`` kept from hiding the
+    entry in a legend (matplotlib skips labels that start with it)."""
+    out = str(text).replace("$", r"\$")
+    return "\u200b" + out if out.startswith("_") else out
 
 
 def _labels(labels: Sequence[str] | None, n: int, stem: str) -> list[str]:
@@ -75,6 +83,9 @@ def state_input_figure(
     title
         Figure title.
 
+    The controller names (legend) and the title are drawn as plain text
+    (:func:`plain_text`): they may come from a user's configuration file.
+
     Returns
     -------
     pathlib.Path
@@ -98,12 +109,13 @@ def state_input_figure(
     axes = fig.subplots(rows, 1, sharex=True, squeeze=False)[:, 0]
     for name, result in results.items():
         for i in range(n_x):
-            axes[i].plot(result.time, result.state[:, i], marker=".", label=name)
+            axes[i].plot(result.time, result.state[:, i], marker=".", label=plain_text(name))
         # An input holds over its sampling interval: draw it as a step.
         t_u = np.asarray(result.time)[: result.input.shape[0] + 1]
         for j in range(n_u):
             u = result.input[:, j]
-            axes[n_x + j].step(t_u, np.append(u, u[-1:]), where="post", label=name)
+            axes[n_x + j].step(t_u, np.append(u, u[-1:]), where="post",
+                               label=plain_text(name))
     for i, label in enumerate(s_labels):
         axes[i].set_ylabel(label)
     for j, label in enumerate(u_labels):
@@ -117,7 +129,7 @@ def state_input_figure(
     axes[0].legend(loc="best", fontsize="small")
     axes[-1].set_xlabel("time" if first.dt != 1.0 else "k")
     if title:
-        fig.suptitle(title)
+        fig.suptitle(plain_text(title))
     return save_figure(fig, path)
 
 

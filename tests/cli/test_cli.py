@@ -164,6 +164,26 @@ def test_reproduce_runs_everything_reports_a_failure_and_exits_1(
     assert (tmp_path / "ok" / "report.md").is_file()
 
 
+def test_reproduce_with_a_broken_premise_exits_4_and_reports_no_guarantee(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.setattr(registry, "names", lambda: ["toy-premise", "toy-ok"])
+    assert cli.main(["reproduce", "--quick", "--out", str(tmp_path)]) == 4
+    err = capsys.readouterr().err
+    assert "ampc: without a guarantee in toy-premise: a premise did not hold" in err
+    report = (tmp_path / "report.md").read_text()
+    assert "Without a guarantee" in report and "P: 2 parameter outside prior" in report
+    # with an unclean audit too, 3 (a broken guarantee) takes precedence
+    monkeypatch.setattr(registry, "names", lambda: ["toy-premise", "toy-audit"])
+    assert cli.main(["reproduce", "--quick", "--out", str(tmp_path / "both")]) == 3
+    # ampc run says so too
+    assert cli.main(["run", "toy-premise", "--quick", "--out", str(tmp_path / "run")]) == 4
+    err = capsys.readouterr().err
+    assert err.strip().splitlines()[-1] == (
+        "ampc: without a guarantee (toy-premise): the premises did not hold: "
+        "P: 2 parameter outside prior (exit code 4)")
+
+
 def test_reproduce_with_an_unclean_audit_exits_3_after_writing_everything(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:

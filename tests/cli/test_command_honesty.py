@@ -125,6 +125,7 @@ def test_top_level_help_documents_the_exit_codes() -> None:
     assert out.returncode == 0
     assert "exit codes:" in out.stdout
     assert "3    finished and written, but the guarantee audit is not clean" in out.stdout
+    assert "4    finished and written, but a run broke a premise of the guarantee" in out.stdout
 
 
 # ----------------------------------------------------------------- audit and exit codes

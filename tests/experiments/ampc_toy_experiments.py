@@ -158,6 +158,14 @@ def _run_audit(spec: RunSpec) -> ExperimentOutput:
     return ExperimentOutput(results=out.results, metrics=out.metrics, audit=audit)
 
 
+def _run_premise(spec: RunSpec) -> ExperimentOutput:
+    out = _output(spec)
+    # the true parameter outside the prior at 2 steps; the counts of the guarantee clean
+    audit = {"P": {"constraint_violations": 0, "solver_failures": 0,
+                   "parameter_outside_prior": 2}}
+    return ExperimentOutput(results=out.results, metrics=out.metrics, audit=audit)
+
+
 def _figures(output: ExperimentOutput, out_dir: Path) -> list[str]:
     state_input_figure(
         output.results, out_dir / "toy_state_input.png", ["x"], ["u"], [(-1.0, 1.0)]
@@ -193,3 +201,4 @@ TOY_SLOW = _register("toy-slow", _run_slow, "toy that sleeps")
 TOY_NAN = _register("toy-nan", _run_nan, "toy with non-finite metrics", declared=False)
 TOY_AUDIT = _register("toy-audit", _run_audit, "toy whose audit is not clean")
 TOY_FLAKY = _register("toy-flaky", _run_flaky, "toy that fails while a marker file exists")
+TOY_PREMISE = _register("toy-premise", _run_premise, "toy whose run broke a premise")

@@ -35,6 +35,10 @@ def test_audit_clean_in_run_and_campaign(quick):
         assert a["constraint_violations"] == 0 and a["campaign_constraint_violations"] == 0
         assert a["solver_failures"] == 0 and a["campaign_solver_failures"] == 0
         assert a["estimator_excluded_truth"] == 0
+        # the premises hold by construction (theta* in Theta_0, no disturbance), checked
+        assert a["parameter_outside_prior"] == 0 and a["disturbance_outside_set"] == 0
+        assert a["campaign_parameter_outside_prior"] == 0
+        assert a["campaign_disturbance_outside_set"] == 0
 
 
 def test_regions_and_costs_are_consistent(quick):

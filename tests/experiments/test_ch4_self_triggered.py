@@ -41,6 +41,12 @@ def test_repaired_variant_keeps_every_guarantee(quick_output) -> None:
         # the robust ones have no estimator: not checked (None)
         assert audit["estimator_excluded_truth"] == (0 if "AMPC" in c else None)
         assert audit["slack_steps"] == 0
+        # Assumption 4.1 holds by construction: v in V, d in D, the rate bound; checked
+        for variant in (c, c + "/as_printed"):
+            counts = quick_output.audit[variant]
+            assert counts["parameter_outside_prior"] == 0
+            assert counts["disturbance_outside_set"] == 0
+            assert counts["parameter_rate_exceeded"] == 0
         res = quick_output.results[c]
         assert np.all(np.abs(res.state) <= 5.0 + 1e-6)
         assert np.all(np.abs(res.input) <= 1.5 + 1e-6)

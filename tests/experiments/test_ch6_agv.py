@@ -19,6 +19,9 @@ def quick_output():
 def _check_guarantees(m: dict, res, r_star: float, adaptive: bool) -> None:
     assert res.audit.solver_failures == 0
     assert res.audit.constraint_violations == 0
+    # Assumption 6.1 holds by construction: r* in R0, ||d|| <= d_check; checked
+    assert res.audit.parameter_outside_prior == 0
+    assert res.audit.disturbance_outside_set == 0
     assert np.all(np.abs(res.input[:, 0]) <= 0.6 + 1e-9)
     assert np.all(np.abs(res.input[:, 1]) <= np.pi / 8 + 1e-9)
     if adaptive:

@@ -39,7 +39,10 @@ def test_quick_run_has_10_steps_and_a_clean_audit(experiment) -> None:
     assert out.audit["MPC"] == {
         "constraint_violations": 0, "solver_failures": 0,
         "estimator_excluded_truth": None,  # no estimator: not checked
-        "slack_steps": 0, "set_growth_steps": 0}
+        "slack_steps": 0, "set_growth_steps": 0,
+        # the nominal MPC knows theta* exactly: no uncertainty, no premise to check
+        "parameter_outside_prior": None, "disturbance_outside_set": None,
+        "parameter_rate_exceeded": None}
     assert set(result.solver_status) <= {"optimal", "suboptimal"}
 
 

@@ -305,3 +305,15 @@ def test_a_rebuilt_report_keeps_the_failures_until_the_experiment_runs(tmp_path:
     write_report(tmp_path, [load_summary(folder)], failures={"x": "boom"})
     write_report(tmp_path, [load_summary(folder)], failures={})
     assert "boom" not in write_report(tmp_path, [load_summary(folder)]).read_text()
+
+
+def test_user_labels_are_drawn_as_plain_text(tmp_path: Path) -> None:
+    """A label matplotlib would parse as mathtext (an unclosed $...$) or hide (a leading
+    underscore) is drawn as written, not an error after the simulation."""
+    from ampc.plots import plain_text
+
+    results = {"$\\frac{1}{$": toy.toy_result(0, 3), "_hidden": toy.toy_result(1, 3)}
+    path = state_input_figure(results, tmp_path / "labels.png", ["x"], ["u"],
+                              title="cost $J_p$ of $\\frac{")
+    assert path.is_file() and path.stat().st_size > 0
+    assert plain_text("a $b$") == "a \\$b\\$" and not plain_text("_x").startswith("_")

@@ -47,8 +47,8 @@ import numpy as np
 
 from ampc._files import atomic_write, atomic_write_bytes, atomic_write_text
 from ampc.experiments.registry import Experiment, ExperimentOutput, RunSpec
+from ampc.sim.result import ASSUMPTIONS_HOLD as _ASSUMPTIONS_HOLD
 from ampc.sim.result import (
-    ASSUMPTIONS_HOLD,
     PREMISE_KEYS,
     UNCLEAN_KEYS,
     SimulationResult,
@@ -104,8 +104,10 @@ AUDIT_KEYS: tuple[str, ...] = (
 )
 """The audit counts reported per controller (integers; ``null``: not checked): the
 guarantee's counts, then the premises checked in the run (:data:`ampc.sim.result.
-PREMISE_KEYS`). ``ASSUMPTIONS_HOLD`` (1/0, :data:`ampc.sim.result.ASSUMPTIONS_HOLD`) is
-added by a study where it computed whether the theory's assumptions hold."""
+PREMISE_KEYS`)."""
+ASSUMPTIONS_HOLD = _ASSUMPTIONS_HOLD
+"""Audit key (1/0) a study sets where it computed whether the theory's assumptions hold
+for a controller (:data:`ampc.sim.result.ASSUMPTIONS_HOLD`)."""
 #: The array fields of :class:`~ampc.sim.result.SimulationResult` saved per controller.
 _ARRAY_FIELDS: tuple[str, ...] = (
     "time",
