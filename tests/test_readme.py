@@ -18,7 +18,8 @@ def test_readme_example_runs_and_its_audit_is_clean() -> None:
     first_line = out.getvalue().splitlines()[0]
     assert first_line == (
         "{'constraint_violations': 0, 'solver_failures': 0, 'estimator_excluded_truth': None, "
-        "'slack_steps': 0, 'set_growth_steps': 0}"
+        "'slack_steps': 0, 'set_growth_steps': 0, 'parameter_outside_prior': None, "
+        "'disturbance_outside_set': None, 'parameter_rate_exceeded': None}"
     )
     assert first_line in text  # the README shows what the example really prints
 

@@ -176,8 +176,13 @@ def test_disturbance_set_must_contain_the_origin_as_for_the_polytopic_estimator(
 
 def test_premises_are_assumption_4_1() -> None:
     ex, V, D = _ch4()
-    p = ZonotopicSetMembership(ex.system, V, D, ex.delta_bar).premises
-    assert p.parameter_set is V and p.disturbance_set is D
+    est = ZonotopicSetMembership(ex.system, V, D, ex.delta_bar)
+    p = est.premises
+    assert p.parameter_set is est.V_poly  # V as a polytope: the same set, cheaper to test
+    lo, hi = ex.disturbance_box()
+    corners = np.array([[lo[0], hi[1]], hi, lo, [hi[0], lo[1]]])
+    assert np.all(p.disturbance_set.contains(corners))
+    assert not np.any(p.disturbance_set.contains(1.01 * corners))
     assert p.parameter_rate == ex.delta_bar and p.rate_norm == float("inf")
 
 

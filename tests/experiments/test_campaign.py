@@ -73,7 +73,8 @@ def test_six_runs_are_recorded_once_each_with_seed_and_parameters(
         assert run["audit"] == {
             "P": {"constraint_violations": 0, "solver_failures": 0,
                   "estimator_excluded_truth": 0,
-        "slack_steps": 0, "set_growth_steps": 0}
+        "slack_steps": 0, "set_growth_steps": 0, "parameter_outside_prior": None,
+        "disturbance_outside_set": None, "parameter_rate_exceeded": None}
         }
         assert run["duration"] >= 0
     stats = json.loads((tmp_path / "campaign.json").read_text())

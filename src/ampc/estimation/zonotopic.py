@@ -203,6 +203,7 @@ class ZonotopicSetMembership(Estimator):
         self.n_x, self.n_u, self.n_v = int(system.n_x), int(system.n_u), int(system.n_v)
         self.reach = ZonotopicReachability(system, max_order=max_order)
         self.V_poly = V.to_polytope().minimal()
+        self._D_poly: Polytope | None = None
         self._V_box = V.bounds()
         self.reset()
 
@@ -223,7 +224,10 @@ class ZonotopicSetMembership(Estimator):
     def premises(self) -> Premises:
         """Assumption 4.1 as the update uses it: ``v_t ∈ V``, ``d_t ∈ D`` and
         ``||v_{t+1} - v_t||_inf <= δ̄`` (the box ``δ̄ B`` of (4.4b), (4.5))."""
-        return Premises(parameter_set=self.V, disturbance_set=self.D,
+        # as polytopes: a half-space test per plant step, not an LP (Zonotope.contains)
+        if self._D_poly is None:
+            self._D_poly = self.D.to_polytope()
+        return Premises(parameter_set=self.V_poly, disturbance_set=self._D_poly,
                         parameter_rate=self.delta_bar, rate_norm=float("inf"))
 
     @property

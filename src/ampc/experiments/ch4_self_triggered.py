@@ -255,8 +255,8 @@ def _one_run(variant: str, c: str, r: int, steps: int, seed: int,
             drift=ex.delta_bar)
     t0 = time.perf_counter()
     # Assumption 4.1, for every controller (the robust ones have no estimator to say it)
-    premises = Premises(parameter_set=data["V"], disturbance_set=data["D"],
-                        parameter_rate=ex.delta_bar)
+    premises = Premises(parameter_set=data["V"].to_polytope(),
+                        disturbance_set=data["D"].to_polytope(), parameter_rate=ex.delta_bar)
     res = simulate(plant, ctrl, ex.x0, steps, estimator=est, constraints=cons,
                    seed=seed + r, progress=progress, premises=premises)
     wall = time.perf_counter() - t0

@@ -390,6 +390,9 @@ def _run_affine(doc: Mapping[str, Any], label_suffix: str, spec: RunSpec, steps:
     checked: dict[str, tuple[Any, Any]] = {}
     results, metrics, audit, assumptions = {}, {}, {}, {}
     box = ConstraintSpec(state=Polytope.box(-x_max, x_max), input=Polytope.box(-u_max, u_max))
+    # Assumption 4.1 for every controller (as polytopes: a cheap test at every step)
+    premises = Premises(parameter_set=V.to_polytope(), disturbance_set=D.to_polytope(),
+                        parameter_rate=delta)
     for c in doc["controllers"]:
         label = c["label"] + label_suffix
         key = json.dumps(c["terminal"], sort_keys=True)
@@ -416,8 +419,7 @@ def _run_affine(doc: Mapping[str, Any], label_suffix: str, spec: RunSpec, steps:
         est = ZonotopicSetMembership(system, V, D, delta) if adaptive else None
         res = simulate(plant, ctrl, x0, steps, estimator=est, constraints=box,
                        seed=spec.seed, progress=spec.progress, weights=(Q, R),
-                       premises=Premises(parameter_set=V, disturbance_set=D,
-                                         parameter_rate=delta))
+                       premises=premises)
         results[label] = res
         solves = int(mt.number_of_solves(res.sampled))
         metrics[label] = {"J_p": mt.cumulative_quadratic_cost(res.state, res.input, Q, R),
