@@ -156,8 +156,12 @@ def test_summary_keeps_every_audit_count_as_an_integer(tmp_path: Path) -> None:
         audit = json.loads(text)["audit"][controller]
         assert set(audit) >= {"constraint_violations", "solver_failures",
                               "estimator_excluded_truth", "slack_steps", "set_growth_steps"}
-        # integers, except what was not checked: RMPC has no estimator (null, not 0)
-        unchecked = {"estimator_excluded_truth"} if controller == "RMPC" else set()
+        # integers, except what was not checked: RMPC has no estimator (null, not 0), and
+        # r* is constant (no rate bound declared)
+        unchecked = {"parameter_rate_exceeded"}
+        if controller == "RMPC":
+            unchecked.add("estimator_excluded_truth")
+        assert audit["parameter_outside_prior"] == audit["disturbance_outside_set"] == 0
         assert all(type(v) is int for k, v in audit.items() if k not in unchecked), audit
         assert all(audit[k] is None for k in unchecked), audit
         metrics = json.loads(text)["metrics"][controller]
@@ -341,6 +345,18 @@ def test_a_corrupt_or_foreign_database_is_one_message_with_one_exit_code(
     assert what in out.stderr
     assert db.read_bytes() == content  # untouched
     assert sorted(p.name for p in tmp_path.iterdir()) == ["campaign.sqlite"]
+
+
+def test_a_campaign_whose_runs_broke_a_premise_exits_4(tmp_path: Path, scheduler: str) -> None:
+    out = ampc("campaign", "toy-premise", "--runs", "2", "--quick", "--scheduler", scheduler,
+               "--out", str(tmp_path / "camp"))
+    assert out.returncode == 4, (out.stdout, out.stderr)
+    assert out.stderr.strip().splitlines()[-1] == (
+        "ampc: without a guarantee (campaign toy-premise): the premises did not hold: "
+        "P: 4 parameter outside prior (exit code 4)"
+    )
+    stats = json.loads((tmp_path / "camp" / "campaign.json").read_text())
+    assert stats["audit"]["P"]["parameter_outside_prior"] == 4 and stats["ok"] == 2
 
 
 def test_a_campaign_with_an_unclean_audit_exits_3(tmp_path: Path, scheduler: str) -> None:
