@@ -63,7 +63,8 @@ def test_run_folder_has_exactly_the_summary_keys_and_files(tmp_path: Path) -> No
     assert set(summary["metrics"]["P"]) == {"J", "seed", "a"}
     assert summary["audit"] == {
         "P": {"constraint_violations": 0, "solver_failures": 0, "estimator_excluded_truth": 0,
-        "slack_steps": 0, "set_growth_steps": 0}
+        "slack_steps": 0, "set_growth_steps": 0, "parameter_outside_prior": None,
+        "disturbance_outside_set": None, "parameter_rate_exceeded": None}
     }
     assert set(summary["timing"]["P"]) == {"median_ms", "p95_ms", "max_ms"}
     assert summary["timing"]["P"]["median_ms"] <= summary["timing"]["P"]["max_ms"]
@@ -269,8 +270,9 @@ def test_summary_keeps_every_audit_count_and_none_for_not_checked(tmp_path: Path
     counts = audit_counts(output)["P"]
     assert counts == {"constraint_violations": None, "solver_failures": 0,
                       "estimator_excluded_truth": 0, "slack_steps": 2, "set_growth_steps": 1,
-                      "extra_count": 4}
-    assert all(type(v) is int for k, v in counts.items() if k != "constraint_violations")
+                      "parameter_outside_prior": None, "disturbance_outside_set": None,
+                      "parameter_rate_exceeded": None, "extra_count": 4}
+    assert all(type(v) is int for v in counts.values() if v is not None)
     assert audit_problems({"P": counts}) == ["P: 1 set growth steps"]  # slack is not a problem
 
 
@@ -303,3 +305,15 @@ def test_a_rebuilt_report_keeps_the_failures_until_the_experiment_runs(tmp_path:
     write_report(tmp_path, [load_summary(folder)], failures={"x": "boom"})
     write_report(tmp_path, [load_summary(folder)], failures={})
     assert "boom" not in write_report(tmp_path, [load_summary(folder)]).read_text()
+
+
+def test_user_labels_are_drawn_as_plain_text(tmp_path: Path) -> None:
+    """A label matplotlib would parse as mathtext (an unclosed $...$) or hide (a leading
+    underscore) is drawn as written, not an error after the simulation."""
+    from ampc.plots import plain_text
+
+    results = {"$\\frac{1}{$": toy.toy_result(0, 3), "_hidden": toy.toy_result(1, 3)}
+    path = state_input_figure(results, tmp_path / "labels.png", ["x"], ["u"],
+                              title="cost $J_p$ of $\\frac{")
+    assert path.is_file() and path.stat().st_size > 0
+    assert plain_text("a $b$") == "a \\$b\\$" and not plain_text("_x").startswith("_")

@@ -71,8 +71,9 @@ from typing import Any
 import numpy as np
 
 from ampc._validation import as_matrix, as_scalar, as_spd, as_vector, read_only
-from ampc.errors import EmptySetError
+from ampc.errors import InconsistentDataError
 from ampc.estimation.base import Estimator, ParameterEstimate
+from ampc.models.base import Premises
 from ampc.sets import Ellipsoid, Polytope
 
 __all__ = [
@@ -259,7 +260,7 @@ def deadzone_rls_step(
         )
     G = float(g @ state.psi @ g)
     if not G > 0:
-        raise EmptySetError(
+        raise InconsistentDataError(
             "dead-zone RLS: Assumption 6.1 violated (noise bound): the regressor is zero "
             f"(G = g' psi g = {G:.3g}) but |h_tilde| = {abs(h_tilde):.6g} exceeds "
             f"d_check = {dbar:.6g}, so |d| = |h - g' theta| > d_check for every theta"
@@ -283,7 +284,7 @@ def deadzone_rls_step(
         if s2 + eps_next >= 0:
             s2 = 0.0
         else:
-            raise EmptySetError(
+            raise InconsistentDataError(
                 "dead-zone RLS: Assumption 6.1 violated: the estimated set R(k+1) is empty "
                 f"(sigma_hat^2 = {s2:.6g} < 0 after the update from "
                 f"sigma_hat^2 = {state.sigma_hat_sq:.6g}, beyond the rounding bound "
@@ -428,6 +429,21 @@ class DeadZoneRLS(Estimator):
         h, g = self.regressor(x_prev, u[-1], x)
         self.state = deadzone_rls_step(self.state, h, g, self.noise_bound)
         self.n_updates += 1
+
+    @property
+    def premises(self) -> Premises | None:
+        """``theta* in R(0)``, the prior set (the noise bound is on the regression's
+        residual, whose coordinates only the regressor knows: declare the plant's
+        disturbance set to :func:`ampc.sim.simulate` instead)."""
+        prior = self._prior_set()
+        return None if prior is None else Premises(parameter_set=prior)
+
+    def _prior_set(self) -> Any:
+        st = self._prior
+        hw = st.half_widths
+        if st.n == 1:
+            return Polytope.box(st.theta_hat - hw, st.theta_hat + hw)
+        return _ellipsoid(st)
 
     @property
     def theta_hat(self) -> np.ndarray:
