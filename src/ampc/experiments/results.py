@@ -250,9 +250,9 @@ def premise_problems(audit: Mapping[str, Mapping[str, int | None]]) -> list[str]
     study's computed ``ASSUMPTIONS_HOLD = 0`` (a known property of the design it runs on
     purpose). Empty when every checked premise held.
     """
-    return [f"{controller}: {int(counts[key])} {key.replace('_', ' ')}"
+    return [f"{controller}: {int(count)} {key.replace('_', ' ')}"
             for controller, counts in audit.items()
-            for key in PREMISE_KEYS if counts.get(key)]
+            for key in PREMISE_KEYS if (count := counts.get(key))]
 
 
 def build_summary(
