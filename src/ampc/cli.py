@@ -61,15 +61,16 @@ EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_AUDIT, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
 EXIT_CODES: dict[int, str] = {
     EXIT_OK: "success, guarantee audit clean",
     EXIT_FAILED: "an experiment or run failed",
-    EXIT_USAGE: "usage error (bad option or parameter value, unknown experiment, "
-    "unwritable or foreign folder); nothing written",
+    EXIT_USAGE: "usage error (bad option or parameter value, unknown experiment, a limit "
+    "exceeded, unwritable, foreign or busy folder, unreachable scheduler); nothing written",
     EXIT_AUDIT: "finished and written, but the guarantee audit is not clean",
-    EXIT_INTERRUPTED: "interrupted (Ctrl-C); finished results are kept",
+    EXIT_INTERRUPTED: "interrupted (Ctrl-C or SIGTERM); finished results are kept",
 }
 
 #: Largest seed accepted (run i of a campaign has seed S + i, stored as a 64-bit integer).
 _MAX_SEED = 2**62
-_MAX_RUNS = 10**7
+#: Largest --runs / --max-runs the parser reads (the campaign limit itself is --max-runs).
+_MAX_RUNS = 2**62
 
 
 class UsageError(Exception):
@@ -102,6 +103,18 @@ def _integer(name: str, low: int, high: int) -> typing.Callable[[str], int]:
 
     parse.__name__ = name  # argparse names the type in some messages
     return parse
+
+
+def _seconds(text: str) -> float:
+    """An argparse type: a positive finite number of seconds."""
+    try:
+        value = float(text.strip())
+    except ValueError:
+        value = float("nan")
+    if not (value > 0 and value < float("inf")):
+        raise argparse.ArgumentTypeError(f"expected a positive number of seconds, got "
+                                         f"{text!r}")
+    return value
 
 
 def _add_set(parser: argparse.ArgumentParser, help_text: str) -> None:
@@ -186,7 +199,15 @@ def build_parser() -> argparse.ArgumentParser:
                           "instead of NAME; its 'campaign' key says what to run")
     campaign.add_argument("--runs", type=_integer("runs", 1, _MAX_RUNS), default=None,
                           metavar="N", help="number of runs: the run indices 0..N-1 "
-                          "(required with NAME)")
+                          "(required with NAME; at most --max-runs)")
+    campaign.add_argument("--max-runs", type=_integer("max-runs", 1, _MAX_RUNS),
+                          default=None, metavar="N",
+                          help="raise the limit on --runs (default 100000; with --config: "
+                          "campaign.max_runs)")
+    campaign.add_argument(
+        "--worker-timeout", type=_seconds, default=None, metavar="SECONDS",
+        help="stop the campaign when the cluster has had no worker for this long (default "
+        "60; with --config: campaign.worker_timeout); its recorded runs are kept")
     campaign.add_argument(
         "--workers", type=_integer("workers", 1, 1024), default=None, metavar="W",
         help="worker processes of the local cluster (default 2; with --config: "
@@ -431,13 +452,22 @@ def _cmd_run(args: argparse.Namespace) -> int:
         experiment = _experiment(args.name)  # unknown name: usage error before any work
         parameters = _checked_parameters(experiment, args.fixed)
         label = args.name
+    import warnings
+
+    from ampc.errors import ProblemTooLargeError
+    from ampc.experiments.user_config import ReportFolderWarning
+
     out = _OutputFolder(args.out or _DEFAULT_OUT)
+    skipped: list[warnings.WarningMessage] = []
     try:
         if args.config is not None:
             from ampc.experiments.user_config import run_config
 
-            folder = run_config(config, out.path, seed=args.seed, quick=args.quick,
-                                progress=sys.stderr.isatty())
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always", ReportFolderWarning)
+                folder = run_config(config, out.path, seed=args.seed, quick=args.quick,
+                                    progress=sys.stderr.isatty())
+            skipped = [w for w in caught if issubclass(w.category, ReportFolderWarning)]
         else:
             folder = _run_one(
                 experiment, args.seed or 0, args.quick, out.path,
@@ -446,12 +476,17 @@ def _cmd_run(args: argparse.Namespace) -> int:
     except (UsageError, KeyboardInterrupt):
         out.discard()
         raise
+    except ProblemTooLargeError as exc:  # refused from its dimensions, before any solve
+        out.discard()
+        raise UsageError(f"experiment {label!r}: {exc}") from None
     except Exception as exc:
         out.discard()
         if args.debug:
             traceback.print_exc()
         print(f"ampc: error: experiment {label!r} failed: {_one_line(exc)}", file=sys.stderr)
         return EXIT_FAILED
+    for warning in skipped:
+        print(f"ampc: warning: {warning.message}", file=sys.stderr)
     summary = load_summary(folder)
     print(f"{label}: wrote {folder}" + (" (quick run)" if args.quick else ""))
     print("  metrics:")
@@ -519,8 +554,21 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
         fixed = _checked_parameters(experiment, args.fixed)
         name = args.name
 
-    from ampc.experiments.campaign import CampaignError, run_campaign
+    from ampc.experiments.campaign import (
+        CAMPAIGN_FILE,
+        DEFAULT_MAX_RUNS,
+        CampaignError,
+        WorkersLostError,
+        run_campaign,
+    )
 
+    if args.config is not None and args.max_runs is not None:
+        raise UsageError("--max-runs cannot be combined with --config (in the configuration "
+                         "file: campaign.max_runs)")
+    max_runs = args.max_runs or DEFAULT_MAX_RUNS
+    if args.runs is not None and args.runs > max_runs:
+        raise UsageError(f"--runs {args.runs} is above the limit of {max_runs:,} runs per "
+                         "campaign (raise it explicitly with --max-runs)")
     out = _OutputFolder(args.out or Path(_DEFAULT_OUT) / "campaigns" / name)
     try:
         if args.config is not None:
@@ -529,23 +577,33 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
             summary = run_config_campaign(
                 config, out.path, workers=args.workers, scheduler=args.scheduler,
                 quick=args.quick, progress=True, retry_failed=args.retry_failed,
+                worker_timeout=args.worker_timeout,
             )
         else:
             summary = run_campaign(
                 args.name, args.runs, out.path, workers=args.workers or 2,
                 scheduler=args.scheduler, quick=args.quick, base_seed=args.seed or 0,
                 progress=True, fixed=fixed, sample=args.sample,
-                retry_failed=args.retry_failed,
+                retry_failed=args.retry_failed, max_runs=max_runs,
+                worker_timeout=args.worker_timeout or 60.0,
             )
     except CampaignError as exc:
         out.discard()
         raise UsageError(str(exc)) from None
+    except WorkersLostError as exc:
+        written = out.path / CAMPAIGN_FILE
+        print(f"ampc: error: campaign {name} stopped: {exc}; the finished runs are recorded "
+              f"and {written} is written; run the same command again to resume",
+              file=sys.stderr)
+        return EXIT_FAILED
     except BaseException:
         out.discard()  # only if nothing was recorded (the folder is then empty)
         raise
     last = f"runs 0-{summary.runs - 1}" if summary.runs > 1 else "run 0"
     line = (f"{name}: {summary.runs} runs ({last}): {summary.executed} executed now, "
             f"{summary.skipped} already recorded; {summary.ok} ok, {summary.failed} failed")
+    if summary.damaged:
+        line += f", {summary.damaged} damaged"
     if summary.beyond:
         line += f"; the folder holds {summary.beyond} more runs, not in these statistics"
     print(f"{line}; wrote {summary.campaign_file}")
@@ -559,6 +617,12 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
     if audit:
         print("  audit totals (steps):")
         _print_table(audit, "    ")
+    if summary.damaged:
+        bad = ", ".join(str(d["run"]) for d in summary.statistics.get("damaged", [])[:10])
+        print(f"ampc: error: {summary.damaged} of {summary.runs} recorded runs are damaged "
+              f"(their rows fail their checksum: runs {bad}; not counted; --retry-failed "
+              "runs them again)", file=sys.stderr)
+        return EXIT_FAILED
     if summary.failed:
         print(f"ampc: error: {summary.failed} of {summary.runs} runs failed (their errors are "
               f"in {summary.campaign_file}; --retry-failed runs them again)", file=sys.stderr)
@@ -598,6 +662,35 @@ def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
     debug = "--debug" in argv
+    with _sigterm_as_interrupt():
+        return _main(parser, argv, debug)
+
+
+def _sigterm_as_interrupt():  # -> contextlib context manager
+    """SIGTERM handled like Ctrl-C (the main thread only: signals cannot be set elsewhere)."""
+    import contextlib
+    import signal
+    import threading
+
+    @contextlib.contextmanager
+    def handler():
+        if threading.current_thread() is not threading.main_thread():
+            yield
+            return
+
+        def interrupt(signum, frame):
+            raise KeyboardInterrupt("SIGTERM")
+
+        previous = signal.signal(signal.SIGTERM, interrupt)
+        try:
+            yield
+        finally:
+            signal.signal(signal.SIGTERM, previous)
+
+    return handler()
+
+
+def _main(parser: argparse.ArgumentParser, argv: list[str], debug: bool) -> int:
     try:
         _add_parameters_epilog(parser, argv)
         try:

@@ -11,6 +11,7 @@ __all__ = [
     "ConvergenceError",
     "EmptySetError",
     "InfeasibleProblemError",
+    "ProblemTooLargeError",
     "UnboundedSetError",
 ]
 
@@ -33,3 +34,8 @@ class InfeasibleProblemError(AmpcError, RuntimeError):
 
 class ConvergenceError(AmpcError, RuntimeError):
     """An iteration (invariant set recursion) did not converge within its cap."""
+
+
+class ProblemTooLargeError(AmpcError, ValueError):
+    """An optimisation problem whose estimated size exceeds the memory limit; refused
+    before it is built (:mod:`ampc._problem_size`)."""

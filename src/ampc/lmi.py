@@ -31,6 +31,7 @@ import cvxpy as cp
 import numpy as np
 import scipy.linalg
 
+from ampc._problem_size import check_problem_size, sdp_size
 from ampc._validation import as_array, as_int, as_matrix, as_scalar, as_spd, as_vector
 from ampc.errors import InfeasibleProblemError
 
@@ -57,12 +58,21 @@ _SOLVER = "CLARABEL"
 def solve_lmi(problem: cp.Problem, variable: cp.Variable, what: str) -> np.ndarray:
     """Solve an offline LMI/SDP with CLARABEL; return the symmetrised value of ``variable``.
 
+    The memory CLARABEL needs is estimated from the sides of the PSD constraints first
+    (:func:`ampc._problem_size.sdp_size`): a problem above the limit is refused instead
+    of aborting the process.
+
     Raises
     ------
+    ProblemTooLargeError
+        When the estimate exceeds :func:`ampc._problem_size.max_problem_memory`.
     InfeasibleProblemError
         Naming ``what`` and the solver status when the solver fails or the problem is
         not solved (infeasible, unbounded, ...).
     """
+    sides = [int(c.args[0].shape[0]) for c in problem.constraints
+             if isinstance(c, cp.constraints.PSD)]
+    check_problem_size(sdp_size(what, sides, sum(int(v.size) for v in problem.variables())))
     try:
         problem.solve(solver=_SOLVER)
     except cp.error.SolverError as exc:

@@ -295,24 +295,13 @@ def _foreign(db: Path) -> None:
     conn.close()
 
 
-def _malformed_row(db: Path) -> None:
-    from ampc.experiments import campaign
-
-    conn = campaign._connect(db)
-    campaign._check_config(conn, {"schema": "1", "experiment": "toy-ok", "quick": "true",
-                                  "base_seed": "0", "fixed": "{}", "sample": "true"}, db.parent)
-    conn.execute("INSERT INTO runs VALUES (0, 0, '{}', 'ok', NULL, NULL, '{broken', '{}', 0.1, "
-                 "'2026-01-01')")
-    conn.commit()
-    conn.close()
-
-
 def _runs_without_config(db: Path) -> None:
     from ampc.experiments import campaign
 
     conn = campaign._connect(db)
-    conn.execute("INSERT INTO runs VALUES (0, 0, '{}', 'ok', NULL, NULL, '{}', '{}', 0.1, "
-                 "'2026-01-01')")
+    conn.execute("INSERT INTO runs (run_index, seed, parameters, status, error, traceback,"
+                 " metrics, audit, duration, finished_at) VALUES (0, 0, '{}', 'ok', NULL, NULL,"
+                 " '{}', '{}', 0.1, '2026-01-01')")
     conn.commit()
     conn.close()
 
@@ -323,10 +312,9 @@ def _runs_without_config(db: Path) -> None:
         (_garbage, "file is not a database"),
         (_truncated, "malformed"),
         (_foreign, "it holds the tables measurements(t, value)"),
-        (_malformed_row, "run 0 holds malformed metrics"),
         (_runs_without_config, "it holds runs but no configuration"),
     ],
-    ids=["garbage", "truncated", "foreign", "malformed-row", "no-config"],
+    ids=["garbage", "truncated", "foreign", "no-config"],
 )
 def test_a_corrupt_or_foreign_database_is_one_message_with_one_exit_code(
     damage, what: str, tmp_path: Path

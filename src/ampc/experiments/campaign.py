@@ -62,12 +62,14 @@ from __future__ import annotations
 
 import contextlib
 import datetime as _dt
+import hashlib
 import importlib
 import json
 import logging
 import math
 import os
 import signal
+import socket
 import sqlite3
 import tempfile
 import threading
@@ -88,8 +90,12 @@ from ampc.experiments.results import atomic_write_json, audit_counts, to_jsonabl
 __all__ = [
     "CAMPAIGN_FILE",
     "DATABASE_FILE",
+    "DEFAULT_MAX_RUNS",
+    "DEFAULT_WORKER_TIMEOUT",
+    "LOCK_FILE",
     "CampaignError",
     "CampaignSummary",
+    "WorkersLostError",
     "aggregate",
     "campaign_throughput",
     "execute_run",
@@ -119,13 +125,28 @@ CREATE TABLE IF NOT EXISTS runs (
     metrics     TEXT NOT NULL,
     audit       TEXT NOT NULL,
     duration    REAL,
-    finished_at TEXT NOT NULL
+    finished_at TEXT NOT NULL,
+    checksum    TEXT
 );
 """
+LOCK_FILE = "campaign.lock"
+"""Held (with the writer's pid) while a campaign writes the folder: one writer at a time."""
+DEFAULT_MAX_RUNS = 100_000
+"""Most runs a campaign may ask for unless ``max_runs`` (``--max-runs``) raises it."""
+DEFAULT_WORKER_TIMEOUT = 60.0
+"""Seconds without any Dask worker after which a campaign stops (``--worker-timeout``)."""
 
 
 class CampaignError(AmpcError, ValueError):
     """A campaign cannot run as asked (folder of another campaign, bad arguments)."""
+
+
+class WorkersLostError(AmpcError, RuntimeError):
+    """The cluster had no worker for ``worker_timeout`` seconds: the campaign stopped.
+
+    Raised after the recorded runs are kept and ``campaign.json`` is written; running the
+    same campaign again resumes it.
+    """
 
 
 @dataclass(frozen=True)
@@ -146,6 +167,9 @@ class CampaignSummary:
         Recorded runs among the requested ones that succeeded / raised.
     beyond
         Further runs the folder holds (indices ``>= runs``), not in the statistics.
+    damaged
+        Recorded rows among the requested ones whose checksum (or JSON) does not verify:
+        counted nowhere, re-run by ``retry_failed``.
     elapsed
         Wall-clock seconds from the first submission to the last completion of this call
         (cluster start-up excluded; 0 when nothing was executed).
@@ -170,6 +194,7 @@ class CampaignSummary:
     out_dir: Path
     statistics: Mapping[str, Any] = field(default_factory=dict)
     beyond: int = 0
+    damaged: int = 0
 
     @property
     def runs_per_second(self) -> float:
@@ -281,7 +306,15 @@ def _one_line(exc: BaseException) -> str:
 
 _RUN_COLUMNS = ("run_index", "seed", "parameters", "status", "error", "traceback",
                 "metrics", "audit", "duration", "finished_at")
-_TABLES = {"config": ("key", "value"), "runs": _RUN_COLUMNS}
+_TABLES = {"config": ("key", "value"), "runs": (*_RUN_COLUMNS, "checksum")}
+#: Folders written before rows carried a checksum (the column is added on the next write).
+_TABLES_UNCHECKED = {"config": ("key", "value"), "runs": _RUN_COLUMNS}
+
+
+def _row_checksum(row: Mapping[str, Any]) -> str:
+    """SHA-256 of a stored row's columns (as stored: the JSON texts, not their values)."""
+    text = json.dumps([row[c] for c in _RUN_COLUMNS], allow_nan=False)
+    return hashlib.sha256(text.encode()).hexdigest()
 
 
 def _not_a_campaign(path: Path, what: str) -> CampaignError:
@@ -316,16 +349,32 @@ def _check_database(path: Path) -> None:
         raise _not_a_campaign(path, " ".join(str(exc).split()) or type(exc).__name__) from None
     if check != [("ok",)]:
         raise _not_a_campaign(path, f"SQLite integrity check failed ({check[0][0]})")
-    if tables and tables != _TABLES:
+    if tables and tables not in (_TABLES, _TABLES_UNCHECKED):
         found = ", ".join(f"{t}({', '.join(c)})" for t, c in sorted(tables.items()))
         raise _not_a_campaign(path, f"it holds the tables {found}")
 
 
 def _connect(path: Path) -> sqlite3.Connection:
+    """Open (or create) the database for writing; raise if it cannot be written."""
     _check_database(path)
     try:
         conn = sqlite3.connect(path, timeout=30.0)
         conn.executescript(_SCHEMA)
+        columns = [row[1] for row in conn.execute("PRAGMA table_info('runs')")]
+        # A write now, so that a read-only file is refused before any run starts.
+        conn.execute("BEGIN IMMEDIATE")
+        if "checksum" not in columns:
+            # Rows of a folder from before checksums: checksummed as found (their JSON
+            # is verified below, on every read).
+            conn.execute("ALTER TABLE runs ADD COLUMN checksum TEXT")
+            conn.row_factory = sqlite3.Row
+            rows = conn.execute("SELECT * FROM runs").fetchall()
+            conn.row_factory = None
+            conn.executemany("UPDATE runs SET checksum = ? WHERE run_index = ?",
+                             [(_row_checksum(r), r["run_index"]) for r in rows])
+        conn.execute("CREATE TABLE IF NOT EXISTS _ampc_write_probe (x)")
+        conn.execute("DROP TABLE _ampc_write_probe")
+        conn.commit()
     except sqlite3.Error as exc:
         raise CampaignError(f"cannot write the campaign database {path}: {exc}") from None
     return conn
@@ -358,33 +407,37 @@ def _check_config(conn: sqlite3.Connection, config: Mapping[str, str], out_dir: 
         )
 
 
-def _insert(conn: sqlite3.Connection, record: Mapping[str, Any], parameters: str) -> None:
+def _insert(conn: sqlite3.Connection, record: Mapping[str, Any], parameters: str,
+            replace_damaged: bool = False) -> None:
     now = _dt.datetime.now(_dt.UTC).isoformat(timespec="milliseconds")
     duration = record.get("duration")
+    row = {
+        "run_index": int(record["index"]),
+        "seed": int(record["seed"]),
+        "parameters": parameters,
+        "status": record["status"],
+        "error": record.get("error"),
+        "traceback": record.get("traceback"),
+        "metrics": json.dumps(to_jsonable(record.get("metrics") or {}), allow_nan=False),
+        "audit": json.dumps(to_jsonable(record.get("audit") or {}), allow_nan=False),
+        "duration": None if duration is None else float(duration),
+        "finished_at": now,
+    }
     with conn:  # one transaction per row
-        # A run is recorded once: a new row, or the retry of a failed one replaces it;
-        # a successful row is never replaced.
+        # A run is recorded once: a new row, or the retry of a failed (or damaged) one
+        # replaces it; a successful row is never replaced.
         conn.execute(
             "INSERT INTO runs (run_index, seed, parameters, status, error, traceback,"
-            " metrics, audit, duration, finished_at) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)"
+            " metrics, audit, duration, finished_at, checksum)"
+            " VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)"
             " ON CONFLICT(run_index) DO UPDATE SET seed = excluded.seed,"
             " parameters = excluded.parameters, status = excluded.status,"
             " error = excluded.error, traceback = excluded.traceback,"
             " metrics = excluded.metrics, audit = excluded.audit,"
-            " duration = excluded.duration, finished_at = excluded.finished_at"
-            " WHERE runs.status = 'error'",
-            (
-                int(record["index"]),
-                int(record["seed"]),
-                parameters,
-                record["status"],
-                record.get("error"),
-                record.get("traceback"),
-                json.dumps(to_jsonable(record.get("metrics") or {}), allow_nan=False),
-                json.dumps(to_jsonable(record.get("audit") or {}), allow_nan=False),
-                None if duration is None else float(duration),
-                now,
-            ),
+            " duration = excluded.duration, finished_at = excluded.finished_at,"
+            " checksum = excluded.checksum"
+            " WHERE runs.status = 'error' OR ?",
+            (*(row[c] for c in _RUN_COLUMNS), _row_checksum(row), bool(replace_damaged)),
         )
 
 
@@ -403,18 +456,36 @@ def read_runs(out_dir: str | os.PathLike[str]) -> list[dict[str, Any]]:
             conn.close()
     except sqlite3.Error as exc:
         raise _not_a_campaign(path, " ".join(str(exc).split())) from None
-    runs = []
-    for row in rows:
-        run = dict(row)
+    return [_decoded(dict(row)) for row in rows]
+
+
+def _decoded(run: dict[str, Any]) -> dict[str, Any]:
+    """A stored row with its JSON decoded; ``status = "damaged"`` (and ``damage`` saying
+    why) when its checksum does not verify or its JSON does not parse."""
+    has_checksum = "checksum" in run  # a folder from before checksums has no column
+    stored = run.pop("checksum", None)
+    try:
+        expected = _row_checksum(run)
+    except (TypeError, ValueError):
+        expected = None
+    problem = None
+    if stored is None and has_checksum:
+        problem = "no checksum"
+    elif stored is not None and stored != expected:
+        problem = "its checksum does not match its content"
+    decoded = dict(run)
+    for key in ("parameters", "metrics", "audit"):
         try:
-            for key in ("parameters", "metrics", "audit"):
-                run[key] = json.loads(run[key])
+            decoded[key] = json.loads(run[key])
+            if not isinstance(decoded[key], dict):
+                raise ValueError(key)
         except (TypeError, ValueError):
-            raise _not_a_campaign(
-                path, f"run {run.get('run_index')} holds malformed {key}"
-            ) from None
-        runs.append(run)
-    return runs
+            problem = problem or f"malformed {key}"
+            decoded[key] = {}
+    if problem is not None:
+        decoded["status"] = "damaged"
+        decoded["damage"] = problem
+    return decoded
 
 
 def aggregate(runs: Iterable[Mapping[str, Any]]) -> dict[str, Any]:
@@ -428,7 +499,11 @@ def aggregate(runs: Iterable[Mapping[str, Any]]) -> dict[str, Any]:
     audit: dict[str, dict[str, int | None]] = {}
     failures = []
     ok = failed = 0
+    damaged = []
     for run in runs:
+        if run["status"] == "damaged":  # counted nowhere: its content cannot be trusted
+            damaged.append({"run": run["run_index"], "problem": run.get("damage")})
+            continue
         if run["status"] != "ok":
             failed += 1
             failures.append({"run": run["run_index"], "seed": run["seed"], "error": run["error"]})
@@ -461,7 +536,7 @@ def aggregate(runs: Iterable[Mapping[str, Any]]) -> dict[str, Any]:
                 "n": int(x.size),
             }
     return {"ok": ok, "failed": failed, "metrics": metrics, "audit": audit,
-            "failures": failures}
+            "failures": failures, "damaged": damaged}
 
 
 # ---------------------------------------------------------------------------- driver
@@ -495,6 +570,94 @@ def _workers_ignore_sigint() -> Iterator[None]:
         signal.signal(signal.SIGINT, previous)
 
 
+@contextlib.contextmanager
+def _sigterm_as_interrupt() -> Iterator[None]:
+    """SIGTERM raises :class:`KeyboardInterrupt` (restored afterwards): a terminated
+    campaign stops like an interrupted one, keeping its runs and writing
+    ``campaign.json``."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def interrupt(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt(f"signal {signal.Signals(signum).name}")
+
+    previous = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's process: alive
+        return True
+    except OSError:
+        return False
+    return True
+
+
+@contextlib.contextmanager
+def _writer_lock(out_dir: Path) -> Iterator[None]:
+    """Hold ``OUT/campaign.lock`` (``{"pid", "host", "started"}``) while writing the folder.
+
+    The lock file is made complete in a temporary file and then hard-linked into place
+    (atomic: it exists with its content or not at all). A lock whose process is gone
+    (same host, pid not running) is stale and taken over; a live one refuses the second
+    campaign.
+
+    Raises
+    ------
+    CampaignError
+        When another live campaign holds the folder, or the folder cannot be written.
+    """
+    lock = out_dir / LOCK_FILE
+    holder = {"pid": os.getpid(), "host": socket.gethostname(),
+              "started": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")}
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=".campaign-lock-", dir=out_dir)
+    except OSError as exc:
+        raise CampaignError(f"cannot write to {out_dir}: {exc.strerror or exc}") from None
+    try:
+        with os.fdopen(fd, "w") as handle:
+            json.dump(holder, handle)
+        for _ in range(2):
+            try:
+                os.link(tmp, lock)
+                break
+            except FileExistsError:
+                try:
+                    other = json.loads(lock.read_text())
+                    pid, host = int(other["pid"]), str(other["host"])
+                except (OSError, ValueError, KeyError, TypeError):
+                    other, pid, host = {}, -1, holder["host"]
+                if host != holder["host"] or _pid_alive(pid):
+                    where = f"pid {pid}" + ("" if host == holder["host"] else f" on {host}")
+                    raise CampaignError(
+                        f"{out_dir} is being written by another campaign ({where}, since "
+                        f"{other.get('started', '?')}); wait for it to end, or use another "
+                        f"--out folder (remove {lock} only if no campaign runs)") from None
+                with contextlib.suppress(FileNotFoundError):
+                    lock.unlink()  # stale: its process is gone
+        else:  # pragma: no cover - a third writer raced us twice
+            raise CampaignError(f"{out_dir}: could not take {lock}")
+    except OSError as exc:
+        raise CampaignError(f"cannot write to {out_dir}: {exc.strerror or exc}") from None
+    finally:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+    try:
+        yield
+    finally:
+        with contextlib.suppress(OSError, ValueError):
+            if json.loads(lock.read_text()).get("pid") == holder["pid"]:
+                lock.unlink()
+
+
 def _start_client(workers: int, scheduler: str | None) -> tuple[Any, Any]:
     """A dask.distributed client: to ``scheduler`` or to a new LocalCluster."""
     from distributed import Client, LocalCluster
@@ -502,8 +665,9 @@ def _start_client(workers: int, scheduler: str | None) -> tuple[Any, Any]:
     if scheduler is not None:
         try:
             return Client(scheduler, timeout="10s"), None
-        except (OSError, TimeoutError) as exc:
-            raise CampaignError(f"cannot connect to scheduler {scheduler}: {exc}") from exc
+        except (OSError, TimeoutError, ValueError) as exc:
+            text = " ".join(str(exc).split()) or type(exc).__name__
+            raise CampaignError(f"cannot connect to scheduler {scheduler}: {text}") from None
     with _workers_ignore_sigint():
         cluster = LocalCluster(
             n_workers=workers,
@@ -533,6 +697,8 @@ def run_campaign(
     sample: bool = True,
     retry_failed: bool = False,
     definition: str | None = None,
+    max_runs: int = DEFAULT_MAX_RUNS,
+    worker_timeout: float = DEFAULT_WORKER_TIMEOUT,
 ) -> CampaignSummary:
     """Run (or resume) a Monte Carlo campaign of experiment ``name`` into ``out_dir``.
 
@@ -542,9 +708,10 @@ def run_campaign(
         Registered experiment name, or an unregistered experiment (picklable: it is sent
         to the workers), e.g. that of a configuration file.
     runs
-        Number of runs (run ``i`` has seed ``base_seed + i``); ``>= 1``.
+        Number of runs (run ``i`` has seed ``base_seed + i``); ``1 <= runs <= max_runs``.
     out_dir
-        Campaign folder (created); holds ``campaign.sqlite`` and ``campaign.json``.
+        Campaign folder (created); holds ``campaign.sqlite`` and ``campaign.json``, and
+        ``campaign.lock`` while the campaign runs.
     workers
         Worker processes of the local cluster (ignored with ``scheduler``); ``>= 1``.
     scheduler
@@ -563,11 +730,17 @@ def run_campaign(
         Draw each run's parameters with ``experiment.sample_parameters`` (when it has
         one); ``False``: the runs differ by their seed (and ``fixed``) only.
     retry_failed
-        Run the recorded failed runs among ``0 .. runs-1`` again (the new result
-        replaces the failed row).
+        Run the recorded failed runs among ``0 .. runs-1`` again, and the damaged ones
+        (whose row fails its checksum); the new result replaces the row.
     definition
         Identity of what the runs do beyond the name (e.g. the digest of a configuration
         file), stored with the campaign: a folder of another definition is refused.
+    max_runs
+        Largest ``runs`` accepted (default :data:`DEFAULT_MAX_RUNS`): raise it explicitly
+        for a bigger campaign.
+    worker_timeout
+        Seconds the cluster may have no worker at all before the campaign stops with
+        :class:`WorkersLostError` (default :data:`DEFAULT_WORKER_TIMEOUT`).
 
     Returns
     -------
@@ -578,21 +751,35 @@ def run_campaign(
     ampc.experiments.registry.UnknownExperimentError
         For an unknown experiment name.
     CampaignError
-        For bad arguments or parameters (before anything is written), a folder holding
-        another campaign, a corrupt or foreign ``campaign.sqlite``, an unreachable
-        scheduler.
+        Before any run and before ``campaign.sqlite`` is created: bad arguments or
+        parameters, a folder holding another campaign or written by another live
+        campaign (``campaign.lock``), a corrupt, foreign or read-only ``campaign.sqlite``,
+        a folder that cannot be written, an unreachable scheduler.
+    WorkersLostError
+        When no worker was left for ``worker_timeout`` seconds, after the recorded runs
+        are kept and ``campaign.json`` is written.
     KeyboardInterrupt
-        On Ctrl-C, after the cluster is closed and ``campaign.json`` is written from
-        the runs recorded so far.
+        On Ctrl-C or SIGTERM, after the cluster is closed and ``campaign.json`` is written
+        from the runs recorded so far.
     OSError
-        When ``out_dir`` cannot be created or written.
+        When ``out_dir`` cannot be created.
     """
+    if isinstance(max_runs, bool) or not isinstance(max_runs, int) or max_runs < 1:
+        raise CampaignError(f"max_runs must be an integer >= 1, got {max_runs!r}")
     if isinstance(runs, bool) or not isinstance(runs, int) or runs < 1:
         raise CampaignError(f"runs must be an integer >= 1, got {runs!r}")
+    if runs > max_runs:
+        raise CampaignError(f"runs = {runs:,} is above the limit of {max_runs:,} runs per "
+                            "campaign (raise it explicitly with --max-runs, max_runs or "
+                            "campaign.max_runs)")
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise CampaignError(f"workers must be an integer >= 1, got {workers!r}")
     if isinstance(base_seed, bool) or not isinstance(base_seed, int) or base_seed < 0:
         raise CampaignError(f"base_seed must be a non-negative integer, got {base_seed!r}")
+    if (isinstance(worker_timeout, bool) or not isinstance(worker_timeout, int | float)
+            or not math.isfinite(worker_timeout) or worker_timeout <= 0):
+        raise CampaignError(f"worker_timeout must be a positive number of seconds, got "
+                            f"{worker_timeout!r}")
     experiment = name if isinstance(name, registry.Experiment) else registry.get(name)
     try:
         fixed_params = to_jsonable(experiment.check_parameters(dict(fixed or {})))
@@ -600,7 +787,8 @@ def run_campaign(
         raise CampaignError(f"fixed parameters: {exc}") from None
     modules = registry.extra_modules()
     out_dir = Path(out_dir)
-    _check_database(out_dir / DATABASE_FILE)  # before the folder is touched
+    database = out_dir / DATABASE_FILE
+    _check_database(database)  # before the folder is touched
     out_dir.mkdir(parents=True, exist_ok=True)
     config = {
         "schema": _SCHEMA_VERSION,
@@ -612,30 +800,48 @@ def run_campaign(
     }
     if definition is not None:
         config["definition"] = str(definition)
-    conn = _connect(out_dir / DATABASE_FILE)
-    executed, elapsed, startup = 0, 0.0, 0.0
-    try:
-        _check_config(conn, config, out_dir)
-        read_runs(out_dir)  # a malformed recorded row is refused before any run starts
-        status = dict(conn.execute("SELECT run_index, status FROM runs").fetchall())
-        pending = [
-            i for i in range(runs)
-            if i not in status or (retry_failed and status[i] == "error")
-        ]
-        if pending:
-            executed, elapsed, startup = _execute(
-                conn, experiment, pending, runs, quick, base_seed, modules, workers,
-                scheduler, progress, fixed_params, sample,
-            )
-    except KeyboardInterrupt:
-        conn.close()
-        _write_statistics(out_dir, experiment.name, quick, base_seed, fixed_params, sample,
-                          runs)
-        raise
-    finally:
-        conn.close()
-    document = _write_statistics(out_dir, experiment.name, quick, base_seed, fixed_params,
-                                 sample, runs)
+    statistics = (out_dir, experiment.name, quick, base_seed, fixed_params, sample, runs)
+    executed, elapsed, startup, pending = 0, 0.0, 0.0, []
+    with _sigterm_as_interrupt(), _writer_lock(out_dir):
+        # An existing database is checked (its campaign, writable) before any work; a new
+        # one is created only once the cluster is reachable.
+        conn = _connect(database) if database.exists() else None
+        client = cluster = None
+        try:
+            if conn is not None:
+                _check_config(conn, config, out_dir)
+            recorded = {run["run_index"]: run["status"] for run in read_runs(out_dir)} \
+                if conn is not None else {}
+            pending = [
+                i for i in range(runs)
+                if i not in recorded
+                or (retry_failed and recorded[i] in ("error", "damaged"))
+            ]
+            damaged = {i for i in pending if recorded.get(i) == "damaged"}
+            if pending:
+                t0 = time.perf_counter()
+                client, cluster = _start_client(workers, scheduler)
+                if conn is None:
+                    conn = _connect(database)
+                    _check_config(conn, config, out_dir)
+                with contextlib.suppress(Exception):  # a worker that cannot import it
+                    client.run(warm_up, experiment.run.__module__, tuple(modules))
+                startup = time.perf_counter() - t0
+                executed, elapsed = _execute(
+                    conn, client, experiment, pending, runs, quick, base_seed, modules,
+                    progress, fixed_params, sample, damaged, worker_timeout,
+                )
+        except (KeyboardInterrupt, WorkersLostError):
+            _close(client, cluster, conn)
+            client = cluster = conn = None
+            if database.exists():
+                _write_statistics(*statistics)
+            raise
+        finally:
+            _close(client, cluster, conn)
+        document = _write_statistics(*statistics) if database.exists() else None
+    if document is None:  # nothing to run and nothing recorded: cannot happen for runs >= 1
+        raise CampaignError(f"{out_dir}: no campaign database was written")
     return CampaignSummary(
         experiment=experiment.name,
         quick=bool(quick),
@@ -649,8 +855,21 @@ def run_campaign(
         startup=startup,
         out_dir=out_dir,
         statistics=to_jsonable(document),
-        beyond=document["runs_recorded"] - document["ok"] - document["failed"],
+        beyond=document["runs_recorded"] - document["ok"] - document["failed"]
+        - len(document["damaged"]),
+        damaged=len(document["damaged"]),
     )
+
+
+def _close(client: Any, cluster: Any, conn: sqlite3.Connection | None) -> None:
+    if client is not None:
+        with contextlib.suppress(Exception):
+            client.close()
+    if cluster is not None:
+        with contextlib.suppress(Exception):
+            cluster.close()
+    if conn is not None:
+        conn.close()
 
 
 def _write_statistics(
@@ -676,81 +895,93 @@ def _write_statistics(
 
 def _execute(
     conn: sqlite3.Connection,
+    client: Any,
     experiment: registry.Experiment,
     pending: list[int],
     runs: int,
     quick: bool,
     base_seed: int,
     modules: Sequence[str],
-    workers: int,
-    scheduler: str | None,
     progress: bool,
     fixed: Mapping[str, Any],
     sample: bool,
-) -> tuple[int, float, float]:
-    """Submit the pending runs, record each as it finishes; (executed, elapsed, startup)."""
-    from distributed import as_completed
+    damaged: set[int],
+    worker_timeout: float,
+) -> tuple[int, float]:
+    """Submit the pending runs, record each as it finishes; ``(executed, elapsed)``.
 
-    # Parameters are drawn on the client so a run that fails still has them recorded.
-    planned: dict[int, tuple[int, dict[str, Any], str]] = {}
-    for index in pending:
-        seed = int(base_seed) + index
-        try:
-            params = (
-                dict(experiment.sample_parameters(np.random.default_rng(seed)))
-                if sample and experiment.sample_parameters is not None
-                else {}
-            )
-            # The sampled values pass the declared checks too (or the run is recorded as
-            # failed with the experiment's error, without starting it).
-            params = to_jsonable(experiment.check_parameters({**params, **fixed}))
-        except Exception as exc:
-            _insert(conn, _error_record(index, seed, exc, None), "{}")
-            continue
-        planned[index] = (seed, params, json.dumps(params, allow_nan=False, sort_keys=True))
+    Parameters are drawn just before a run is submitted, and at most ``window`` runs are
+    in flight: a campaign of many runs holds only those in memory. When the cluster has
+    had no worker for ``worker_timeout`` seconds the campaign stops
+    (:class:`WorkersLostError`): the runs recorded so far are kept.
+    """
+    from distributed import wait
 
-    if not planned:
-        return 0, 0.0, 0.0
-    t0 = time.perf_counter()
-    client, cluster = _start_client(workers, scheduler)
+    # a registered experiment travels by name, another one as the object itself
+    task = experiment.name if registry.is_registered(experiment) else experiment
+    window = max(16, 4 * max(1, len(client.scheduler_info().get("workers", {}))))
+    poll = min(1.0, worker_timeout / 4)
+    queue = iter(pending)
+    in_flight: dict[Any, tuple[int, int, str]] = {}
     executed = 0
-    bar = None
+    bar = _progress_bar(runs, runs - len(pending), experiment.name, progress)
+    t1 = time.perf_counter()
+    last_worker = time.monotonic()
     try:
-        try:
-            client.run(warm_up, experiment.run.__module__, tuple(modules))
-        except Exception:  # a worker that cannot import it records the error per run
-            pass
-        startup = time.perf_counter() - t0
-        bar = _progress_bar(runs, runs - len(pending), experiment.name, progress)
-        bar.update(len(pending) - len(planned))  # runs whose parameters could not be drawn
-        t1 = time.perf_counter()
-        futures = {}
-        for index, (seed, params, _) in planned.items():
-            # a registered experiment travels by name, another one as the object itself
-            task = experiment.name if registry.is_registered(experiment) else experiment
-            future = client.submit(
-                execute_run, task, index, seed, bool(quick), params, tuple(modules),
-                pure=False,
-            )
-            futures[future] = index
-        for future in as_completed(list(futures)):
-            index = futures.pop(future)
-            seed, _, params_json = planned[index]
+        exhausted = False
+        while True:
+            while not exhausted and len(in_flight) < window:
+                index = next(queue, None)
+                if index is None:
+                    exhausted = True
+                    break
+                seed = int(base_seed) + index
+                # Parameters are drawn on the client so a failing run still has them.
+                try:
+                    params = (
+                        dict(experiment.sample_parameters(np.random.default_rng(seed)))
+                        if sample and experiment.sample_parameters is not None
+                        else {}
+                    )
+                    # The sampled values pass the declared checks too (or the run is
+                    # recorded as failed with the experiment's error, without starting it).
+                    params = to_jsonable(experiment.check_parameters({**params, **fixed}))
+                except Exception as exc:
+                    _insert(conn, _error_record(index, seed, exc, None), "{}",
+                            index in damaged)
+                    bar.update(1)
+                    continue
+                future = client.submit(execute_run, task, index, seed, bool(quick), params,
+                                       tuple(modules), pure=False)
+                in_flight[future] = (index, seed,
+                                     json.dumps(params, allow_nan=False, sort_keys=True))
+            if not in_flight:
+                break
             try:
-                record = future.result()
-            except Exception as exc:  # the worker died or the task could not run
-                record = _error_record(index, seed, exc, None)
-            _insert(conn, record, params_json)
-            executed += 1
-            bar.update(1)
-        elapsed = time.perf_counter() - t1
+                done, _ = wait(list(in_flight), timeout=poll, return_when="FIRST_COMPLETED")
+            except TimeoutError:
+                done = set()
+            for future in done:
+                index, seed, params_json = in_flight.pop(future)
+                try:
+                    record = future.result()
+                except Exception as exc:  # the worker died or the task could not run
+                    record = _error_record(index, seed, exc, None)
+                _insert(conn, record, params_json, index in damaged)
+                executed += 1
+                bar.update(1)
+            now = time.monotonic()
+            if done or client.scheduler_info().get("workers"):
+                last_worker = now
+            elif now - last_worker > worker_timeout:
+                for future in in_flight:
+                    future.cancel()
+                raise WorkersLostError(
+                    f"no Dask worker for {worker_timeout:g} s (all workers died or left); "
+                    f"{len(in_flight)} runs were in flight")
     finally:
-        if bar is not None:
-            bar.close()
-        client.close()
-        if cluster is not None:
-            cluster.close()
-    return executed, elapsed, startup
+        bar.close()
+    return executed, time.perf_counter() - t1
 
 
 def campaign_throughput(

@@ -55,6 +55,9 @@ __all__ = [
     "DEFAULT_HORIZON",
     "ESTIMATOR_TYPES",
     "FUNCTIONS",
+    "MAX_DEPTH",
+    "MAX_NODES",
+    "MAX_SWEEP_POINTS",
     "SYSTEM_KINDS",
     "ConfigError",
     "UserConfig",
@@ -91,6 +94,9 @@ _DEFAULT_ESTIMATOR = {"homothetic_tube": "polytopic", "adaptive_elastic_tube": "
                       "self_triggered_minmax": "zonotopic", "almpc": "deadzone_rls"}
 #: Prediction horizon when the file gives none.
 DEFAULT_HORIZON = 10
+#: Sweep points accepted unless ``campaign.max_sweep_points`` raises it (each point is
+#: validated as a configuration of its own before anything runs).
+MAX_SWEEP_POINTS = 1000
 _QP_SOLVERS = ("daqp", "osqp", "clarabel", "piqp", "highs")
 _NAME_PATTERN = r"^[a-z0-9][a-z0-9_-]{0,63}$"
 _LABEL_PATTERN = r"^[^/\n\r\t]{1,40}$"
@@ -329,6 +335,16 @@ def config_schema() -> dict[str, Any]:
                  "sample_true_parameter": _default({"type": "boolean"}, False,
                                                    "draw each run's true parameter "
                                                    "uniformly in the parameter set"),
+                 "max_runs": _default({"type": "integer", "minimum": 1}, 100_000,
+                                      "most runs (runs x sweep points) accepted; raise it "
+                                      "for a bigger campaign"),
+                 "max_sweep_points": _default({"type": "integer", "minimum": 1},
+                                              MAX_SWEEP_POINTS,
+                                              "most sweep points accepted; raise it for a "
+                                              "bigger sweep"),
+                 "worker_timeout": _default(_POS, 60.0,
+                                            "seconds without any Dask worker before the "
+                                            "campaign stops"),
                  "sweep": {"type": "object",
                            "additionalProperties": {"type": "array", "minItems": 1},
                            "description": "dotted key path -> list of values; the runs are "
@@ -375,6 +391,85 @@ def _construct_mapping(loader: Any, node: Any, deep: bool = False) -> dict:
 _SafeLoader.add_constructor("tag:yaml.org,2002:map", _construct_mapping)
 
 
+#: Deepest nesting of lists and mappings a configuration may have (the deepest key of
+#: the schema is 6 levels down).
+MAX_DEPTH = 32
+#: Most nodes (scalars, lists, mappings) a configuration may have once every YAML alias is
+#: expanded: an alias bomb of a few hundred bytes is refused before it is walked.
+MAX_NODES = 200_000
+
+
+def _event_position(stack: list[list[Any]]) -> str:
+    """The key path of the node being parsed (frames: ``[kind, key or index, ...]``)."""
+    parts: list[Any] = []
+    for frame in stack:
+        if frame[0] == "map" and frame[1] is not None:
+            parts.append(frame[1])
+        elif frame[0] == "seq":
+            parts.append(max(frame[1], 0))
+    return _path_text(parts)
+
+
+def _check_events(text: str, path: Path) -> None:
+    """Refuse a document nested deeper than :data:`MAX_DEPTH` or expanding (with its
+    aliases) to more than :data:`MAX_NODES` nodes, from the parser's events alone (one
+    pass over the text: nothing is constructed or walked)."""
+    # frame: [kind, key (map) or index (seq), expecting a key (map), nodes, anchor]
+    stack: list[list[Any]] = []
+    sizes: dict[str, int] = {}
+    total = 0
+
+    def where(mark: Any) -> str:
+        return f" (line {mark.line + 1}, column {mark.column + 1})" if mark else ""
+
+    def add(nodes: int, event: Any) -> None:
+        nonlocal total
+        total += nodes
+        if total > MAX_NODES:
+            raise ConfigError(
+                f"config file {path}{where(event.start_mark)}: {_event_position(stack)}: the "
+                f"document expands to more than {MAX_NODES:,} values (YAML aliases "
+                "repeating aliases?); a configuration is refused above that")
+        if stack:
+            frame = stack[-1]
+            frame[3] += nodes
+            if frame[0] == "map":
+                frame[2] = not frame[2]
+
+    try:
+        for event in yaml.parse(text, Loader=_SafeLoader):
+            if isinstance(event, yaml.ScalarEvent):
+                if stack and stack[-1][0] == "map" and stack[-1][2]:
+                    stack[-1][1] = event.value  # a key: the path of the value after it
+                elif stack and stack[-1][0] == "seq":
+                    stack[-1][1] += 1
+                add(1, event)
+                if event.anchor:
+                    sizes[event.anchor] = 1
+            elif isinstance(event, yaml.AliasEvent):
+                if stack and stack[-1][0] == "seq":
+                    stack[-1][1] += 1
+                add(sizes.get(event.anchor, 1), event)
+            elif isinstance(event, yaml.MappingStartEvent | yaml.SequenceStartEvent):
+                if stack and stack[-1][0] == "seq":
+                    stack[-1][1] += 1
+                if len(stack) >= MAX_DEPTH:
+                    raise ConfigError(
+                        f"config file {path}{where(event.start_mark)}: "
+                        f"{_event_position(stack)}: nested deeper than {MAX_DEPTH} levels")
+                kind = "map" if isinstance(event, yaml.MappingStartEvent) else "seq"
+                stack.append([kind, None if kind == "map" else -1, True, 0, event.anchor])
+            elif isinstance(event, yaml.MappingEndEvent | yaml.SequenceEndEvent):
+                frame = stack.pop()
+                nodes = frame[3] + 1
+                if frame[4]:
+                    sizes[frame[4]] = nodes
+                total -= frame[3]  # counted once: in the container's own count below
+                add(nodes, event)
+    except yaml.YAMLError:
+        return  # reported with its position by the loader
+
+
 def _read_document(path: Path) -> Any:
     try:
         text = path.read_text(encoding="utf-8")
@@ -386,6 +481,7 @@ def _read_document(path: Path) -> Any:
         raise ConfigError(f"config file {path}: not UTF-8 text") from None
     except OSError as exc:
         raise ConfigError(f"config file {path}: {exc.strerror or exc}") from None
+    _check_events(text, path)
     try:
         return yaml.load(text, Loader=_SafeLoader)  # noqa: S506 - a SafeLoader subclass
     except yaml.YAMLError as exc:
@@ -475,14 +571,25 @@ def _check_structure(document: Any) -> None:
 
 
 def _check_finite(value: Any, path: list[Any]) -> None:
-    if isinstance(value, float) and not math.isfinite(value):
-        raise ConfigError(f"{_path_text(path)}: expected a finite number, got {value}")
-    if isinstance(value, dict):
-        for key, item in value.items():
-            _check_finite(item, [*path, key])
-    elif isinstance(value, list):
-        for i, item in enumerate(value):
-            _check_finite(item, [*path, i])
+    """Every number finite, nesting at most :data:`MAX_DEPTH`, at most :data:`MAX_NODES`
+    values (a mapping of shared sub-lists counts each use); iterative, so no input
+    reaches Python's recursion limit."""
+    todo: list[tuple[Any, list[Any]]] = [(value, path)]
+    count = 0
+    while todo:
+        item, where = todo.pop()
+        count += 1
+        if count > MAX_NODES:
+            raise ConfigError(f"{_path_text(where)}: the configuration has more than "
+                              f"{MAX_NODES:,} values; a configuration is refused above that")
+        if isinstance(item, float) and not math.isfinite(item):
+            raise ConfigError(f"{_path_text(where)}: expected a finite number, got {item}")
+        if isinstance(item, dict | list) and len(where) >= MAX_DEPTH:
+            raise ConfigError(f"{_path_text(where)}: nested deeper than {MAX_DEPTH} levels")
+        if isinstance(item, dict):
+            todo.extend((v, [*where, k]) for k, v in reversed(item.items()))
+        elif isinstance(item, list):
+            todo.extend((v, [*where, i]) for i, v in reversed(list(enumerate(item))))
 
 
 # ---------------------------------------------------------------------- semantic checks
@@ -711,10 +818,51 @@ def _check_semantics(doc: dict) -> None:
     if kind == "unicycle" and "horizon" in doc:
         raise ConfigError("horizon: the unicycle controllers take T in their settings")
     _check_controllers(doc, kind, n, m)
+    if "title" in doc:
+        _check_renderable("title", doc["title"])
+    _check_problem_size(doc, Theta, n, m)
     sim = doc["simulation"]
     if sim.get("quick_steps", 1) > sim["steps"]:
         raise ConfigError(f"simulation.quick_steps: expected at most simulation.steps = "
                           f"{sim['steps']}, got {sim['quick_steps']}")
+
+
+_TUBES = ("elastic_tube", "homothetic_tube", "adaptive_elastic_tube")
+
+
+def _check_renderable(where: str, text: str) -> None:
+    """Refuse text the figures cannot draw: matplotlib reads text with an even number of
+    unescaped ``$`` as mathtext, and a malformed formula fails the figure after the run."""
+    if "$" not in text:
+        return
+    from matplotlib import cbook
+    from matplotlib.mathtext import MathTextParser
+
+    if not cbook.is_math_text(text):
+        return
+    try:
+        MathTextParser("path").parse(text, dpi=72)
+    except ValueError as exc:
+        problem = " ".join(str(exc).split()).split(" (at char")[0]
+        raise ConfigError(f"{where}: {_shown(text)} is not a formula the figures can draw "
+                          f"({problem[:80]}); escape each $ as \\$ for plain text") from None
+
+
+def _check_problem_size(doc: dict, Theta: Any, n: int, m: int) -> None:
+    """Refuse a tube controller whose Lemma 3.2 SDP would exceed the memory limit, from
+    the dimensions alone (:func:`ampc.control.tube.design.tube_problem_size`)."""
+    if not any(c["type"] in _TUBES for c in doc["controllers"]):
+        return
+    from ampc._problem_size import check_problem_size
+    from ampc.control.tube.design import parameter_polytope, tube_problem_size
+    from ampc.errors import ProblemTooLargeError
+
+    N = int(doc.get("horizon", DEFAULT_HORIZON))
+    vertices = len(parameter_polytope(Theta).vertices)
+    try:
+        check_problem_size(tube_problem_size(n, m, N, vertices))
+    except (ProblemTooLargeError, ValueError) as exc:
+        raise ConfigError(f"{'horizon' if 'horizon' in doc else 'system'}: {exc}") from None
 
 
 def _check_controllers(doc: dict, kind: str, n: int, m: int) -> None:
@@ -729,6 +877,7 @@ def _check_controllers(doc: dict, kind: str, n: int, m: int) -> None:
             raise ConfigError(f"{where}.label: {c['label']!r} is used twice (labels name the "
                               "result columns)")
         labels.add(c["label"])
+        _check_renderable(f"{where}.label", c["label"])
         learns = c["type"] in _DEFAULT_ESTIMATOR and c.get("adaptive", True)
         if "estimator" in c:
             est = c["estimator"]["type"]
@@ -876,7 +1025,20 @@ def validate_config(document: Any, source: str | os.PathLike[str] | None = None)
     _check_semantics(document)
     n, m, p = _dimensions(document)
     points: list[tuple[str, Mapping[str, Any]]] = [("", copy.deepcopy(document))]
-    sweep = document.get("campaign", {}).get("sweep", {})
+    camp = document.get("campaign", {})
+    sweep = camp.get("sweep", {})
+    count = math.prod(len(values) for values in sweep.values())
+    limit = camp.get("max_sweep_points", MAX_SWEEP_POINTS)
+    if count > limit:
+        sizes = " x ".join(str(len(values)) for values in sweep.values())
+        raise ConfigError(f"campaign.sweep: {count:,} points ({sizes}), above "
+                          f"campaign.max_sweep_points = {limit:,} (raise it explicitly for a "
+                          "bigger sweep)")
+    if "runs" in camp and camp["runs"] * count > camp.get("max_runs", 100_000):
+        raise ConfigError(f"campaign.runs: {camp['runs']:,} runs x {count:,} sweep points = "
+                          f"{camp['runs'] * count:,} runs, above campaign.max_runs = "
+                          f"{camp.get('max_runs', 100_000):,} (raise it explicitly for a "
+                          "bigger campaign)")
     if sweep:
         import itertools
 

@@ -386,4 +386,35 @@ def load_summary(path: str | os.PathLike[str]) -> dict[str, Any]:
     if not isinstance(summary, dict) or not set(SUMMARY_KEYS) <= set(summary):
         keys = sorted(summary) if isinstance(summary, dict) else type(summary).__name__
         raise ValueError(f"{path} is not an ampc run summary (keys: {keys})")
+    problem = _summary_problem(summary)
+    if problem is not None:
+        raise ValueError(f"{path} is not an ampc run summary ({problem})")
     return summary
+
+
+def _summary_problem(summary: Mapping[str, Any]) -> str | None:
+    """What in a summary's structure is not what :func:`write_run` writes (or ``None``)."""
+    number = (int, float, type(None))
+    if not isinstance(summary["experiment"], str):
+        return "experiment: expected text"
+    if not isinstance(summary["seed"], int) or isinstance(summary["seed"], bool):
+        return "seed: expected an integer"
+    for key, allowed in (("thesis", number), ("metrics", number), ("audit", number),
+                         ("timing", number)):
+        table = summary[key]
+        if table is None:
+            continue
+        if not isinstance(table, dict):
+            return f"{key}: expected a mapping of controllers"
+        for controller, row in table.items():
+            if not isinstance(row, dict):
+                return f"{key}.{controller}: expected a mapping"
+            for name, value in row.items():
+                if not isinstance(value, allowed) and not (key == "metrics"
+                                                           and isinstance(value, str)):
+                    return f"{key}.{controller}.{name}: expected a number or null"
+    figures = summary["figures"]
+    if figures is not None and (not isinstance(figures, list)
+                                or not all(isinstance(f, str) for f in figures)):
+        return "figures: expected a list of file names"
+    return None

@@ -74,6 +74,7 @@ from ampc.experiments.registry import Experiment, ExperimentOutput, RunSpec
 __all__ = [
     "FIGURE",
     "ConfigStudy",
+    "ReportFolderWarning",
     "config_experiment",
     "run_config",
     "run_config_campaign",
@@ -586,6 +587,11 @@ def config_experiment(config: UserConfig, *, campaign: bool = False) -> Experime
     )
 
 
+class ReportFolderWarning(UserWarning):
+    """A folder next to the run holds a ``summary.json`` that is not an ampc summary: it is
+    left out of ``report.md`` (the run itself is not affected)."""
+
+
 def _report_summaries(out_dir: Path) -> list[dict[str, Any]]:
     from ampc.experiments.results import SUMMARY_FILE, load_summary
 
@@ -595,8 +601,10 @@ def _report_summaries(out_dir: Path) -> list[dict[str, Any]]:
             continue
         try:
             summaries.append(load_summary(folder))
-        except (OSError, ValueError):
-            continue  # not a run folder of ampc's: leave it out of the report
+        except (OSError, ValueError) as exc:  # not a run folder of ampc's
+            reason = " ".join(str(exc).split())
+            warnings.warn(f"{reason}: left out of {out_dir / 'report.md'}",
+                          ReportFolderWarning, stacklevel=3)
     return summaries
 
 
@@ -605,7 +613,8 @@ def run_config(config: UserConfig, out_dir: str | os.PathLike[str], *, seed: int
     """Run a configuration once: ``OUT/NAME/`` and ``OUT/report.md``; the run folder.
 
     ``seed`` defaults to ``simulation.seed`` (0). The report is rebuilt from every run
-    folder in ``out_dir`` (this one included).
+    folder in ``out_dir`` (this one included); a folder whose ``summary.json`` is not an
+    ampc summary is left out with a :class:`ReportFolderWarning` naming it.
     """
     from ampc.experiments.report import write_report
     from ampc.experiments.results import write_run
@@ -622,13 +631,14 @@ def run_config(config: UserConfig, out_dir: str | os.PathLike[str], *, seed: int
 def run_config_campaign(
     config: UserConfig, out_dir: str | os.PathLike[str], *, workers: int | None = None,
     scheduler: str | None = None, quick: bool = False, progress: bool = False,
-    retry_failed: bool = False,
+    retry_failed: bool = False, worker_timeout: float | None = None,
 ) -> Any:
     """The campaign of a configuration (its ``campaign`` key) into ``out_dir``.
 
     Returns the :class:`~ampc.experiments.campaign.CampaignSummary`; ``workers`` and
     ``scheduler`` default to the file's ``campaign.workers`` (2) and
-    ``campaign.scheduler``.
+    ``campaign.scheduler``, ``worker_timeout`` to ``campaign.worker_timeout`` (60 s); the
+    runs are limited by ``campaign.max_runs``.
 
     Raises
     ------
@@ -648,4 +658,7 @@ def run_config_campaign(
         scheduler=scheduler if scheduler is not None else camp.get("scheduler"),
         quick=quick, base_seed=int(camp.get("seed", 0)), progress=progress,
         sample=False, retry_failed=retry_failed, definition=config.digest,
+        max_runs=int(camp.get("max_runs", 100_000)),
+        worker_timeout=float(worker_timeout if worker_timeout is not None
+                             else camp.get("worker_timeout", 60.0)),
     )

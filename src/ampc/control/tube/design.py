@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 import scipy.optimize
 
+from ampc._problem_size import ProblemSize, check_problem_size, sdp_size
 from ampc._validation import as_int, as_matrix, as_scalar, as_spd
 from ampc.errors import ConvergenceError, EmptySetError, InfeasibleProblemError
 from ampc.invariance import (
@@ -56,6 +57,7 @@ __all__ = [
     "parameter_polytope",
     "proposition_3_2",
     "rpi_set",
+    "tube_problem_size",
     "tube_shape",
 ]
 
@@ -358,6 +360,20 @@ def cost_matrix(problem: TubeMPCProblem, vertices: np.ndarray,
         return robust_cost_matrix(Psi, problem.Qbar, W_prev, margin=1e-4).W
 
 
+def tube_problem_size(n_x: int, n_u: int, N: int, n_vertices: int) -> ProblemSize:
+    """Size of the largest problem a :class:`TubeMPCProblem` builds: the Lemma 3.2 SDP.
+
+    ``W`` is ``p x p`` with ``p = n_x + N n_u`` (the augmented state ``xi = col(z, v)`` of
+    (3.21)); its LMI (3.22) has one cone of side ``p`` per vertex of ``Pol(Theta)``, one
+    for ``W >= margin I`` and one for ``W <= W_prev`` (3.23) in the updates. Computed from
+    the dimensions only, before anything is built (:func:`ampc._problem_size.sdp_size`).
+    """
+    p = int(n_x) + int(N) * int(n_u)
+    return sdp_size(f"the Lemma 3.2 LMI of the tube MPC (W of size {p}x{p}: n_x = {n_x}, "
+                    f"N = {N}, n_u = {n_u}; {n_vertices} parameter vertices)",
+                    [p] * (int(n_vertices) + 2), p * (p + 1) // 2)
+
+
 class _Design(dict):
     """The design dict of :class:`TubeMPCProblem`; ``Z0``, ``D0``, ``prop32`` are filled
     in on first access (:meth:`TubeMPCProblem.printed_terminal_data`)."""
@@ -426,6 +442,9 @@ class TubeMPCProblem:
     ------
     ValueError
         Shapes, non-finite data, an empty constraint set, ``K`` not stabilising.
+    ProblemTooLargeError
+        When the Lemma 3.2 SDP (:func:`tube_problem_size`) would need more memory than
+        :func:`ampc._problem_size.max_problem_memory`; checked before any design step.
     """
 
     system: Any
@@ -479,6 +498,7 @@ class TubeMPCProblem:
         if not T0.is_bounded:
             raise ValueError("theta_set must be bounded")
         verts = np.asarray(T0.vertices)
+        check_problem_size(tube_problem_size(n, m, self.N, verts.shape[0]))
         A_v, B_v = s.vertex_matrices(verts)
         if self.K is None:
             K = robust_state_feedback(list(zip(A_v, B_v, strict=True)), Q, R).K
