@@ -658,11 +658,31 @@ def _writer_lock(out_dir: Path) -> Iterator[None]:
                 lock.unlink()
 
 
+def _probe_scheduler(address: str) -> None:
+    """Refuse a ``tcp://host:port`` nobody listens on at once (the client would retry it
+    for its whole timeout)."""
+    from urllib.parse import urlsplit
+
+    parts = urlsplit(address if "://" in address else f"tcp://{address}")
+    try:
+        port = parts.port
+    except ValueError:
+        port = None
+    if parts.scheme != "tcp" or not parts.hostname or port is None:
+        return  # another protocol: the client reports it
+    try:
+        socket.create_connection((parts.hostname, port), timeout=5.0).close()
+    except OSError as exc:
+        reason = exc.strerror or " ".join(str(exc).split()) or type(exc).__name__
+        raise CampaignError(f"cannot connect to scheduler {address}: {reason}") from None
+
+
 def _start_client(workers: int, scheduler: str | None) -> tuple[Any, Any]:
     """A dask.distributed client: to ``scheduler`` or to a new LocalCluster."""
     from distributed import Client, LocalCluster
 
     if scheduler is not None:
+        _probe_scheduler(scheduler)
         try:
             return Client(scheduler, timeout="10s"), None
         except (OSError, TimeoutError, ValueError) as exc:
