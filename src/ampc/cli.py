@@ -14,8 +14,9 @@ Sub-commands
 ``ampc reproduce [--quick] [--seed S] [--out DIR]``
     Every registered experiment in turn, then ``DIR/report.md``. A failing experiment is
     reported and the others still run.
-``ampc campaign NAME --runs N [--workers W] [--scheduler ADDR] [--quick] [--seed S]
-[--set KEY=VALUE ...] [--no-sample] [--retry-failed] [--out DIR]``
+``ampc campaign NAME --runs N [--max-runs M] [--workers W] [--scheduler ADDR]
+[--worker-timeout SECONDS] [--quick] [--seed S] [--set KEY=VALUE ...] [--no-sample]
+[--retry-failed] [--out DIR]``
     A Monte Carlo campaign on dask.distributed, resumable
     (:mod:`ampc.experiments.campaign`).
 ``ampc run --config FILE [--quick] [--seed S] [--out DIR]``, ``ampc campaign --config
@@ -31,12 +32,15 @@ a configuration file, and every ``--set`` value against the experiment's declare
 integer-ness, range). A refused command writes nothing (no folder, no database row).
 
 Exit codes (:data:`EXIT_CODES`): 0 success with a clean audit; 1 an experiment or run
-failed; 2 a usage error (unknown experiment, bad option or parameter value, unwritable
-folder, a folder or database of something else); 3 the runs finished and their results
-are written, but the guarantee audit is not clean (constraint violations, solver
-failures, the true parameter outside the estimated set, a set that grew); 130
-interrupted. User errors are one line ``ampc: error: ...`` on stderr, never a traceback
-(``--debug`` shows tracebacks of failures). ``ampc`` (console script) and
+failed (or a campaign lost every worker for ``--worker-timeout`` seconds, or holds damaged
+rows); 2 a usage error (unknown experiment, bad option or parameter value, unwritable
+folder, a folder or database of something else, read-only or held by another campaign,
+an unreachable scheduler, a limit exceeded: ``--max-runs``, sweep points, configuration
+size, an optimisation problem above ``AMPC_MAX_PROBLEM_MEMORY``); 3 the runs finished and
+their results are written, but the guarantee audit is not clean (constraint violations,
+solver failures, the true parameter outside the estimated set, a set that grew); 130
+interrupted (Ctrl-C or SIGTERM). User errors are one line ``ampc: error: ...`` on
+stderr, never a traceback (``--debug`` shows tracebacks of failures). ``ampc`` (console script) and
 ``python -m ampc`` both call :func:`main`.
 """
 

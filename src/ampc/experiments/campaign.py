@@ -10,14 +10,19 @@ Inside
 * :func:`campaign_throughput`: runs per second of a fresh campaign on ``W`` workers (for
   ``benchmarks/``).
 * :func:`read_runs`, :func:`aggregate`: read the database back / compute the statistics.
-* :class:`CampaignSummary`, :class:`CampaignError`.
+* :class:`CampaignSummary`, :class:`CampaignError`, :class:`WorkersLostError`.
 
 How a campaign runs
 -------------------
 Run ``i`` has seed ``base_seed + i`` and the parameters
 ``experiment.sample_parameters(numpy.random.default_rng(seed))`` (``{}`` when the
-experiment samples none); the parameters are drawn on the client, so they are recorded
-even for a run that fails. Each run is a task executing :func:`execute_run`, which calls
+experiment samples none); the parameters are drawn on the client just before the run is
+submitted (a bounded number of runs is in flight), so they are recorded even for a run
+that fails. A campaign asks for at most ``max_runs`` runs (:data:`DEFAULT_MAX_RUNS`
+unless raised); when the cluster has had no worker at all for ``worker_timeout`` seconds
+(:data:`DEFAULT_WORKER_TIMEOUT`) it stops with :class:`WorkersLostError`, after keeping
+what is recorded and writing ``campaign.json``. Each run is a task executing
+:func:`execute_run`, which calls
 ``experiment.run(RunSpec(seed, quick, parameters))`` and sends back only small data
 (metrics, audit counts, status, error text, duration) - never trajectories. A run that
 raises is returned as ``status="error"`` with its error and does not stop the campaign.
@@ -28,9 +33,15 @@ The folder ``OUT/`` of a campaign holds
     The record. Table ``runs`` has one row per finished run (``run_index`` is the primary
     key, so a run can never be counted twice): seed, sampled parameters (JSON), status
     (``ok``/``error``), error text and traceback, metrics (JSON), audit (JSON), duration
-    (s) and the time it finished. Only the client writes, one transaction per row, as the
-    runs complete (:func:`distributed.as_completed`). Table ``config`` holds the
-    campaign's configuration (experiment, quick, base seed).
+    (s), the time it finished and the SHA-256 ``checksum`` of these columns. Only the
+    client writes, one transaction per row, as the runs complete. Table ``config`` holds
+    the campaign's configuration (experiment, quick, base seed). Every read verifies each
+    row's checksum: a row that fails it (or whose JSON does not parse) is read with
+    ``status="damaged"``, counted in no statistic and re-run by ``retry_failed``.
+``campaign.lock``
+    Present while a campaign writes the folder (its pid, host, start time): a second
+    campaign on the folder is refused while that process lives; a lock whose process is
+    gone is stale and taken over.
 ``campaign.json``
     Derived from the database after the runs (atomically written): per controller and
     metric mean, sample standard deviation (``null`` for fewer than two values), min, max
@@ -48,10 +59,11 @@ says how many more it holds.
 A folder refuses a campaign with another experiment, ``quick`` setting or base
 seed (:class:`CampaignError`), since the rows would not belong to one study. SQLite's
 journal makes each row's transaction all-or-nothing, so a killed campaign loses at most
-the runs that were still executing; an interrupted one (Ctrl-C) also writes
+the runs that were still executing; an interrupted one (Ctrl-C or SIGTERM) also writes
 ``campaign.json`` from what is recorded. A ``campaign.sqlite`` that is not an SQLite
-database, fails SQLite's integrity check or holds other tables is refused with one
-:class:`CampaignError` naming the file and what is wrong, before anything is written.
+database, fails SQLite's integrity check, holds other tables or cannot be written is
+refused with one :class:`CampaignError` naming the file and what is wrong, before any
+work; a new one is created only once the scheduler (or local cluster) is reachable.
 
 Workers import experiments by name: besides the built-in experiments, the modules named
 in ``AMPC_EXPERIMENT_MODULES`` (:func:`ampc.experiments.registry.extra_modules`) are
@@ -360,24 +372,28 @@ def _connect(path: Path) -> sqlite3.Connection:
     try:
         conn = sqlite3.connect(path, timeout=30.0)
         conn.executescript(_SCHEMA)
-        columns = [row[1] for row in conn.execute("PRAGMA table_info('runs')")]
-        # A write now, so that a read-only file is refused before any run starts.
+        # A write now, rolled back (the file stays as it was), so that a read-only
+        # database is refused before any run starts.
         conn.execute("BEGIN IMMEDIATE")
-        if "checksum" not in columns:
-            # Rows of a folder from before checksums: checksummed as found (their JSON
-            # is verified below, on every read).
-            conn.execute("ALTER TABLE runs ADD COLUMN checksum TEXT")
-            conn.row_factory = sqlite3.Row
-            rows = conn.execute("SELECT * FROM runs").fetchall()
-            conn.row_factory = None
-            conn.executemany("UPDATE runs SET checksum = ? WHERE run_index = ?",
-                             [(_row_checksum(r), r["run_index"]) for r in rows])
-        conn.execute("CREATE TABLE IF NOT EXISTS _ampc_write_probe (x)")
-        conn.execute("DROP TABLE _ampc_write_probe")
-        conn.commit()
+        conn.execute("CREATE TABLE _ampc_write_probe (x)")
+        conn.rollback()
     except sqlite3.Error as exc:
         raise CampaignError(f"cannot write the campaign database {path}: {exc}") from None
     return conn
+
+
+def _add_checksums(conn: sqlite3.Connection) -> None:
+    """Give the rows of a folder from before checksums theirs, computed as found (their
+    JSON is still verified on every read); after :func:`_check_config` accepted it."""
+    if "checksum" in [row[1] for row in conn.execute("PRAGMA table_info('runs')")]:
+        return
+    with conn:
+        conn.execute("ALTER TABLE runs ADD COLUMN checksum TEXT")
+        conn.row_factory = sqlite3.Row
+        rows = conn.execute("SELECT * FROM runs").fetchall()
+        conn.row_factory = None
+        conn.executemany("UPDATE runs SET checksum = ? WHERE run_index = ?",
+                         [(_row_checksum(r), r["run_index"]) for r in rows])
 
 
 #: Values of configuration keys added after the first schema, for older folders.
@@ -830,6 +846,7 @@ def run_campaign(
         try:
             if conn is not None:
                 _check_config(conn, config, out_dir)
+                _add_checksums(conn)
             recorded = {run["run_index"]: run["status"] for run in read_runs(out_dir)} \
                 if conn is not None else {}
             pending = [
