@@ -121,6 +121,19 @@ def test_large_state_dimensions_are_refused_from_the_estimate() -> None:
     doc["horizon"] = 100
     with pytest.raises(ConfigError, match=r"^horizon: .*W of size 160x160.*too large"):
         validate_config(doc)
+    # n_x = 60 with the default horizon: the gain design LMI (blocks of 181 x 181) alone
+    # needs more than 2 GiB (CLARABEL's dense cone blocks)
+    del doc["horizon"]
+    with pytest.raises(ConfigError, match=r"^system: the gain design LMI .*181x181.*too "
+                       r"large"):
+        validate_config(doc)
+    n = 20  # a moderate size is accepted
+    doc["system"] = {"kind": "linear_parametric", "A0": (0.5 * np.eye(n)).tolist(),
+                     "B0": np.ones((n, 1)).tolist(), "A": [(0.01 * np.eye(n)).tolist()]}
+    doc["constraints"] = {"state": {"type": "box", "lower": [-5] * n, "upper": [5] * n},
+                          "input": {"type": "box", "lower": [-2], "upper": [2]}}
+    doc["initial_state"] = [0.0] * n
+    validate_config(doc)
 
 
 # ----------------------------------------------------------------------- YAML bounds

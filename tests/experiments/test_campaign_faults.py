@@ -347,3 +347,22 @@ def test_campaign_errors_before_work_leave_no_lock(tmp_path: Path) -> None:
     with pytest.raises(CampaignError, match="worker_timeout must be a positive number"):
         run_campaign("toy-ok", 1, tmp_path / "c", worker_timeout=0)
     assert not (tmp_path / "c").exists()
+
+
+def test_a_folder_from_before_checksums_is_resumed_and_its_rows_kept(
+    tmp_path: Path, scheduler: str
+) -> None:
+    out_dir = tmp_path / "camp"
+    run_campaign("toy-ok", 2, out_dir, scheduler=scheduler, quick=True)
+    db = out_dir / "campaign.sqlite"
+    conn = sqlite3.connect(db)
+    old = conn.execute("SELECT run_index, seed, parameters, status, error, traceback, "
+                       "metrics, audit, duration, finished_at FROM runs").fetchall()
+    conn.execute("ALTER TABLE runs DROP COLUMN checksum")  # the schema before checksums
+    conn.commit()
+    conn.close()
+    assert [r["status"] for r in read_runs(out_dir)] == ["ok", "ok"]  # read unverified
+    summary = run_campaign("toy-ok", 3, out_dir, scheduler=scheduler, quick=True)
+    assert (summary.executed, summary.skipped, summary.ok, summary.damaged) == (1, 2, 3, 0)
+    rows = _rows(db)
+    assert [tuple(r[:10]) for r in rows[:2]] == old and all(r[10] for r in rows)

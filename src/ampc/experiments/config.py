@@ -862,7 +862,8 @@ def _check_problem_size(doc: dict, Theta: Any, n: int, m: int) -> None:
     try:
         check_problem_size(tube_problem_size(n, m, N, vertices))
     except (ProblemTooLargeError, ValueError) as exc:
-        raise ConfigError(f"{'horizon' if 'horizon' in doc else 'system'}: {exc}") from None
+        key = "horizon" if "horizon" in doc and "Lemma 3.2" in str(exc) else "system"
+        raise ConfigError(f"{key}: {exc}") from None
 
 
 def _check_controllers(doc: dict, kind: str, n: int, m: int) -> None:

@@ -360,18 +360,30 @@ def cost_matrix(problem: TubeMPCProblem, vertices: np.ndarray,
         return robust_cost_matrix(Psi, problem.Qbar, W_prev, margin=1e-4).W
 
 
-def tube_problem_size(n_x: int, n_u: int, N: int, n_vertices: int) -> ProblemSize:
-    """Size of the largest problem a :class:`TubeMPCProblem` builds: the Lemma 3.2 SDP.
+def tube_problem_size(n_x: int, n_u: int, N: int, n_vertices: int,
+                      design_gain: bool = True) -> ProblemSize:
+    """Size of the largest problem a :class:`TubeMPCProblem` builds, from the dimensions
+    only, before anything is built (:func:`ampc._problem_size.sdp_size`).
 
-    ``W`` is ``p x p`` with ``p = n_x + N n_u`` (the augmented state ``xi = col(z, v)`` of
-    (3.21)); its LMI (3.22) has one cone of side ``p`` per vertex of ``Pol(Theta)``, one
-    for ``W >= margin I`` and one for ``W <= W_prev`` (3.23) in the updates. Computed from
-    the dimensions only, before anything is built (:func:`ampc._problem_size.sdp_size`).
+    The Lemma 3.2 SDP: ``W`` is ``p x p`` with ``p = n_x + N n_u`` (the augmented state
+    ``xi = col(z, v)`` of (3.21)); its LMI (3.22) has one cone of side ``p`` per vertex of
+    ``Pol(Theta)``, one for ``W >= margin I`` and one for ``W <= W_prev`` (3.23) in the
+    updates. With ``design_gain`` (``K=None``) also the LMI of
+    :func:`ampc.lmi.robust_state_feedback`: a cone of side ``3 n_x + n_u`` per vertex,
+    one of ``n_x`` and one of ``2 n_x``. The larger of the two is returned.
     """
-    p = int(n_x) + int(N) * int(n_u)
-    return sdp_size(f"the Lemma 3.2 LMI of the tube MPC (W of size {p}x{p}: n_x = {n_x}, "
-                    f"N = {N}, n_u = {n_u}; {n_vertices} parameter vertices)",
-                    [p] * (int(n_vertices) + 2), p * (p + 1) // 2)
+    n, m, N, v = int(n_x), int(n_u), int(N), int(n_vertices)
+    p = n + N * m
+    cost = sdp_size(f"the Lemma 3.2 LMI of the tube MPC (W of size {p}x{p}: n_x = {n}, "
+                    f"N = {N}, n_u = {m}; {v} parameter vertices)",
+                    [p] * (v + 2), p * (p + 1) // 2)
+    if not design_gain:
+        return cost
+    gain = sdp_size(f"the gain design LMI of the tube MPC (n_x = {n}, n_u = {m}; {v} "
+                    "parameter vertices: blocks of size "
+                    f"{3 * n + m}x{3 * n + m})",
+                    [3 * n + m] * v + [n, 2 * n], n * (n + 1) + n * m)
+    return gain if gain.memory > cost.memory else cost
 
 
 class _Design(dict):
@@ -498,7 +510,8 @@ class TubeMPCProblem:
         if not T0.is_bounded:
             raise ValueError("theta_set must be bounded")
         verts = np.asarray(T0.vertices)
-        check_problem_size(tube_problem_size(n, m, self.N, verts.shape[0]))
+        check_problem_size(tube_problem_size(n, m, self.N, verts.shape[0],
+                                             design_gain=self.K is None))
         A_v, B_v = s.vertex_matrices(verts)
         if self.K is None:
             K = robust_state_feedback(list(zip(A_v, B_v, strict=True)), Q, R).K
