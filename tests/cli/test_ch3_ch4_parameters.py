@@ -31,7 +31,12 @@ def refused(out: subprocess.CompletedProcess[str], message: str) -> None:
         ("ch3-linear", "theta_1=2", "parameters theta_1, theta_2: expected a point of the "
                                     "unit disc Theta_0"),
         ("ch4-self-triggered", "repeats=0",
-         "parameter repeats: expected an integer >= 1 (or none), got '0'"),
+         "parameter repeats: expected an integer >= 1 and <= 100000 (or none), got '0'"),
+        ("ch4-self-triggered", "repeats=10000000",  # work bounded before it is spent
+         "parameter repeats: expected an integer >= 1 and <= 100000 (or none), got "
+         "'10000000'"),
+        ("ch3-linear", "campaign_runs=10000000",
+         "parameter campaign_runs: expected an integer >= 0 and <= 100000 (or none)"),
         ("ch4-self-triggered", "variants=foo",
          "parameter variants: expected one of both, repaired, as_printed, got 'foo'"),
     ],

@@ -100,13 +100,13 @@ class Ch3Parameters(ExperimentParameters):
         doc="bound wbar of ||w||_inf of an additive uniform disturbance (0: none)",
     )
     steps: int | None = parameter(
-        None, ge=1, doc="closed-loop steps, also T_stp of J_p (default 30; quick 12)",
+        None, ge=1, le=100_000, doc="closed-loop steps, also T_stp of J_p (default 30; quick 12)",
     )
     campaign_runs: int | None = parameter(
-        None, ge=0, doc="seeded runs of the campaign (default 50; quick 2; 0: none)",
+        None, ge=0, le=100_000, doc="seeded runs of the campaign (default 50; quick 2; 0: none)",
     )
     campaign_steps: int | None = parameter(
-        None, ge=1, doc="steps of each campaign run (default 30; quick 10)",
+        None, ge=1, le=100_000, doc="steps of each campaign run (default 30; quick 10)",
     )
     N: int = parameter(10, ge=1, doc="prediction horizon N")
     terminal_steps: int = parameter(
@@ -116,7 +116,7 @@ class Ch3Parameters(ExperimentParameters):
         0.9, gt=0.0, lt=1.0, doc="contraction rate of the tube shape V",
     )
     n_rays: int | None = parameter(
-        None, ge=1, doc="rays of the feasible-region estimates (default 64; quick 12)",
+        None, ge=1, le=10_000, doc="rays of the feasible-region estimates (default 64; quick 12)",
     )
     theta_1: float = parameter(-0.2, doc="theta*(1) of part 1, with ||theta*|| <= 1")
     theta_2: float = parameter(0.5, doc="theta*(2) of part 1, with ||theta*|| <= 1")

@@ -115,12 +115,12 @@ class Ch4Parameters(ExperimentParameters):
     """
 
     repeats: int | None = parameter(
-        None, ge=1,
+        None, ge=1, le=100_000,
         doc=f"seeded repeats per controller (default {DEFAULTS['repeats']}; quick "
             f"{QUICK['repeats']}; the thesis's Table 4.1 has 20)",
     )
     steps: int | None = parameter(
-        None, ge=1,
+        None, ge=1, le=100_000,
         doc=f"closed-loop steps T (default {DEFAULTS['steps']}; quick {QUICK['steps']})",
     )
     variants: str = parameter(
@@ -128,7 +128,7 @@ class Ch4Parameters(ExperimentParameters):
         doc="terminal ingredients: repaired (our verified design), as_printed, or both",
     )
     workers: int | None = parameter(
-        None, ge=1,
+        None, ge=1, le=1024,
         doc=f"processes running the seeded repeats in parallel (default "
             f"{DEFAULTS['workers']}; quick {QUICK['workers']}); results do not depend on it",
     )
