@@ -366,3 +366,50 @@ def test_a_folder_from_before_checksums_is_resumed_and_its_rows_kept(
     assert (summary.executed, summary.skipped, summary.ok, summary.damaged) == (1, 2, 3, 0)
     rows = _rows(db)
     assert [tuple(r[:10]) for r in rows[:2]] == old and all(r[10] for r in rows)
+
+
+@pytest.mark.slow
+def test_a_killed_last_worker_stops_the_campaign_with_its_runs_intact(
+    tmp_path: Path, empty_scheduler
+) -> None:
+    """``kill -9`` of the only worker (no nanny restarts it): exit 1 and one line within
+    the worker timeout, instead of waiting forever; every recorded row stays as it was."""
+    address = empty_scheduler.scheduler_address
+    env = {**ENV, "TOY_SLOW_SECONDS": "0.3"}
+    dask = Path(sys.executable).with_name("dask")
+    worker = subprocess.Popen([str(dask), "worker", address, "--no-nanny", "--nthreads", "1"],
+                              env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    out_dir = tmp_path / "camp"
+    db = out_dir / "campaign.sqlite"
+    try:
+        campaign = subprocess.Popen(
+            [sys.executable, "-m", "ampc", "campaign", "toy-slow", "--runs", "30", "--quick",
+             "--scheduler", address, "--worker-timeout", "2", "--out", str(out_dir)],
+            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        deadline = time.monotonic() + 90
+        while True:
+            with contextlib.suppress(sqlite3.Error):
+                if db.exists() and len(_rows(db)) >= 2:
+                    break
+            assert campaign.poll() is None and time.monotonic() < deadline
+            time.sleep(0.05)
+        worker.kill()
+        worker.wait(timeout=30)
+        killed_at = time.monotonic()
+        code = campaign.wait(timeout=60)
+        stopped_after = time.monotonic() - killed_at
+        _, stderr = campaign.communicate()
+    finally:
+        worker.kill()
+    assert code == 1, stderr
+    assert stopped_after < 30
+    errors = [line for line in stderr.splitlines() if line.startswith("ampc")]
+    assert len(errors) == 1 and errors[0].startswith(
+        "ampc: error: campaign toy-slow stopped: no Dask worker for 2 s"), stderr
+    assert "Traceback" not in stderr
+    recorded = _rows(db)
+    stats = json.loads((out_dir / "campaign.json").read_text())
+    assert 2 <= len(recorded) < 30
+    assert stats["runs_recorded"] == len(recorded)
+    assert stats["ok"] + stats["failed"] == len(recorded)
+    assert not (out_dir / LOCK_FILE).exists()
