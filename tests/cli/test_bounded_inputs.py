@@ -287,3 +287,26 @@ def test_a_broken_sibling_summary_is_that_folders_and_the_run_succeeds(
 def test_configs_validated_before_stay_valid() -> None:
     doc = copy.deepcopy(toy())
     assert validate_config(doc).name == "toy"
+
+
+def test_a_dense_qp_too_large_is_refused_before_its_backend_is_set_up(tmp_path: Path) -> None:
+    import scipy.sparse as sp
+
+    from ampc.control.ocp import ParametricQP
+    from ampc.control.ocp.qp import qp_memory
+
+    assert qp_memory("q", 30002, 80002, 0, "daqp").memory == 8 * (30002**2 + 80002 * 30002)
+    n = 20000  # DAQP would hold P and A densely: 6.4 GB
+    eye = sp.identity(n, format="csc")
+    with pytest.raises(ProblemTooLargeError, match=r"the QP 'q' on daqp \(dense: 20000 "
+                       r"variables, 20000 rows\) is too large"):
+        ParametricQP(eye, np.zeros(n), eye, -np.ones(n), np.ones(n), solver="daqp", name="q")
+    ParametricQP(eye, np.zeros(n), eye, -np.ones(n), np.ones(n), solver="osqp", name="q")
+
+    doc = toy()  # the nominal MPC with horizon 10000: one line, exit 2, nothing written
+    doc["horizon"] = 10000
+    path = tmp_path / "long.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    out = ampc("run", "--config", str(path), "--quick", "--out", str(tmp_path / "o"))
+    refused(out, "experiment 'toy': the QP 'MPC' on daqp (dense: 30002 variables")
+    assert not (tmp_path / "o").exists()

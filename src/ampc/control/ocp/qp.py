@@ -23,9 +23,11 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
+from ampc._problem_size import ProblemSize, check_problem_size, qp_size
 from ampc.control.base import SolveStatus
 
-__all__ = ["DEFAULT_QP_SOLVER", "QP_SOLVERS", "ParametricQP", "QPSolution", "primal_residual"]
+__all__ = ["DEFAULT_QP_SOLVER", "QP_SOLVERS", "ParametricQP", "QPSolution", "primal_residual",
+           "qp_memory"]
 
 QP_SOLVERS = ("osqp", "daqp", "clarabel", "piqp", "highs")
 """The QP backends behind :class:`ParametricQP` (its ``solver`` argument)."""
@@ -523,6 +525,22 @@ class _Parameter:
     index: np.ndarray  # vector positions, or data positions for "A"/"P"
 
 
+#: Backends that take ``P`` and ``A`` as dense arrays.
+_DENSE_BACKENDS = ("daqp",)
+
+
+def qp_memory(name: str, n: int, m: int, nonzeros: int, solver: str) -> ProblemSize:
+    """Size of a QP with ``n`` variables, ``m`` rows and ``nonzeros`` in ``P`` and ``A`` on
+    ``solver``: a dense backend (DAQP) holds ``P`` and ``A`` as ``8 (n^2 + m n)`` bytes, a
+    sparse one 16 bytes per nonzero (:func:`ampc._problem_size.qp_size`)."""
+    if solver in _DENSE_BACKENDS:
+        entries = n * n + m * n
+        return ProblemSize(what=f"the QP {name!r} on {solver} (dense: {n} variables, {m} "
+                           "rows)", variables=n, constraints=m, nonzeros=entries,
+                           memory=8 * entries)
+    return qp_size(f"the QP {name!r} on {solver}", n, m, nonzeros)
+
+
 class ParametricQP:
     """``min 0.5 z'Pz + q'z  s.t.  l <= A z <= u``, built once, parameters updated in place.
 
@@ -545,6 +563,13 @@ class ParametricQP:
         Backend settings overriding this module's (tight) defaults.
     name
         Name in messages.
+
+    Raises
+    ------
+    ProblemTooLargeError
+        When the backend would hold more than
+        :func:`ampc._problem_size.max_problem_memory` (:func:`qp_memory`), before it is
+        set up.
     """
 
     def __init__(
@@ -583,6 +608,7 @@ class ParametricQP:
             raise ValueError(f"P must be positive semidefinite (smallest eigenvalue {ev[0]:.3g})")
         self._params: dict[str, _Parameter] = {}
         self._dirty = {"q": False, "bounds": False, "P": False, "A": False}
+        check_problem_size(qp_memory(name, n, m, Pf.nnz + Af.nnz, solver))
         self._backend = _BACKENDS[solver](self, dict(settings or {}))
         self._guess: tuple[np.ndarray | None, np.ndarray | None] | None = None
 
