@@ -12,6 +12,7 @@ __all__ = [
     "EmptySetError",
     "InconsistentDataError",
     "InfeasibleProblemError",
+    "ProblemTooLargeError",
     "UnboundedSetError",
 ]
 
@@ -44,3 +45,8 @@ class InfeasibleProblemError(AmpcError, RuntimeError):
 
 class ConvergenceError(AmpcError, RuntimeError):
     """An iteration (invariant set recursion) did not converge within its cap."""
+
+
+class ProblemTooLargeError(AmpcError, ValueError):
+    """An optimisation problem whose estimated size exceeds the memory limit; refused
+    before it is built (:mod:`ampc._problem_size`)."""
