@@ -632,7 +632,8 @@ def _writer_lock(out_dir: Path) -> Iterator[None]:
         When another live campaign holds the folder, or the folder cannot be written.
     """
     lock = out_dir / LOCK_FILE
-    holder = {"pid": os.getpid(), "host": socket.gethostname(),
+    host_name = socket.gethostname()
+    holder = {"pid": os.getpid(), "host": host_name,
               "started": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")}
     try:
         fd, tmp = tempfile.mkstemp(prefix=".campaign-lock-", dir=out_dir)
@@ -650,9 +651,9 @@ def _writer_lock(out_dir: Path) -> Iterator[None]:
                     other = json.loads(lock.read_text())
                     pid, host = int(other["pid"]), str(other["host"])
                 except (OSError, ValueError, KeyError, TypeError):
-                    other, pid, host = {}, -1, holder["host"]
-                if host != holder["host"] or _pid_alive(pid):
-                    where = f"pid {pid}" + ("" if host == holder["host"] else f" on {host}")
+                    other, pid, host = {}, -1, host_name
+                if host != host_name or _pid_alive(pid):
+                    where = f"pid {pid}" + ("" if host == host_name else f" on {host}")
                     raise CampaignError(
                         f"{out_dir} is being written by another campaign ({where}, since "
                         f"{other.get('started', '?')}); wait for it to end, or use another "
