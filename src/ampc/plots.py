@@ -4,6 +4,8 @@ Inside
 ------
 * :func:`state_input_figure`: states and inputs of several closed-loop results over time,
   one panel per state and per input, with input bounds.
+* :func:`plot_results`: the same panels plus the outputs of one result or several,
+  returned as a figure or saved, labelled with the model's names and units.
 * :func:`time_series_figure`: any set of labelled curves in one panel.
 * :func:`save_figure`: writes a figure as PNG atomically (:func:`ampc._files.atomic_write`) and
   releases it.
@@ -27,7 +29,7 @@ from matplotlib.figure import Figure
 from ampc._files import atomic_write_bytes
 from ampc.sim.result import SimulationResult
 
-__all__ = ["save_figure", "state_input_figure", "time_series_figure"]
+__all__ = ["plot_results", "save_figure", "state_input_figure", "time_series_figure"]
 
 _DPI = 120
 
@@ -51,6 +53,70 @@ def _labels(labels: Sequence[str] | None, n: int, stem: str) -> list[str]:
     return list(labels)
 
 
+def _state_input(
+    results: Mapping[str, SimulationResult] | SimulationResult,
+    state_labels: Sequence[str] | None,
+    input_labels: Sequence[str] | None,
+    input_bounds: Sequence[tuple[float, float]] | None,
+    title: str | None,
+    outputs: bool,
+) -> Figure:
+    if isinstance(results, SimulationResult):
+        results = {results.controller: results}
+    if not results:
+        raise ValueError("state_input_figure needs at least one result")
+    first = next(iter(results.values()))
+    n_x = first.state.shape[1]
+    n_u = first.input.shape[1]
+    for name, result in results.items():
+        if result.state.shape[1] != n_x or result.input.shape[1] != n_u:
+            raise ValueError(f"result {name!r} has other dimensions than {first.controller!r}")
+    names = first.names
+    s_labels = list(names.state_labels) if state_labels is None else _labels(
+        state_labels, n_x, "x")
+    u_labels = list(names.input_labels) if input_labels is None else _labels(
+        input_labels, n_u, "u")
+    if input_bounds is not None and len(input_bounds) != n_u:
+        raise ValueError(f"expected {n_u} input bounds, got {len(input_bounds)}")
+    n_y = 0
+    if outputs and first.output is not None and all(
+            r.output is not None and r.output.shape[1] == first.output.shape[1]
+            for r in results.values()):
+        n_y = first.output.shape[1]
+
+    rows = n_x + n_u + n_y
+    fig = Figure(figsize=(7.0, 1.9 * rows + 0.6), layout="constrained")
+    axes = fig.subplots(rows, 1, sharex=True, squeeze=False)[:, 0]
+    for name, result in results.items():
+        for i in range(n_x):
+            axes[i].plot(result.time, result.state[:, i], marker=".", label=name)
+        # An input holds over its sampling interval: draw it as a step.
+        t_u = np.asarray(result.time)[: result.input.shape[0] + 1]
+        for j in range(n_u):
+            u = result.input[:, j]
+            axes[n_x + j].step(t_u, np.append(u, u[-1:]), where="post", label=name)
+        for i in range(n_y):
+            axes[n_x + n_u + i].plot(t_u[:-1], result.output[:, i], marker=".", label=name)
+    for i, label in enumerate(s_labels):
+        axes[i].set_ylabel(label)
+    for j, label in enumerate(u_labels):
+        axes[n_x + j].set_ylabel(label)
+        if input_bounds is not None:
+            for bound in input_bounds[j]:
+                if np.isfinite(bound):
+                    axes[n_x + j].axhline(bound, color="k", linestyle="--", linewidth=0.8)
+    for i, label in enumerate(names.output_labels[:n_y]):
+        axes[n_x + n_u + i].set_ylabel(label)
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+    axes[0].legend(loc="best", fontsize="small")
+    has_time_unit = "time" in names.units
+    axes[-1].set_xlabel(names.time_label if first.dt != 1.0 or has_time_unit else "k")
+    if title:
+        fig.suptitle(title)
+    return fig
+
+
 def state_input_figure(
     results: Mapping[str, SimulationResult],
     path: str | os.PathLike[str],
@@ -69,7 +135,8 @@ def state_input_figure(
     path
         PNG file to write.
     state_labels, input_labels
-        One label per state / input component (default ``x_i`` / ``u_i``).
+        One label per state / input component (default: the result's names with their
+        units, ``name [unit]``; ``x1..``/``u1..`` for a model without names).
     input_bounds
         ``[(lower, upper), ...]`` per input, drawn as dashed lines (``None``: none).
     title
@@ -80,45 +147,41 @@ def state_input_figure(
     pathlib.Path
         ``path``.
     """
-    if not results:
-        raise ValueError("state_input_figure needs at least one result")
-    first = next(iter(results.values()))
-    n_x = first.state.shape[1]
-    n_u = first.input.shape[1]
-    for name, result in results.items():
-        if result.state.shape[1] != n_x or result.input.shape[1] != n_u:
-            raise ValueError(f"result {name!r} has other dimensions than {first.controller!r}")
-    s_labels = _labels(state_labels, n_x, "x")
-    u_labels = _labels(input_labels, n_u, "u")
-    if input_bounds is not None and len(input_bounds) != n_u:
-        raise ValueError(f"expected {n_u} input bounds, got {len(input_bounds)}")
-
-    rows = n_x + n_u
-    fig = Figure(figsize=(7.0, 1.9 * rows + 0.6), layout="constrained")
-    axes = fig.subplots(rows, 1, sharex=True, squeeze=False)[:, 0]
-    for name, result in results.items():
-        for i in range(n_x):
-            axes[i].plot(result.time, result.state[:, i], marker=".", label=name)
-        # An input holds over its sampling interval: draw it as a step.
-        t_u = np.asarray(result.time)[: result.input.shape[0] + 1]
-        for j in range(n_u):
-            u = result.input[:, j]
-            axes[n_x + j].step(t_u, np.append(u, u[-1:]), where="post", label=name)
-    for i, label in enumerate(s_labels):
-        axes[i].set_ylabel(label)
-    for j, label in enumerate(u_labels):
-        axes[n_x + j].set_ylabel(label)
-        if input_bounds is not None:
-            for bound in input_bounds[j]:
-                if np.isfinite(bound):
-                    axes[n_x + j].axhline(bound, color="k", linestyle="--", linewidth=0.8)
-    for ax in axes:
-        ax.grid(True, alpha=0.3)
-    axes[0].legend(loc="best", fontsize="small")
-    axes[-1].set_xlabel("time" if first.dt != 1.0 else "k")
-    if title:
-        fig.suptitle(title)
+    fig = _state_input(results, state_labels, input_labels, input_bounds, title, False)
     return save_figure(fig, path)
+
+
+def plot_results(
+    results: Mapping[str, SimulationResult] | SimulationResult,
+    path: str | os.PathLike[str] | None = None,
+    *,
+    input_bounds: Sequence[tuple[float, float]] | None = None,
+    title: str | None = None,
+) -> Figure | Path:
+    """States, inputs and outputs of one result (or several, by name) over time.
+
+    One panel per state, input and output (when every result has the output map's
+    ``y``), labelled ``name [unit]`` from the model's names, the time axis in the unit
+    of ``units["time"]``.
+
+    Parameters
+    ----------
+    results
+        One :class:`~ampc.sim.SimulationResult` or ``{label: result}``.
+    path
+        PNG file to write; ``None`` returns the :class:`matplotlib.figure.Figure`.
+    input_bounds
+        ``[(lower, upper), ...]`` per input, drawn dashed.
+    title
+        Figure title.
+
+    Returns
+    -------
+    matplotlib.figure.Figure or pathlib.Path
+        The figure (``path=None``) or the written path.
+    """
+    fig = _state_input(results, None, None, input_bounds, title, True)
+    return fig if path is None else save_figure(fig, path)
 
 
 def time_series_figure(

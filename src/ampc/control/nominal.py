@@ -212,6 +212,28 @@ class LinearMPC(Controller):
         self._z: np.ndarray | None = None
         self._y: np.ndarray | None = None
 
+    @classmethod
+    def from_model(
+        cls, model: Any, Q: Any, R: Any, N: int, *args: Any, dt: float | None = None,
+        theta: Any = None, **kwargs: Any,
+    ) -> LinearMPC:
+        """A :class:`LinearMPC` on any linear model :func:`ampc.models.linear_system` reads.
+
+        ``model`` is a :class:`~ampc.models.LinearParametricSystem`, a python-control
+        ``StateSpace``/``TransferFunction`` or ``(A, B[, C, D])``; a continuous-time one is
+        sampled with period ``dt`` by zero-order hold. A system with uncertain parameters
+        predicts with ``A(theta), B(theta)`` (``theta`` required). The remaining arguments
+        are those of the class.
+        """
+        from ampc.models import linear_system
+
+        system = linear_system(model, dt)
+        if system.n_theta and theta is None:
+            raise ValueError(f"theta is required: the model has {system.n_theta} uncertain "
+                             f"parameter(s) {', '.join(system.variables.parameters)}")
+        t = None if not system.n_theta else theta
+        return cls(system.A(t), system.B(t), Q, R, N, *args, **kwargs)
+
     # -- construction --------------------------------------------------------------
     def _build(
         self, A: np.ndarray, B: np.ndarray, solver: str, residual_tol: float,

@@ -109,6 +109,7 @@ _ARRAY_FIELDS: tuple[str, ...] = (
     "theta_hat",
     "set_size",
     "true_parameter",
+    "output",
 )
 
 
@@ -261,7 +262,9 @@ def build_summary(
 
 
 def trajectory_arrays(results: Mapping[str, SimulationResult]) -> dict[str, np.ndarray]:
-    """Every array of every result, keyed ``"CONTROLLER/field"`` (plus ``CONTROLLER/dt``).
+    """Every array of every result, keyed ``"CONTROLLER/field"`` (plus ``CONTROLLER/dt``
+    and the column labels ``CONTROLLER/state_labels``, ``input_labels``, ``output_labels``,
+    ``name [unit]`` of the model's signals).
 
     Absent optional arrays (``theta_hat`` without an estimator) are left out; status
     strings are stored as a fixed-width unicode array so the file loads without pickle.
@@ -269,6 +272,12 @@ def trajectory_arrays(results: Mapping[str, SimulationResult]) -> dict[str, np.n
     arrays: dict[str, np.ndarray] = {}
     for name, result in results.items():
         arrays[f"{name}/dt"] = np.asarray(float(result.dt))
+        names = result.names
+        for group in ("states", "inputs", "outputs"):
+            labels = getattr(names, group)
+            if labels:  # the column names, "name [unit]"
+                arrays[f"{name}/{group[:-1]}_labels"] = np.array(
+                    [names.label(n) for n in labels], dtype=str)
         for field_name in _ARRAY_FIELDS:
             value = getattr(result, field_name)
             if value is None:

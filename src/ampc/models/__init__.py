@@ -6,7 +6,11 @@
   :class:`LinearPlant` (no uncertain parameters);
 * :mod:`ampc.models.nonlinear` -- :class:`AffineNonlinearSystem` (eq. (2.13)) and
   :class:`NonlinearPlant`;
-* :mod:`ampc.models.discretisation` -- RK4 / Euler discretisation to CasADi Functions;
+* :mod:`ampc.models.naming` -- :class:`Variables`, the names and units of the signals;
+* :mod:`ampc.models.interop` -- :func:`linear_system` from python-control models or
+  continuous-time matrices (zero-order hold);
+* :mod:`ampc.models.discretisation` -- RK4 / Euler discretisation to CasADi Functions and
+  the exact zero-order hold of linear models;
 * :mod:`ampc.models.examples` -- the examples of Sec. 3.5 and Sec. 4.4;
 * :mod:`ampc.models.agv` -- the differential-drive vehicle of Ch.6 (head-point kinematics
   (6.2), error frame (6.4)-(6.8), path references (6.3), the plant (6.6), the regression
@@ -32,19 +36,26 @@ from ampc.models.agv import (
 )
 from ampc.models.base import Plant, seed_rule
 from ampc.models.camera import PinholeCamera, image_moments
-from ampc.models.discretisation import as_casadi_function, discretise_euler, discretise_rk4
+from ampc.models.discretisation import (
+    as_casadi_function,
+    discretise_euler,
+    discretise_rk4,
+    zero_order_hold,
+)
 from ampc.models.examples import (
     Ch3LinearExample,
     Ch4NonlinearExample,
     ch3_linear_example,
     ch4_nonlinear_example,
 )
+from ampc.models.interop import linear_system
 from ampc.models.linear import (
     LazySequence,
     LinearParametricPlant,
     LinearParametricSystem,
     LinearPlant,
 )
+from ampc.models.naming import Variables
 from ampc.models.nonlinear import AffineNonlinearSystem, NonlinearPlant
 from ampc.models.quadrotor import (
     IBVSStudy,
@@ -70,6 +81,7 @@ __all__ = [
     "NonlinearPlant",
     "Plant",
     "PathReference",
+    "Variables",
     "agv_regression",
     "as_casadi_function",
     "ch3_linear_example",
@@ -82,8 +94,10 @@ __all__ = [
     "image_moments",
     "input_error",
     "lemniscate_reference",
+    "linear_system",
     "position_error",
     "seed_rule",
     "tracking_error",
     "trigonometric_path",
+    "zero_order_hold",
 ]

@@ -54,3 +54,7 @@ class Plant(abc.ABC):
     def true_parameter(self, k: int) -> np.ndarray | None:
         """True parameter at step ``k`` (``None`` when there is none to audit)."""
         return None
+
+    def output(self, x: np.ndarray, u: np.ndarray) -> np.ndarray | None:
+        """Measured output ``y = h(x, u)`` recorded by the engine (``None``: none)."""
+        return None

@@ -6,6 +6,8 @@ Inside:
   substeps over the sampling period ``dt`` (for the Ch.5 quadrotor / camera model);
 * :func:`discretise_euler` -- forward Euler, ``x+ = x + dt f_c(x, u)`` (the discrete
   AGV model of Sec. 6.2 is the Euler forward approximation of (6.2));
+* :func:`zero_order_hold` -- the exact discretisation ``(e^{A dt}, int_0^dt e^{A s} ds B)``
+  of a continuous-time linear model;
 * :func:`as_casadi_function` -- wrap a Python callable of CasADi symbols as a Function.
 
 The discrete Function has the same inputs as the continuous one (state first; inputs
@@ -19,8 +21,10 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 import casadi as ca
+import numpy as np
+import scipy.linalg as sla
 
-__all__ = ["as_casadi_function", "discretise_euler", "discretise_rk4"]
+__all__ = ["as_casadi_function", "discretise_euler", "discretise_rk4", "zero_order_hold"]
 
 
 def _to_sx_column(out: Any, name: str) -> Any:
@@ -133,3 +137,26 @@ def discretise_euler(
         x = x + h * F(x, *rest)
     names = [F.name_in(j) for j in range(F.n_in())]
     return ca.Function(name, args, [x], names, ["x_next"])
+
+
+def zero_order_hold(A: Any, B: Any, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact zero-order-hold discretisation of ``xdot = A x + B u``.
+
+    ``A_d = e^{A dt}`` and ``B_d = int_0^dt e^{A s} ds B``, both read off the matrix
+    exponential of ``[[A, B], [0, 0]] dt`` (the same construction as
+    :func:`scipy.signal.cont2discrete` with ``method="zoh"``).
+
+    Raises
+    ------
+    ValueError
+        For a non-positive or non-finite ``dt`` or matrices of the wrong shapes.
+    """
+    from ampc._validation import as_scalar, as_state_space
+
+    Am, Bm = as_state_space(A, B)
+    h = as_scalar("dt", dt, positive=True)
+    n, m = Bm.shape
+    M = np.zeros((n + m, n + m))
+    M[:n, :n], M[:n, n:] = Am * h, Bm * h
+    E = sla.expm(M)
+    return E[:n, :n], E[:n, n:]

@@ -17,14 +17,15 @@ Inside:
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from ampc._validation import as_array, as_matrix, as_scalar, as_seed, as_state_space, as_vector
 from ampc.models.base import Plant, seed_rule
+from ampc.models.naming import Variables
 
 __all__ = [
     "LazySequence",
@@ -43,6 +44,26 @@ def _matrix(name: str, M: Any, shape: tuple[int, int] | None = None) -> np.ndarr
     return as_matrix(name, a, shape)
 
 
+def _output_matrices(
+    C: Any, D: Any, n_x: int, n_u: int
+) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """``(C, D)`` of ``y = C x + D u`` checked (``D`` zero when only ``C`` is given)."""
+    if C is None:
+        if D is not None:
+            raise ValueError("D is given without C (the output map is y = C x + D u)")
+        return None, None
+    Cm = as_array("C", C)
+    if Cm.ndim == 1 and Cm.size == n_x:
+        Cm = Cm[None, :]
+    Cm = as_matrix("C", Cm, (None, n_x))
+    if D is None:
+        return Cm, np.zeros((Cm.shape[0], n_u))
+    Dm = as_array("D", D)
+    if Dm.ndim < 2 and Dm.size == Cm.shape[0] * n_u:
+        Dm = Dm.reshape(Cm.shape[0], n_u)
+    return Cm, as_matrix("D", Dm, (Cm.shape[0], n_u))
+
+
 @dataclass(frozen=True)
 class LinearParametricSystem:
     """``x+ = A(theta) x + B(theta) u + w``, affine in ``theta`` (eq. (3.1), Sec. 3.2).
@@ -53,12 +74,35 @@ class LinearParametricSystem:
         Nominal matrices, ``(n_x, n_x)`` and ``(n_x, n_u)``.
     A_list, B_list
         ``n_theta`` matrices each (equal lengths; empty for a certain system).
+    state_names, input_names, parameter_names
+        Names of the states, inputs and parameters (identifiers, unique; default
+        ``x1.., u1.., theta1..``); they label errors, plots and result columns.
+    units
+        ``{name: unit}`` for any declared name (and ``"time"``, the unit of ``dt``).
+    C, D
+        Output map ``y = C x + D u`` recorded by the closed loop (``None``: no output;
+        ``D`` defaults to zero).
+    output_names
+        Names of the outputs (default ``y1..``).
+
+    Attributes
+    ----------
+    variables
+        The validated :class:`~ampc.models.naming.Variables`.
     """
 
     A0: np.ndarray
     A_list: tuple[np.ndarray, ...]
     B0: np.ndarray
     B_list: tuple[np.ndarray, ...]
+    state_names: Sequence[str] | None = field(default=None, compare=False)
+    input_names: Sequence[str] | None = field(default=None, compare=False)
+    parameter_names: Sequence[str] | None = field(default=None, compare=False)
+    units: Mapping[str, str] | None = field(default=None, compare=False)
+    C: Any = field(default=None, compare=False, repr=False)
+    D: Any = field(default=None, compare=False, repr=False)
+    output_names: Sequence[str] | None = field(default=None, compare=False)
+    variables: Variables = field(init=False, compare=False, repr=False)
 
     def __post_init__(self) -> None:
         A0, B0 = as_state_space(self.A0, self.B0, ("A0", "B0"))
@@ -78,6 +122,106 @@ class LinearParametricSystem:
         object.__setattr__(self, "B0", B0)
         object.__setattr__(self, "A_list", A_list)
         object.__setattr__(self, "B_list", B_list)
+        C, D = _output_matrices(self.C, self.D, n_x, n_u)
+        object.__setattr__(self, "C", C)
+        object.__setattr__(self, "D", D)
+        object.__setattr__(self, "variables", Variables.build(
+            n_x, n_u, len(A_list), 0 if C is None else C.shape[0],
+            state_names=self.state_names, input_names=self.input_names,
+            parameter_names=self.parameter_names, output_names=self.output_names,
+            units=self.units))
+
+    @classmethod
+    def from_continuous(
+        cls,
+        A: Any,
+        B: Any,
+        dt: float,
+        C: Any = None,
+        D: Any = None,
+        *,
+        A_list: Sequence[Any] = (),
+        B_list: Sequence[Any] = (),
+        method: str = "zoh",
+        **names: Any,
+    ) -> LinearParametricSystem:
+        """The sampled model of ``xdot = A(theta) x + B(theta) u``, ``y = C x + D u``.
+
+        ``method="zoh"`` (default) is the exact zero-order hold
+        (:func:`~ampc.models.discretisation.zero_order_hold`): ``A_d = e^{A dt}``,
+        ``B_d(theta) = Gamma (B + sum_i theta_i B_i)`` with ``Gamma = int_0^dt e^{A s} ds``.
+        It keeps the affine form (3.1) exactly when only ``B`` is uncertain. With an
+        uncertain ``A`` the sampled ``e^{A(theta) dt}`` is not affine in ``theta`` (its
+        series has products of the ``A_i``), so ``"zoh"`` refuses; ``method="euler"``
+        gives the affine forward-Euler model ``I + dt A(theta)``, ``dt B(theta)`` (an
+        approximation, exact only as ``dt -> 0``).
+
+        Parameters
+        ----------
+        A, B, C, D
+            Continuous-time matrices (``C``, ``D``: output map, optional).
+        dt
+            Sampling period.
+        A_list, B_list
+            Continuous-time ``A_i``, ``B_i`` of the uncertain parameters (either may be
+            empty when the other is given; missing ones are zero).
+        method
+            ``"zoh"`` or ``"euler"``.
+        **names
+            ``state_names``, ``input_names``, ``parameter_names``, ``output_names``,
+            ``units`` as for the class.
+
+        Raises
+        ------
+        ValueError
+            For ``method="zoh"`` with a non-zero ``A_i`` (the reason is in the message),
+            an unknown method, or matrices of the wrong shapes.
+        """
+        from ampc.models.discretisation import zero_order_hold
+
+        Am, Bm = as_state_space(A, B)
+        n_x, n_u = Bm.shape
+        h = as_scalar("dt", dt, positive=True)
+        As = [_matrix(f"A_list[{i}]", Ai, (n_x, n_x)) for i, Ai in enumerate(A_list)]
+        Bs = [_matrix(f"B_list[{i}]", Bi, (n_x, n_u)) for i, Bi in enumerate(B_list)]
+        p = max(len(As), len(Bs))
+        if As and Bs and len(As) != len(Bs):
+            raise ValueError(f"A_list and B_list must have equal lengths (n_theta), "
+                             f"got {len(As)} and {len(Bs)}")
+        As = As or [np.zeros((n_x, n_x))] * p
+        Bs = Bs or [np.zeros((n_x, n_u))] * p
+        if method == "zoh":
+            uncertain_a = [i for i, Ai in enumerate(As) if np.any(Ai != 0.0)]
+            if uncertain_a:
+                raise ValueError(
+                    f"method='zoh': A_list[{uncertain_a[0]}] is non-zero, and the exact "
+                    "sampled matrix e^{A(theta) dt} is not affine in theta (its series has "
+                    "products of the A_i), so no model (3.1) is exact; give an uncertain "
+                    "B only, or method='euler' for the affine forward-Euler approximation"
+                )
+            Ad, Gamma_B = zero_order_hold(Am, np.hstack([Bm, *Bs]), h)
+            Bd, Bd_list = Gamma_B[:, :n_u], [Gamma_B[:, n_u * (i + 1):n_u * (i + 2)]
+                                             for i in range(p)]
+            Ad_list = [np.zeros((n_x, n_x))] * p
+        elif method == "euler":
+            Ad, Bd = np.eye(n_x) + h * Am, h * Bm
+            Ad_list, Bd_list = [h * Ai for Ai in As], [h * Bi for Bi in Bs]
+        else:
+            raise ValueError(f"method must be 'zoh' or 'euler', got {method!r}")
+        return cls(Ad, tuple(Ad_list), Bd, tuple(Bd_list), C=C, D=D, **names)
+
+    @property
+    def n_y(self) -> int:
+        """Output dimension (0 without an output map)."""
+        return 0 if self.C is None else int(self.C.shape[0])
+
+    def output(self, x: Any, u: Any) -> np.ndarray | None:
+        """``y = C x + D u`` (``None`` without an output map)."""
+        if self.C is None:
+            return None
+        xv = as_vector("x", x, self.n_x, allow_scalar=True)
+        uv = as_vector("u", u, self.n_u, allow_scalar=True)
+        return self.C @ xv + self.D @ uv
 
     @property
     def n_x(self) -> int:
@@ -296,6 +440,15 @@ class SequencePlant(Plant):
         """The additive disturbance at step ``k``."""
         return self._disturbances[k]
 
+    @property
+    def variables(self) -> Variables:
+        """Names and units of the system's signals."""
+        return self.system.variables  # type: ignore[attr-defined, no-any-return]
+
+    def output(self, x: np.ndarray, u: np.ndarray) -> np.ndarray | None:
+        """The system's output ``y = h(x, u)`` (``None`` without an output map)."""
+        return self.system.output(x, u)  # type: ignore[attr-defined, no-any-return]
+
 
 class LinearParametricPlant(SequencePlant):
     """True linear plant ``x_{k+1} = A(theta_k) x_k + B(theta_k) u_k + w_k`` (eq. (3.1)).
@@ -331,7 +484,14 @@ class LinearParametricPlant(SequencePlant):
         seed: int | None = None,
     ) -> None:
         if not isinstance(system, LinearParametricSystem):
-            raise TypeError("system must be a LinearParametricSystem")
+            from ampc.models.interop import is_control_model, linear_system, sampling_period
+
+            if not is_control_model(system):
+                raise TypeError("system must be a LinearParametricSystem or a python-control "
+                                f"StateSpace/TransferFunction, got {type(system).__name__}")
+            model_dt = sampling_period(system)
+            system = linear_system(system, dt=dt if model_dt is None else None)
+            dt = dt if model_dt is None else model_dt
         self.system = system
         self._init_sequences(
             "theta_true", theta_true, system.n_theta, disturbance,

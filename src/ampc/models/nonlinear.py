@@ -11,7 +11,7 @@ Inside:
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -21,6 +21,7 @@ import numpy as np
 from ampc._validation import as_int, as_matrix, as_state_space, as_vector
 from ampc.models.discretisation import as_casadi_function
 from ampc.models.linear import SequencePlant
+from ampc.models.naming import Variables
 
 __all__ = ["AffineNonlinearSystem", "NonlinearPlant"]
 
@@ -50,6 +51,16 @@ class AffineNonlinearSystem:
         ``g(x, u) -> (n_x, n_v)`` likewise, or ``None`` when ``n_v == 0``.
     n_x, n_u, n_v
         Dimensions of state, input and parametric uncertainty.
+    state_names, input_names, parameter_names
+        Names of ``x``, ``u`` and ``v`` (identifiers, unique; default ``x1.., u1..,
+        theta1..``); they label errors, plots and result columns.
+    units
+        ``{name: unit}`` for any declared name (and ``"time"``).
+    h
+        Output map ``y = h(x, u)`` recorded by the closed loop: a ``casadi.Function`` of
+        ``(x, u)`` or a Python callable of CasADi symbols (``None``: no output).
+    output_names
+        Names of the outputs (default ``y1..``).
 
     Attributes
     ----------
@@ -57,6 +68,10 @@ class AffineNonlinearSystem:
         The CasADi Functions of ``f`` and ``g`` (``g_fun`` returns ``n_x x n_v``).
     F_fun
         ``F(x, u, v, d) = f(x, u) + g(x, u) v + d`` as a CasADi Function.
+    h_fun
+        The CasADi Function of ``h`` (``None`` without an output map).
+    variables
+        The validated :class:`~ampc.models.naming.Variables`.
     """
 
     f: Callable[..., Any] | ca.Function
@@ -64,9 +79,17 @@ class AffineNonlinearSystem:
     n_x: int
     n_u: int
     n_v: int = 0
+    state_names: Sequence[str] | None = field(default=None, compare=False)
+    input_names: Sequence[str] | None = field(default=None, compare=False)
+    parameter_names: Sequence[str] | None = field(default=None, compare=False)
+    units: Mapping[str, str] | None = field(default=None, compare=False)
+    h: Callable[..., Any] | ca.Function | None = field(default=None, compare=False, repr=False)
+    output_names: Sequence[str] | None = field(default=None, compare=False)
     f_fun: ca.Function = field(init=False, repr=False, compare=False)
     g_fun: ca.Function = field(init=False, repr=False, compare=False)
     F_fun: ca.Function = field(init=False, repr=False, compare=False)
+    h_fun: ca.Function | None = field(init=False, repr=False, compare=False)
+    variables: Variables = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         for nm in ("n_x", "n_u", "n_v"):
@@ -96,6 +119,42 @@ class AffineNonlinearSystem:
         object.__setattr__(self, "f_fun", f_fun)
         object.__setattr__(self, "g_fun", g_fun)
         object.__setattr__(self, "F_fun", F_fun)
+        h_fun = None
+        if self.h is not None:
+            h_fun = as_casadi_function(self.h, (n_x, n_u), "h", ("x", "u"))
+            _check_fun(h_fun, "h", n_x, n_u, (h_fun.size1_out(0), 1))
+        object.__setattr__(self, "h_fun", h_fun)
+        object.__setattr__(self, "variables", Variables.build(
+            n_x, n_u, n_v, 0 if h_fun is None else int(h_fun.size1_out(0)),
+            state_names=self.state_names, input_names=self.input_names,
+            parameter_names=self.parameter_names, output_names=self.output_names,
+            units=self.units))
+
+    def __getstate__(self) -> dict[str, Any]:
+        # Python callables of f, g, h may be lambdas; their CasADi Functions carry
+        # everything the system needs and pickle by serialisation.
+        state = dict(self.__dict__)
+        for key, fun in (("f", "f_fun"), ("g", "g_fun"), ("h", "h_fun")):
+            if state[key] is not None:
+                state[key] = state[fun]
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+
+    @property
+    def n_y(self) -> int:
+        """Output dimension (0 without an output map)."""
+        return 0 if self.h_fun is None else int(self.h_fun.size1_out(0))
+
+    def output(self, x: Any, u: Any) -> np.ndarray | None:
+        """Numeric ``y = h(x, u)`` (``None`` without an output map)."""
+        if self.h_fun is None:
+            return None
+        return np.asarray(self.h_fun(
+            as_vector("x", x, self.n_x, allow_scalar=True),
+            as_vector("u", u, self.n_u, allow_scalar=True),
+        ), dtype=float).reshape(-1)
 
     @classmethod
     def from_linear(
@@ -109,8 +168,11 @@ class AffineNonlinearSystem:
             raise ValueError(f"G must have {n_x} rows, got {Gm.shape}")
         n_v = 0 if Gm is None else Gm.shape[1]
         Ad, Bd = ca.DM(Am), ca.DM(Bm)
-        g = None if Gm is None else (lambda x, u: ca.DM(Gm) + 0 * x[0])
-        return cls(lambda x, u: ca.mtimes(Ad, x) + ca.mtimes(Bd, u), g, n_x, Bm.shape[1], n_v)
+        x, u = ca.SX.sym("x", n_x), ca.SX.sym("u", Bm.shape[1])
+        f = ca.Function("f", [x, u], [ca.mtimes(Ad, x) + ca.mtimes(Bd, u)], ["x", "u"], ["out"])
+        g = None if Gm is None else ca.Function(
+            "g", [x, u], [ca.DM(Gm) + 0 * x[0]], ["x", "u"], ["out"])
+        return cls(f, g, n_x, Bm.shape[1], n_v)
 
     def eval_f(self, x: Any, u: Any) -> np.ndarray:
         """Numeric ``f(x, u)``, shape ``(n_x,)``."""

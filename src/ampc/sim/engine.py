@@ -26,6 +26,7 @@ from ampc._validation import as_int, as_scalar, as_vector
 from ampc.control.base import ControlAction, Controller, SolveStatus
 from ampc.estimation.base import Estimator
 from ampc.models.base import Plant
+from ampc.models.naming import Variables
 from ampc.sim import metrics as _metrics
 from ampc.sim.result import Audit, ConstraintSpec, SimulationResult
 
@@ -90,6 +91,38 @@ def count_constraint_violations(
     return int(n + _violates(constraints, x[-1], None))
 
 
+def _plant_variables(plant: Plant, n_x: int, n_u: int) -> Variables | None:
+    """The plant's signal names when they fit its dimensions (``None`` otherwise)."""
+    variables = getattr(plant, "variables", None)
+    if not isinstance(variables, Variables):
+        return None
+    if len(variables.states) != n_x or len(variables.inputs) != n_u:
+        return None
+    return variables
+
+
+def _named_vector(name: str, value: Any, n_x: int, variables: Variables | None) -> np.ndarray:
+    """``value`` as a state vector; an error names the states (and a non-finite one)."""
+    try:
+        return as_vector(name, value, n_x)
+    except ValueError as exc:
+        if variables is None:
+            raise
+        arr = np.asarray(value, dtype=float).ravel()
+        bad = [n for n, v in zip(variables.states, arr, strict=False) if not np.isfinite(v)]
+        where = f" ({', '.join(bad)} non-finite)" if bad and arr.size == n_x else ""
+        raise type(exc)(f"{exc}{where}; the states are {', '.join(variables.states)}") from None
+
+
+def _outputs(plant: Plant, X: np.ndarray, U: np.ndarray) -> np.ndarray | None:
+    """``y_k = h(x_k, u_k)`` for every step with an input (``None``: no output map)."""
+    output = getattr(plant, "output", None)
+    if output is None or U.shape[0] == 0 or output(X[0], U[0]) is None:
+        return None
+    return np.vstack([np.asarray(output(X[k], U[k]), dtype=float).ravel()
+                      for k in range(U.shape[0])])
+
+
 def simulate(
     plant: Plant,
     controller: Controller,
@@ -133,8 +166,10 @@ def simulate(
     Returns
     -------
     SimulationResult
-        Every field filled; ``metrics`` holds ``number_of_solves``,
-        ``average_sampling_interval``, ``solver_failures``, ``median_solve_ms``,
+        Every field filled (``output``: ``y_k = plant.output(x_k, u_k)`` when the plant
+        has an output map; ``variables``: the plant's signal names and units);
+        ``metrics`` holds ``number_of_solves``, ``average_sampling_interval``,
+        ``solver_failures``, ``median_solve_ms``,
         ``p95_solve_ms``, ``max_solve_ms`` (and the costs with ``weights``).
 
     Raises
@@ -172,7 +207,8 @@ def simulate(
     steps = int(steps)
     n_x = int(getattr(plant, "n_x", np.asarray(x0).size))
     n_u = int(plant.n_u)
-    x0a = as_vector("x0", x0, n_x)
+    variables = _plant_variables(plant, n_x, n_u)
+    x0a = _named_vector("x0", x0, n_x, variables)
     name = str(getattr(controller, "name", type(controller).__name__))
     dt = float(getattr(plant, "dt", 1.0))
     as_scalar("plant.dt", dt, positive=True)
@@ -240,7 +276,8 @@ def simulate(
             for row in u[: steps - k]:
                 U[k] = row
                 x_next = np.asarray(plant.step(X[k].copy(), row.copy(), k), dtype=float)
-                X[k + 1] = as_vector(f"plant.step(x, u, {k})", x_next.ravel(), n_x)
+                X[k + 1] = _named_vector(f"plant.step(x, u, {k})", x_next.ravel(), n_x,
+                                         variables)
                 k += 1
                 if bar is not None:
                     bar.update(1)
@@ -251,6 +288,7 @@ def simulate(
         if bar is not None:
             bar.close()
 
+    Y = _outputs(plant, X, U)
     S = len(infos)
     solve_time = np.array([float(getattr(i, "solve_time", np.nan)) for i in infos])
     status = np.array([str(getattr(i, "status", "")) for i in infos])
@@ -312,4 +350,6 @@ def simulate(
         infos=tuple(infos),
         audit=audit,
         metrics=met,
+        output=Y,
+        variables=variables,
     )

@@ -6,11 +6,17 @@ experiments and the result files.
 
 from __future__ import annotations
 
+import io
+import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
+
+from ampc._files import atomic_write_bytes
+from ampc.models.naming import Variables
 
 __all__ = ["UNCLEAN_KEYS", "Audit", "ConstraintSpec", "SimulationResult", "SupportsContains"]
 
@@ -145,6 +151,11 @@ class SimulationResult:
         The guarantee audit.
     metrics
         Scalar metrics of the run (see :mod:`ampc.sim.metrics`).
+    output
+        ``(K, n_y)`` outputs ``y_k = h(x_k, u_k)`` of the plant's output map, or ``None``.
+    variables
+        Names and units of the signals (:class:`~ampc.models.naming.Variables`), or
+        ``None`` (the columns are then ``x1.., u1.., y1..``).
     """
 
     controller: str
@@ -162,8 +173,76 @@ class SimulationResult:
     infos: tuple[Any, ...]
     audit: Audit
     metrics: Mapping[str, float] = field(default_factory=dict)
+    output: np.ndarray | None = None
+    variables: Variables | None = None
 
     @property
     def steps(self) -> int:
         """Number of plant steps ``K``."""
         return int(self.input.shape[0])
+
+    @property
+    def names(self) -> Variables:
+        """The signal names (``x1.., u1.., y1..`` when the run had none)."""
+        n_y = 0 if self.output is None else int(self.output.shape[1])
+        if self.variables is not None and len(self.variables.outputs) == n_y:
+            return self.variables
+        if self.variables is not None:
+            v = self.variables
+            return Variables.build(len(v.states), len(v.inputs), len(v.parameters), n_y,
+                                   state_names=v.states, input_names=v.inputs,
+                                   parameter_names=v.parameters,
+                                   units={k: u for k, u in v.units.items()
+                                          if k not in v.outputs})
+        return Variables.build(self.state.shape[1], self.input.shape[1], 0, n_y)
+
+    def table(self) -> tuple[list[str], np.ndarray]:
+        """The time series, one row per instant ``k = 0..K``: ``(columns, values)``.
+
+        Columns ``k``, ``time``, the states, the inputs, the outputs (by name) and
+        ``sampled`` (1 where a decision was made). ``u_k`` and ``y_k`` exist for
+        ``k < K`` only; their last row is NaN.
+        """
+        names = self.names
+        K = self.steps
+        pad = np.full((1, self.input.shape[1]), np.nan)
+        blocks = [np.arange(K + 1, dtype=float)[:, None], np.asarray(self.time)[:, None],
+                  np.asarray(self.state, dtype=float),
+                  np.vstack([np.asarray(self.input, dtype=float), pad])]
+        columns = ["k", "time", *names.states, *names.inputs]
+        if self.output is not None:
+            blocks.append(np.vstack([self.output, np.full((1, self.output.shape[1]), np.nan)]))
+            columns += list(names.outputs)
+        blocks.append(np.append(np.asarray(self.sampled, dtype=float), np.nan)[:, None])
+        columns.append("sampled")
+        return columns, np.hstack(blocks)
+
+    def to_csv(self, path: str | os.PathLike[str]) -> Path:
+        """Write :meth:`table` as CSV (header ``name [unit]``), atomically; the path."""
+        columns, values = self.table()
+        names = self.names
+        header = ",".join(names.label(c) if c != "time" else names.time_label
+                          for c in columns)
+        buffer = io.StringIO()
+        np.savetxt(buffer, values, delimiter=",", header=header, comments="", fmt="%.17g")
+        return atomic_write_bytes(Path(path), buffer.getvalue().encode())
+
+    def to_dataframe(self) -> Any:
+        """:meth:`table` as a pandas ``DataFrame`` indexed by ``k`` (units in ``attrs``).
+
+        Raises
+        ------
+        ImportError
+            When pandas is not installed (``pip install ampc[interop]``).
+        """
+        try:
+            import pandas as pd
+        except ImportError as exc:  # pragma: no cover - depends on the environment
+            raise ImportError("to_dataframe needs pandas: pip install ampc[interop]") from exc
+        columns, values = self.table()
+        frame = pd.DataFrame(values[:, 1:], columns=columns[1:],
+                             index=pd.Index(values[:, 0].astype(int), name="k"))
+        frame["sampled"] = frame["sampled"].astype("boolean")
+        frame.attrs["units"] = dict(self.names.units)
+        frame.attrs["controller"] = self.controller
+        return frame

@@ -446,10 +446,15 @@ class TubeMPCProblem:
     def __post_init__(self) -> None:
         s = self.system
         if not (hasattr(s, "A0") and hasattr(s, "vertex_matrices")):
-            raise TypeError(f"system must be a LinearParametricSystem, got {type(s).__name__}")
+            raise TypeError(
+                f"system must be a LinearParametricSystem, got {type(s).__name__}; a "
+                "python-control model or (A, B) matrices with their uncertain parts become one "
+                "with ampc.models.linear_system(model, dt, B_list=[...])")
         n, m, p = s.n_x, s.n_u, s.n_theta
         if p == 0:
-            raise ValueError("system has no uncertain parameters (n_theta = 0)")
+            raise ValueError("system has no uncertain parameters (n_theta = 0); a tube MPC "
+                             "needs A_list/B_list (ampc.models.linear_system(model, dt, "
+                             "B_list=[...]))")
         F = as_matrix("F", self.F, (None, n))
         if F.shape[0] == 0:
             # (3.2) always contains the origin (0 <= 1); an empty set can only be written
