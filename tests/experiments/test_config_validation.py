@@ -90,7 +90,8 @@ def test_unknown_key_lists_the_allowed_keys():
     doc = copy.deepcopy(BASE)
     doc["system"]["A1"] = [[0.0]]
     message = _refused(doc)
-    assert message.startswith("system: unknown key 'A1' (allowed: A, A0, B, B0, dt, kind)")
+    assert message.startswith("system: unknown key 'A1' (allowed: A, A0, B, B0, dt, inputs, kind, "
+                              "parameters, states, time, units)")
     doc = copy.deepcopy(BASE)
     doc["horizn"] = 5
     assert "(top level): unknown key 'horizn'" in _refused(doc)
@@ -107,7 +108,7 @@ def test_wrong_types_and_ranges():
         "simulation.steps: expected an integer")
     assert _refused(_with("system.A0", "eye")).startswith("system.A0: expected a list")
     assert _refused(_with("system.kind", "quadratic")).startswith(
-        "system.kind: expected one of linear_parametric, affine_nonlinear, unicycle")
+        "system.kind: expected one of linear_parametric, affine_nonlinear, nonlinear, unicycle")
     assert _refused(_with("controllers", [{"type": "pid", "label": "x"}])).startswith(
         "controllers[0].type: expected one of nominal,")
     assert _refused(_with("name", "My System")).startswith(

@@ -61,12 +61,16 @@ __all__ = [
     "apply_override",
     "build_set",
     "config_schema",
+    "expression_model",
+    "system_names",
     "load_config",
     "validate_config",
 ]
 
 #: System kinds a configuration can describe.
-SYSTEM_KINDS = ("linear_parametric", "affine_nonlinear", "unicycle")
+SYSTEM_KINDS = ("linear_parametric", "affine_nonlinear", "nonlinear", "unicycle")
+#: The kinds whose system is (2.13), run by the min-max MPC.
+NONLINEAR_KINDS = ("affine_nonlinear", "nonlinear")
 #: The functions a nonlinear term may apply to a state (no code is evaluated).
 FUNCTIONS = ("identity", "sin", "cos", "tanh", "square")
 #: Controller types, and the system kinds each accepts.
@@ -75,7 +79,7 @@ CONTROLLER_TYPES: dict[str, tuple[str, ...]] = {
     "elastic_tube": ("linear_parametric",),
     "homothetic_tube": ("linear_parametric",),
     "adaptive_elastic_tube": ("linear_parametric",),
-    "self_triggered_minmax": ("affine_nonlinear",),
+    "self_triggered_minmax": NONLINEAR_KINDS,
     "almpc": ("unicycle",),
     "rmpc": ("unicycle",),
 }
@@ -175,9 +179,25 @@ _TERM = _obj({"coef": _NUM, "fn": {"enum": list(FUNCTIONS)},
              "coef * fn(x[state])")
 _TERMS = {"type": "array", "items": _TERM}
 
+_IDENT = {"type": "string", "pattern": r"^[A-Za-z_][A-Za-z0-9_]*$"}
+_NAMES = {"type": "array", "items": _IDENT, "minItems": 1}
+#: Optional names and units of a system's signals (every kind with matrices or expressions).
+_NAMING = {
+    "states": _described(_NAMES, "names of the states (default x1, x2, ...)"),
+    "inputs": _described(_NAMES, "names of the inputs (default u1, ...)"),
+    "parameters": _described(_NAMES, "names of the uncertain parameters (default theta1, ...)"),
+    "units": {"type": "object", "additionalProperties": {"type": "string"},
+              "description": "unit of any declared name (and of time), e.g. {x1: m, "
+              "time: s}: axis labels and result columns"},
+}
+_EXPR = {"type": ["string", "number"]}
+
 _SYSTEMS = {
     "linear_parametric": _obj(
-        {"kind": {"const": "linear_parametric"},
+        {"kind": {"const": "linear_parametric"}, **_NAMING,
+         "time": _default({"enum": ["discrete", "continuous"]}, "discrete",
+                          "continuous: A0, B0, A, B are of xdot = ..., sampled with dt by "
+                          "zero-order hold (exact; an uncertain A is refused)"),
          "A0": _MAT, "B0": _MAT,
          "A": {"type": "array", "items": _MAT,
                "description": "A_i, one per parameter (default: zero matrices)"},
@@ -187,7 +207,7 @@ _SYSTEMS = {
         ("kind", "A0", "B0"),
         "x+ = (A0 + sum_i theta_i A_i) x + (B0 + sum_i theta_i B_i) u + w, eq. (3.1)"),
     "affine_nonlinear": _obj(
-        {"kind": {"const": "affine_nonlinear"},
+        {"kind": {"const": "affine_nonlinear"}, **_NAMING,
          "A": _MAT, "B": _MAT,
          "f_terms": {"type": "array", "items": _TERMS,
                      "description": "row i: nonlinear terms added to f_i"},
@@ -196,6 +216,28 @@ _SYSTEMS = {
          "dt": _default(_POS, 1.0, "sampling period")},
         ("kind", "A", "B", "g"),
         "x+ = f(x, u) + g(x) v + d with f = A x + B u + f_terms, eq. (2.13)"),
+    "nonlinear": _obj(
+        {"kind": {"const": "nonlinear"}, **_NAMING,
+         "states": _described(_NAMES, "names of the states"),
+         "inputs": _described(_NAMES, "names of the inputs"),
+         "constants": {"type": "object", "additionalProperties": _NUM,
+                       "description": "known numbers by name, usable in the expressions"},
+         "dynamics": {"type": "array", "items": _EXPR, "minItems": 1,
+                      "description": "one expression per state of the names, numbers, "
+                      "+ - * / **, parentheses and sin cos tan asin acos atan sinh cosh "
+                      "tanh exp log sqrt abs atan2: x+ (time: discrete) or xdot "
+                      "(time: continuous); affine in the parameters"},
+         "outputs": {"type": "object", "additionalProperties": _EXPR,
+                     "description": "output name -> expression of the states and inputs, "
+                     "recorded in the run"},
+         "time": _default({"enum": ["discrete", "continuous"]}, "discrete"),
+         "discretisation": _obj(
+             {"method": _default({"enum": ["rk4", "euler"]}, "rk4"),
+              "substeps": _default({"type": "integer", "minimum": 1, "maximum": 1000}, 1)},
+             (), "how a continuous-time model is sampled over dt"),
+         "dt": _default(_POS, 1.0, "sampling period")},
+        ("kind", "states", "inputs", "parameters", "dynamics"),
+        "x+ = F(x, u, v) + d from expressions (affine in v: the form (2.13))"),
     "unicycle": _obj(
         {"kind": {"const": "unicycle"},
          "waypoints": _MAT, "period": _POS,
@@ -578,10 +620,64 @@ def _spd(path: str, value: Any, n: int, *, semidefinite: bool = False) -> np.nda
     return M
 
 
+def expression_model(s: Mapping[str, Any]) -> Any:
+    """The :class:`~ampc.models.AffineNonlinearSystem` of a ``nonlinear`` system mapping.
+
+    Raises
+    ------
+    ConfigError
+        For a refused expression (its key path and column), names that clash, or
+        dynamics that are not affine in the parameters.
+    """
+    from ampc.models.expressions import ExpressionError, expression_system
+
+    disc = s.get("discretisation", {})
+    try:
+        return expression_system(
+            s["states"], s["inputs"], s["dynamics"], parameters=s["parameters"],
+            constants=s.get("constants"), outputs=s.get("outputs"), units=s.get("units"),
+            continuous=s.get("time", "discrete") == "continuous", dt=float(s.get("dt", 1.0)),
+            method=disc.get("method", "rk4"), substeps=int(disc.get("substeps", 1)),
+            where="system.dynamics")
+    except ExpressionError as exc:
+        raise ConfigError(str(exc)) from None
+    except ValueError as exc:  # names: Variables' checks
+        raise ConfigError(f"system: {exc}") from None
+
+
+def system_names(s: Mapping[str, Any], n: int, m: int, p: int) -> dict[str, Any]:
+    """The keyword arguments naming a system (``state_names``, ..., ``units``), checked.
+
+    Raises
+    ------
+    ConfigError
+        A wrong count, a name used twice, or a unit of an undeclared name.
+    """
+    from ampc.models.naming import Variables
+
+    names = {"state_names": s.get("states"), "input_names": s.get("inputs"),
+             "parameter_names": s.get("parameters"), "units": s.get("units")}
+    keys = {"state_names": "states", "input_names": "inputs",
+            "parameter_names": "parameters", "units": "units"}
+    try:
+        Variables.build(n, m, p, **names)
+    except (TypeError, ValueError) as exc:
+        text = str(exc)
+        key = next((k for k in keys if text.startswith(k)), "units")
+        raise ConfigError(f"system.{keys[key]}: {text.split(': ', 1)[-1]}") from None
+    return {k: v for k, v in names.items() if v is not None}
+
+
 def _dimensions(doc: dict) -> tuple[int, int, int]:
     """``(n_x, n_u, n_theta)`` from the system, its matrices checked."""
     s = doc["system"]
     kind = s["kind"]
+    if kind == "nonlinear":
+        system = expression_model(s)
+        if system.n_v == 0:
+            raise ConfigError("system.parameters: expected at least one uncertain parameter "
+                              "(the min-max MPC learns or bounds it)")
+        return system.n_x, system.n_u, system.n_v
     if kind == "unicycle":
         W = _matrix("system.waypoints", s["waypoints"], None, 2)
         if W.shape[0] < 3:
@@ -608,6 +704,11 @@ def _dimensions(doc: dict) -> tuple[int, int, int]:
         if p == 0:
             raise ConfigError("system: expected at least one uncertain parameter (system.A "
                               "and/or system.B lists)")
+        system_names(s, n, m, p)
+        if s.get("time") == "continuous" and any(np.any(np.asarray(Ai) != 0) for Ai in A_list):
+            raise ConfigError("system.A: with time: continuous, an uncertain A is refused: the "
+                              "sampled e^{A(theta) dt} is not affine in theta, so (3.1) would "
+                              "not be exact (an uncertain B is)")
         return n, m, p
     g = s["g"]
     if len(g) != n:
@@ -628,6 +729,7 @@ def _dimensions(doc: dict) -> tuple[int, int, int]:
         if term["state"] >= n:
             raise ConfigError(f"{where}.state: expected a state index in 0..{n - 1}, got "
                               f"{term['state']}")
+    system_names(s, n, m, p)
     return n, m, p
 
 
@@ -646,10 +748,10 @@ def _check_semantics(doc: dict) -> None:
                               f"uncertainty.parameter_set, got {theta.tolist()} outside it")
         if kind == "unicycle" and theta[0] <= 0:
             raise ConfigError("uncertainty.true_parameter: expected r* > 0")
-    elif kind != "affine_nonlinear":
+    elif kind not in NONLINEAR_KINDS:
         raise ConfigError(f"uncertainty: missing key 'true_parameter' (needed for system.kind "
                           f"{kind}; affine_nonlinear draws it from the box when absent)")
-    if "drift" in unc and kind != "affine_nonlinear":
+    if "drift" in unc and kind not in NONLINEAR_KINDS:
         raise ConfigError(f"uncertainty.drift: only for system.kind affine_nonlinear, got "
                           f"{kind}")
     if kind == "unicycle":
@@ -683,7 +785,7 @@ def _check_semantics(doc: dict) -> None:
             _matrix("constraints.mixed.G", cons["mixed"]["G"], F.shape[0], m)
             if kind != "linear_parametric":
                 raise ConfigError("constraints.mixed: only for system.kind linear_parametric")
-        if kind == "affine_nonlinear":
+        if kind in NONLINEAR_KINDS:
             for key in ("state", "input"):
                 spec = cons.get(key)
                 if spec is None or spec["type"] != "box" or not np.allclose(

@@ -35,6 +35,11 @@ What is built from each system kind
     :func:`~ampc.control.minmax_design.check_terminal_ingredients` (or designed), recorded
     in the audit as ``assumptions_hold``. Metrics: ``J_p`` (cumulative cost), ``H_s``
     (steps per solve), ``solves``.
+``nonlinear``
+    As ``affine_nonlinear``, the system built from one expression per state by
+    :func:`~ampc.models.expressions.expression_system` (a whitelist parser into CasADi;
+    continuous-time dynamics discretised by RK4 or Euler), with an output map of
+    expressions recorded in the run.
 ``unicycle``
     :class:`~ampc.models.AGVPlant` (6.6) with the true ``r*``, :class:`~ampc.models.
     PathReference` (6.3) of :func:`ampc.models.trigonometric_path`; controllers
@@ -68,7 +73,14 @@ from typing import Any
 
 import numpy as np
 
-from ampc.experiments.config import DEFAULT_HORIZON, UserConfig, build_set
+from ampc.experiments.config import (
+    DEFAULT_HORIZON,
+    NONLINEAR_KINDS,
+    UserConfig,
+    build_set,
+    expression_model,
+    system_names,
+)
 from ampc.experiments.registry import Experiment, ExperimentOutput, RunSpec
 
 __all__ = [
@@ -194,7 +206,12 @@ def _run_linear(doc: Mapping[str, Any], label_suffix: str, spec: RunSpec, steps:
     p = max(len(s.get("A", [])), len(s.get("B", [])))
     A_list = tuple(_mat(a) for a in s["A"]) if "A" in s else (np.zeros((n, n)),) * p
     B_list = tuple(_mat(b) for b in s["B"]) if "B" in s else (np.zeros((n, m)),) * p
-    system = LinearParametricSystem(A0, A_list, B0, B_list)
+    names = system_names(s, n, m, p)
+    if s.get("time") == "continuous":  # exact ZOH; an uncertain A is refused by validation
+        system = LinearParametricSystem.from_continuous(
+            A0, B0, float(s.get("dt", 1.0)), B_list=B_list, **names)
+    else:
+        system = LinearParametricSystem(A0, A_list, B0, B_list, **names)
     Theta0 = build_set("uncertainty.parameter_set", doc["uncertainty"]["parameter_set"], p)
     W, w_gen = _disturbance(doc, n)
     W_poly = None if W is None else (W if isinstance(W, Polytope) else W.to_polytope())
@@ -336,7 +353,7 @@ def _affine_system(s: Mapping[str, Any]) -> Any:
             rows.append(ca.horzcat(*cells))
         return ca.vertcat(*rows)
 
-    return AffineNonlinearSystem(f, g, n, m, p)
+    return AffineNonlinearSystem(f, g, n, m, p, **system_names(s, n, m, p))
 
 
 def _run_affine(doc: Mapping[str, Any], label_suffix: str, spec: RunSpec, steps: int,
@@ -354,7 +371,7 @@ def _run_affine(doc: Mapping[str, Any], label_suffix: str, spec: RunSpec, steps:
     from ampc.sim import metrics as mt
 
     s, unc, cons = doc["system"], doc["uncertainty"], doc["constraints"]
-    system = _affine_system(s)
+    system = expression_model(s) if s["kind"] == "nonlinear" else _affine_system(s)
     n, m = system.n_x, system.n_u
     lo, hi = _mat(unc["parameter_set"]["lower"]), _mat(unc["parameter_set"]["upper"])
     V = Zonotope.from_box(lo, hi)
@@ -499,7 +516,7 @@ def run_document(doc: Mapping[str, Any], spec: RunSpec, *, label_suffix: str = "
     if kind == "linear_parametric":
         assert truth is not None  # validated
         output = _run_linear(doc, label_suffix, spec, steps, truth)
-    elif kind == "affine_nonlinear":
+    elif kind in NONLINEAR_KINDS:
         output = _run_affine(doc, label_suffix, spec, steps, truth)
     else:
         assert truth is not None
@@ -562,6 +579,7 @@ class ConfigStudy:
 def _metric_names(kind: str) -> tuple[str, ...]:
     return {"linear_parametric": ("J", "solves", "set_size"),
             "affine_nonlinear": ("J_p", "H_s", "solves"),
+            "nonlinear": ("J_p", "H_s", "solves"),
             "unicycle": ("J_p", "MSE_x", "MSE_u", "r_hat")}[kind]
 
 

@@ -1,0 +1,141 @@
+"""Configuration files with named signals and expression dynamics.
+
+* ``kind: nonlinear``: dynamics as expressions of the named states, inputs, parameters,
+  refused with the key path and the column; a continuous-time Van der Pol runs from the
+  file alone with named, unit-carrying columns and figure axes;
+* ``linear_parametric`` with ``time: continuous`` is sampled by the exact ZOH (an
+  uncertain ``A`` is refused with the reason); names are validated.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+import scipy.signal as ss
+
+from ampc.experiments.config import ConfigError, validate_config
+from ampc.experiments.registry import RunSpec
+from ampc.experiments.results import audit_problems, load_summary
+from ampc.experiments.user_config import config_experiment, run_config
+
+VDP = {
+    "name": "vdp",
+    "system": {
+        "kind": "nonlinear", "states": ["x1", "x2"], "inputs": ["u"],
+        "parameters": ["theta"], "constants": {"mu": 0.5},
+        "units": {"x1": "m", "x2": "m/s", "u": "N", "time": "s"},
+        "time": "continuous", "dt": 0.1, "discretisation": {"method": "euler"},
+        "dynamics": ["x2", "-x1 + mu*(1 - x1**2)*x2 + u + theta*x1"],
+        "outputs": {"position": "x1"},
+    },
+    "uncertainty": {"parameter_set": {"type": "box", "lower": [-0.2], "upper": [0.2]},
+                    "true_parameter": [0.1]},
+    "constraints": {"state": {"type": "box", "lower": [-2, -2], "upper": [2, 2]},
+                    "input": {"type": "box", "lower": [-2], "upper": [2]}},
+    "initial_state": [0.5, 0.0],
+    "horizon": 4,
+    # terminal ingredients of design_terminal_ingredients for this model (a minute to
+    # design); the run checks them again (assumptions_hold)
+    "controllers": [{"type": "self_triggered_minmax", "label": "ST-AMPC",
+                     "terminal": {"P": [[6371.021994203944, 1788.95240544947],
+                                        [1788.95240544947, 2473.7611693952263]],
+                                  "K": [[-1.3316883507208315, -1.9560921668194038]],
+                                  "S": [[2.4561721140406254, 0.6870851105762837],
+                                        [0.6870851105762837, 0.957212976219022]],
+                                  "level": 1.0}}],
+    "simulation": {"steps": 6, "quick_steps": 3},
+}
+
+
+def _refused(doc) -> str:
+    with pytest.raises(ConfigError) as info:
+        validate_config(doc)
+    message = str(info.value)
+    assert "\n" not in message
+    return message
+
+
+def _with(path: str, value):
+    doc = copy.deepcopy(VDP)
+    node = doc
+    *head, last = path.split(".")
+    for key in head:
+        node = node[int(key)] if key.isdigit() else node[key]
+    node[int(last) if last.isdigit() else last] = value
+    return doc
+
+
+@pytest.mark.parametrize("expr, message", [
+    ("__import__('os')", "system.dynamics[1]: column 1: '__import__' is not a function"),
+    ("x1.real", "system.dynamics[1]: column 1: not allowed here: attribute access"),
+    ("lambda: x1", "system.dynamics[1]: column 1: not allowed here: lambdas"),
+    ("-x1 + mu2*x2", "system.dynamics[1]: column 7: unknown name 'mu2' (declared: x1, x2, u, "
+                     "theta, mu)"),
+    ("x1 +", "system.dynamics[1]: syntax error"),
+    ("theta**2", "system.dynamics: the sampled model is not affine in the parameters theta"),
+])
+def test_refused_expressions_name_the_key_and_column(expr, message):
+    assert _refused(_with("system.dynamics.1", expr)).startswith(message)
+
+
+def test_schema_level_refusals_of_the_nonlinear_kind():
+    assert _refused(_with("system.states", ["x1", "x 2"])).startswith("system.states[1]:")
+    assert "expected 2 expressions" in _refused(_with("system.dynamics", ["x2"]))
+    assert "declared twice" in _refused(_with("system.inputs", ["x1"]))
+    assert "not a name of the model" in _refused(_with("system.units", {"q": "m"}))
+    rk4 = _with("system.discretisation", {"method": "rk4", "substeps": 2})
+    assert "method: euler with substeps: 1" in _refused(rk4)
+
+
+def test_van_der_pol_runs_from_the_file_with_named_columns(tmp_path):
+    folder = run_config(validate_config(VDP), tmp_path, quick=True)
+    summary = load_summary(folder)
+    audit = summary["audit"]["ST-AMPC"]
+    assert not audit_problems(summary["audit"]) and audit["assumptions_hold"] == 1
+    arrays = np.load(folder / "trajectories.npz")
+    assert list(arrays["ST-AMPC/state_labels"]) == ["x1 [m]", "x2 [m/s]"]
+    assert list(arrays["ST-AMPC/input_labels"]) == ["u [N]"]
+    assert list(arrays["ST-AMPC/output_labels"]) == ["position"]
+    np.testing.assert_allclose(arrays["ST-AMPC/output"][:, 0], arrays["ST-AMPC/state"][:-1, 0])
+
+
+LINEAR = {
+    "name": "di",
+    "system": {"kind": "linear_parametric", "time": "continuous", "dt": 0.2,
+               "states": ["p", "v"], "inputs": ["F"], "units": {"p": "m", "time": "s"},
+               "A0": [[0.0, 1.0], [0.0, 0.0]], "B0": [[0.0], [1.0]],
+               "B": [[[0.0], [0.3]]]},
+    "uncertainty": {"parameter_set": {"type": "box", "lower": [-1], "upper": [1]},
+                    "true_parameter": [0.5]},
+    "constraints": {"state": {"type": "box", "lower": [-5, -5], "upper": [5, 5]},
+                    "input": {"type": "box", "lower": [-1], "upper": [1]}},
+    "initial_state": [1.0, 0.0],
+    "controllers": [{"type": "nominal", "label": "MPC"}],
+    "simulation": {"steps": 4},
+}
+
+
+def test_continuous_linear_system_is_sampled_by_zoh():
+    output = config_experiment(validate_config(LINEAR)).run(
+        RunSpec(seed=0, quick=False, parameters={}))
+    res = output.results["MPC"]
+    B = np.array([[0.0], [1.0 + 0.3 * 0.5]])
+    Ad, Bd, *_ = ss.cont2discrete((np.array([[0.0, 1.0], [0.0, 0.0]]), B, np.eye(2),
+                                   np.zeros((2, 1))), 0.2)
+    np.testing.assert_allclose(res.state[1], Ad @ res.state[0] + Bd @ res.input[0],
+                               atol=1e-12)
+    assert res.names.states == ("p", "v") and res.dt == 0.2
+
+
+def test_continuous_linear_system_refuses_an_uncertain_a():
+    doc = copy.deepcopy(LINEAR)
+    doc["system"]["A"] = [[[0.1, 0.0], [0.0, 0.0]]]
+    assert "not affine in theta" in _refused(doc)
+
+
+def test_linear_names_are_checked():
+    doc = copy.deepcopy(LINEAR)
+    doc["system"]["states"] = ["p"]
+    assert _refused(doc).startswith("system.states: expected 2 names")
