@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from ampc._rebuild import RebuiltOnLoad
 from ampc.estimation.base import ParameterEstimate
 
 __all__ = [
@@ -101,8 +102,14 @@ class ControlAction:
         object.__setattr__(self, "inputs", u)
 
 
-class Controller(abc.ABC):
-    """An MPC (or any feedback law) queried at each sampling instant."""
+class Controller(RebuiltOnLoad, abc.ABC):
+    """An MPC (or any feedback law) queried at each sampling instant.
+
+    Every controller pickles (:class:`~ampc._rebuild.RebuiltOnLoad`): it is stored as its
+    constructor call and rebuilt on loading (solvers compiled again, designs passed in
+    kept), so it can be saved or sent to a worker process; a loaded controller is as
+    constructed, and gives the same inputs on the same loop.
+    """
 
     n_x: int
     n_u: int

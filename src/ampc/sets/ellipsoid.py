@@ -165,6 +165,10 @@ class Ellipsoid:
     def __setattr__(self, name: str, value: object) -> None:
         raise AttributeError("Ellipsoid is immutable")
 
+    def __reduce__(self) -> tuple[type, tuple[np.ndarray, np.ndarray]]:
+        # immutable slots: pickle as the constructor call
+        return type(self), (np.array(self._center), np.array(self._shape))
+
     # ---------------------------------------------------------------- constructors
 
     @classmethod

@@ -159,6 +159,10 @@ class Zonotope:
     def __setattr__(self, name: str, value: object) -> None:
         raise AttributeError("Zonotope is immutable")
 
+    def __reduce__(self) -> tuple[type, tuple[np.ndarray, np.ndarray]]:
+        # immutable slots: pickle as the constructor call
+        return type(self), (np.array(self._center), np.array(self._generators))
+
     # ---------------------------------------------------------------- constructors
 
     @classmethod
