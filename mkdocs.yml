@@ -65,6 +65,7 @@ nav:
   - Guide:
       - Sets and invariant sets: guide/sets.md
       - Estimators: guide/estimators.md
+      - "Results: figures and tables": guide/plots.md
   - Controllers:
       - Overview and comparison: controllers/index.md
       - Nominal MPC: controllers/nominal.md
@@ -92,6 +93,7 @@ nav:
       - ampc.control.almpc_design: api/control_almpc_design.md
       - ampc.sim: api/sim.md
       - ampc.sim.metrics: api/sim_metrics.md
+      - ampc.plots: api/plots.md
       - ampc.experiments: api/experiments.md
       - ampc.experiments.results: api/experiments_results.md
       - ampc.experiments.report: api/experiments_report.md
