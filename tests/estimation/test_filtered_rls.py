@@ -127,8 +127,9 @@ def test_thesis_example_converges_and_terminates():
 def test_disturbance_means_no_bound_claimed():
     ex = ch3_linear_example()
     W = Polytope.box(-0.05 * np.ones(2), 0.05 * np.ones(2))
-    est = FilteredRLSEstimator(ex.system, Ellipsoid.ball(np.zeros(2), 1.0), lam=0.5,
-                               Gamma0=0.15, disturbance_set=W)
+    with pytest.warns(UserWarning, match="learns no set: Lemma 3.1 assumes no disturbance"):
+        est = FilteredRLSEstimator(ex.system, Ellipsoid.ball(np.zeros(2), 1.0), lam=0.5,
+                                   Gamma0=0.15, disturbance_set=W)
     x = ex.x0.copy()
     b0 = est.estimate.set.b.copy()
     for _ in range(5):

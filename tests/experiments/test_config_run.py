@@ -4,6 +4,7 @@ campaign on a local Dask cluster is tested once, in tests/cli/test_config_cli.py
 
 from __future__ import annotations
 
+import copy
 import importlib.util
 import re
 import sys
@@ -13,7 +14,7 @@ import numpy as np
 import pytest
 import yaml
 
-from ampc.experiments.config import load_config, validate_config
+from ampc.experiments.config import ConfigError, load_config, validate_config
 from ampc.experiments.registry import RunSpec
 from ampc.experiments.results import SUMMARY_KEYS, audit_problems, load_summary
 from ampc.experiments.user_config import (
@@ -140,12 +141,20 @@ def test_other_sets_estimators_and_constraints_build_and_run_clean():
         "cost": {"Q": [[1, 0], [0, 1]], "R": [[0.1]]},
         "controllers": [
             {"type": "adaptive_elastic_tube", "label": "Remark 3.4", "simplified": True,
-             "estimator": {"type": "filtered_rls", "lam": 0.5}},
+             "estimator": {"type": "polytopic"}},
             {"type": "homothetic_tube", "label": "homothetic",
              "estimator": {"type": "polytopic", "directions": "exact"}},
             {"type": "nominal", "label": "nominal", "terminal_set": "maximal_invariant"}],
         "simulation": {"steps": 20, "quick_steps": 4},
     }
+    # filtered RLS learns nothing under a disturbance (Lemma 3.1): refused with the reason
+    rls = copy.deepcopy(doc)
+    rls["controllers"][0]["estimator"] = {"type": "filtered_rls", "lam": 0.5}
+    with pytest.raises(ConfigError, match="cannot learn under the declared disturbance"):
+        validate_config(rls)
+    without = copy.deepcopy(rls)
+    del without["uncertainty"]["disturbance"]
+    validate_config(without)
     config = validate_config(doc)
     assert config.n_theta == 2
     output = config_experiment(config).run(RunSpec(seed=3, quick=True))

@@ -163,7 +163,8 @@ def test_controller_compatibility_and_labels():
     feed = [{"type": "adaptive_elastic_tube", "label": "A",
              "estimator": {"type": "zonotopic"}}]
     assert _refused(_with("controllers", feed)).startswith(
-        "controllers[0].estimator.type: 'zonotopic' cannot feed")
+        "controllers[0].estimator.type: 'zonotopic' cannot feed a adaptive_elastic_tube "
+        "controller (expected polytopic or filtered_rls)")
 
 
 def test_minmax_horizon_and_terminal_checks():

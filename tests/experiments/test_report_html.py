@@ -222,3 +222,20 @@ def test_ampc_reproduce_writes_report_html_beside_report_md(
     assert "report.html" in capsys.readouterr().out
     text = (tmp_path / REPORT_HTML_FILE).read_text(encoding="utf-8")
     assert "<h2>toy-ok</h2>" in text and "data:image/png;base64," in text
+
+
+def test_report_html_inlines_the_reproduction_notes_it_refers_to(tmp_path: Path) -> None:
+    summary = {**_summary("ch6-agv", {"C": {"constraint_violations": 0}}),
+               "thesis": {"C": {"J": 2.0}}}
+    write_report(tmp_path, [summary])
+    text = (tmp_path / REPORT_HTML_FILE).read_text(encoding="utf-8")
+    hrefs = [a.get("href") or "" for tag, a in _parse(text).tags if tag == "a"]
+    assert not any("reproduction.md" in h for h in hrefs)
+    assert "section “Chapter 6 (Section 6.5, experiment `ch6-agv`)” (at the end of this page)" \
+        in html.unescape(text)
+    assert "<h2>Reproduction notes</h2>" in text
+    notes = (Path(__file__).resolve().parents[2] / "docs" / "reproduction.md").read_text()
+    heading = next(line for line in notes.splitlines() if line.startswith("### 0. Printed"))
+    assert html.escape(heading[4:], quote=False) in text
+    # report.md keeps its relative link (the folder beside the source tree)
+    assert "reproduction.md#chapter-6" in (tmp_path / "report.md").read_text()

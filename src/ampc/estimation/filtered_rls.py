@@ -40,6 +40,7 @@ for a set under a disturbance).
 
 from __future__ import annotations
 
+import warnings
 from typing import Any
 
 import numpy as np
@@ -97,7 +98,8 @@ class FilteredRLSEstimator(Estimator):
     n_directions
         Number of directions of ``Pol(.)`` (see :func:`pol_directions`).
     disturbance_set
-        Optional polytope ``W``: then the set bound of Lemma 3.1 is not claimed.
+        Optional polytope ``W``: then the set bound of Lemma 3.1 is not claimed, the set
+        stays ``Pol(Theta_0)`` and a ``UserWarning`` says so at construction.
     """
 
     set_monotone = True
@@ -159,6 +161,13 @@ class FilteredRLSEstimator(Estimator):
             raise TypeError("disturbance_set must be a Polytope or None")
         self.disturbance_set = disturbance_set
         self.claims_bound = disturbance_set is None
+        if disturbance_set is not None:
+            warnings.warn(
+                "FilteredRLSEstimator with a disturbance_set learns no set: Lemma 3.1 assumes "
+                "no disturbance, so the set stays Pol(Theta_0) and an adaptive tube MPC fed "
+                "by it is the robust one; use PolytopicSetMembership (2.16)-(2.17), whose set "
+                "is guaranteed under a bounded disturbance",
+                UserWarning, stacklevel=2)
         self.directions = pol_directions(theta_set, n_directions)
         self.V0 = self._initial_bound()
         # Theta_bar_0 = Pol(Theta_0) on the fixed directions.

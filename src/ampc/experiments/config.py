@@ -839,9 +839,15 @@ def _check_controllers(doc: dict, kind: str, n: int, m: int) -> None:
                                   f"{' with adaptive: false' if 'adaptive' in c else ''} "
                                   "uses no estimate")
             if c["type"] not in ESTIMATOR_TYPES[est]:
+                feeds = [e for e, types in ESTIMATOR_TYPES.items() if c["type"] in types]
                 raise ConfigError(f"{where}.estimator.type: {est!r} cannot feed a {c['type']} "
-                                  f"controller (expected "
-                                  f"{_DEFAULT_ESTIMATOR[c['type']]})")
+                                  f"controller (expected {' or '.join(feeds)})")
+            dist = doc["uncertainty"].get("disturbance", {"type": "none"})["type"]
+            if est == "filtered_rls" and dist != "none":
+                raise ConfigError(f"{where}.estimator.type: 'filtered_rls' cannot learn under "
+                                  f"the declared disturbance (uncertainty.disturbance is a "
+                                  f"{dist}): its set bound (Lemma 3.1) assumes no disturbance, "
+                                  "so the set would never shrink; use 'polytopic'")
         if c["type"] == "nominal" and "theta" in c:
             theta = _vector(f"{where}.theta", c["theta"], None)
             p = _dimensions(doc)[2]

@@ -20,7 +20,8 @@ Per experiment the report has
    where the thesis reports no value, or the value is zero so the ratio is undefined);
    every difference above 10 % carries the experiment's one-line reason
    (``Experiment.difference_note``) and a link to its section of
-   ``docs/reproduction.md``;
+   ``docs/reproduction.md`` (in ``report.html`` the section's text itself, appended by
+   :func:`notes_inlined`, so the page works when moved or sent);
 3. the figures, linked relatively (``NAME/figure.png``) in ``report.md`` so the folder
    can be moved, embedded as ``data:`` URIs in ``report.html`` so the page is one file;
 4. the guarantee audit (constraint violations, solver failures, steps at which the true
@@ -79,6 +80,7 @@ __all__ = [
     "REPORT_TITLE",
     "format_value",
     "relative_difference",
+    "notes_inlined",
     "report_blocks",
     "reproduction_link",
     "write_report",
@@ -412,8 +414,77 @@ def write_report(
     failures = _recorded_failures(out_dir) if failures is None else dict(failures)
     atomic_write_text(out_dir / FAILURES_FILE, json.dumps(failures, indent=2) + "\n")
     blocks = report_blocks(out_dir, summaries, failures)
-    atomic_write_text(out_dir / REPORT_HTML_FILE, render_html(blocks, REPORT_TITLE, out_dir))
+    atomic_write_text(out_dir / REPORT_HTML_FILE,
+                      render_html(notes_inlined(blocks), REPORT_TITLE, out_dir))
     return atomic_write_text(out_dir / REPORT_FILE, render_markdown(blocks))
+
+
+def _note_sections() -> dict[str, tuple[str, list[str]]]:
+    """``{slug: (heading, lines)}`` of every section of the checkout's reproduction notes."""
+    path = Path(__file__).resolve().parents[3] / _REPRODUCTION
+    try:
+        lines = path.read_text(encoding="utf-8").splitlines()
+    except OSError:
+        return {}
+    sections: dict[str, tuple[str, list[str]]] = {}
+    starts = [(i, len(m.group(1)), m.group(2)) for i, line in enumerate(lines)
+              if (m := re.match(r"^(#{2,3}) (.+)$", line))]
+    for j, (i, level, title) in enumerate(starts):
+        end = next((k for k, lv, _ in starts[j + 1:] if lv <= level), len(lines))
+        sections[_slug(title)] = (title, lines[i + 1:end])
+    return sections
+
+
+def notes_inlined(blocks: list[Block]) -> list[Block]:
+    """The blocks of ``report.html``: links to the reproduction notes become text, and the
+    sections they name are appended, so the page read alone (sent, moved) says it all.
+
+    A link ``docs/reproduction.md#section`` reads "docs/reproduction.md, section
+    “Section” (at the end of this page)"; the section's text follows the report under a
+    heading "Reproduction notes", paragraph by paragraph (Markdown as written). Without
+    a source checkout (an installed package) the link names the section and the file.
+    """
+    sections = _note_sections()
+    used: dict[str, tuple[str, list[str]]] = {}
+
+    def inline(text: Inline) -> Inline:
+        out: list[Any] = []
+        for piece in text:
+            path, _, slug = piece.href.partition("#") if isinstance(piece, Link) else ("", "", "")
+            if not path.endswith(_REPRODUCTION.name):
+                out.append(piece)
+                continue
+            title = sections.get(slug, (slug, []))[0] if slug else ""
+            where = f", section “{title}”" if title else ""
+            if slug in sections:
+                used[slug] = sections[slug]
+                where += " (at the end of this page)"
+            out.append(f"{piece.text} ({_REPRODUCTION.as_posix()}{where})")
+        return tuple(out)
+
+    def convert(block: Block) -> Block:
+        if isinstance(block, Paragraph):
+            return Paragraph(inline(block.text), block.status)
+        if isinstance(block, Heading):
+            return Heading(block.level, inline(block.text), block.status)
+        if isinstance(block, Table):
+            return Table(tuple(inline(c) for c in block.header),
+                         tuple(tuple(inline(c) for c in row) for row in block.rows),
+                         block.row_status, block.cell_status)
+        if isinstance(block, BulletList):
+            return BulletList(tuple(ListItem(inline(i.text), i.children and convert(i.children),
+                                             i.status) for i in block.items), block.status)
+        return block
+
+    out = [convert(b) for b in blocks]
+    if used:
+        out.append(Heading(2, ("Reproduction notes",)))
+        for title, lines in used.values():
+            out.append(Heading(3, (title,)))
+            text = "\n".join(lines)
+            out += [Paragraph((" ".join(part.split()),))
+                    for part in re.split(r"\n\s*\n", text) if part.strip()]
+    return out
 
 
 def _recorded_failures(out_dir: Path) -> dict[str, str]:
