@@ -54,7 +54,8 @@ from ampc.control.ocp.nlp import default_options
 from ampc.control.ocp.solve_policy import USABLE
 from ampc.estimation.base import ParameterEstimate
 
-__all__ = ["LinearMPC", "NonlinearMPC", "Reference", "dare_terminal", "halfspaces"]
+__all__ = ["LinearMPC", "NonlinearMPC", "Reference", "dare_terminal", "halfspaces",
+           "steady_state_targets"]
 
 
 # ---------------------------------------------------------------------------- helpers
@@ -71,6 +72,96 @@ def _state_space(A: Any, B: Any) -> tuple[np.ndarray, np.ndarray]:
     """``(A, B)`` checked by :func:`~ampc._validation.as_state_space`; a scalar ``A`` is the
     ``1 x 1`` matrix and a scalar or 1-D ``B`` the single input column."""
     return as_state_space(np.atleast_2d(as_array("A", A)), np.atleast_1d(as_array("B", B)))
+
+
+def _rows_violated(H: np.ndarray, h: np.ndarray, v: np.ndarray, tol: float) -> np.ndarray:
+    return np.flatnonzero(H @ v > h + tol)
+
+
+def steady_state_targets(
+    A: np.ndarray, B: np.ndarray, setpoint: Any, tracked: Any = None, mpc: Any = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Steady-state targets ``(X_s, U_s)`` of the setpoint rows ``r_k``.
+
+    ``x_s = A x_s + B u_s`` and ``C_r x_s = r`` (``C_r = tracked``, default the identity),
+    solved by the pseudo-inverse of ``[[A - I, B], [C_r, 0]]`` (the least-norm
+    ``(x_s, u_s)`` when several exist). With ``mpc`` (a :class:`LinearMPC` under
+    construction) each target is checked against its constraints, and the terminal set
+    shifted to it against the state and input constraints under ``u_s + K (x - x_s)``.
+
+    Raises
+    ------
+    ValueError
+        A row ``r`` with no steady state (unreachable), a target outside the
+        constraints, or a shifted terminal set that leaves them; the message names the
+        row and the reason.
+    """
+    n_x, n_u = B.shape
+    Cr = np.eye(n_x) if tracked is None else _mat("tracked", tracked, (None, n_x))
+    R = np.atleast_2d(as_array("setpoint", setpoint))
+    if R.shape[1] != Cr.shape[0]:
+        raise ValueError(f"setpoint must have {Cr.shape[0]} entries per row (rows of tracked), "
+                         f"got shape {np.shape(setpoint)}")
+    M = np.block([[A - np.eye(n_x), B], [Cr, np.zeros((Cr.shape[0], n_u))]])
+    rhs = np.hstack([np.zeros((R.shape[0], n_x)), R])
+    Z = rhs @ np.linalg.pinv(M).T
+    residual = np.linalg.norm(Z @ M.T - rhs, axis=1)
+    tol = 1e-8 * (1.0 + np.linalg.norm(R, axis=1))
+    for k in np.flatnonzero(residual > tol):
+        raise ValueError(
+            f"setpoint row {k} ({R[k].tolist()}) is unreachable: no steady state "
+            f"x_s = A x_s + B u_s has C_r x_s = r (least-squares residual "
+            f"{residual[k]:.3g}); track fewer or other quantities"
+        )
+    X_s, U_s = Z[:, :n_x], Z[:, n_x:]
+    if mpc is None:
+        return X_s, U_s
+    checks = [("state constraint", mpc.state_hs, X_s), ("input constraint", mpc.input_hs, U_s)]
+    for k in range(R.shape[0]):
+        for what, hs, V in checks:
+            if hs is not None and (bad := _rows_violated(*hs, V[k], 1e-9)).size:
+                raise ValueError(
+                    f"setpoint row {k} ({R[k].tolist()}) is not admissible: its steady state "
+                    f"x_s = {X_s[k].round(6).tolist()}, u_s = {U_s[k].round(6).tolist()} "
+                    f"violates the {what} row {int(bad[0])}"
+                )
+        if mpc.mixed is not None:
+            F, G = mpc.mixed
+            if np.any(F @ X_s[k] + G @ U_s[k] > 1.0 + 1e-9):
+                raise ValueError(f"setpoint row {k} ({R[k].tolist()}) is not admissible: its "
+                                 "steady state violates the mixed constraints F x + G u <= 1")
+    if mpc.terminal_hs is not None:
+        _check_shifted_terminal_set(mpc, X_s, U_s)
+    return X_s, U_s
+
+
+def _check_shifted_terminal_set(mpc: Any, X_s: np.ndarray, U_s: np.ndarray) -> None:
+    """``x_s + X_f`` inside ``X`` and ``u_s + K X_f`` inside ``U`` for every target."""
+    from scipy.optimize import linprog
+
+    Hf, hf = mpc.terminal_hs
+    checks = []  # (what, rows on the target, rows on e in X_f, bound, targets)
+    if mpc.state_hs is not None:
+        H, h = mpc.state_hs
+        checks.append(("state", H, H, h, X_s))
+    if mpc.input_hs is not None:
+        G, g = mpc.input_hs
+        checks.append(("input", G, G @ mpc.K, g, U_s))
+    for what, H_target, H_e, h, V in checks:
+        worst = np.empty(H_e.shape[0])  # max over e in X_f of each row of H_e e
+        for i, c in enumerate(H_e):
+            res = linprog(-c, A_ub=Hf, b_ub=hf, bounds=[(None, None)] * Hf.shape[1],
+                          method="highs")
+            worst[i] = -res.fun if res.status == 0 else np.inf
+        margin = V @ H_target.T + worst - h
+        bad = np.argwhere(margin > 1e-9)
+        if bad.size:
+            k, i = (int(v) for v in bad[0])
+            raise ValueError(
+                f"terminal_set shifted to the target of setpoint row {k} leaves the {what} "
+                f"constraints (row {i}, by {margin[k, i]:.3g}): give a smaller terminal set "
+                "or none"
+            )
 
 
 def dare_terminal(
@@ -153,12 +244,31 @@ class LinearMPC(Controller):
         Backend settings (over the layer's tight defaults).
     name
         Name in tables.
+    setpoint
+        Tracking: the value ``r`` of ``C_r x`` to reach, a constant ``(n_r,)`` or a
+        reference trajectory ``(T, n_r)`` (row ``k`` at step ``k``, the last row held
+        beyond ``T``). Each ``r`` gives the steady-state target ``(x_s, u_s)`` with
+        ``x_s = A x_s + B u_s``, ``C_r x_s = r`` (the least-norm one when it is not unique),
+        and the MPC penalises ``x_l - x_s``, ``u_l - u_s`` at stage ``l`` (target of
+        ``r_{k+l}``), the terminal set shifted to ``x_s`` and the terminal law
+        ``u = u_s + K (x - x_s)``. ``None``: regulation to the origin, (2.12) itself.
+    tracked
+        ``C_r`` of the tracked quantity (default the identity: ``setpoint`` is a state).
+
+    Raises
+    ------
+    ValueError
+        Besides wrong shapes: a ``setpoint`` with no steady state (``r`` unreachable:
+        ``C_r x_s = r`` has no solution with ``x_s = A x_s + B u_s``), one whose target
+        violates a constraint, or a terminal set that, shifted to a target, leaves the
+        constraints (each refused naming the reason and the reference row).
 
     Notes
     -----
     Variables ``z = [x_0, ..., x_N, u_0, ..., u_{N-1}]``; the QP minimises
-    ``0.5 z'Hz`` with ``H = 2 blkdiag(Q, ..., Q, P, R, ..., R)``, so its objective value
-    is the MPC cost ``J_N`` itself.
+    ``0.5 z'Hz + q'z`` with ``H = 2 blkdiag(Q, ..., Q, P, R, ..., R)`` and ``q`` the
+    target's linear term (zero in regulation), so its objective value plus the target's
+    constant is the MPC cost ``J_N`` itself.
     """
 
     def __init__(
@@ -179,6 +289,8 @@ class LinearMPC(Controller):
         residual_tol: float = 1e-7,
         settings: dict[str, Any] | None = None,
         name: str = "MPC",
+        setpoint: Any = None,
+        tracked: Any = None,
     ) -> None:
         if solver not in QP_SOLVERS:
             raise ValueError(f"solver must be one of {QP_SOLVERS}, got {solver!r}")
@@ -205,8 +317,10 @@ class LinearMPC(Controller):
                     f"got {Fm.shape}, {Gm.shape}"
                 )
             self.mixed = (Fm, Gm)
-        K = self.K
-        self._fallback = FallbackPolicy(*box_of(self.input_hs, n_u), lambda x: K @ x)
+        self.targets = (None if setpoint is None else
+                        steady_state_targets(Am, Bm, setpoint, tracked, self))
+        self._target = (np.zeros(n_x), np.zeros(n_u))  # (x_s, u_s) of the terminal law
+        self._fallback = FallbackPolicy(*box_of(self.input_hs, n_u), self._terminal_law)
         self.qp = self._build(Am, Bm, solver, residual_tol, settings)
         self.A_model, self.B_model = Am.copy(), Bm.copy()
         self._z: np.ndarray | None = None
@@ -296,7 +410,9 @@ class LinearMPC(Controller):
             if self.mixed is not None:
                 F, G = self.mixed
                 add_rows([(F, k * n_x), (G, nX + k * n_u)], np.ones(F.shape[0]))
+        terminal_rows = np.arange(0)
         if self.terminal_hs is not None:
+            terminal_rows = np.arange(r0, r0 + self.terminal_hs[1].size)
             add_rows([(self.terminal_hs[0], N * n_x)], self.terminal_hs[1])
         C = sp.csc_matrix((vals, (rows, cols)), shape=(r0, nX + nU))
         qp = ParametricQP(H, np.zeros(nX + nU), C, np.concatenate(lower),
@@ -305,7 +421,34 @@ class LinearMPC(Controller):
         qp.add_parameter("x0", "bounds", row_x0)
         r_m, c_m = (np.array(a, dtype=int) for a in zip(*model_rc, strict=True))
         qp.add_parameter("model", "A", (r_m, c_m))
+        if self.targets is not None:
+            qp.add_parameter("target_cost", "q", np.arange(nX + nU))
+            if terminal_rows.size:
+                qp.add_parameter("terminal_shift", "u", terminal_rows)
         return qp
+
+    # -- tracking ------------------------------------------------------------------
+    def _terminal_law(self, x: np.ndarray) -> np.ndarray:
+        """``u = u_s + K (x - x_s)`` (``u = K x`` in regulation)."""
+        x_s, u_s = self._target
+        return np.asarray(u_s + self.K @ (np.asarray(x, dtype=float) - x_s))
+
+    def _set_target(self, k: int) -> float:
+        """Put the targets of stages ``k..k+N`` into the QP; the cost's constant term."""
+        assert self.targets is not None
+        X_s, U_s = self.targets
+        idx = np.minimum(np.arange(k, k + self.N + 1), X_s.shape[0] - 1)
+        xs, us = X_s[idx], U_s[idx[:-1]]
+        Qx = xs[:-1] @ self.Q
+        Px = self.P @ xs[-1]
+        Ru = us @ self.R
+        self.qp.set_parameters(target_cost=np.concatenate(
+            [-2.0 * Qx.ravel(), -2.0 * Px, -2.0 * Ru.ravel()]))
+        if self.terminal_hs is not None:
+            self.qp.set_parameters(terminal_shift=self.terminal_hs[1]
+                                   + self.terminal_hs[0] @ xs[-1])
+        self._target = (xs[0], us[0])
+        return float(np.sum(Qx * xs[:-1]) + xs[-1] @ Px + np.sum(Ru * us))
 
     # -- interface -----------------------------------------------------------------
     def update_model(self, A: Any, B: Any) -> None:
@@ -331,14 +474,18 @@ class LinearMPC(Controller):
         n_x, n_u, N = self.n_x, self.n_u, self.N
         X = z[: n_x * (N + 1)].reshape(N + 1, n_x)
         U = z[n_x * (N + 1):].reshape(N, n_u)
-        uN = self.K @ X[-1]
+        uN = self._terminal_law(X[-1])
         xN1 = self.A_model @ X[-1] + self.B_model @ uN
         return np.concatenate([X[1:].ravel(), xN1, U[1:].ravel(), uN])
 
-    def solve(self, x: Any) -> tuple[np.ndarray | None, SolveInfo]:
-        """Solve (2.12) at ``x``: ``(U*, info)`` with ``U*`` ``(N, n_u)`` or ``None`` if failed."""
+    def solve(self, x: Any, k: int = 0) -> tuple[np.ndarray | None, SolveInfo]:
+        """Solve (2.12) at ``x``: ``(U*, info)`` with ``U*`` ``(N, n_u)`` or ``None`` if failed.
+
+        ``k`` is the step (it selects the reference rows when tracking a trajectory).
+        """
         xv = as_vector("x", x, self.n_x, allow_scalar=True)
         t0 = time.perf_counter()
+        constant = 0.0 if self.targets is None else self._set_target(int(k))
         self.qp.set_parameters(x0=xv)
         if self._z is not None:
             self.qp.warm_start(z=self._shift(self._z), y=self._y)
@@ -349,14 +496,16 @@ class LinearMPC(Controller):
         self._z, self._y = sol.z, sol.y
         X = sol.z[: self.n_x * (self.N + 1)].reshape(self.N + 1, self.n_x)
         U = sol.z[self.n_x * (self.N + 1):].reshape(self.N, self.n_u)
-        return U, solve_info(sol, solve_time=elapsed, extra={"x_pred": X, "u_pred": U})
+        cost = None if self.targets is None else float(sol.objective) + constant
+        return U, solve_info(sol, cost=cost, solve_time=elapsed,
+                             extra={"x_pred": X, "u_pred": U})
 
     def act(
         self, x: np.ndarray, k: int, estimate: ParameterEstimate | None = None
     ) -> ControlAction:
         """Solve (2.12) at ``x`` and return ``u_{0|k}`` (or the declared fallback)."""
         xv = as_vector("x", x, self.n_x, allow_scalar=True)
-        U, info = self.solve(xv)
+        U, info = self.solve(xv, k)
         return self._fallback.action(U, info, xv, k, self.name)
 
 
