@@ -20,6 +20,7 @@ SCRIPTS = {
     "mass_spring_damper": "mass_spring_damper.png",
     "pendulum_drift": "pendulum_drift.png",
     "unicycle_waypoints": "unicycle_waypoints.png",
+    "van_der_pol": "van_der_pol.png",
 }
 
 
@@ -61,3 +62,16 @@ def test_waypoint_path_passes_through_the_waypoints():
     odd = pts[:5]  # an odd number of points (no Nyquist term)
     ref5 = PathReference(module.trigonometric_path(odd, period))
     assert np.allclose(ref5.state(np.arange(5) * period / 5)[:, :2], odd, atol=1e-12)
+
+
+def test_van_der_pol_keeps_its_table_and_its_controller(tmp_path, capsys):
+    """The example writes the named time series and a controller that loads and acts."""
+    import pickle
+
+    module = _load("van_der_pol")
+    assert module.main(["--quick", "--out", str(tmp_path)]) == 0
+    header = (tmp_path / "van_der_pol.csv").read_text().splitlines()[0]
+    assert header == "k,time [s],x1 [m],x2 [m/s],u [N],position,sampled"
+    ctrl = pickle.loads((tmp_path / "van_der_pol_controller.pkl").read_bytes())
+    ctrl.reset(module.X0)
+    assert ctrl.act(module.X0, 0).inputs.shape[1] == 1

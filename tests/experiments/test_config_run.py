@@ -31,6 +31,7 @@ PRINTED = {
     "pendulum_drift": {"J_p": ("J_p", 5e-5, 0.0), "H_s": ("H_s", 5e-3, 0.0)},
     "unicycle_waypoints": {"J_p": ("J_p", 5e-5, 0.0), "MSE_x": ("MSE_x", 0.0, 5e-3),
                            "MSE_u": ("MSE_u", 0.0, 5e-3)},
+    "van_der_pol": {"J_p": ("J_p", 5e-5, 0.0), "H_s": ("H_s", 5e-3, 0.0)},
 }
 
 
