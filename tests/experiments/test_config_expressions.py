@@ -139,3 +139,18 @@ def test_linear_names_are_checked():
     doc = copy.deepcopy(LINEAR)
     doc["system"]["states"] = ["p"]
     assert _refused(doc).startswith("system.states: expected 2 names")
+
+
+def test_nominal_nonlinear_mpc_runs_on_the_expression_model():
+    doc = copy.deepcopy(VDP)
+    doc["controllers"] = [{"type": "nonlinear_mpc", "label": "NMPC", "solver": "sqp"},
+                          {"type": "nonlinear_mpc", "label": "NMPC-true", "theta": [0.1]}]
+    output = config_experiment(validate_config(doc)).run(
+        RunSpec(seed=0, quick=True, parameters={}))
+    for label in ("NMPC", "NMPC-true"):
+        res = output.results[label]
+        assert res.audit.clean and res.audit.constraint_violations == 0
+        assert res.names.states == ("x1", "x2")
+    bad = copy.deepcopy(doc)
+    bad["controllers"][1]["theta"] = [0.1, 0.2]
+    assert "expected a vector of 1 finite numbers" in _refused(bad)

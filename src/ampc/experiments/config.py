@@ -80,6 +80,7 @@ CONTROLLER_TYPES: dict[str, tuple[str, ...]] = {
     "homothetic_tube": ("linear_parametric",),
     "adaptive_elastic_tube": ("linear_parametric",),
     "self_triggered_minmax": NONLINEAR_KINDS,
+    "nonlinear_mpc": NONLINEAR_KINDS,
     "almpc": ("unicycle",),
     "rmpc": ("unicycle",),
 }
@@ -305,6 +306,13 @@ _CONTROLLERS = {
                           "design: true to compute them")},
         ("type", "label", "terminal"),
         "Algorithm 4.2 (adaptive: ST-AMPC; else ST-RMPC); H_max = 1 is periodic"),
+    "nonlinear_mpc": _obj(
+        {"type": {"const": "nonlinear_mpc"}, **_COMMON_CONTROLLER,
+         "theta": _described(_VEC, "the model's parameter (default: centre of the box V)"),
+         "solver": _default({"enum": ["ipopt", "sqp"]}, "ipopt")},
+        ("type", "label"),
+        "NonlinearMPC (2.12) on f + g theta, terminal weight the DARE solution at the origin "
+        "(nominal: no robustness guarantee)"),
     "almpc": _obj({"type": {"const": "almpc"}, **_ALMPC, "estimator": _ESTIMATOR},
                   ("type", "label"), "adaptive learning MPC, Algorithm 6.1"),
     "rmpc": _obj({"type": {"const": "rmpc"}, **_ALMPC}, ("type", "label"),
@@ -848,6 +856,8 @@ def _check_controllers(doc: dict, kind: str, n: int, m: int) -> None:
                                   f"the declared disturbance (uncertainty.disturbance is a "
                                   f"{dist}): its set bound (Lemma 3.1) assumes no disturbance, "
                                   "so the set would never shrink; use 'polytopic'")
+        if c["type"] == "nonlinear_mpc" and "theta" in c:
+            _vector(f"{where}.theta", c["theta"], _dimensions(doc)[2])
         if c["type"] == "nominal" and "theta" in c:
             theta = _vector(f"{where}.theta", c["theta"], None)
             p = _dimensions(doc)[2]

@@ -394,6 +394,18 @@ def _run_affine(doc: Mapping[str, Any], label_suffix: str, spec: RunSpec, steps:
     box = ConstraintSpec(state=Polytope.box(-x_max, x_max), input=Polytope.box(-u_max, u_max))
     for c in doc["controllers"]:
         label = c["label"] + label_suffix
+        if c["type"] == "nonlinear_mpc":
+            res = _nonlinear_mpc_run(c, label, system, Q, R, N, lo, hi, x_max, u_max, box,
+                                     x0, steps, spec, plant=NonlinearPlant(
+                                         system, DriftingParameter(lo, hi, delta,
+                                                                   initial=v_initial),
+                                         d_gen, dt=dt))
+            results[label] = res
+            solves = int(mt.number_of_solves(res.sampled))
+            metrics[label] = {"J_p": mt.cumulative_quadratic_cost(res.state, res.input, Q, R),
+                              "H_s": steps / solves if solves else None, "solves": solves}
+            audit[label] = res.audit.as_dict()
+            continue
         key = json.dumps(c["terminal"], sort_keys=True)
         if key not in checked:
             t = c["terminal"]
@@ -428,6 +440,33 @@ def _run_affine(doc: Mapping[str, Any], label_suffix: str, spec: RunSpec, steps:
     return ExperimentOutput(results=results, metrics=metrics, audit=audit,
                             details={"assumptions": assumptions},
                             extra={"input_bounds": [(-u, u) for u in u_max]})
+
+
+def _nonlinear_mpc_run(c: Mapping[str, Any], label: str, system: Any, Q: np.ndarray,
+                       R: np.ndarray, N: int, lo: np.ndarray, hi: np.ndarray,
+                       x_max: np.ndarray, u_max: np.ndarray, box: Any, x0: np.ndarray,
+                       steps: int, spec: RunSpec, plant: Any) -> Any:
+    """A nominal :class:`~ampc.control.NonlinearMPC` on ``f + g theta`` (2.12), its terminal
+    weight the DARE solution of the model linearised at the origin."""
+    import casadi as ca
+
+    from ampc.control import NonlinearMPC, dare_terminal
+    from ampc.sets import Polytope
+    from ampc.sim import simulate
+
+    theta = _mat(c["theta"]) if "theta" in c else 0.5 * (lo + hi)
+    x, u = ca.SX.sym("x", system.n_x), ca.SX.sym("u", system.n_u)
+    nxt = system.F_fun(x, u, theta, ca.DM.zeros(system.n_x))
+    jac = ca.Function("linearisation", [x, u], [ca.jacobian(nxt, x), ca.jacobian(nxt, u)])
+    A, B = (np.asarray(M, dtype=float) for M in jac(np.zeros(system.n_x),
+                                                   np.zeros(system.n_u)))
+    P, _ = dare_terminal(A, B, Q, R)
+    ctrl = NonlinearMPC(system, Q, R, N, terminal_cost=P,
+                        state_constraints=Polytope.box(-x_max, x_max),
+                        input_constraints=Polytope.box(-u_max, u_max), v_nominal=theta,
+                        solver=c.get("solver", "ipopt"), name=label)
+    return simulate(plant, ctrl, x0, steps, constraints=box, seed=spec.seed,
+                    progress=spec.progress, weights=(Q, R))
 
 
 def _run_unicycle(doc: Mapping[str, Any], label_suffix: str, spec: RunSpec, steps: int,

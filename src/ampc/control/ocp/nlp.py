@@ -20,6 +20,7 @@ from ``w`` and ``g``, is at most ``feas_tol``.
 from __future__ import annotations
 
 import logging
+import re
 import shutil
 import time
 from collections.abc import Mapping
@@ -108,6 +109,13 @@ class NLPResult:
         return self.status == SolveStatus.OPTIMAL
 
 
+def _casadi_name(name: str) -> str:
+    """``name`` as a CasADi Function name (a letter first, letters, digits, single ``_``):
+    controller labels are free text (``"ST-AMPC (adaptive)"``)."""
+    text = re.sub(r"_+", "_", re.sub(r"[^A-Za-z0-9]", "_", str(name))).strip("_")
+    return text if text[:1].isalpha() else f"nlp_{text}".rstrip("_")
+
+
 def _bounds(name: str, v: Any, n: int, fill: float) -> np.ndarray:
     a = np.full(n, fill) if v is None else np.asarray(v, dtype=float).ravel()
     if a.size == 1 and n != 1:
@@ -189,8 +197,9 @@ class ParametricNLP:
         self._problem = {"x": w, "f": f, "g": g, "p": p}
         opts = self._merge(default_options(solver), options)
         self.jit = bool(jit) and self._jit_usable()
-        self._solver = BufferedFunction(self._build(f"{name}_{solver}", opts, expand))
-        self._warm = (BufferedFunction(self._build(f"{name}_{solver}_warm",
+        fname = _casadi_name(name)
+        self._solver = BufferedFunction(self._build(f"{fname}_{solver}", opts, expand))
+        self._warm = (BufferedFunction(self._build(f"{fname}_{solver}_warm",
                                                    self._merge(opts, warm_options), expand))
                       if warm_options else self._solver)
         self.last: NLPResult | None = None
