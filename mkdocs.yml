@@ -63,6 +63,7 @@ nav:
   - Home: index.md
   - Getting started: getting-started.md
   - Guide:
+      - Your own system: guide/own-system.md
       - Sets and invariant sets: guide/sets.md
       - Estimators: guide/estimators.md
       - "Results: figures and tables": guide/plots.md
