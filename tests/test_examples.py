@@ -17,6 +17,7 @@ import pytest
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 SCRIPTS = {
+    "cstr": "cstr.png",
     "mass_spring_damper": "mass_spring_damper.png",
     "pendulum_drift": "pendulum_drift.png",
     "unicycle_waypoints": "unicycle_waypoints.png",

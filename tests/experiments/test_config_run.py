@@ -27,6 +27,7 @@ EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 
 #: Per example: the metrics its script prints, each with the printed precision.
 PRINTED = {
+    "cstr": {"J_p": ("J_p", 5e-5, 0.0), "H_s": ("H_s", 5e-3, 0.0)},
     "mass_spring_damper": {"J": ("J", 5e-5, 0.0)},
     "pendulum_drift": {"J_p": ("J_p", 5e-5, 0.0), "H_s": ("H_s", 5e-3, 0.0)},
     "unicycle_waypoints": {"J_p": ("J_p", 5e-5, 0.0), "MSE_x": ("MSE_x", 0.0, 5e-3),
