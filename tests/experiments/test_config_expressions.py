@@ -154,3 +154,51 @@ def test_nominal_nonlinear_mpc_runs_on_the_expression_model():
     bad = copy.deepcopy(doc)
     bad["controllers"][1]["theta"] = [0.1, 0.2]
     assert "expected a vector of 1 finite numbers" in _refused(bad)
+
+
+def _lipschitz_doc(**controller):
+    doc = copy.deepcopy(VDP)
+    doc["system"]["discretisation"] = {"method": "rk4", "substeps": 1}  # not affine: fine
+    doc["uncertainty"] = {"parameter_set": {"type": "box", "lower": [-0.02], "upper": [0.02]},
+                          "true_parameter": [0.01]}
+    doc["horizon"] = 5
+    doc["controllers"] = [{"type": "lipschitz_nmpc", "label": "RNMPC", **controller}]
+    return doc
+
+
+def test_lipschitz_nmpc_runs_from_the_file_with_its_conditions_recorded():
+    config = validate_config(_lipschitz_doc())
+    output = config_experiment(config).run(RunSpec(seed=0, quick=True, parameters={}))
+    res = output.results["RNMPC"]
+    assert res.audit.constraint_violations == 0 and res.audit.solver_failures == 0
+    record = output.details["assumptions"]["RNMPC"]
+    assert set(record["conditions"]) == {"5.12a", "5.12b", "5.12c"}
+    holds = all(c["holds"] for c in record["conditions"].values())
+    assert output.audit["RNMPC"]["assumptions_hold"] == int(holds)
+    assert record["L_given"] is False and record["L"] == record["L_sampled"] > 0
+    given = config_experiment(validate_config(_lipschitz_doc(L=5.0, omega_bar=0.1))).run(
+        RunSpec(seed=0, quick=True, parameters={}))
+    record = given.details["assumptions"]["RNMPC"]
+    assert record["L"] == 5.0 and record["omega_bar"] == 0.1 and "L_sampled" not in record
+
+
+def test_lipschitz_nmpc_refusals_name_the_reason():
+    doc = _lipschitz_doc()
+    doc["system"]["time"] = "discrete"
+    assert "needs system.time: continuous" in _refused(doc)
+    doc = _lipschitz_doc()
+    doc["uncertainty"]["drift"] = {"rate": 0.01}
+    assert "constant parameter" in _refused(doc)
+    doc = _lipschitz_doc()
+    doc["uncertainty"]["disturbance"] = {"type": "box", "lower": [-0.01, -0.01],
+                                         "upper": [0.01, 0.01]}
+    assert _refused(doc).startswith("controllers[0].omega_bar: required")
+    doc = _lipschitz_doc()
+    doc["system"]["dynamics"][1] = "-x1 + mu*(1 - x1**2)*x2 + u + 0.1"
+    assert "not an equilibrium" in _refused(doc)
+    wide = _lipschitz_doc()
+    wide["uncertainty"]["parameter_set"] = {"type": "box", "lower": [-0.2], "upper": [0.2]}
+    wide["horizon"] = 10
+    with pytest.raises(ConfigError, match="tightened box is empty"):
+        config_experiment(validate_config(wide)).run(RunSpec(seed=0, quick=True,
+                                                             parameters={}))

@@ -62,6 +62,7 @@ __all__ = [
     "build_set",
     "config_schema",
     "expression_model",
+    "expression_rhs_of",
     "system_names",
     "load_config",
     "validate_config",
@@ -81,6 +82,7 @@ CONTROLLER_TYPES: dict[str, tuple[str, ...]] = {
     "adaptive_elastic_tube": ("linear_parametric",),
     "self_triggered_minmax": NONLINEAR_KINDS,
     "nonlinear_mpc": NONLINEAR_KINDS,
+    "lipschitz_nmpc": ("nonlinear",),
     "almpc": ("unicycle",),
     "rmpc": ("unicycle",),
 }
@@ -313,6 +315,22 @@ _CONTROLLERS = {
         ("type", "label"),
         "NonlinearMPC (2.12) on f + g theta, terminal weight the DARE solution at the origin "
         "(nominal: no robustness guarantee)"),
+    "lipschitz_nmpc": _obj(
+        {"type": {"const": "lipschitz_nmpc"}, **_COMMON_CONTROLLER,
+         "solver": _default({"enum": ["ipopt", "sqp"]}, "ipopt"),
+         "kappa": _default(_NONNEG, 0.1, "decay rate of Remark 5.1's terminal Lyapunov "
+                           "equation"),
+         "epsilon": _described(_POS, "terminal level (default: half the largest level whose "
+                               "set keeps the constraints, terminal_level_bounds)"),
+         "L": _described(_POS, "P-norm Lipschitz constant of f in x (default: sampled over "
+                         "the constraint box, an estimate)"),
+         "omega_bar": _described(_NONNEG, "P-norm bound of the model error f(x, u, v) - "
+                                 "f(x, u, v_c) over V (default: sampled, an estimate)"),
+         "samples": _default({"type": "integer", "minimum": 1, "maximum": 100000}, 2000,
+                             "sample points of the sampled L and omega_bar")},
+        ("type", "label"),
+        "Lipschitz-tightened robust NMPC, Alg. 5.1 (time: continuous; model at the centre "
+        "v_c of V; conditions (5.12) in the audit as assumptions_hold)"),
     "almpc": _obj({"type": {"const": "almpc"}, **_ALMPC, "estimator": _ESTIMATOR},
                   ("type", "label"), "adaptive learning MPC, Algorithm 6.1"),
     "rmpc": _obj({"type": {"const": "rmpc"}, **_ALMPC}, ("type", "label"),
@@ -653,6 +671,28 @@ def expression_model(s: Mapping[str, Any]) -> Any:
         raise ConfigError(f"system: {exc}") from None
 
 
+#: Controllers that need the model in the form (2.13), affine in the parameters.
+_AFFINE_CONTROLLERS = ("self_triggered_minmax", "nonlinear_mpc")
+
+
+def expression_rhs_of(s: Mapping[str, Any]) -> Any:
+    """``F(x, u, v)`` of a ``nonlinear`` system mapping (``xdot`` or ``x+`` as written).
+
+    Raises
+    ------
+    ConfigError
+        For a refused expression (its key path and column) or names that clash.
+    """
+    from ampc.models.expressions import ExpressionError, expression_rhs
+
+    try:
+        return expression_rhs(s["states"], s["inputs"], s["dynamics"],
+                              parameters=s["parameters"], constants=s.get("constants"),
+                              where="system.dynamics")
+    except ExpressionError as exc:
+        raise ConfigError(str(exc)) from None
+
+
 def system_names(s: Mapping[str, Any], n: int, m: int, p: int) -> dict[str, Any]:
     """The keyword arguments naming a system (``state_names``, ..., ``units``), checked.
 
@@ -681,11 +721,16 @@ def _dimensions(doc: dict) -> tuple[int, int, int]:
     s = doc["system"]
     kind = s["kind"]
     if kind == "nonlinear":
-        system = expression_model(s)
-        if system.n_v == 0:
+        if any(c.get("type") in _AFFINE_CONTROLLERS for c in doc.get("controllers", [])):
+            system = expression_model(s)  # (2.13): affine in the parameters
+        else:
+            expression_rhs_of(s)
+        n, m, p = len(s["states"]), len(s["inputs"]), len(s["parameters"])
+        if p == 0:
             raise ConfigError("system.parameters: expected at least one uncertain parameter "
-                              "(the min-max MPC learns or bounds it)")
-        return system.n_x, system.n_u, system.n_v
+                              "(the robust controllers bound it)")
+        system_names(s, n, m, p)
+        return n, m, p
     if kind == "unicycle":
         W = _matrix("system.waypoints", s["waypoints"], None, 2)
         if W.shape[0] < 3:
@@ -856,6 +901,29 @@ def _check_controllers(doc: dict, kind: str, n: int, m: int) -> None:
                                   f"the declared disturbance (uncertainty.disturbance is a "
                                   f"{dist}): its set bound (Lemma 3.1) assumes no disturbance, "
                                   "so the set would never shrink; use 'polytopic'")
+        if c["type"] == "lipschitz_nmpc":
+            s = doc["system"]
+            if s.get("time", "discrete") != "continuous":
+                raise ConfigError(f"{where}.type: lipschitz_nmpc needs system.time: continuous "
+                                  "(it integrates xdot = f(x, u) over the sampling period)")
+            dist = doc["uncertainty"].get("disturbance", {"type": "none"})["type"]
+            if doc["uncertainty"].get("drift", {}).get("rate", 0.0) > 0:
+                raise ConfigError(f"{where}.type: lipschitz_nmpc takes a constant parameter "
+                                  "(no uncertainty.drift)")
+            if dist != "none" and "omega_bar" not in c:
+                raise ConfigError(f"{where}.omega_bar: required with an additive disturbance "
+                                  "(the sampled bound covers the parameter error only)")
+            for key in ("state", "input"):
+                if doc.get("constraints", {}).get(key, {}).get("type") != "box":
+                    raise ConfigError(f"constraints.{key}: expected a box for lipschitz_nmpc")
+            F = expression_rhs_of(s)
+            lo = np.asarray(doc["uncertainty"]["parameter_set"]["lower"], dtype=float)
+            hi = np.asarray(doc["uncertainty"]["parameter_set"]["upper"], dtype=float)
+            f0 = np.asarray(F(np.zeros(n), np.zeros(m), 0.5 * (lo + hi)), dtype=float)
+            if np.max(np.abs(f0)) > 1e-9:
+                raise ConfigError(f"{where}.type: lipschitz_nmpc regulates to the origin, which "
+                                  f"is not an equilibrium of xdot at the centre of the "
+                                  f"parameter set (|xdot(0, 0)| = {np.max(np.abs(f0)):.3g})")
         if c["type"] == "nonlinear_mpc" and "theta" in c:
             _vector(f"{where}.theta", c["theta"], _dimensions(doc)[2])
         if c["type"] == "nominal" and "theta" in c:

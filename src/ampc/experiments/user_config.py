@@ -79,6 +79,7 @@ from ampc.experiments.config import (
     UserConfig,
     build_set,
     expression_model,
+    expression_rhs_of,
     system_names,
 )
 from ampc.experiments.registry import Experiment, ExperimentOutput, RunSpec
@@ -371,8 +372,10 @@ def _run_affine(doc: Mapping[str, Any], label_suffix: str, spec: RunSpec, steps:
     from ampc.sim import metrics as mt
 
     s, unc, cons = doc["system"], doc["uncertainty"], doc["constraints"]
-    system = expression_model(s) if s["kind"] == "nonlinear" else _affine_system(s)
-    n, m = system.n_x, system.n_u
+    affine = any(c["type"] != "lipschitz_nmpc" for c in doc["controllers"])
+    system = (None if not affine else
+              expression_model(s) if s["kind"] == "nonlinear" else _affine_system(s))
+    n, m = len(doc["initial_state"]), int(np.asarray(cons["input"]["upper"]).size)
     lo, hi = _mat(unc["parameter_set"]["lower"]), _mat(unc["parameter_set"]["upper"])
     V = Zonotope.from_box(lo, hi)
     D_set, d_gen = _disturbance(doc, n)
@@ -394,6 +397,20 @@ def _run_affine(doc: Mapping[str, Any], label_suffix: str, spec: RunSpec, steps:
     box = ConstraintSpec(state=Polytope.box(-x_max, x_max), input=Polytope.box(-u_max, u_max))
     for c in doc["controllers"]:
         label = c["label"] + label_suffix
+        if c["type"] == "lipschitz_nmpc":
+            theta = v_initial if v_initial is not None else 0.5 * (lo + hi)
+            res, conditions = _lipschitz_run(c, label, s, Q, R, N, lo, hi, x_max, u_max, box,
+                                             x0, steps, spec, theta, d_gen)
+            results[label] = res
+            holds = all(cond.holds for cond in conditions["conditions"].values())
+            metrics[label] = {"J_p": mt.cumulative_quadratic_cost(res.state, res.input, Q, R),
+                              "H_s": 1.0, "solves": int(mt.number_of_solves(res.sampled))}
+            audit[label] = {**res.audit.as_dict(), "assumptions_hold": int(holds)}
+            assumptions[label] = {
+                "conditions_5_12_hold": holds,
+                "conditions": {k: v.as_dict() for k, v in conditions["conditions"].items()},
+                **{k: v for k, v in conditions.items() if k != "conditions"}}
+            continue
         if c["type"] == "nonlinear_mpc":
             res = _nonlinear_mpc_run(c, label, system, Q, R, N, lo, hi, x_max, u_max, box,
                                      x0, steps, spec, plant=NonlinearPlant(
@@ -440,6 +457,103 @@ def _run_affine(doc: Mapping[str, Any], label_suffix: str, spec: RunSpec, steps:
     return ExperimentOutput(results=results, metrics=metrics, audit=audit,
                             details={"assumptions": assumptions},
                             extra={"input_bounds": [(-u, u) for u in u_max]})
+
+
+def _sampled_constants(F: Any, f: Any, P: np.ndarray, x_max: np.ndarray,
+                       u_max: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                       samples: int) -> tuple[float, float]:
+    """``(L, omega_bar)`` estimated on ``samples`` points of ``X x U x V`` (seeded).
+
+    ``L = max ||P^{1/2} df/dx P^{-1/2}||`` over the sampled Jacobians
+    (:func:`~ampc.control.lipschitz_nmpc.lipschitz_constant_p`) and ``omega_bar = max
+    ||F(x, u, v) - f(x, u)||_P`` with ``v`` at the vertices of ``V`` and sampled: the
+    largest values seen, estimates of the suprema (not bounds).
+    """
+    import casadi as ca
+
+    from ampc.control.lipschitz_nmpc import lipschitz_constant_p
+
+    n, m, p = x_max.size, u_max.size, lo.size
+    x, u = ca.SX.sym("x", n), ca.SX.sym("u", m)
+    jac = ca.Function("jacobian_x", [x, u], [ca.jacobian(f(x, u), x)])
+    rng = np.random.default_rng(0)
+    X = rng.uniform(-x_max, x_max, size=(samples, n))
+    U = rng.uniform(-u_max, u_max, size=(samples, m))
+    corners = ((np.arange(2**p)[:, None] >> np.arange(p)) & 1).astype(float)
+    Vs = np.vstack([lo + corners * (hi - lo), rng.uniform(lo, hi, size=(samples, p))])
+    J = [np.asarray(jac(X[i], U[i]), dtype=float) for i in range(samples)]
+    S = np.linalg.cholesky(P).T  # ||z||_P = ||S z||
+    omega = 0.0
+    for i in range(samples):
+        f_i = np.asarray(f(X[i], U[i]), dtype=float).ravel()
+        for v in (Vs[i % Vs.shape[0]], Vs[(i * 7 + 3) % Vs.shape[0]]):
+            e = np.asarray(F(X[i], U[i], v), dtype=float).ravel() - f_i
+            omega = max(omega, float(np.linalg.norm(S @ e)))
+    return lipschitz_constant_p(J, P), omega
+
+
+def _lipschitz_run(c: Mapping[str, Any], label: str, s: Mapping[str, Any], Q: np.ndarray,
+                   R: np.ndarray, N: int, lo: np.ndarray, hi: np.ndarray, x_max: np.ndarray,
+                   u_max: np.ndarray, box: Any, x0: np.ndarray, steps: int, spec: RunSpec,
+                   theta: np.ndarray, disturbance: Any) -> tuple[Any, dict[str, Any]]:
+    """Algorithm 5.1 on ``xdot = F(x, u, v_c)``: terminal ingredients (Remark 5.1), ``L``
+    and ``omega_bar`` given or sampled, the conditions (5.12); the plant integrates
+    ``F(x, u, theta*)`` by RK4 (20 substeps per period)."""
+    import casadi as ca
+
+    from ampc.control import LipschitzNMPCConfig, LipschitzRobustNMPC
+    from ampc.control.lipschitz_nmpc import (
+        feasibility_conditions,
+        linearise,
+        terminal_ingredients,
+        terminal_level_bounds,
+    )
+    from ampc.models import AffineNonlinearSystem, NonlinearPlant, discretise_rk4
+    from ampc.sim import simulate
+
+    F = expression_rhs_of(s)
+    n, m = x_max.size, u_max.size
+    dt = float(s.get("dt", 1.0))
+    v_c = 0.5 * (lo + hi)
+    x, u = ca.SX.sym("x", n), ca.SX.sym("u", m)
+    f = ca.Function("f", [x, u], [F(x, u, v_c)])
+    zx, zu = np.zeros(n), np.zeros(m)
+    A, B = linearise(f, zx, zu)
+    ti = terminal_ingredients(A, B, Q, R, kappa=float(c.get("kappa", 0.1)))
+    xb, ub = (-x_max, x_max), (-u_max, u_max)
+    eps = (float(c["epsilon"]) if "epsilon" in c else
+           0.5 * min(terminal_level_bounds(ti.P, ti.K, zx, zu, xb, ub).values()))
+    sampled: dict[str, Any] = {}
+    if "L" not in c or "omega_bar" not in c:
+        L_s, w_s = _sampled_constants(F, f, ti.P, x_max, u_max, lo, hi,
+                                      int(c.get("samples", 2000)))
+        sampled = {"L_sampled": L_s, "omega_bar_sampled": w_s}
+    L = float(c["L"]) if "L" in c else sampled["L_sampled"]
+    omega = float(c["omega_bar"]) if "omega_bar" in c else sampled["omega_bar_sampled"]
+    conditions = feasibility_conditions(P=ti.P, Q_bar=ti.Q_bar, L=L, delta=dt, horizon=N * dt,
+                                        omega_bar=omega, epsilon=eps, x_r=zx, x_bounds=xb)
+    try:
+        ctrl = LipschitzRobustNMPC(
+            f, x_r=zx, u_r=zu, x_bounds=xb, u_bounds=ub, Q=Q, R=R, P=ti.P, K=ti.K,
+            epsilon=eps, L=L, omega_bar=omega, delta=dt, horizon_steps=N,
+            config=LipschitzNMPCConfig(solver=c.get("solver", "ipopt")), name=label)
+    except ValueError as exc:  # e.g. the tightened constraints (5.11) are empty
+        from ampc.experiments.config import ConfigError
+
+        raise ConfigError(f"controller {c['label']!r} (lipschitz_nmpc): {exc}; with L = "
+                          f"{L:.4g}, omega_bar = {omega:.4g} the horizon {N} x dt {dt} is "
+                          "too long for the constraints (shorten it, or narrow the "
+                          "parameter set)") from None
+    true_rhs = ca.Function("f_true", [x, u], [F(x, u, theta)])
+    true_step = discretise_rk4(true_rhs, dt, 20)
+    names = system_names(s, n, m, lo.size)
+    names.pop("parameter_names", None)
+    plant_system = AffineNonlinearSystem(true_step, None, n, m, **names)
+    plant = NonlinearPlant(plant_system, disturbance=disturbance, dt=dt)
+    res = simulate(plant, ctrl, x0, steps, constraints=box,
+                   seed=spec.seed, progress=spec.progress, weights=(Q, R))
+    return res, {"conditions": conditions, "L": L, "omega_bar": omega, "epsilon": eps,
+                 "L_given": "L" in c, "omega_bar_given": "omega_bar" in c, **sampled}
 
 
 def _nonlinear_mpc_run(c: Mapping[str, Any], label: str, system: Any, Q: np.ndarray,

@@ -7,6 +7,7 @@ Inside:
 * :func:`expression_system` -- an :class:`~ampc.models.AffineNonlinearSystem` (2.13) from
   one expression per state (discrete-time ``x+`` or continuous-time ``xdot``,
   discretised by RK4 or Euler), affine in the uncertain parameters;
+* :func:`expression_rhs` -- the right-hand side ``F(x, u, v)`` itself (no affine form);
 * :class:`ExpressionError` -- the one error every refused text raises, naming where (the
   key path) and the column.
 
@@ -29,8 +30,8 @@ import casadi as ca
 
 from ampc.errors import AmpcError
 
-__all__ = ["FUNCTIONS", "MAX_LENGTH", "ExpressionError", "expression_system",
-           "parse_expression"]
+__all__ = ["FUNCTIONS", "MAX_LENGTH", "ExpressionError", "expression_rhs",
+           "expression_system", "parse_expression"]
 
 #: The functions an expression may call, with their number of arguments.
 FUNCTIONS: dict[str, tuple[Any, int]] = {
@@ -203,6 +204,55 @@ def _check_names(names: Sequence[str], where: str) -> None:
         seen.add(name)
 
 
+def _rhs(
+    states: Sequence[str], inputs: Sequence[str], dynamics: Sequence[str],
+    parameters: Sequence[str], constants: Mapping[str, float] | None, where: str,
+) -> tuple[ca.Function, dict[str, Any]]:
+    """``F(x, u, v)`` of the expressions and the symbol table they were parsed with."""
+    consts = dict(constants or {})
+    base = where.rsplit(".", 1)[0] if "." in where else where
+    _check_names([*states, *inputs, *parameters, *consts], base)
+    if len(dynamics) != len(states):
+        raise ExpressionError(where, None, f"expected {len(states)} expressions (one per "
+                              f"state {', '.join(states)}), got {len(dynamics)}")
+    n, m, p = len(states), len(inputs), len(parameters)
+    x, u, v = ca.SX.sym("x", n), ca.SX.sym("u", m), ca.SX.sym("v", p)
+    symbols: dict[str, Any] = {name: x[i] for i, name in enumerate(states)}
+    symbols |= {name: u[j] for j, name in enumerate(inputs)}
+    symbols |= {name: v[k] for k, name in enumerate(parameters)}
+    for name, value in consts.items():
+        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(
+                value):
+            raise ExpressionError(f"{base}.constants.{name}", None,
+                                  f"expected a finite number, got {value!r}")
+        symbols[name] = ca.DM(float(value))
+    rhs = ca.vertcat(*[ca.SX(parse_expression(e, symbols, f"{where}[{i}]")) for i, e in
+                       enumerate(dynamics)])
+    return ca.Function("F", [x, u, v], [rhs], ["x", "u", "v"], ["out"]), symbols
+
+
+def expression_rhs(
+    states: Sequence[str],
+    inputs: Sequence[str],
+    dynamics: Sequence[str],
+    *,
+    parameters: Sequence[str] = (),
+    constants: Mapping[str, float] | None = None,
+    where: str = "dynamics",
+) -> ca.Function:
+    """The CasADi Function ``F(x, u, v)`` of one expression per state, as written.
+
+    No affine form is asked for: this is the right-hand side itself (``xdot`` of a
+    continuous-time model, or ``x+``), e.g. for the Lipschitz robust NMPC of Ch.5.
+
+    Raises
+    ------
+    ExpressionError
+        As :func:`expression_system`.
+    """
+    return _rhs(states, inputs, dynamics, parameters, constants, where)[0]
+
+
 def expression_system(
     states: Sequence[str],
     inputs: Sequence[str],
@@ -249,26 +299,13 @@ def expression_system(
     from ampc.models.discretisation import discretise_euler, discretise_rk4
     from ampc.models.nonlinear import AffineNonlinearSystem
 
-    consts = dict(constants or {})
     base = where.rsplit(".", 1)[0] if "." in where else where
-    _check_names([*states, *inputs, *parameters, *consts], base)
-    if len(dynamics) != len(states):
-        raise ExpressionError(where, None, f"expected {len(states)} expressions (one per "
-                              f"state {', '.join(states)}), got {len(dynamics)}")
+    F, symbols = _rhs(states, inputs, dynamics, parameters, constants, where)
     n, m, p = len(states), len(inputs), len(parameters)
     x, u, v = ca.SX.sym("x", n), ca.SX.sym("u", m), ca.SX.sym("v", p)
-    symbols: dict[str, Any] = {name: x[i] for i, name in enumerate(states)}
+    symbols = {k: val for k, val in symbols.items() if isinstance(val, ca.DM)}
+    symbols |= {name: x[i] for i, name in enumerate(states)}
     symbols |= {name: u[j] for j, name in enumerate(inputs)}
-    symbols |= {name: v[k] for k, name in enumerate(parameters)}
-    for name, value in consts.items():
-        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(
-                value):
-            raise ExpressionError(f"{base}.constants.{name}", None,
-                                  f"expected a finite number, got {value!r}")
-        symbols[name] = ca.DM(float(value))
-    rhs = ca.vertcat(*[ca.SX(parse_expression(e, symbols, f"{where}[{i}]")) for i, e in
-                       enumerate(dynamics)])
-    F = ca.Function("F", [x, u, v], [rhs], ["x", "u", "v"], ["out"])
     if continuous:
         if method not in ("rk4", "euler"):
             raise ExpressionError(f"{base}.discretisation.method", None,
