@@ -722,7 +722,7 @@ def _dimensions(doc: dict) -> tuple[int, int, int]:
     kind = s["kind"]
     if kind == "nonlinear":
         if any(c.get("type") in _AFFINE_CONTROLLERS for c in doc.get("controllers", [])):
-            system = expression_model(s)  # (2.13): affine in the parameters
+            expression_model(s)  # (2.13): affine in the parameters
         else:
             expression_rhs_of(s)
         n, m, p = len(s["states"]), len(s["inputs"]), len(s["parameters"])
