@@ -202,3 +202,15 @@ def test_lipschitz_nmpc_refusals_name_the_reason():
     with pytest.raises(ConfigError, match="tightened box is empty"):
         config_experiment(validate_config(wide)).run(RunSpec(seed=0, quick=True,
                                                              parameters={}))
+
+
+def test_van_der_pol_lipschitz_example_runs_with_its_conditions_holding(tmp_path):
+    from pathlib import Path
+
+    from ampc.experiments.config import load_config
+
+    path = Path(__file__).resolve().parents[2] / "examples" / "van_der_pol_lipschitz.yaml"
+    folder = run_config(load_config(path), tmp_path, quick=True)
+    summary = load_summary(folder)
+    assert not audit_problems(summary["audit"])
+    assert summary["audit"]["RNMPC"]["assumptions_hold"] == 1
