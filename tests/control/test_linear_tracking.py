@@ -85,3 +85,72 @@ def test_tracking_controller_pickles():
     b = simulate(LinearParametricPlant(CART, dt=0.1), pickle.loads(pickle.dumps(ctrl)),
                  [0.0, 0.0], 10).input
     np.testing.assert_array_equal(a, b)
+
+
+# ------------------------------------------------------------------ the tube MPCs
+
+def _cart_with_uncertain_gain():
+    from ampc.control import TubeMPCProblem
+
+    system = LinearParametricSystem.from_continuous(
+        [[0.0, 1.0], [0.0, -0.5]], [[0.0], [1.0]], 0.1, B_list=[[[0.0], [0.4]]],
+        state_names=["p", "v"], input_names=["F"])
+    F = np.array([[0.5, 0.0], [-0.5, 0.0], [0.0, 1.0], [0.0, -1.0], [0.0, 0.0], [0.0, 0.0]])
+    G = np.array([[0.0], [0.0], [0.0], [0.0], [1.0], [-1.0]])  # |p| <= 2, |v| <= 1, |F| <= 1
+    W = Polytope.box([-0.001, -0.001], [0.001, 0.001])
+    pb = TubeMPCProblem(system, F=F, G=G, theta_set=Polytope.box([-1.0], [1.0]),
+                        Q=np.diag([10.0, 1.0]), R=np.eye(1), N=10, disturbance_set=W,
+                        contraction=0.97)
+    return system, pb, F, G, W
+
+
+@pytest.mark.parametrize("kind", ["ElasticTubeMPC", "AdaptiveElasticTubeMPC"])
+def test_tube_mpc_tracks_a_robust_setpoint_with_active_constraints(kind):
+    import ampc.control as control
+    from ampc.estimation import PolytopicSetMembership
+    from ampc.sim import UniformBox
+
+    system, pb, F, G, W = _cart_with_uncertain_gain()
+    ctrl = control.TrackingTubeMPC(getattr(control, kind), pb, [0.6], tracked=POSITION)
+    np.testing.assert_allclose(ctrl.x_s, [0.6, 0.0], atol=1e-12)
+    np.testing.assert_allclose(ctrl.u_s, [0.0], atol=1e-12)
+    est = (PolytopicSetMembership(system, pb.Theta0, W, directions=pb.Theta0.A)
+           if ctrl.requires_estimate else None)
+    plant = LinearParametricPlant(system, theta_true=[0.5],
+                                  disturbance=UniformBox.symmetric(0.001, 2), dt=0.1, seed=2)
+    res = simulate(plant, ctrl, [0.0, 0.0], 60, estimator=est,
+                   constraints=ConstraintSpec(mixed=(F, G)))
+    assert res.audit.clean and res.audit.constraint_violations == 0
+    assert abs(res.state[-1, 0] - 0.6) < 2e-2
+    assert np.max(res.input) == pytest.approx(1.0, abs=1e-6)  # the force saturates
+
+
+def test_tube_tracking_refuses_a_parameter_dependent_steady_state():
+    from ampc.control import ElasticTubeMPC, TrackingTubeMPC, TubeMPCProblem
+
+    # a spring: holding p != 0 needs a force that depends on the uncertain gain
+    spring = LinearParametricSystem.from_continuous(
+        [[0.0, 1.0], [-1.0, -0.5]], [[0.0], [1.0]], 0.1, B_list=[[[0.0], [0.4]]])
+    F = np.array([[0.5, 0.0], [-0.5, 0.0], [0.0, 0.0], [0.0, 0.0]])
+    G = np.array([[0.0], [0.0], [1.0], [-1.0]])
+    pb = TubeMPCProblem(spring, F=F, G=G, theta_set=Polytope.box([-1.0], [1.0]),
+                        Q=np.eye(2), R=np.eye(1), N=5, contraction=0.98)
+    with pytest.raises(ValueError, match="no steady state for every theta"):
+        TrackingTubeMPC(ElasticTubeMPC, pb, [0.5], tracked=POSITION)
+    with pytest.raises(ValueError, match="not inside the constraints"):
+        TrackingTubeMPC(ElasticTubeMPC, _cart_with_uncertain_gain()[1], [2.0],
+                        tracked=POSITION)
+
+
+def test_tracking_tube_mpc_pickles():
+    from ampc.control import ElasticTubeMPC, TrackingTubeMPC
+
+    system, pb, F, G, W = _cart_with_uncertain_gain()
+    ctrl = TrackingTubeMPC(ElasticTubeMPC, pb, [0.6], tracked=POSITION)
+
+    def run(c):
+        plant = LinearParametricPlant(system, theta_true=[0.5], dt=0.1)
+        return simulate(plant, c, [0.0, 0.0], 5).input
+
+    before = run(ctrl)
+    np.testing.assert_array_equal(run(pickle.loads(pickle.dumps(ctrl))), before)

@@ -33,6 +33,7 @@ from ampc.control.tube import (
     AdaptiveElasticTubeMPC,
     ElasticTubeMPC,
     HomotheticTubeMPC,
+    TrackingTubeMPC,
     TubeMPCProblem,
 )
 
@@ -53,6 +54,7 @@ __all__ = [
     "SelfTriggeredMinMaxMPC",
     "SolveInfo",
     "SolveStatus",
+    "TrackingTubeMPC",
     "TubeMPCProblem",
     "dare_terminal",
     "halfspaces",
