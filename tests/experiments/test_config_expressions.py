@@ -10,6 +10,7 @@
 from __future__ import annotations
 
 import copy
+import json
 
 import numpy as np
 import pytest
@@ -99,6 +100,10 @@ def test_van_der_pol_runs_from_the_file_with_named_columns(tmp_path):
     assert list(arrays["ST-AMPC/input_labels"]) == ["u [N]"]
     assert list(arrays["ST-AMPC/output_labels"]) == ["position"]
     np.testing.assert_allclose(arrays["ST-AMPC/output"][:, 0], arrays["ST-AMPC/state"][:-1, 0])
+    details = json.loads((folder / "details.json").read_text())
+    assert details["signals"] == {"states": ["x1 [m]", "x2 [m/s]"], "inputs": ["u [N]"],
+                                  "outputs": ["position"]}
+    assert "x2 [m/s]" in (tmp_path / "report.md").read_text()
 
 
 LINEAR = {

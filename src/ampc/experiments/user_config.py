@@ -674,8 +674,18 @@ def run_document(doc: Mapping[str, Any], spec: RunSpec, *, label_suffix: str = "
     else:
         assert truth is not None
         output = _run_unicycle(doc, label_suffix, spec, steps, float(truth[0]))
+    details = dict(output.details)
     if sample_truth:
-        details = {**output.details, "true_parameter": truth}
+        details["true_parameter"] = truth
+    first = next(iter(output.results.values()), None)
+    if first is not None and first.variables is not None:
+        # the signal names and units of the columns (details.json and the report)
+        names = first.names
+        details["signals"] = {"states": list(names.state_labels),
+                              "inputs": list(names.input_labels),
+                              **({"outputs": list(names.output_labels)}
+                                 if names.outputs else {})}
+    if details != output.details:
         output = ExperimentOutput(output.results, output.metrics, output.audit,
                                   output.extra, details, output.summary_extra)
     return output
