@@ -97,7 +97,8 @@ def steady_state_targets(
         row and the reason.
     """
     n_x, n_u = B.shape
-    Cr = np.eye(n_x) if tracked is None else _mat("tracked", tracked, (None, n_x))
+    Cr = (np.eye(n_x) if tracked is None else
+          as_matrix("tracked", np.atleast_2d(as_array("tracked", tracked)), (None, n_x)))
     R = np.atleast_2d(as_array("setpoint", setpoint))
     if R.shape[1] != Cr.shape[0]:
         raise ValueError(f"setpoint must have {Cr.shape[0]} entries per row (rows of tracked), "
@@ -107,11 +108,11 @@ def steady_state_targets(
     Z = rhs @ np.linalg.pinv(M).T
     residual = np.linalg.norm(Z @ M.T - rhs, axis=1)
     tol = 1e-8 * (1.0 + np.linalg.norm(R, axis=1))
-    for k in np.flatnonzero(residual > tol):
+    for bad_row in np.flatnonzero(residual > tol):
         raise ValueError(
-            f"setpoint row {k} ({R[k].tolist()}) is unreachable: no steady state "
+            f"setpoint row {bad_row} ({R[bad_row].tolist()}) is unreachable: no steady state "
             f"x_s = A x_s + B u_s has C_r x_s = r (least-squares residual "
-            f"{residual[k]:.3g}); track fewer or other quantities"
+            f"{residual[bad_row]:.3g}); track fewer or other quantities"
         )
     X_s, U_s = Z[:, :n_x], Z[:, n_x:]
     if mpc is None:
@@ -119,7 +120,7 @@ def steady_state_targets(
     checks = [("state constraint", mpc.state_hs, X_s), ("input constraint", mpc.input_hs, U_s)]
     for k in range(R.shape[0]):
         for what, hs, V in checks:
-            if hs is not None and (bad := _rows_violated(*hs, V[k], 1e-9)).size:
+            if hs is not None and (bad := _rows_violated(hs[0], hs[1], V[k], 1e-9)).size:
                 raise ValueError(
                     f"setpoint row {k} ({R[k].tolist()}) is not admissible: its steady state "
                     f"x_s = {X_s[k].round(6).tolist()}, u_s = {U_s[k].round(6).tolist()} "

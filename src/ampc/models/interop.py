@@ -105,6 +105,8 @@ def linear_system(
                              "names and parameters instead of passing them here")
         return model
     continuous: bool
+    C: Any
+    D: Any
     if is_control_model(model):
         import control
 
