@@ -96,8 +96,9 @@ def _state_input(
             u = result.input[:, j]
             axes[n_x + j].step(t_u, np.append(u, u[-1:]), where="post", label=name)
         Y = result.output
-        for i in range(n_y if Y is not None else 0):
-            axes[n_x + n_u + i].plot(t_u[:-1], Y[:, i], marker=".", label=name)
+        if Y is not None:
+            for i in range(n_y):
+                axes[n_x + n_u + i].plot(t_u[:-1], Y[:, i], marker=".", label=name)
     for i, label in enumerate(s_labels):
         axes[i].set_ylabel(label)
     for j, label in enumerate(u_labels):
