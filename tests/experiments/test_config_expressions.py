@@ -219,3 +219,38 @@ def test_van_der_pol_lipschitz_example_runs_with_its_conditions_holding(tmp_path
     summary = load_summary(folder)
     assert not audit_problems(summary["audit"])
     assert summary["audit"]["RNMPC"]["assumptions_hold"] == 1
+
+
+def test_linear_controllers_track_a_setpoint_from_the_file():
+    doc = copy.deepcopy(LINEAR)
+    doc["system"]["B"] = [[[0.0], [0.3]]]
+    doc["constraints"]["state"] = {"type": "box", "lower": [-2, -1], "upper": [2, 1]}
+    doc["controllers"] = [
+        {"type": "nominal", "label": "MPC", "setpoint": [0.5], "tracked": [[1.0, 0.0]]},
+        {"type": "elastic_tube", "label": "tube", "contraction": 0.97, "setpoint": [0.5],
+         "tracked": [[1.0, 0.0]]}]
+    doc["initial_state"] = [0.0, 0.0]
+    doc["cost"] = {"Q": [[10.0, 0.0], [0.0, 1.0]], "R": [[0.1]]}
+    doc["simulation"] = {"steps": 40}
+    output = config_experiment(validate_config(doc)).run(
+        RunSpec(seed=0, quick=False, parameters={}))
+    for label in ("MPC", "tube"):
+        res = output.results[label]
+        assert res.audit.clean, label
+        assert abs(res.state[-1, 0] - 0.5) < 2e-2, label
+        assert np.max(np.abs(res.input)) == pytest.approx(1.0, abs=1e-6)  # saturated
+    bad = copy.deepcopy(doc)
+    bad["controllers"] = [{"type": "nominal", "label": "MPC", "setpoint": [9.0],
+                           "tracked": [[1.0, 0.0]]}]
+    with pytest.raises(ConfigError, match="not admissible"):
+        config_experiment(validate_config(bad)).run(RunSpec(seed=0, quick=True,
+                                                            parameters={}))
+    assert "expected a vector of 1 finite numbers" in _refused(_with_controller(
+        doc, {"type": "nominal", "label": "MPC", "setpoint": [0.5, 0.0],
+              "tracked": [[1.0, 0.0]]}))
+
+
+def _with_controller(doc, controller):
+    out = copy.deepcopy(doc)
+    out["controllers"] = [controller]
+    return out

@@ -266,7 +266,13 @@ _ESTIMATORS = {
 _ESTIMATOR = _tagged("type", _ESTIMATORS, "the parameter estimator of a learning controller")
 
 _COMMON_CONTROLLER = {"label": {"type": "string", "pattern": _LABEL_PATTERN}}
-_TUBE = {**_COMMON_CONTROLLER, "solver": _default({"enum": list(_QP_SOLVERS)}, "daqp"),
+#: Tracking keys of the linear controllers (LinearMPC, the tube MPCs).
+_TRACKING = {
+    "setpoint": _described(_VEC, "value r of tracked x to reach (default: regulation to the "
+                           "origin); refused when it has no admissible steady state"),
+    "tracked": _described(_MAT, "C_r of the tracked quantity C_r x (default: the state)"),
+}
+_TUBE = {**_COMMON_CONTROLLER, **_TRACKING, "solver": _default({"enum": list(_QP_SOLVERS)}, "daqp"),
          "contraction": _default({"type": "number", "exclusiveMinimum": 0,
                                   "exclusiveMaximum": 1}, 0.9, "lambda of the tube shape"),
          "terminal_steps": _default({"type": "integer", "minimum": 0}, 0,
@@ -278,7 +284,7 @@ _ALMPC = {**_COMMON_CONTROLLER, "solver": _default({"enum": ["ipopt", "sqp"]}, "
           "xi_x": {"type": "number", "exclusiveMinimum": 1},
           "xi_e": _NONNEG, "xi_alpha": _POS, "penalty": _POS}
 _CONTROLLERS = {
-    "nominal": _obj({"type": {"const": "nominal"}, **_COMMON_CONTROLLER,
+    "nominal": _obj({"type": {"const": "nominal"}, **_COMMON_CONTROLLER, **_TRACKING,
                      "theta": _VEC, "solver": _default({"enum": list(_QP_SOLVERS)}, "daqp"),
                      "terminal_set": _default({"enum": ["none", "maximal_invariant"]},
                                               "none")},
@@ -901,6 +907,12 @@ def _check_controllers(doc: dict, kind: str, n: int, m: int) -> None:
                                   f"the declared disturbance (uncertainty.disturbance is a "
                                   f"{dist}): its set bound (Lemma 3.1) assumes no disturbance, "
                                   "so the set would never shrink; use 'polytopic'")
+        if "setpoint" in c or "tracked" in c:
+            Cr = (_matrix(f"{where}.tracked", c["tracked"], None, n) if "tracked" in c
+                  else np.eye(n))
+            if "setpoint" not in c:
+                raise ConfigError(f"{where}.tracked: given without setpoint")
+            _vector(f"{where}.setpoint", c["setpoint"], Cr.shape[0])
         if c["type"] == "lipschitz_nmpc":
             s = doc["system"]
             if s.get("time", "discrete") != "continuous":

@@ -193,9 +193,11 @@ def _run_linear(doc: Mapping[str, Any], label_suffix: str, spec: RunSpec, steps:
         ElasticTubeMPC,
         HomotheticTubeMPC,
         LinearMPC,
+        TrackingTubeMPC,
         TubeMPCProblem,
     )
     from ampc.estimation import FilteredRLSEstimator, PolytopicSetMembership
+    from ampc.experiments.config import ConfigError
     from ampc.models import LinearParametricPlant, LinearParametricSystem
     from ampc.sets import Ellipsoid, Polytope
     from ampc.sim import ConstraintSpec, simulate
@@ -259,18 +261,30 @@ def _run_linear(doc: Mapping[str, Any], label_suffix: str, spec: RunSpec, steps:
             cons = doc.get("constraints", {})
             mixed = ((_mat(cons["mixed"]["F"]), _mat(cons["mixed"]["G"]))
                      if "mixed" in cons else None)
-            ctrl: Any = LinearMPC(A, B, Q, R, N, state_constraints=X, input_constraints=U,
-                                  terminal_set=terminal_set, mixed_constraints=mixed,
-                                  name=label, **solver)
+            tracking = {k: c[k] for k in ("setpoint", "tracked") if k in c}
+            try:
+                ctrl: Any = LinearMPC(A, B, Q, R, N, state_constraints=X, input_constraints=U,
+                                      terminal_set=terminal_set, mixed_constraints=mixed,
+                                      name=label, **solver, **tracking)
+            except ValueError as exc:
+                if not tracking:
+                    raise
+                raise ConfigError(f"controller {c['label']!r}: {exc}") from None
         else:
             pb = problem(c)
-            if kind == "elastic_tube":
-                ctrl = ElasticTubeMPC(pb, name=label, **solver)
-            elif kind == "homothetic_tube":
-                ctrl = HomotheticTubeMPC(pb, name=label, **solver)
+            cls, extra = {"elastic_tube": (ElasticTubeMPC, {}),
+                          "homothetic_tube": (HomotheticTubeMPC, {}),
+                          "adaptive_elastic_tube": (
+                              AdaptiveElasticTubeMPC,
+                              {"simplified": bool(c.get("simplified", False))})}[kind]
+            if "setpoint" in c:
+                try:
+                    ctrl = TrackingTubeMPC(cls, pb, c["setpoint"], c.get("tracked"),
+                                           name=label, **solver, **extra)
+                except ValueError as exc:
+                    raise ConfigError(f"controller {c['label']!r}: {exc}") from None
             else:
-                ctrl = AdaptiveElasticTubeMPC(pb, simplified=bool(c.get("simplified", False)),
-                                              name=label, **solver)
+                ctrl = cls(pb, name=label, **solver, **extra)
             if kind != "elastic_tube":
                 est = c.get("estimator", {"type": "polytopic"})
                 W_est = W_poly if W_poly is not None else Polytope.box(
