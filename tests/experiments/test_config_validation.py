@@ -159,7 +159,8 @@ def test_controller_compatibility_and_labels():
         "controllers[1].label: 'MPC' is used twice")
     wrong = [{"type": "elastic_tube", "label": "E", "estimator": {"type": "polytopic"}}]
     assert _refused(_with("controllers", wrong)).startswith(
-        "controllers[0]: unknown key 'estimator' (allowed: contraction, label, solver,")
+        "controllers[0]: unknown key 'estimator' (allowed: contraction, label, setpoint, "
+        "solver,")
     feed = [{"type": "adaptive_elastic_tube", "label": "A",
              "estimator": {"type": "zonotopic"}}]
     assert _refused(_with("controllers", feed)).startswith(
