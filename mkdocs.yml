@@ -63,9 +63,11 @@ nav:
   - Home: index.md
   - Getting started: getting-started.md
   - Guide:
+      - Your own system: guide/own-system.md
       - Sets and invariant sets: guide/sets.md
       - Estimators: guide/estimators.md
       - Controllers exported to C: guide/export.md
+      - "Results: figures and tables": guide/plots.md
   - Controllers:
       - Overview and comparison: controllers/index.md
       - Nominal MPC: controllers/nominal.md
@@ -94,6 +96,7 @@ nav:
       - ampc.control.almpc_design: api/control_almpc_design.md
       - ampc.sim: api/sim.md
       - ampc.sim.metrics: api/sim_metrics.md
+      - ampc.plots: api/plots.md
       - ampc.experiments: api/experiments.md
       - ampc.experiments.results: api/experiments_results.md
       - ampc.experiments.report: api/experiments_report.md

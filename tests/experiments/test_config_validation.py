@@ -90,7 +90,8 @@ def test_unknown_key_lists_the_allowed_keys():
     doc = copy.deepcopy(BASE)
     doc["system"]["A1"] = [[0.0]]
     message = _refused(doc)
-    assert message.startswith("system: unknown key 'A1' (allowed: A, A0, B, B0, dt, kind)")
+    assert message.startswith("system: unknown key 'A1' (allowed: A, A0, B, B0, dt, inputs, kind, "
+                              "parameters, states, time, units)")
     doc = copy.deepcopy(BASE)
     doc["horizn"] = 5
     assert "(top level): unknown key 'horizn'" in _refused(doc)
@@ -107,7 +108,7 @@ def test_wrong_types_and_ranges():
         "simulation.steps: expected an integer")
     assert _refused(_with("system.A0", "eye")).startswith("system.A0: expected a list")
     assert _refused(_with("system.kind", "quadratic")).startswith(
-        "system.kind: expected one of linear_parametric, affine_nonlinear, unicycle")
+        "system.kind: expected one of linear_parametric, affine_nonlinear, nonlinear, unicycle")
     assert _refused(_with("controllers", [{"type": "pid", "label": "x"}])).startswith(
         "controllers[0].type: expected one of nominal,")
     assert _refused(_with("name", "My System")).startswith(
@@ -158,11 +159,13 @@ def test_controller_compatibility_and_labels():
         "controllers[1].label: 'MPC' is used twice")
     wrong = [{"type": "elastic_tube", "label": "E", "estimator": {"type": "polytopic"}}]
     assert _refused(_with("controllers", wrong)).startswith(
-        "controllers[0]: unknown key 'estimator' (allowed: contraction, label, solver,")
+        "controllers[0]: unknown key 'estimator' (allowed: contraction, label, setpoint, "
+        "solver,")
     feed = [{"type": "adaptive_elastic_tube", "label": "A",
              "estimator": {"type": "zonotopic"}}]
     assert _refused(_with("controllers", feed)).startswith(
-        "controllers[0].estimator.type: 'zonotopic' cannot feed")
+        "controllers[0].estimator.type: 'zonotopic' cannot feed a adaptive_elastic_tube "
+        "controller (expected polytopic or filtered_rls)")
 
 
 def test_minmax_horizon_and_terminal_checks():

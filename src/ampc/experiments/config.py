@@ -64,12 +64,17 @@ __all__ = [
     "apply_override",
     "build_set",
     "config_schema",
+    "expression_model",
+    "expression_rhs_of",
+    "system_names",
     "load_config",
     "validate_config",
 ]
 
 #: System kinds a configuration can describe.
-SYSTEM_KINDS = ("linear_parametric", "affine_nonlinear", "unicycle")
+SYSTEM_KINDS = ("linear_parametric", "affine_nonlinear", "nonlinear", "unicycle")
+#: The kinds whose system is (2.13), run by the min-max MPC.
+NONLINEAR_KINDS = ("affine_nonlinear", "nonlinear")
 #: The functions a nonlinear term may apply to a state (no code is evaluated).
 FUNCTIONS = ("identity", "sin", "cos", "tanh", "square")
 #: Controller types, and the system kinds each accepts.
@@ -78,7 +83,9 @@ CONTROLLER_TYPES: dict[str, tuple[str, ...]] = {
     "elastic_tube": ("linear_parametric",),
     "homothetic_tube": ("linear_parametric",),
     "adaptive_elastic_tube": ("linear_parametric",),
-    "self_triggered_minmax": ("affine_nonlinear",),
+    "self_triggered_minmax": NONLINEAR_KINDS,
+    "nonlinear_mpc": NONLINEAR_KINDS,
+    "lipschitz_nmpc": ("nonlinear",),
     "almpc": ("unicycle",),
     "rmpc": ("unicycle",),
 }
@@ -181,9 +188,25 @@ _TERM = _obj({"coef": _NUM, "fn": {"enum": list(FUNCTIONS)},
              "coef * fn(x[state])")
 _TERMS = {"type": "array", "items": _TERM}
 
+_IDENT = {"type": "string", "pattern": r"^[A-Za-z_][A-Za-z0-9_]*$"}
+_NAMES = {"type": "array", "items": _IDENT, "minItems": 1}
+#: Optional names and units of a system's signals (every kind with matrices or expressions).
+_NAMING = {
+    "states": _described(_NAMES, "names of the states (default x1, x2, ...)"),
+    "inputs": _described(_NAMES, "names of the inputs (default u1, ...)"),
+    "parameters": _described(_NAMES, "names of the uncertain parameters (default theta1, ...)"),
+    "units": {"type": "object", "additionalProperties": {"type": "string"},
+              "description": "unit of any declared name (and of time), e.g. {x1: m, "
+              "time: s}: axis labels and result columns"},
+}
+_EXPR = {"type": ["string", "number"]}
+
 _SYSTEMS = {
     "linear_parametric": _obj(
-        {"kind": {"const": "linear_parametric"},
+        {"kind": {"const": "linear_parametric"}, **_NAMING,
+         "time": _default({"enum": ["discrete", "continuous"]}, "discrete",
+                          "continuous: A0, B0, A, B are of xdot = ..., sampled with dt by "
+                          "zero-order hold (exact; an uncertain A is refused)"),
          "A0": _MAT, "B0": _MAT,
          "A": {"type": "array", "items": _MAT,
                "description": "A_i, one per parameter (default: zero matrices)"},
@@ -193,7 +216,7 @@ _SYSTEMS = {
         ("kind", "A0", "B0"),
         "x+ = (A0 + sum_i theta_i A_i) x + (B0 + sum_i theta_i B_i) u + w, eq. (3.1)"),
     "affine_nonlinear": _obj(
-        {"kind": {"const": "affine_nonlinear"},
+        {"kind": {"const": "affine_nonlinear"}, **_NAMING,
          "A": _MAT, "B": _MAT,
          "f_terms": {"type": "array", "items": _TERMS,
                      "description": "row i: nonlinear terms added to f_i"},
@@ -202,6 +225,28 @@ _SYSTEMS = {
          "dt": _default(_POS, 1.0, "sampling period")},
         ("kind", "A", "B", "g"),
         "x+ = f(x, u) + g(x) v + d with f = A x + B u + f_terms, eq. (2.13)"),
+    "nonlinear": _obj(
+        {"kind": {"const": "nonlinear"}, **_NAMING,
+         "states": _described(_NAMES, "names of the states"),
+         "inputs": _described(_NAMES, "names of the inputs"),
+         "constants": {"type": "object", "additionalProperties": _NUM,
+                       "description": "known numbers by name, usable in the expressions"},
+         "dynamics": {"type": "array", "items": _EXPR, "minItems": 1,
+                      "description": "one expression per state of the names, numbers, "
+                      "+ - * / **, parentheses and sin cos tan asin acos atan sinh cosh "
+                      "tanh exp log sqrt abs atan2: x+ (time: discrete) or xdot "
+                      "(time: continuous); affine in the parameters"},
+         "outputs": {"type": "object", "additionalProperties": _EXPR,
+                     "description": "output name -> expression of the states and inputs, "
+                     "recorded in the run"},
+         "time": _default({"enum": ["discrete", "continuous"]}, "discrete"),
+         "discretisation": _obj(
+             {"method": _default({"enum": ["rk4", "euler"]}, "rk4"),
+              "substeps": _default({"type": "integer", "minimum": 1, "maximum": 1000}, 1)},
+             (), "how a continuous-time model is sampled over dt"),
+         "dt": _default(_POS, 1.0, "sampling period")},
+        ("kind", "states", "inputs", "parameters", "dynamics"),
+        "x+ = F(x, u, v) + d from expressions (affine in v: the form (2.13))"),
     "unicycle": _obj(
         {"kind": {"const": "unicycle"},
          "waypoints": _MAT, "period": _POS,
@@ -227,7 +272,13 @@ _ESTIMATORS = {
 _ESTIMATOR = _tagged("type", _ESTIMATORS, "the parameter estimator of a learning controller")
 
 _COMMON_CONTROLLER = {"label": {"type": "string", "pattern": _LABEL_PATTERN}}
-_TUBE = {**_COMMON_CONTROLLER, "solver": _default({"enum": list(_QP_SOLVERS)}, "daqp"),
+#: Tracking keys of the linear controllers (LinearMPC, the tube MPCs).
+_TRACKING = {
+    "setpoint": _described(_VEC, "value r of tracked x to reach (default: regulation to the "
+                           "origin); refused when it has no admissible steady state"),
+    "tracked": _described(_MAT, "C_r of the tracked quantity C_r x (default: the state)"),
+}
+_TUBE = {**_COMMON_CONTROLLER, **_TRACKING, "solver": _default({"enum": list(_QP_SOLVERS)}, "daqp"),
          "contraction": _default({"type": "number", "exclusiveMinimum": 0,
                                   "exclusiveMaximum": 1}, 0.9, "lambda of the tube shape"),
          "terminal_steps": _default({"type": "integer", "minimum": 0}, 0,
@@ -239,7 +290,7 @@ _ALMPC = {**_COMMON_CONTROLLER, "solver": _default({"enum": ["ipopt", "sqp"]}, "
           "xi_x": {"type": "number", "exclusiveMinimum": 1},
           "xi_e": _NONNEG, "xi_alpha": _POS, "penalty": _POS}
 _CONTROLLERS = {
-    "nominal": _obj({"type": {"const": "nominal"}, **_COMMON_CONTROLLER,
+    "nominal": _obj({"type": {"const": "nominal"}, **_COMMON_CONTROLLER, **_TRACKING,
                      "theta": _VEC, "solver": _default({"enum": list(_QP_SOLVERS)}, "daqp"),
                      "terminal_set": _default({"enum": ["none", "maximal_invariant"]},
                                               "none")},
@@ -269,6 +320,29 @@ _CONTROLLERS = {
                           "design: true to compute them")},
         ("type", "label", "terminal"),
         "Algorithm 4.2 (adaptive: ST-AMPC; else ST-RMPC); H_max = 1 is periodic"),
+    "nonlinear_mpc": _obj(
+        {"type": {"const": "nonlinear_mpc"}, **_COMMON_CONTROLLER,
+         "theta": _described(_VEC, "the model's parameter (default: centre of the box V)"),
+         "solver": _default({"enum": ["ipopt", "sqp"]}, "ipopt")},
+        ("type", "label"),
+        "NonlinearMPC (2.12) on f + g theta, terminal weight the DARE solution at the origin "
+        "(nominal: no robustness guarantee)"),
+    "lipschitz_nmpc": _obj(
+        {"type": {"const": "lipschitz_nmpc"}, **_COMMON_CONTROLLER,
+         "solver": _default({"enum": ["ipopt", "sqp"]}, "ipopt"),
+         "kappa": _default(_NONNEG, 0.1, "decay rate of Remark 5.1's terminal Lyapunov "
+                           "equation"),
+         "epsilon": _described(_POS, "terminal level (default: half the largest level whose "
+                               "set keeps the constraints, terminal_level_bounds)"),
+         "L": _described(_POS, "P-norm Lipschitz constant of f in x (default: sampled over "
+                         "the constraint box, an estimate)"),
+         "omega_bar": _described(_NONNEG, "P-norm bound of the model error f(x, u, v) - "
+                                 "f(x, u, v_c) over V (default: sampled, an estimate)"),
+         "samples": _default({"type": "integer", "minimum": 1, "maximum": 100000}, 2000,
+                             "sample points of the sampled L and omega_bar")},
+        ("type", "label"),
+        "Lipschitz-tightened robust NMPC, Alg. 5.1 (time: continuous; model at the centre "
+        "v_c of V; conditions (5.12) in the audit as assumptions_hold)"),
     "almpc": _obj({"type": {"const": "almpc"}, **_ALMPC, "estimator": _ESTIMATOR},
                   ("type", "label"), "adaptive learning MPC, Algorithm 6.1"),
     "rmpc": _obj({"type": {"const": "rmpc"}, **_ALMPC}, ("type", "label"),
@@ -695,10 +769,91 @@ def _spd(path: str, value: Any, n: int, *, semidefinite: bool = False) -> np.nda
     return M
 
 
+def expression_model(s: Mapping[str, Any]) -> Any:
+    """The :class:`~ampc.models.AffineNonlinearSystem` of a ``nonlinear`` system mapping.
+
+    Raises
+    ------
+    ConfigError
+        For a refused expression (its key path and column), names that clash, or
+        dynamics that are not affine in the parameters.
+    """
+    from ampc.models.expressions import ExpressionError, expression_system
+
+    disc = s.get("discretisation", {})
+    try:
+        return expression_system(
+            s["states"], s["inputs"], s["dynamics"], parameters=s["parameters"],
+            constants=s.get("constants"), outputs=s.get("outputs"), units=s.get("units"),
+            continuous=s.get("time", "discrete") == "continuous", dt=float(s.get("dt", 1.0)),
+            method=disc.get("method", "rk4"), substeps=int(disc.get("substeps", 1)),
+            where="system.dynamics")
+    except ExpressionError as exc:
+        raise ConfigError(str(exc)) from None
+    except ValueError as exc:  # names: Variables' checks
+        raise ConfigError(f"system: {exc}") from None
+
+
+#: Controllers that need the model in the form (2.13), affine in the parameters.
+_AFFINE_CONTROLLERS = ("self_triggered_minmax", "nonlinear_mpc")
+
+
+def expression_rhs_of(s: Mapping[str, Any]) -> Any:
+    """``F(x, u, v)`` of a ``nonlinear`` system mapping (``xdot`` or ``x+`` as written).
+
+    Raises
+    ------
+    ConfigError
+        For a refused expression (its key path and column) or names that clash.
+    """
+    from ampc.models.expressions import ExpressionError, expression_rhs
+
+    try:
+        return expression_rhs(s["states"], s["inputs"], s["dynamics"],
+                              parameters=s["parameters"], constants=s.get("constants"),
+                              where="system.dynamics")
+    except ExpressionError as exc:
+        raise ConfigError(str(exc)) from None
+
+
+def system_names(s: Mapping[str, Any], n: int, m: int, p: int) -> dict[str, Any]:
+    """The keyword arguments naming a system (``state_names``, ..., ``units``), checked.
+
+    Raises
+    ------
+    ConfigError
+        A wrong count, a name used twice, or a unit of an undeclared name.
+    """
+    from ampc.models.naming import Variables
+
+    names = {"state_names": s.get("states"), "input_names": s.get("inputs"),
+             "parameter_names": s.get("parameters"), "units": s.get("units")}
+    keys = {"state_names": "states", "input_names": "inputs",
+            "parameter_names": "parameters", "units": "units"}
+    try:
+        Variables.build(n, m, p, **names)
+    except (TypeError, ValueError) as exc:
+        text = str(exc)
+        key = next((k for k in keys if text.startswith(k)), "units")
+        raise ConfigError(f"system.{keys[key]}: {text.split(': ', 1)[-1]}") from None
+    return {k: v for k, v in names.items() if v is not None}
+
+
 def _dimensions(doc: dict) -> tuple[int, int, int]:
     """``(n_x, n_u, n_theta)`` from the system, its matrices checked."""
     s = doc["system"]
     kind = s["kind"]
+    if kind == "nonlinear":
+        if any(c.get("type") in _AFFINE_CONTROLLERS for c in doc.get("controllers", [])):
+            expression_model(s)  # (2.13): affine in the parameters
+        else:
+            expression_rhs_of(s)
+        n, m, p = len(s["states"]), len(s["inputs"]), len(s["parameters"])
+        if p == 0:
+            raise ConfigError("system.parameters: expected at least one uncertain parameter "
+                              "(the robust controllers bound it)")
+        system_names(s, n, m, p)
+        return n, m, p
     if kind == "unicycle":
         W = _matrix("system.waypoints", s["waypoints"], None, 2)
         if W.shape[0] < 3:
@@ -725,6 +880,11 @@ def _dimensions(doc: dict) -> tuple[int, int, int]:
         if p == 0:
             raise ConfigError("system: expected at least one uncertain parameter (system.A "
                               "and/or system.B lists)")
+        system_names(s, n, m, p)
+        if s.get("time") == "continuous" and any(np.any(np.asarray(Ai) != 0) for Ai in A_list):
+            raise ConfigError("system.A: with time: continuous, an uncertain A is refused: the "
+                              "sampled e^{A(theta) dt} is not affine in theta, so (3.1) would "
+                              "not be exact (an uncertain B is)")
         return n, m, p
     g = s["g"]
     if len(g) != n:
@@ -745,6 +905,7 @@ def _dimensions(doc: dict) -> tuple[int, int, int]:
         if term["state"] >= n:
             raise ConfigError(f"{where}.state: expected a state index in 0..{n - 1}, got "
                               f"{term['state']}")
+    system_names(s, n, m, p)
     return n, m, p
 
 
@@ -783,10 +944,10 @@ def _check_semantics(doc: dict) -> None:
                               f"uncertainty.parameter_set, got {theta.tolist()} outside it")
         if kind == "unicycle" and theta[0] <= 0:
             raise ConfigError("uncertainty.true_parameter: expected r* > 0")
-    elif kind != "affine_nonlinear":
+    elif kind not in NONLINEAR_KINDS:
         raise ConfigError(f"uncertainty: missing key 'true_parameter' (needed for system.kind "
                           f"{kind}; affine_nonlinear draws it from the box when absent)")
-    if "drift" in unc and kind != "affine_nonlinear":
+    if "drift" in unc and kind not in NONLINEAR_KINDS:
         raise ConfigError(f"uncertainty.drift: only for system.kind affine_nonlinear, got "
                           f"{kind}")
     if kind == "unicycle":
@@ -821,7 +982,7 @@ def _check_semantics(doc: dict) -> None:
             _matrix("constraints.mixed.G", cons["mixed"]["G"], F.shape[0], m)
             if kind != "linear_parametric":
                 raise ConfigError("constraints.mixed: only for system.kind linear_parametric")
-        if kind == "affine_nonlinear":
+        if kind in NONLINEAR_KINDS:
             for key in ("state", "input"):
                 spec = cons.get(key)
                 if spec is None or spec["type"] != "box" or not np.allclose(
@@ -918,9 +1079,46 @@ def _check_controllers(doc: dict, kind: str, n: int, m: int) -> None:
                                   f"{' with adaptive: false' if 'adaptive' in c else ''} "
                                   "uses no estimate")
             if c["type"] not in ESTIMATOR_TYPES[est]:
+                feeds = [e for e, types in ESTIMATOR_TYPES.items() if c["type"] in types]
                 raise ConfigError(f"{where}.estimator.type: {est!r} cannot feed a {c['type']} "
-                                  f"controller (expected "
-                                  f"{_DEFAULT_ESTIMATOR[c['type']]})")
+                                  f"controller (expected {' or '.join(feeds)})")
+            dist = doc["uncertainty"].get("disturbance", {"type": "none"})["type"]
+            if est == "filtered_rls" and dist != "none":
+                raise ConfigError(f"{where}.estimator.type: 'filtered_rls' cannot learn under "
+                                  f"the declared disturbance (uncertainty.disturbance is a "
+                                  f"{dist}): its set bound (Lemma 3.1) assumes no disturbance, "
+                                  "so the set would never shrink; use 'polytopic'")
+        if "setpoint" in c or "tracked" in c:
+            Cr = (_matrix(f"{where}.tracked", c["tracked"], None, n) if "tracked" in c
+                  else np.eye(n))
+            if "setpoint" not in c:
+                raise ConfigError(f"{where}.tracked: given without setpoint")
+            _vector(f"{where}.setpoint", c["setpoint"], Cr.shape[0])
+        if c["type"] == "lipschitz_nmpc":
+            s = doc["system"]
+            if s.get("time", "discrete") != "continuous":
+                raise ConfigError(f"{where}.type: lipschitz_nmpc needs system.time: continuous "
+                                  "(it integrates xdot = f(x, u) over the sampling period)")
+            dist = doc["uncertainty"].get("disturbance", {"type": "none"})["type"]
+            if doc["uncertainty"].get("drift", {}).get("rate", 0.0) > 0:
+                raise ConfigError(f"{where}.type: lipschitz_nmpc takes a constant parameter "
+                                  "(no uncertainty.drift)")
+            if dist != "none" and "omega_bar" not in c:
+                raise ConfigError(f"{where}.omega_bar: required with an additive disturbance "
+                                  "(the sampled bound covers the parameter error only)")
+            for key in ("state", "input"):
+                if doc.get("constraints", {}).get(key, {}).get("type") != "box":
+                    raise ConfigError(f"constraints.{key}: expected a box for lipschitz_nmpc")
+            F = expression_rhs_of(s)
+            lo = np.asarray(doc["uncertainty"]["parameter_set"]["lower"], dtype=float)
+            hi = np.asarray(doc["uncertainty"]["parameter_set"]["upper"], dtype=float)
+            f0 = np.asarray(F(np.zeros(n), np.zeros(m), 0.5 * (lo + hi)), dtype=float)
+            if np.max(np.abs(f0)) > 1e-9:
+                raise ConfigError(f"{where}.type: lipschitz_nmpc regulates to the origin, which "
+                                  f"is not an equilibrium of xdot at the centre of the "
+                                  f"parameter set (|xdot(0, 0)| = {np.max(np.abs(f0)):.3g})")
+        if c["type"] == "nonlinear_mpc" and "theta" in c:
+            _vector(f"{where}.theta", c["theta"], _dimensions(doc)[2])
         if c["type"] == "nominal" and "theta" in c:
             theta = _vector(f"{where}.theta", c["theta"], None)
             p = _dimensions(doc)[2]

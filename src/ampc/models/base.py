@@ -140,3 +140,7 @@ class Plant(abc.ABC):
         does not report it, and it is not checked.
         """
         return None
+
+    def output(self, x: np.ndarray, u: np.ndarray) -> np.ndarray | None:
+        """Measured output ``y = h(x, u)`` recorded by the engine (``None``: none)."""
+        return None
