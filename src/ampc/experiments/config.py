@@ -826,7 +826,7 @@ def system_names(s: Mapping[str, Any], n: int, m: int, p: int) -> dict[str, Any]
     """
     from ampc.models.naming import Variables
 
-    names = {"state_names": s.get("states"), "input_names": s.get("inputs"),
+    names: dict[str, Any] = {"state_names": s.get("states"), "input_names": s.get("inputs"),
              "parameter_names": s.get("parameters"), "units": s.get("units")}
     keys = {"state_names": "states", "input_names": "inputs",
             "parameter_names": "parameters", "units": "units"}

@@ -454,7 +454,7 @@ def notes_inlined(blocks: list[Block]) -> list[Block]:
         out: list[Any] = []
         for piece in text:
             path, _, slug = piece.href.partition("#") if isinstance(piece, Link) else ("", "", "")
-            if not path.endswith(_REPRODUCTION.name):
+            if not isinstance(piece, Link) or not path.endswith(_REPRODUCTION.name):
                 out.append(piece)
                 continue
             title = sections.get(slug, (slug, []))[0] if slug else ""
@@ -475,9 +475,13 @@ def notes_inlined(blocks: list[Block]) -> list[Block]:
                          tuple(tuple(inline(c) for c in row) for row in block.rows),
                          block.row_status, block.cell_status)
         if isinstance(block, BulletList):
-            return BulletList(tuple(ListItem(inline(i.text), i.children and convert(i.children),
-                                             i.status) for i in block.items), block.status)
+            return convert_list(block)
         return block
+
+    def convert_list(block: BulletList) -> BulletList:
+        return BulletList(tuple(
+            ListItem(inline(i.text), convert_list(i.children) if i.children else None,
+                     i.status) for i in block.items), block.status)
 
     out = [convert(b) for b in blocks]
     if used:

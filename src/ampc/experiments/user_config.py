@@ -432,7 +432,10 @@ def _run_affine(doc: Mapping[str, Any], label_suffix: str, spec: RunSpec, steps:
     x0 = _mat(doc["initial_state"])
     dt = float(s.get("dt", 1.0))
     checked: dict[str, tuple[Any, Any]] = {}
-    results, metrics, audit, assumptions = {}, {}, {}, {}
+    results: dict[str, Any] = {}
+    metrics: dict[str, dict[str, float | None]] = {}
+    audit: dict[str, Any] = {}
+    assumptions: dict[str, Any] = {}
     box = ConstraintSpec(state=Polytope.box(-x_max, x_max), input=Polytope.box(-u_max, u_max))
     # Assumption 4.1 for every controller (as polytopes: a cheap test at every step)
     premises = Premises(parameter_set=V.to_polytope(), disturbance_set=D.to_polytope(),
@@ -453,6 +456,8 @@ def _run_affine(doc: Mapping[str, Any], label_suffix: str, spec: RunSpec, steps:
                 "conditions": {k: v.as_dict() for k, v in conditions["conditions"].items()},
                 **{k: v for k, v in conditions.items() if k != "conditions"}}
             continue
+        # every controller but the Lipschitz NMPC builds on the affine model (2.13)
+        assert system is not None
         if c["type"] == "nonlinear_mpc":
             res = _nonlinear_mpc_run(c, label, system, Q, R, N, lo, hi, x_max, u_max, box,
                                      x0, steps, spec, plant=NonlinearPlant(

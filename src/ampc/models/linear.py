@@ -447,11 +447,11 @@ class SequencePlant(Plant):
     @property
     def variables(self) -> Variables:
         """Names and units of the system's signals."""
-        return self.system.variables  # type: ignore[attr-defined, no-any-return]
+        return self.system.variables  # type: ignore[attr-defined]
 
     def output(self, x: np.ndarray, u: np.ndarray) -> np.ndarray | None:
         """The system's output ``y = h(x, u)`` (``None`` without an output map)."""
-        return self.system.output(x, u)  # type: ignore[attr-defined, no-any-return]
+        return self.system.output(x, u)  # type: ignore[attr-defined]
 
 
 class LinearParametricPlant(SequencePlant):
