@@ -103,7 +103,8 @@ def test_van_der_pol_runs_from_the_file_with_named_columns(tmp_path):
     details = json.loads((folder / "details.json").read_text())
     assert details["signals"] == {"states": ["x1 [m]", "x2 [m/s]"], "inputs": ["u [N]"],
                                   "outputs": ["position"]}
-    assert "x2 [m/s]" in (tmp_path / "report.md").read_text()
+    # report.md escapes user text for Markdown: the brackets are literal, not a link
+    assert r"x2 \[m/s\]" in (tmp_path / "report.md").read_text()
 
 
 LINEAR = {

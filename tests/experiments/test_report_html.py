@@ -327,7 +327,8 @@ def test_report_html_inlines_the_reproduction_notes_it_refers_to(tmp_path: Path)
         in html.unescape(text)
     assert "<h2>Reproduction notes</h2>" in text
     notes = (Path(__file__).resolve().parents[2] / "docs" / "reproduction.md").read_text()
-    heading = next(line for line in notes.splitlines() if line.startswith("### 0. Printed"))
+    chapter = notes[notes.index("## Chapter 6 (Section 6.5"):]
+    heading = next(line for line in chapter.splitlines() if line.startswith("### "))
     assert html.escape(heading[4:], quote=False) in text
     # report.md keeps its relative link (the folder beside the source tree)
     assert "reproduction.md#chapter-6" in (tmp_path / "report.md").read_text()
