@@ -223,7 +223,12 @@ _ESTIMATOR = _tagged("type", _ESTIMATORS, "the parameter estimator of a learning
 _COMMON_CONTROLLER = {"label": {"type": "string", "pattern": _LABEL_PATTERN}}
 _TUBE = {**_COMMON_CONTROLLER, "solver": _default({"enum": list(_QP_SOLVERS)}, "daqp"),
          "contraction": _default({"type": "number", "exclusiveMinimum": 0,
-                                  "exclusiveMaximum": 1}, 0.9, "lambda of the tube shape"),
+                                  "exclusiveMaximum": 1}, None,
+                                 "lambda of the tube shape; not given: chosen by the design "
+                                 "search (largest k = 0 feasible region)"),
+         "terminal_set": _default({"enum": ["rpi", "level"]}, "rpi",
+                                  "rpi: terminal tube sizes in the RPI set of the tube "
+                                  "dynamics; level: the single level {V x <= gamma 1}"),
          "terminal_steps": _default({"type": "integer", "minimum": 0}, 0,
                                     "M: tube steps before the terminal set")}
 _ALMPC = {**_COMMON_CONTROLLER, "solver": _default({"enum": ["ipopt", "sqp"]}, "ipopt"),

@@ -173,6 +173,20 @@ def _weights(doc: Mapping[str, Any], n: int, m: int) -> tuple[np.ndarray, np.nda
             _mat(cost["R"]) if "R" in cost else np.eye(m))
 
 
+def _tube_design_message(exc: Any, index: int) -> str:
+    """A :class:`~ampc.control.tube.design.TubeDesignError` in the configuration's terms:
+    the keys to change and values that work."""
+    fixes = []
+    sugg = exc.suggestions
+    if "contraction" in sugg:
+        fixes.append(f"controllers[{index}].contraction: {sugg['contraction']:g}")
+    if sugg.get("disturbance_scale"):
+        fixes.append(f"uncertainty.disturbance scaled by at most "
+                     f"{sugg['disturbance_scale']:.3g}")
+    way = "; ".join(fixes) if fixes else "another system, constraints or parameter_set"
+    return f"controllers[{index}]: no tube design ({exc}). In this file: {way}"
+
+
 def _run_linear(doc: Mapping[str, Any], label_suffix: str, spec: RunSpec, steps: int,
                 theta_true: np.ndarray) -> ExperimentOutput:
     from ampc.control import (
@@ -182,6 +196,7 @@ def _run_linear(doc: Mapping[str, Any], label_suffix: str, spec: RunSpec, steps:
         LinearMPC,
         TubeMPCProblem,
     )
+    from ampc.control.tube import TubeDesignError
     from ampc.estimation import FilteredRLSEstimator, PolytopicSetMembership
     from ampc.models import LinearParametricPlant, LinearParametricSystem
     from ampc.sets import Ellipsoid, Polytope
@@ -205,20 +220,23 @@ def _run_linear(doc: Mapping[str, Any], label_suffix: str, spec: RunSpec, steps:
     dt = float(s.get("dt", 1.0))
     problems: dict[tuple[Any, ...], Any] = {}
 
-    def problem(c: Mapping[str, Any]) -> Any:
+    def problem(c: Mapping[str, Any], index: int) -> Any:
         # only the settings given: the library's defaults are the schema's
-        given = {k: c[k] for k in ("contraction", "terminal_steps") if k in c}
+        given = {k: c[k] for k in ("contraction", "terminal_steps", "terminal_set") if k in c}
         key = json.dumps(given, sort_keys=True)
         if key not in problems:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", UserWarning)  # CVXPY "inaccurate": checked
-                problems[key] = TubeMPCProblem(
-                    system, F=F, G=G, theta_set=Theta0, Q=Q, R=R, N=N,
-                    disturbance_set=W_poly, **given)
+                try:
+                    problems[key] = TubeMPCProblem(
+                        system, F=F, G=G, theta_set=Theta0, Q=Q, R=R, N=N,
+                        disturbance_set=W_poly, **given)
+                except TubeDesignError as exc:
+                    raise ValueError(_tube_design_message(exc, index)) from exc
         return problems[key]
 
     results, metrics, audit = {}, {}, {}
-    for c in doc["controllers"]:
+    for index, c in enumerate(doc["controllers"]):
         label, kind = c["label"] + label_suffix, c["type"]
         estimator = None
         solver = {"solver": c["solver"]} if "solver" in c else {}
@@ -245,7 +263,7 @@ def _run_linear(doc: Mapping[str, Any], label_suffix: str, spec: RunSpec, steps:
                                   terminal_set=terminal_set, mixed_constraints=mixed,
                                   name=label, **solver)
         else:
-            pb = problem(c)
+            pb = problem(c, index)
             if kind == "elastic_tube":
                 ctrl = ElasticTubeMPC(pb, name=label, **solver)
             elif kind == "homothetic_tube":

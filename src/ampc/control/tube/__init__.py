@@ -12,12 +12,13 @@ from ampc.control.tube.controllers import (
     HomotheticTubeMPC,
     TubeMPC,
 )
-from ampc.control.tube.design import TubeMPCProblem
+from ampc.control.tube.design import TubeDesignError, TubeMPCProblem
 
 __all__ = [
     "AdaptiveElasticTubeMPC",
     "ElasticTubeMPC",
     "HomotheticTubeMPC",
+    "TubeDesignError",
     "TubeMPC",
     "TubeMPCProblem",
 ]

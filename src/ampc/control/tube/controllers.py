@@ -36,7 +36,7 @@ from ampc._validation import as_scalar
 from ampc.control.base import ControlAction, Controller, SolveInfo, SolveStatus
 from ampc.control.ocp import DEFAULT_QP_SOLVER, QP_SOLVERS
 from ampc.control.tube.design import TubeMPCProblem, cost_matrix, parameter_polytope
-from ampc.control.tube.qp import TubeQP
+from ampc.control.tube.qp import TubeQP, ray_directions
 from ampc.errors import InfeasibleProblemError
 from ampc.estimation.base import ParameterEstimate
 from ampc.sets import Ellipsoid, Polytope
@@ -333,37 +333,10 @@ class TubeMPC(Controller):
         """
         if data not in ("initial", "current"):
             raise ValueError(f"data must be 'initial' or 'current', got {data!r}")
-        qp = self._probe_qp(data).qp
-        n = self.n_x
-        if n == 2:
-            ang = 2 * np.pi * np.arange(n_rays) / n_rays
-            D = np.column_stack([np.cos(ang), np.sin(ang)])
-        else:
-            D = np.random.default_rng(0).standard_normal((n_rays, n))
-            D = np.vstack([np.eye(n), -np.eye(n), D])
-            D /= np.linalg.norm(D, axis=1, keepdims=True)
-        A = qp.A.tocsc()
-        l, u = qp.l.copy(), qp.u.copy()
-        x0_rows = qp._params["x0"].index
-        l[x0_rows], u[x0_rows] = 0.0, 0.0
-        pts = []
-        import scipy.sparse as sp
-
-        fin_u, fin_l = np.isfinite(u), np.isfinite(l)
-        for dvec in D:
-            col = np.zeros(A.shape[0])
-            col[x0_rows] = -dvec
-            Aa = sp.hstack([sp.csc_matrix(col[:, None]), A]).tocsr()
-            A_ub = sp.vstack([Aa[fin_u], -Aa[fin_l]])
-            b_ub = np.concatenate([u[fin_u], -l[fin_l]])
-            c = np.zeros(Aa.shape[1])
-            c[0] = -1.0
-            bounds = [(0.0, radius_cap)] + [(None, None)] * A.shape[1]
-            res = scipy.optimize.linprog(c, A_ub=A_ub, b_ub=b_ub, bounds=bounds,
-                                         method="highs")
-            t = float(res.x[0]) if res.status == 0 else 0.0
-            pts.append(t * dvec)
-        return Polytope.from_vertices(np.array(pts))
+        qp = self._probe_qp(data)
+        D = ray_directions(self.n_x, n_rays)
+        t = qp.ray_lengths(D, radius_cap)
+        return Polytope.from_vertices(t[:, None] * D)
 
 
 class ElasticTubeMPC(TubeMPC):

@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 import scipy.optimize
+import scipy.spatial
 
 from ampc._validation import as_int, as_matrix, as_scalar, as_spd
 from ampc.errors import ConvergenceError, EmptySetError, InfeasibleProblemError
@@ -46,13 +47,16 @@ from ampc.sets import Ellipsoid, Polytope
 from ampc.sets.ellipsoid import default_directions
 
 __all__ = [
+    "CONTRACTION_GRID",
     "AffineMultiplier",
     "Proposition32",
+    "TubeDesignError",
     "TubeMPCProblem",
     "affine_multiplier",
     "check_tube_shape",
     "low_complexity_tube_shape",
     "cost_matrix",
+    "disturbance_margin",
     "parameter_polytope",
     "proposition_3_2",
     "rpi_set",
@@ -163,17 +167,41 @@ def check_tube_shape(V: Any, phi_vertices: list[np.ndarray], lam: float) -> np.n
                          f"{Vm.shape[0]} rows for n_x = {n} (zero rows are not allowed)")
     if not Polytope(Vm, np.ones(Vm.shape[0])).is_bounded:
         raise ValueError("tube_shape: {e : V e <= 1} is unbounded")
+    rate, worst = shape_rate(Vm, phi_vertices)
+    if rate > lam + 1e-9:
+        if rate < 1.0 - 1e-9:
+            fix = (f"contraction={_round_up(rate)} works with this V (or omit contraction: "
+                   "the design then takes the rate V reaches)")
+            sugg: dict[str, Any] = {"contraction": _round_up(rate)}
+        else:
+            fix = ("no contraction < 1 works with this V: choose another V, or "
+                   "tube_shape=None (the maximal lambda-contractive polytope)")
+            sugg = {"tube_shape": None}
+        raise TubeDesignError(
+            f"tube_shape is not lambda-contractive: max_(e in S) V phi^j e reaches "
+            f"{rate:.4g} > contraction = {lam:.4g} at parameter vertex {worst}; {fix}",
+            quantity="tube_shape contraction rate", shortfall=rate, suggestions=sugg)
+    return Vm
+
+
+def _round_up(x: float, digits: int = 3) -> float:
+    """``x`` rounded up to ``digits`` decimals (a suggested value that still works)."""
+    f = 10.0 ** digits
+    return float(np.ceil(x * f - 1e-9) / f)
+
+
+def shape_rate(V: np.ndarray, phi_vertices: list[np.ndarray]) -> tuple[float, int]:
+    """``max_j max_(e in S) V phi^j e`` of ``S = {e : V e <= 1}`` (the contraction rate
+    ``V`` reaches) and the vertex ``j`` where it is reached (LP duality, see
+    :func:`check_tube_shape`)."""
+    rates = []
     for j, P in enumerate(phi_vertices):
         try:
-            rate = float(np.max(np.sum(nonnegative_multipliers(Vm, Vm @ P), axis=1)))
+            rates.append(float(np.max(np.sum(nonnegative_multipliers(V, V @ P), axis=1))))
         except InfeasibleProblemError as exc:
             raise ValueError(f"tube_shape: no multiplier for vertex {j} ({exc})") from exc
-        if rate > lam + 1e-9:
-            raise ValueError(
-                f"tube_shape is not lambda-contractive: max_(e in S) V phi^j e reaches "
-                f"{rate:.4g} > contraction = {lam:.4g} at parameter vertex {j} "
-                "(choose another V, or a larger contraction < 1)")
-    return Vm
+    worst = int(np.argmax(rates))
+    return rates[worst], worst
 
 
 @dataclass(frozen=True)
@@ -282,6 +310,67 @@ def rpi_set(phi_vertices: list[np.ndarray], FK: np.ndarray, *, W: Polytope | Non
         return rpi_set(phi_vertices, FK, W=W, box=r)
 
 
+class TubeDesignError(ValueError):
+    """No tube design exists for the given data.
+
+    The message names the failing quantity, by how much it fails and the setting that
+    would fix it; the same as data: ``quantity`` (what fails), ``shortfall`` (the factor
+    by which the disturbance set is too large, or the contraction rate reached), and
+    ``suggestions``, a dict from the argument of :class:`TubeMPCProblem` (``contraction``,
+    ``disturbance_scale``, ``tube_shape``) to a value that works (the configuration layer
+    turns these names into key paths).
+    """
+
+    def __init__(self, message: str, *, quantity: str, shortfall: float,
+                 suggestions: dict[str, Any] | None = None) -> None:
+        super().__init__(message)
+        self.quantity = quantity
+        self.shortfall = float(shortfall)
+        self.suggestions = dict(suggestions or {})
+
+
+#: The contraction rates the design search tries when ``contraction`` is not given.
+CONTRACTION_GRID = (0.95, 0.9, 0.8, 0.7, 0.6, 0.5)
+
+
+def disturbance_margin(H: np.ndarray, Hj: list[np.ndarray], w_bar: np.ndarray
+                       ) -> tuple[float, np.ndarray]:
+    """Largest scale ``s`` of the disturbance for which the terminal tube sizes exist.
+
+    One LP: ``max s`` over ``(b, s)`` subject to ``H b <= 1`` and ``b >= H^j b + s w_bar``
+    for every ``j`` -- the set ``B`` of the ``"rpi"`` terminal set (see
+    :mod:`ampc.control.tube.qp`) is non-empty for the disturbance set ``s W`` iff
+    ``s <= s*``. The design needs ``s* >= 1``. Without a disturbance (``w_bar = 0``)
+    ``b = 0`` is in ``B``: ``s* = inf``.
+
+    Returns
+    -------
+    (s*, b)
+        ``b`` the terminal sizes at ``min(s*, 1)`` (at ``s*`` when ``s* < 1``).
+    """
+    nv = H.shape[1]
+    if not np.any(w_bar > 0):
+        return float("inf"), np.zeros(nv)
+    eye = np.eye(nv)
+    A_ub = np.vstack([np.hstack([H, np.zeros((H.shape[0], 1))])]
+                     + [np.hstack([Hj_ - eye, w_bar[:, None]]) for Hj_ in Hj])
+    b_ub = np.concatenate([np.ones(H.shape[0]), np.zeros(nv * len(Hj))])
+    c = np.zeros(nv + 1)
+    c[-1] = -1.0
+    res = scipy.optimize.linprog(c, A_ub=A_ub, b_ub=b_ub,
+                                 bounds=[(None, None)] * nv + [(0.0, 1e6)], method="highs")
+    if res.status != 0:
+        return 0.0, np.zeros(nv)
+    return float(res.x[-1]), np.asarray(res.x[:nv], dtype=float)
+
+
+def _level_margin(rate: float, gamma_box: float, w_bar: np.ndarray) -> float:
+    """``s*`` of the ``"level"`` terminal set ``{V x <= gamma 1}``: ``(1 - rate) gamma /
+    max_i w_bar_i`` (invariant iff ``rate gamma + s max w_bar <= gamma``)."""
+    wmax = float(np.max(w_bar)) if w_bar.size else 0.0
+    return float("inf") if wmax <= 0 else max(0.0, (1.0 - rate) * gamma_box / wmax)
+
+
 @dataclass(frozen=True)
 class Proposition32:
     """``M_k``, ``gamma_k`` of Proposition 3.2 / (3.18) and the terms of (3.17) per ``l``.
@@ -383,6 +472,195 @@ def _quadratically_stable(mats: list[np.ndarray]) -> bool:
     return True
 
 
+#: Terminal sets of problem P (see :mod:`ampc.control.tube.qp`).
+TERMINAL_SETS = ("rpi", "level")
+
+#: The documented criterion of the design search (``problem.design["criterion"]``).
+SEARCH_CRITERION = (
+    "largest area/volume of the inner estimate of the k = 0 feasible region of problem P "
+    "with elastic tubes (RMPC1's QP; 16 rays in 2-D, 2 n_x + 16 otherwise) among the "
+    "contraction rates of CONTRACTION_GRID whose terminal tube admits the disturbance "
+    "(disturbance_margin >= 1); ties (within 1 %) go to fewer tube facets")
+
+
+def _hull_volume(points: np.ndarray) -> float:
+    """Volume (area in 2-D) of the convex hull of ``points``; 0 when it is flat."""
+    try:
+        return float(scipy.spatial.ConvexHull(points).volume)
+    except (scipy.spatial.QhullError, ValueError):
+        return 0.0
+
+
+@dataclass(frozen=True)
+class _DesignContext:
+    """What the tube-shape design of one contraction rate needs (K fixed)."""
+
+    system: Any
+    K: np.ndarray
+    G: np.ndarray
+    FK: np.ndarray
+    phis: list[np.ndarray]
+    verts: np.ndarray
+    W: Polytope | None
+    terminal_set: str
+    N: int
+    M: int
+    theta_hat0: np.ndarray
+
+    def design(self, lam: float, V_user: Any) -> dict[str, Any]:
+        """``V``, ``H``, the multipliers, ``w_bar`` and the disturbance margin at ``lam``."""
+        s, K, FK, phis = self.system, self.K, self.FK, self.phis
+        V = (tube_shape(phis, FK, lam) if V_user is None
+             else check_tube_shape(V_user, phis, lam))
+        H = nonnegative_multipliers(V, FK)
+        phi0 = s.A0 + s.B0 @ K
+        Phis = [Ai + Bi @ K for Ai, Bi in zip(s.A_list, s.B_list, strict=True)]
+        try:
+            aff: AffineMultiplier | None = affine_multiplier(V, phi0, Phis, self.verts)
+        except InfeasibleProblemError:
+            aff = None
+        if aff is not None and aff.rate >= 1.0:
+            aff = None
+        if aff is None:
+            log.warning("no affine tube multiplier with row sums < 1; using vertex LPs")
+        Hj0 = [aff(t) if aff is not None else nonnegative_multipliers(V, V @ P)
+               for t, P in zip(self.verts, phis, strict=True)]
+        w_bar = (np.zeros(V.shape[0]) if self.W is None
+                 else np.asarray(self.W.support(V), dtype=float))
+        gamma_box = 1.0 / float(np.max(np.sum(H, axis=1)))
+        rate = aff.rate if aff is not None else max(
+            float(np.max(np.sum(Hj, axis=1))) for Hj in Hj0)
+        if self.terminal_set == "rpi":
+            margin, _ = disturbance_margin(H, Hj0, w_bar)
+        else:
+            margin = _level_margin(rate, gamma_box, w_bar)
+        return {"V": V, "H": H, "affine": aff, "Hj0": Hj0, "w_bar": w_bar,
+                "gamma_box": gamma_box, "rate": rate, "margin": margin,
+                "contraction": lam}
+
+    def region_score(self, cand: dict[str, Any]) -> float:
+        """Area/volume of the inner estimate of P's k = 0 feasible region (elastic tubes)."""
+        from types import SimpleNamespace
+
+        from ampc.control.tube.qp import TubeQP, ray_directions
+
+        n, m = self.FK.shape[1], self.G.shape[1]
+        d = {**cand, "FK": self.FK, "phis0": self.phis, "theta_hat0": self.theta_hat0,
+             "terminal_set": self.terminal_set,
+             "W0": np.ones((n + self.N * m,) * 2) + np.eye(n + self.N * m)}  # cost: any
+        view = SimpleNamespace(design=d, n_x=n, n_u=m, N=self.N, M=self.M,
+                               system=self.system, G=self.G, K=self.K, V=cand["V"])
+        qp = TubeQP(view, self.verts.shape[0])
+        qp.set_model(self.theta_hat0, self.verts, cand["Hj0"])
+        D = ray_directions(n, 16)
+        cap = 100.0 / float(np.min(np.linalg.norm(self.FK, axis=1)))
+        t = qp.ray_lengths(D, cap)
+        return _hull_volume(t[:, None] * D)
+
+    def search(self) -> tuple[dict[str, Any], tuple[dict[str, Any], ...]]:
+        """The design of :data:`SEARCH_CRITERION` and the figures of every rate tried.
+
+        Raises
+        ------
+        TubeDesignError
+            No rate of :data:`CONTRACTION_GRID` admits the disturbance (the largest
+            disturbance scale reached and its rate are named).
+        """
+        tried: list[dict[str, Any]] = []
+        best: dict[str, Any] | None = None
+        best_key: tuple[float, int] | None = None
+        fallback: dict[str, Any] | None = None
+        for lam in CONTRACTION_GRID:
+            try:
+                cand = self.design(lam, None)
+            except (ValueError, InfeasibleProblemError, ConvergenceError) as exc:
+                tried.append({"contraction": lam, "n_v": None, "disturbance_margin": None,
+                              "region": None, "reason": str(exc)})
+                continue
+            row: dict[str, Any] = {"contraction": lam, "n_v": int(cand["V"].shape[0]),
+                                   "disturbance_margin": float(cand["margin"]),
+                                   "region": None, "reason": None}
+            tried.append(row)
+            if fallback is None or cand["margin"] > fallback["margin"]:
+                fallback = cand
+            if cand["margin"] < 1.0:
+                row["reason"] = "terminal tube does not admit the disturbance"
+                continue
+            score = self.region_score(cand)
+            row["region"] = score
+            nv = cand["V"].shape[0]
+            if best_key is None or score > 1.01 * best_key[0] or (
+                    score >= best_key[0] / 1.01 and nv < best_key[1]):
+                best, best_key = cand, (score, nv)
+        if best is None:
+            if fallback is None:
+                reasons = "; ".join(f"{r['contraction']}: {r['reason']}" for r in tried)
+                raise TubeDesignError(
+                    f"no tube shape for any contraction in {CONTRACTION_GRID} ({reasons}); "
+                    "give a tube_shape of your own or another K",
+                    quantity="tube shape", shortfall=float("nan"),
+                    suggestions={"tube_shape": "a user V"})
+            raise self.disturbance_error(fallback, None, searched=True)
+        return best, tuple(tried)
+
+    def disturbance_error(self, cand: dict[str, Any], V_user: Any,
+                          searched: bool = False) -> TubeDesignError:
+        """The error of a terminal tube that does not admit the disturbance, with the
+        settings that would fix it (a contraction of the grid, a smaller disturbance set,
+        the computed tube shape)."""
+        lam, margin = float(cand["contraction"]), float(cand["margin"])
+        cond = ("H b <= 1 and b >= H^j b + h_W(V) for every vertex j" if
+                self.terminal_set == "rpi" else
+                "max_j ||H^j||_inf gamma + h_W(V_i) <= gamma, gamma = 1 / ||H||_inf")
+        too = (f"{1.0 / margin:.3g} times too large" if margin > 0 else
+               "no disturbance at all is admitted")
+        sugg: dict[str, Any] = {"disturbance_scale": _round_down(margin)}
+        ways = [f"a disturbance_set at most {_round_down(margin):.3g} times as large"]
+        if not searched:
+            others = []
+            for lam2 in CONTRACTION_GRID:
+                if abs(lam2 - lam) < 1e-12:
+                    continue
+                try:
+                    c2 = self.design(lam2, V_user)
+                except (ValueError, InfeasibleProblemError, ConvergenceError):
+                    continue
+                others.append(c2)
+            ok = [c for c in others if c["margin"] >= 1.0]
+            if ok:
+                pick = max(ok, key=lambda c: c["margin"])
+                sugg["contraction"] = pick["contraction"]
+                ways.insert(0, f"contraction={pick['contraction']:g} (admits the "
+                               f"disturbance scaled by up to {pick['margin']:.3g}; omit "
+                               "contraction to let the design choose)")
+            if V_user is not None:
+                try:
+                    c3 = self.design(lam, None)
+                except (ValueError, InfeasibleProblemError, ConvergenceError):
+                    c3 = None
+                if c3 is not None and c3["margin"] >= 1.0:
+                    sugg["tube_shape"] = None
+                    ways.append("tube_shape=None (the maximal lambda-contractive polytope)")
+        what = (f"no contraction in {CONTRACTION_GRID} admits it; the largest disturbance "
+                f"scale reached is {_round_down(margin):.3g}, at contraction={lam:g}"
+                if searched else
+                f"at contraction={lam:g} the terminal tube admits the disturbance set "
+                f"scaled by at most {_round_down(margin):.3g}")
+        return TubeDesignError(
+            f"disturbance_set too large ({too}): the terminal tube sizes b need {cond}; "
+            f"{what}. Ways out: " + "; or ".join(ways),
+            quantity="disturbance scale admitted by the terminal tube", shortfall=margin,
+            suggestions=sugg)
+
+
+def _round_down(x: float, digits: int = 3) -> float:
+    """``x`` rounded down to ``digits`` significant decimals (a scale that still works)."""
+    if not np.isfinite(x) or x <= 0:
+        return 0.0
+    f = 10.0 ** (digits - 1 - int(np.floor(np.log10(x))))
+    return float(np.floor(x * f + 1e-9) / f)
+
+
 @dataclass(frozen=True)
 class TubeMPCProblem:
     """Problem data of the tube MPCs of Ch.3 and the offline design (Sec. 3.4).
@@ -409,7 +687,15 @@ class TubeMPCProblem:
         Optional polytope ``W`` of ``x+ = A(theta) x + B(theta) u + w`` (an extension: its
         support ``h_W(V_i)`` is added to the tube recursion (3.15b)).
     contraction
-        Contraction rate ``lambda`` of the tube shape.
+        Contraction rate ``lambda`` of the tube shape, honoured when given. ``None``
+        (default): chosen by the design search -- every rate of :data:`CONTRACTION_GRID`
+        whose terminal tube admits the disturbance is scored by
+        :data:`SEARCH_CRITERION` (the area/volume of the inner estimate of problem P's
+        feasible region at ``k = 0``) and the best kept; with a user ``tube_shape`` the
+        rate that ``V`` reaches is taken. ``design["contraction"]`` holds the rate used,
+        ``design["search"]`` one row per rate tried (``contraction``, ``n_v``,
+        ``disturbance_margin``, ``region``, ``reason``) and ``design["criterion"]`` the
+        criterion.
     terminal_steps
         ``M``, tube steps with ``v = 0`` before the terminal tube set (default 0; ``None``:
         ``M_0`` of Proposition 3.2 as printed). Any ``M >= 0`` keeps the guarantees.
@@ -421,11 +707,26 @@ class TubeMPCProblem:
         low-complexity ``[T; -T]`` for high state dimensions, checked by
         :func:`check_tube_shape` (refused unless ``{e : V e <= 1}`` is bounded and
         ``contraction``-contractive for every ``phi(theta^j)``).
+    terminal_set
+        ``"rpi"`` (default): the last tube cross-section lies in a terminal tube
+        ``{x : V x <= b}`` with sizes ``b`` free in the robust positively invariant set
+        ``B = {b : H b <= 1, b >= H^j b + h_W(V)}`` of the tube dynamics under ``K``
+        (:mod:`ampc.control.tube.qp`); ``"level"``: the single homothetic level
+        ``{V x <= gamma 1}``, ``gamma = 1 / ||H||_inf`` (``B``'s member ``gamma 1``; the
+        study ``ch3-linear`` uses it). ``design["disturbance_margin"]`` is the largest
+        scale of ``W`` the terminal tube admits (:func:`disturbance_margin`; ``inf``
+        without a disturbance).
 
     Raises
     ------
     ValueError
         Shapes, non-finite data, an empty constraint set, ``K`` not stabilising.
+    TubeDesignError
+        (a ``ValueError``) no design for the data: the terminal tube does not admit the
+        disturbance, or a user ``tube_shape`` is not ``contraction``-contractive. The
+        message and ``suggestions`` name a ``contraction`` that works (one of
+        :data:`CONTRACTION_GRID`, when one does), the largest disturbance scale that
+        works, and ``tube_shape=None`` when the computed shape would work.
     """
 
     system: Any
@@ -437,10 +738,11 @@ class TubeMPCProblem:
     N: int = 10
     K: Any = None
     disturbance_set: Any = None
-    contraction: float = 0.9
+    contraction: float | None = None
     terminal_steps: int | None = 0
     n_directions: int | None = None
     tube_shape: Any = None
+    terminal_set: str = "rpi"
     design: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -466,8 +768,9 @@ class TubeMPCProblem:
         object.__setattr__(self, "Q", Q)
         object.__setattr__(self, "R", R)
         object.__setattr__(self, "N", as_int("N", self.N))
-        lam = as_scalar("contraction", self.contraction, positive=True)
-        if lam >= 1.0:
+        lam = (None if self.contraction is None
+               else as_scalar("contraction", self.contraction, positive=True))
+        if lam is not None and lam >= 1.0:
             raise ValueError(f"contraction must lie in (0, 1), got {lam}")
         if not isinstance(self.theta_set, Polytope | Ellipsoid):
             raise TypeError("theta_set must be a Polytope or an Ellipsoid")
@@ -500,41 +803,45 @@ class TubeMPCProblem:
             if W.is_empty or not W.is_bounded or not W.contains(np.zeros(n)):
                 raise ValueError("disturbance_set must be bounded and contain the origin")
         FK = F + G @ K
-        V = (tube_shape(phis, FK, lam) if self.tube_shape is None
-             else check_tube_shape(self.tube_shape, phis, lam))
-        object.__setattr__(self, "tube_shape", None if self.tube_shape is None else V)
-        H = nonnegative_multipliers(V, FK)
-        phi0 = s.A0 + s.B0 @ K
-        Phis = [Ai + Bi @ K for Ai, Bi in zip(s.A_list, s.B_list, strict=True)]
-        try:
-            aff = affine_multiplier(V, phi0, Phis, verts)
-        except InfeasibleProblemError:
-            aff = None
-        if aff is not None and aff.rate >= 1.0:
-            aff = None
-        if aff is None:
-            log.warning("no affine tube multiplier with row sums < 1; using vertex LPs")
-        Hj0 = [aff(t) if aff is not None else nonnegative_multipliers(V, V @ P)
-               for t, P in zip(verts, phis, strict=True)]
-        w_bar = np.zeros(V.shape[0]) if W is None else np.asarray(W.support(V), dtype=float)
-        gamma_box = 1.0 / float(np.max(np.sum(H, axis=1)))
-        rate = aff.rate if aff is not None else max(
-            float(np.max(np.sum(Hj, axis=1))) for Hj in Hj0)
-        if np.max(w_bar) > (1.0 - rate) * gamma_box:
-            raise ValueError(
-                "disturbance_set too large: the terminal tube {V x <= gamma 1} is not "
-                f"invariant (max_i h_W(V_i) = {np.max(w_bar):.4g} > (1 - {rate:.4g}) gamma = "
-                f"{(1.0 - rate) * gamma_box:.4g})")
-        theta_hat0 = (self.theta_set.center if isinstance(self.theta_set, Ellipsoid)
-                      else T0.chebyshev_center()[0])
+        if self.terminal_set not in TERMINAL_SETS:
+            raise ValueError(f"terminal_set must be one of {TERMINAL_SETS}, "
+                             f"got {self.terminal_set!r}")
+        theta_hat0 = np.asarray(
+            self.theta_set.center if isinstance(self.theta_set, Ellipsoid)
+            else T0.chebyshev_center()[0], dtype=float)
         if self.terminal_steps is not None:
             as_int("terminal_steps", self.terminal_steps, minimum=0)
+        ctx = _DesignContext(system=s, K=K, G=G, FK=FK, phis=phis, verts=verts, W=W,
+                             terminal_set=self.terminal_set, N=self.N,
+                             M=int(self.terminal_steps or 0), theta_hat0=theta_hat0)
+        V_user = self.tube_shape
+        if lam is not None:
+            cand = ctx.design(lam, V_user)
+            if cand["margin"] < 1.0:
+                raise ctx.disturbance_error(cand, V_user)
+            search: tuple[dict[str, Any], ...] = ()
+        elif V_user is not None:
+            Vm = check_tube_shape(V_user, phis, 1.0 - 1e-9)
+            rate, _ = shape_rate(Vm, phis)
+            cand = ctx.design(max(rate, 1e-6), Vm)
+            if cand["margin"] < 1.0:
+                raise ctx.disturbance_error(cand, V_user)
+            search = ()
+        else:
+            cand, search = ctx.search()
+        V = cand["V"]
+        object.__setattr__(self, "tube_shape", None if self.tube_shape is None else V)
+        H, aff, Hj0, w_bar = cand["H"], cand["affine"], cand["Hj0"], cand["w_bar"]
+        gamma_box, rate = cand["gamma_box"], cand["rate"]
         Qbar = augmented_stage_cost(Q, R, K, self.N)
         design = _Design(self.design)
         design.update(
             Theta0=T0, vertices0=verts, phis0=phis, FK=FK, V=V, H=H, affine=aff, Hj0=Hj0,
-            w_bar=w_bar, theta_hat0=np.asarray(theta_hat0, dtype=float), gamma_box=gamma_box,
-            rate=rate, Qbar=Qbar,
+            w_bar=w_bar, theta_hat0=theta_hat0, gamma_box=gamma_box,
+            rate=rate, Qbar=Qbar, terminal_set=self.terminal_set,
+            contraction=float(cand["contraction"]),
+            disturbance_margin=float(cand["margin"]), search=search,
+            criterion=SEARCH_CRITERION if search else None,
         )
         design.problem = self
         object.__setattr__(self, "design", design)

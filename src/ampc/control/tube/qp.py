@@ -1,7 +1,8 @@
 """Problem P of Sec. 3.4.4 as one sparse QP, built once and updated in place.
 
-Decision vector ``(v_0..v_{N-1}, z_0..z_L, alpha_0..alpha_L, sigma_0..sigma_L)`` with
-``L = N + M``; rows:
+Decision vector ``(v_0..v_{N-1}, z_0..z_L, alpha_0..alpha_L, sigma_0..sigma_L, b,
+z_b, sigma_b)`` with ``L = N + M`` (``sigma`` for homothetic tubes only, ``b`` with the
+``"rpi"`` terminal set only, ``z_b, sigma_b`` for both); rows:
 
 * ``z_0 = x_k`` (the constraint of P);
 * (3.13) ``z_{l+1} = phi_hat z_l + B_hat v_l`` (``v_l = 0`` for ``l >= N``), with
@@ -11,9 +12,20 @@ Decision vector ``(v_0..v_{N-1}, z_0..z_L, alpha_0..alpha_L, sigma_0..sigma_L)``
 * (3.15b) ``alpha_{l+1} >= H^j alpha_l + V (Dphi^j z_l + DB^j v_l) + w_bar`` for every
   vertex slot ``j`` and ``l = 0..L-1`` (``w_bar = h_W(V_i)``, zero without a disturbance);
 * ``alpha_0 >= 0`` (``e_{0|k} = 0`` lies in ``S_{0|k}``);
-* terminal: ``0 <= alpha_L + V z_L <= gamma 1`` with ``gamma = 1 / ||H||_inf`` -- the
-  tube ``z_L (+) S_L = {x : V x <= alpha_L + V z_L}`` inside ``gamma {x : V x <= 1}``, a set
-  that is invariant for every ``phi(theta)`` and inside the constraints (see
+* terminal (``terminal_set="rpi"``, the default of :class:`TubeMPCProblem`): the last
+  cross-section ``X_L = {x : V x <= beta_L}``, ``beta_L = alpha_L + V z_L``, lies in a
+  terminal tube ``{x : V x <= b}`` whose sizes ``b`` are decision variables in the robust
+  positively invariant set of the tube dynamics under ``u = K x``,
+  ``B = {b : H b <= 1, b >= H^j b + w_bar for every vertex slot j}``:
+  ``beta_L <= b``, ``H b <= 1``, ``(I - H^j) b >= w_bar``. Since ``H^j >= 0``, every
+  ``beta <= b`` with ``b`` in ``B`` has the successor ``b`` again (``H^j beta + w_bar <=
+  H^j b + w_bar <= b``) and meets (3.15a) (``H beta <= H b <= 1``), so the set
+  ``{beta : beta <= b, b in B}`` is RPI for the tube sizes; it contains the homothetic
+  level ``gamma 1`` of the ``"level"`` terminal set whenever that one is admissible. For
+  the homothetic tubes ``b = sigma_b 1 + V z_b`` (one more free centre and size).
+  ``terminal_set="level"``: ``0 <= alpha_L + V z_L <= gamma 1`` with ``gamma = 1 /
+  ||H||_inf`` -- the tube inside ``gamma {x : V x <= 1}``, invariant for every
+  ``phi(theta)`` when ``max_j ||H^j||_inf gamma + w_bar <= gamma`` (see
   ``docs/reproduction.md``: this is how (3.20a,b) are made rigorous);
 * with ``homothetic=True`` (RMPC2) the rows ``alpha_{l,i} - sigma_l = 0``, i.e.
   ``alpha_l = sigma_l 1`` (the decision vector then ends with ``sigma_0..sigma_L``), and,
@@ -42,7 +54,18 @@ import scipy.sparse as sp
 
 from ampc.control.ocp import DEFAULT_QP_SOLVER, ParametricQP, QPSolution
 
-__all__ = ["TubeQP"]
+__all__ = ["TubeQP", "ray_directions"]
+
+
+def ray_directions(n: int, n_rays: int) -> np.ndarray:
+    """Unit directions of the feasible-region rays: ``n_rays`` even angles in 2-D; the
+    ``2 n`` axis directions and ``n_rays`` seeded Gaussian ones otherwise."""
+    if n == 2:
+        ang = 2 * np.pi * np.arange(n_rays) / n_rays
+        return np.column_stack([np.cos(ang), np.sin(ang)])
+    D = np.random.default_rng(0).standard_normal((n_rays, n))
+    D = np.vstack([np.eye(n), -np.eye(n), D])
+    return D / np.linalg.norm(D, axis=1, keepdims=True)
 
 
 class _Builder:
@@ -103,9 +126,13 @@ class TubeQP:
         iz = N * m
         ia = iz + (L + 1) * n
         isg = ia + (L + 1) * nv
-        nz = isg + ((L + 1) if homothetic else 0)
+        self.rpi_terminal = d.get("terminal_set", "level") == "rpi"
+        ib = isg + ((L + 1) if homothetic else 0)
+        izb = ib + (nv if self.rpi_terminal else 0)
+        nz = izb + ((n + 1) if (self.rpi_terminal and homothetic) else 0)
         self.homothetic = bool(homothetic)
         self.iv, self.iz, self.ia, self.isg, self.nz = iv, iz, ia, isg, nz
+        self.ib, self.izb = ib, izb
 
         def vi(l: int) -> int:
             return iv + l * m
@@ -167,10 +194,27 @@ class TubeQP:
         # alpha_0 >= 0
         r = rows(nv, 0.0, np.inf)
         b.block(r, ai(0), np.eye(nv))
-        # terminal 0 <= alpha_L + V z_L <= gamma
-        r = rows(nv, 0.0, d["gamma_box"])
-        b.block(r, ai(L), np.eye(nv))
-        b.block(r, zi(L), V)
+        if self.rpi_terminal:
+            # terminal tube sizes b in B: beta_L <= b, H b <= 1, (I - H^j) b >= w_bar
+            r = rows(nv, -np.inf, 0.0)
+            b.block(r, ai(L), np.eye(nv))
+            b.block(r, zi(L), V)
+            b.block(r, ib, -np.eye(nv))
+            r = rows(nF, -np.inf, 1.0)
+            b.block(r, ib, H)
+            for _j in range(n_slots):
+                r = rows(nv, w_bar, np.inf)
+                b.block(r, ib, np.eye(nv), "IHj")
+            if homothetic:  # b = sigma_b 1 + V z_b
+                r = rows(nv, 0.0, 0.0)
+                b.block(r, ib, np.eye(nv))
+                b.block(r, izb, -V)
+                b.block(r, izb + n, -np.ones((nv, 1)))
+        else:
+            # terminal 0 <= alpha_L + V z_L <= gamma
+            r = rows(nv, 0.0, d["gamma_box"])
+            b.block(r, ai(L), np.eye(nv))
+            b.block(r, zi(L), V)
         # homothetic rows alpha_l = sigma_l 1 (RMPC2 only)
         if homothetic:
             for ell in range(L + 1):
@@ -249,6 +293,9 @@ class TubeQP:
                     db.append((-dB[j]).ravel())
         model = {"Hj": np.concatenate(hj), "dphi": np.concatenate(dp),
                  "dB": np.concatenate(db)}
+        if self.rpi_terminal:
+            eye = np.eye(self.nv)
+            model["IHj"] = np.concatenate([(eye - Hj[j]).ravel() for j in idx])
         if not self.homothetic:
             model["phi_hat"] = np.concatenate([(-phi_hat).ravel()] * L)
             model["B_hat"] = np.concatenate([(-Bh).ravel()] * N)
@@ -285,23 +332,41 @@ class TubeQP:
         the last tube row because ``max_j ||H^j||_inf gamma + w_bar <= gamma`` (checked at
         design) and ``0 <= beta*_L <= gamma 1``, and (3.15a) there because
         ``||H||_inf gamma = 1``.
+
+        With the ``"rpi"`` terminal set (free terminal sizes ``b`` in ``B``, see the
+        module docstring) the appended cross-section is the old terminal tube itself:
+        ``beta'_L = b*`` and ``b' = b*`` (homothetic: ``(z'_L, sigma'_L) = (z_b*,
+        sigma_b*)``, the same ``(z_b, sigma_b)``). The last tube row holds because
+        ``beta*_L <= b*`` and ``H(theta) >= 0`` give ``H(theta) beta*_L + w_bar <=
+        H(theta) b* + w_bar <= b*``; (3.15a) at ``l = L`` because ``H b* <= 1``; and
+        ``b*`` stays in ``B`` for the new vertices because its rows, too, are affine in
+        ``theta`` -- so Theorem 3.1 holds with this terminal set, and Theorem 3.2's cost
+        argument, which uses only this candidate's ``v'``, is unchanged.
         """
         d = self.problem.design
         V, gamma = d["V"], float(d["gamma_box"])
         N, L, n, m = self.N, self.L, self.n, self.m_u
-        old = self.split(np.asarray(zvec, dtype=float))
+        zvec = np.asarray(zvec, dtype=float)
+        old = self.split(zvec)
         beta = old["alpha"] + old["z"] @ V.T
         v = np.vstack([old["v"][1:], np.zeros((1, m))])
         out = np.zeros(self.nz)
         out[self.iv:self.iz] = v.ravel()
+        if self.rpi_terminal:  # the terminal tube's data are kept
+            out[self.ib:] = zvec[self.ib:]
+            b_term = zvec[self.ib:self.izb]
         z = np.zeros((L + 1, n))
         z[0] = np.asarray(x_next, dtype=float)
         if self.homothetic:
             sigma = np.zeros(L + 1)
-            sig_old = np.asarray(zvec)[self.isg:self.isg + L + 1]
+            sig_old = zvec[self.isg:self.isg + L + 1]
             z[1:L] = old["z"][2:L + 1]
             sigma[1:L] = sig_old[2:L + 1]
-            sigma[L] = gamma
+            if self.rpi_terminal:
+                z[L] = zvec[self.izb:self.izb + n]
+                sigma[L] = zvec[self.izb + n]
+            else:
+                sigma[L] = gamma
             alpha = np.outer(sigma, np.ones(self.nv))
             out[self.isg:self.isg + L + 1] = sigma
         else:
@@ -310,7 +375,8 @@ class TubeQP:
             phi_hat = s.A(self.theta_hat) + Bh @ K
             for ell in range(L):
                 z[ell + 1] = phi_hat @ z[ell] + (Bh @ v[ell] if ell < N else 0.0)
-            beta_new = np.vstack([beta[1:], gamma * np.ones((1, self.nv))])
+            last = b_term if self.rpi_terminal else gamma * np.ones(self.nv)
+            beta_new = np.vstack([beta[1:], last[None, :]])
             alpha = beta_new - z @ V.T
         out[self.iz:self.ia] = z.ravel()
         out[self.ia:self.isg] = alpha.ravel()
@@ -328,7 +394,39 @@ class TubeQP:
             "v": zvec[self.iv:self.iz].reshape(self.N, self.m_u),
             "z": zvec[self.iz:self.ia].reshape(self.L + 1, self.n),
             "alpha": zvec[self.ia:self.isg].reshape(self.L + 1, self.nv),
+            "b": zvec[self.ib:self.izb],
         }
+
+    def ray_lengths(self, directions: np.ndarray, radius_cap: float = 1e4) -> np.ndarray:
+        """``t*(d) = max {t in [0, radius_cap] : P feasible at x = t d}`` per row ``d`` of
+        ``directions`` (one LP each, HiGHS, with the data now loaded; 0 when infeasible).
+
+        The feasible region of P is the projection of a polyhedron (convex, containing
+        the origin when P is feasible there), so the hull of the points ``t* d`` is an inner
+        estimate of it, exact at those points.
+        """
+        import scipy.optimize
+
+        q = self.qp
+        A = q.A.tocsc()
+        lo, up = q.l.copy(), q.u.copy()
+        x0_rows = q._params["x0"].index
+        lo[x0_rows], up[x0_rows] = 0.0, 0.0
+        fin_u, fin_l = np.isfinite(up), np.isfinite(lo)
+        out = []
+        for dvec in np.atleast_2d(np.asarray(directions, dtype=float)):
+            col = np.zeros(A.shape[0])
+            col[x0_rows] = -dvec
+            Aa = sp.hstack([sp.csc_matrix(col[:, None]), A]).tocsr()
+            A_ub = sp.vstack([Aa[fin_u], -Aa[fin_l]])
+            b_ub = np.concatenate([up[fin_u], -lo[fin_l]])
+            c = np.zeros(Aa.shape[1])
+            c[0] = -1.0
+            bounds = [(0.0, radius_cap)] + [(None, None)] * A.shape[1]
+            res = scipy.optimize.linprog(c, A_ub=A_ub, b_ub=b_ub, bounds=bounds,
+                                         method="highs")
+            out.append(float(res.x[0]) if res.status == 0 else 0.0)
+        return np.array(out)
 
     def cost(self, zvec: np.ndarray) -> float:
         """``J_k = xi' W xi`` with ``xi = (x_k, v)``."""
