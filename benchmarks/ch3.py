@@ -180,7 +180,7 @@ def thesis_cases(out):
     for N in (10, 20, 40):
         t_design = time.perf_counter()
         pb = TubeMPCProblem(ex.system, F=F, G=G, theta_set=T0, Q=ex.Q, R=ex.R, N=N, K=ex.K,
-                            terminal_steps=0)
+                            terminal_steps=0, contraction=0.9, terminal_set="level")
         design_s = time.perf_counter() - t_design
         print(f"thesis N = {N}: design {design_s:.1f} s (W_0: Lemma 3.2 LMI)", flush=True)
         out[f"thesis_design_N{N}"] = {"design_s": design_s}
@@ -260,7 +260,7 @@ def random_cases(out, skipped):
                 try:
                     pb = TubeMPCProblem(s, F=F, G=G, theta_set=T0, Q=np.eye(n_x), R=np.eye(1),
                                         N=10, K=np.zeros((1, n_x)), terminal_steps=0,
-                                        tube_shape=V)
+                                        tube_shape=V, contraction=0.9, terminal_set="level")
                 except Exception as exc:  # report, do not hide
                     skipped[key] = f"design failed: {type(exc).__name__}: {exc}"[:200]
                     print(key, skipped[key], flush=True)

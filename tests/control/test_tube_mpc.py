@@ -155,16 +155,18 @@ def random_problem(draw):
     return system, rng, wbar
 
 
-def _random_tube_problem(system, wbar, N):
+def _random_tube_problem(system, wbar, N, terminal_set="rpi"):
     """The tube problem of the random-system tests: |x_i| <= 5, |u| <= 1, Theta0 the unit
-    box, W the box of half-width wbar (none when 0); a design that fails is discarded."""
+    box, W the box of half-width wbar (none when 0), contraction 0.9 (the search has its
+    own tests); a design that fails is discarded."""
     F = np.vstack([np.eye(2) / 5, -np.eye(2) / 5, np.zeros((2, 2))])
     G = np.vstack([np.zeros((4, 1)), [[1.0]], [[-1.0]]])
     Theta0 = Polytope.box([-1, -1], [1, 1])
     W = None if wbar == 0 else Polytope.box(-wbar * np.ones(2), wbar * np.ones(2))
     try:
         pb = TubeMPCProblem(system, F=F, G=G, theta_set=Theta0, Q=np.eye(2), R=np.eye(1),
-                            N=N, disturbance_set=W, terminal_steps=1)
+                            N=N, disturbance_set=W, terminal_steps=1, contraction=0.9,
+                            terminal_set=terminal_set)
     except (ValueError, InfeasibleProblemError):
         assume(False)
     return pb, F, G, Theta0, W
@@ -202,14 +204,17 @@ def _random_subset(rng, Theta: Polytope, theta: np.ndarray) -> Polytope:
     return (Theta & Polytope.box(lo, hi)).minimal()
 
 
+@pytest.mark.parametrize("terminal_set", ["rpi", "level"])
 @settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(random_problem())
-def test_shifted_candidate_is_feasible_after_estimate_update(case):
+def test_shifted_candidate_is_feasible_after_estimate_update(terminal_set, case):
     """Theorem 3.1's candidate (shift, append the terminal tube) satisfies the new QP's
     constraints after the set shrinks and the point estimate moves anywhere in it -- for
-    the elastic tubes (Alg. 3.1) and the homothetic tubes with free centres (RMPC2)."""
+    the elastic tubes (Alg. 3.1) and the homothetic tubes with free centres (RMPC2), with
+    the RPI terminal tube (free sizes b) and with the single level gamma 1."""
     system, rng, wbar = case
-    pb, _, _, _, W = _random_tube_problem(system, wbar, N=4)
+    pb, _, _, _, W = _random_tube_problem(system, wbar, N=4, terminal_set=terminal_set)
+    assert pb.design["terminal_set"] == terminal_set
     assume(pb.design["affine"] is not None)
     theta = rng.uniform(-0.95, 0.95, size=2)
     for ctrl in (AdaptiveElasticTubeMPC(pb), HomotheticTubeMPC(pb)):

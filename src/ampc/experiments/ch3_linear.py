@@ -173,7 +173,7 @@ def design(p: Ch3Parameters) -> dict[str, Any]:
         warnings.simplefilter("ignore", UserWarning)  # CVXPY "inaccurate": checked in lmi
         pb = TubeMPCProblem(ex.system, F=F, G=G, theta_set=Theta0, Q=ex.Q, R=ex.R, N=p.N,
                             K=ex.K, disturbance_set=W, terminal_steps=p.terminal_steps,
-                            contraction=p.contraction)
+                            contraction=p.contraction, terminal_set="level")
     ctrls = {
         "Alg3.1": AdaptiveElasticTubeMPC(pb, name="Alg3.1"),
         "Remark3.4": AdaptiveElasticTubeMPC(pb, simplified=True, name="Remark3.4"),

@@ -68,7 +68,7 @@ from typing import Any
 
 import numpy as np
 
-from ampc.experiments.config import DEFAULT_HORIZON, UserConfig, build_set
+from ampc.experiments.config import DEFAULT_HORIZON, ConfigError, UserConfig, build_set
 from ampc.experiments.registry import Experiment, ExperimentOutput, RunSpec
 
 __all__ = [
@@ -232,7 +232,7 @@ def _run_linear(doc: Mapping[str, Any], label_suffix: str, spec: RunSpec, steps:
                         system, F=F, G=G, theta_set=Theta0, Q=Q, R=R, N=N,
                         disturbance_set=W_poly, **given)
                 except TubeDesignError as exc:
-                    raise ValueError(_tube_design_message(exc, index)) from exc
+                    raise ConfigError(_tube_design_message(exc, index)) from exc
         return problems[key]
 
     results, metrics, audit = {}, {}, {}
