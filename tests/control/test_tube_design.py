@@ -19,7 +19,7 @@ def example_problem() -> TubeMPCProblem:
     ex = ch3_linear_example()
     F, G = ex.mixed_constraints
     return TubeMPCProblem(ex.system, F=F, G=G, theta_set=Ellipsoid.ball(np.zeros(2), 1.0),
-                          Q=ex.Q, R=ex.R, N=ex.N, K=ex.K, terminal_steps=0)
+                          Q=ex.Q, R=ex.R, N=ex.N, K=ex.K, terminal_steps=0, contraction=0.9)
 
 
 def test_tube_shape_is_contractive_and_multipliers_solve_their_equations():
@@ -91,7 +91,7 @@ def test_designed_gain_and_unbounded_constraints():
     F = np.array([[0.0, -1 / 0.3], [0.0, 0.0], [0.0, 0.0]])
     G = np.array([[0.0], [1.0], [-1.0]])
     pb = TubeMPCProblem(ex.system, F=F, G=G, theta_set=Polytope.box([-1, -1], [1, 1]),
-                        Q=ex.Q, R=ex.R, N=5)
+                        Q=ex.Q, R=ex.R, N=5, contraction=0.9)
     assert pb.K.shape == (1, 2)
     assert pb.design["V"].shape[1] == 2
 

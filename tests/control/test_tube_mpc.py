@@ -42,7 +42,8 @@ def example(disturbance: float = 0.0):
     W = None if disturbance == 0 else Polytope.box(-disturbance * np.ones(2),
                                                    disturbance * np.ones(2))
     pb = TubeMPCProblem(ex.system, F=F, G=G, theta_set=Ellipsoid.ball(np.zeros(2), 1.0),
-                        Q=ex.Q, R=ex.R, N=ex.N, K=ex.K, disturbance_set=W, terminal_steps=2)
+                        Q=ex.Q, R=ex.R, N=ex.N, K=ex.K, disturbance_set=W, terminal_steps=2,
+                        contraction=0.9)
     return ex, pb, controllers(pb)
 
 

@@ -209,3 +209,20 @@ def test_user_tube_shape_refusals_name_what_works():
                                                  -np.eye(2) - [[0, 0.5], [0, 0]]]),
                        **{**kw, "theta_set": Polytope.box([-1], [1])})
     assert err.value.suggestions == {"tube_shape": None}
+
+
+def test_homothetic_controller_refuses_without_its_terminal_tube():
+    """At contraction 0.9 the elastic terminal tube admits |w| <= 0.1, the homothetic
+    one (sizes sigma 1 + V z) does not: RMPC2 refuses, naming a rate and a scale that
+    work, and both do."""
+    pb = TubeMPCProblem(double_integrator(), contraction=0.9, **kwargs())
+    assert pb.design["disturbance_margin"] >= 1.0 > pb.design["homothetic_margin"]
+    ElasticTubeMPC(pb)
+    with pytest.raises(TubeDesignError, match=r"RMPC2: no homothetic terminal tube") as err:
+        HomotheticTubeMPC(pb)
+    sugg = err.value.suggestions
+    pb2 = TubeMPCProblem(double_integrator(), contraction=sugg["contraction"], **kwargs())
+    assert HomotheticTubeMPC(pb2).is_feasible(np.zeros(2))
+    pb3 = TubeMPCProblem(double_integrator(), contraction=0.9,
+                         **kwargs(0.1 * sugg["disturbance_scale"]))
+    assert HomotheticTubeMPC(pb3).is_feasible(np.zeros(2))

@@ -31,7 +31,7 @@ def test_simulate_refuses_an_adaptive_tube_mpc_without_an_estimator() -> None:
     ex = ch3_linear_example()
     F, G = ex.mixed_constraints
     pb = TubeMPCProblem(ex.system, F=F, G=G, theta_set=Ellipsoid.ball(np.zeros(2), 1.0),
-                        Q=ex.Q, R=ex.R, N=ex.N, K=ex.K, terminal_steps=2)
+                        Q=ex.Q, R=ex.R, N=ex.N, K=ex.K, terminal_steps=2, contraction=0.9)
 
     class CountingPlant(LinearParametricPlant):
         resets = 0

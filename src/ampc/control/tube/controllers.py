@@ -35,7 +35,13 @@ import scipy.spatial
 from ampc._validation import as_scalar
 from ampc.control.base import ControlAction, Controller, SolveInfo, SolveStatus
 from ampc.control.ocp import DEFAULT_QP_SOLVER, QP_SOLVERS
-from ampc.control.tube.design import TubeMPCProblem, cost_matrix, parameter_polytope
+from ampc.control.tube.design import (
+    CONTRACTION_GRID,
+    TubeDesignError,
+    TubeMPCProblem,
+    cost_matrix,
+    parameter_polytope,
+)
 from ampc.control.tube.qp import TubeQP, ray_directions
 from ampc.errors import InfeasibleProblemError
 from ampc.estimation.base import ParameterEstimate
@@ -348,6 +354,40 @@ class ElasticTubeMPC(TubeMPC):
                          solver=solver, name=name)
 
 
+def _check_homothetic_terminal(problem: TubeMPCProblem, name: str) -> None:
+    """Refuse a design whose terminal tube of the homothetic form ``sigma 1 + V z`` does
+    not admit the disturbance (problem P would be infeasible everywhere), naming the
+    rates of the design search where it does and the disturbance scale that works."""
+    d = problem.design
+    margin = float(d.get("homothetic_margin", float("inf")))
+    if margin >= 1.0:
+        return
+    rows = d.get("search", ())
+    if not rows and problem.tube_shape is None and d.get("design_context") is not None:
+        rows = []
+        for lam in CONTRACTION_GRID:
+            try:
+                c = d["design_context"].design(lam, None)
+            except (ValueError, InfeasibleProblemError):
+                continue
+            rows.append({"contraction": lam, "disturbance_margin": c["margin"],
+                         "homothetic_margin": c["margin_homothetic"]})
+    ok = [r["contraction"] for r in rows
+          if (r.get("homothetic_margin") or 0.0) >= 1.0
+          and (r.get("disturbance_margin") or 0.0) >= 1.0]
+    sugg: dict[str, Any] = {"disturbance_scale": float(np.floor(margin * 1e3) / 1e3)}
+    ways = [f"a disturbance_set at most {sugg['disturbance_scale']:.3g} times as large"]
+    if ok:
+        sugg["contraction"] = ok[0]
+        ways.insert(0, f"contraction={ok[0]:g} in the TubeMPCProblem")
+    raise TubeDesignError(
+        f"{name}: no homothetic terminal tube sigma 1 + V z admits the disturbance at "
+        f"contraction={d['contraction']:g} (the largest admitted scale is {margin:.3g}); "
+        "ways out: " + "; or ".join(ways),
+        quantity="disturbance scale admitted by the homothetic terminal tube",
+        shortfall=margin, suggestions=sugg)
+
+
 class HomotheticTubeMPC(TubeMPC):
     """RMPC2: homothetic tubes with the estimator's point estimate and set (Lorenzen 2019)."""
 
@@ -356,6 +396,8 @@ class HomotheticTubeMPC(TubeMPC):
     def __init__(self, problem: TubeMPCProblem, *, solver: str = DEFAULT_QP_SOLVER,
                  extra_slots: int = 4, set_update: str = "every_step",
                  shrink_threshold: float = 0.1, name: str = "RMPC2") -> None:
+        if isinstance(problem, TubeMPCProblem):
+            _check_homothetic_terminal(problem, name)
         super().__init__(problem, uses_estimate=True, adaptive_cost=False, homothetic=True,
                          extra_slots=extra_slots, solver=solver, set_update=set_update,
                          shrink_threshold=shrink_threshold, name=name)

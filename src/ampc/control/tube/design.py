@@ -57,6 +57,7 @@ __all__ = [
     "low_complexity_tube_shape",
     "cost_matrix",
     "disturbance_margin",
+    "homothetic_disturbance_margin",
     "parameter_polytope",
     "proposition_3_2",
     "rpi_set",
@@ -364,6 +365,29 @@ def disturbance_margin(H: np.ndarray, Hj: list[np.ndarray], w_bar: np.ndarray
     return float(res.x[-1]), np.asarray(res.x[:nv], dtype=float)
 
 
+def homothetic_disturbance_margin(H: np.ndarray, Hj: list[np.ndarray], V: np.ndarray,
+                                  phis: list[np.ndarray], FK: np.ndarray,
+                                  w_bar: np.ndarray) -> float:
+    """:func:`disturbance_margin` for the homothetic tubes' terminal tube
+    ``b = sigma_b 1 + V z_b`` (``H^j V = V phi^j``): ``max s`` subject to ``sigma H 1 + FK z
+    <= 1`` and ``sigma (1 - H^j 1) + V (I - phi^j) z >= s w_bar`` for every ``j``."""
+    nv, n = V.shape
+    if not np.any(w_bar > 0):
+        return float("inf")
+    one = np.ones(nv)
+    A_ub = [np.hstack([(H @ one)[:, None], FK, np.zeros((FK.shape[0], 1))])]
+    for Hj_, P in zip(Hj, phis, strict=True):
+        A_ub.append(np.hstack([-(one - Hj_ @ one)[:, None], -V @ (np.eye(n) - P),
+                               w_bar[:, None]]))
+    b_ub = np.concatenate([np.ones(FK.shape[0]), np.zeros(nv * len(Hj))])
+    c = np.zeros(n + 2)
+    c[-1] = -1.0
+    res = scipy.optimize.linprog(c, A_ub=np.vstack(A_ub), b_ub=b_ub,
+                                 bounds=[(None, None)] * (n + 1) + [(0.0, 1e6)],
+                                 method="highs")
+    return float(res.x[-1]) if res.status == 0 else 0.0
+
+
 def _level_margin(rate: float, gamma_box: float, w_bar: np.ndarray) -> float:
     """``s*`` of the ``"level"`` terminal set ``{V x <= gamma 1}``: ``(1 - rate) gamma /
     max_i w_bar_i`` (invariant iff ``rate gamma + s max w_bar <= gamma``)."""
@@ -480,7 +504,9 @@ SEARCH_CRITERION = (
     "largest area/volume of the inner estimate of the k = 0 feasible region of problem P "
     "with elastic tubes (RMPC1's QP; 16 rays in 2-D, 2 n_x + 16 otherwise) among the "
     "contraction rates of CONTRACTION_GRID whose terminal tube admits the disturbance "
-    "(disturbance_margin >= 1); ties (within 1 %) go to fewer tube facets")
+    "(disturbance_margin >= 1), preferring those where the homothetic tubes' terminal "
+    "tube admits it too (homothetic_margin >= 1); ties (within 1 %) go to fewer tube "
+    "facets")
 
 
 def _hull_volume(points: np.ndarray) -> float:
@@ -532,11 +558,12 @@ class _DesignContext:
             float(np.max(np.sum(Hj, axis=1))) for Hj in Hj0)
         if self.terminal_set == "rpi":
             margin, _ = disturbance_margin(H, Hj0, w_bar)
+            margin_h = homothetic_disturbance_margin(H, Hj0, V, phis, FK, w_bar)
         else:
-            margin = _level_margin(rate, gamma_box, w_bar)
+            margin = margin_h = _level_margin(rate, gamma_box, w_bar)
         return {"V": V, "H": H, "affine": aff, "Hj0": Hj0, "w_bar": w_bar,
                 "gamma_box": gamma_box, "rate": rate, "margin": margin,
-                "contraction": lam}
+                "margin_homothetic": margin_h, "contraction": lam}
 
     def region_score(self, cand: dict[str, Any]) -> float:
         """Area/volume of the inner estimate of P's k = 0 feasible region (elastic tubes)."""
@@ -568,7 +595,7 @@ class _DesignContext:
         """
         tried: list[dict[str, Any]] = []
         best: dict[str, Any] | None = None
-        best_key: tuple[float, int] | None = None
+        best_key: tuple[int, float, int] | None = None
         fallback: dict[str, Any] | None = None
         for lam in CONTRACTION_GRID:
             try:
@@ -577,9 +604,11 @@ class _DesignContext:
                 tried.append({"contraction": lam, "n_v": None, "disturbance_margin": None,
                               "region": None, "reason": str(exc)})
                 continue
-            row: dict[str, Any] = {"contraction": lam, "n_v": int(cand["V"].shape[0]),
-                                   "disturbance_margin": float(cand["margin"]),
-                                   "region": None, "reason": None}
+            row: dict[str, Any] = {
+                "contraction": lam, "n_v": int(cand["V"].shape[0]),
+                "disturbance_margin": float(cand["margin"]),
+                "homothetic_margin": float(cand["margin_homothetic"]),
+                "region": None, "reason": None}
             tried.append(row)
             if fallback is None or cand["margin"] > fallback["margin"]:
                 fallback = cand
@@ -589,9 +618,11 @@ class _DesignContext:
             score = self.region_score(cand)
             row["region"] = score
             nv = cand["V"].shape[0]
-            if best_key is None or score > 1.01 * best_key[0] or (
-                    score >= best_key[0] / 1.01 and nv < best_key[1]):
-                best, best_key = cand, (score, nv)
+            both = int(cand["margin_homothetic"] >= 1.0)  # RMPC2 has a terminal tube too
+            if best_key is None or both > best_key[0] or (both == best_key[0] and (
+                    score > 1.01 * best_key[1] or (score >= best_key[1] / 1.01
+                                                   and nv < best_key[2]))):
+                best, best_key = cand, (both, score, nv)
         if best is None:
             if fallback is None:
                 reasons = "; ".join(f"{r['contraction']}: {r['reason']}" for r in tried)
@@ -840,8 +871,9 @@ class TubeMPCProblem:
             w_bar=w_bar, theta_hat0=theta_hat0, gamma_box=gamma_box,
             rate=rate, Qbar=Qbar, terminal_set=self.terminal_set,
             contraction=float(cand["contraction"]),
-            disturbance_margin=float(cand["margin"]), search=search,
-            criterion=SEARCH_CRITERION if search else None,
+            disturbance_margin=float(cand["margin"]),
+            homothetic_margin=float(cand["margin_homothetic"]), search=search,
+            criterion=SEARCH_CRITERION if search else None, design_context=ctx,
         )
         design.problem = self
         object.__setattr__(self, "design", design)
