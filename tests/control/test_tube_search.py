@@ -226,3 +226,35 @@ def test_homothetic_controller_refuses_without_its_terminal_tube():
     pb3 = TubeMPCProblem(double_integrator(), contraction=0.9,
                          **kwargs(0.1 * sugg["disturbance_scale"]))
     assert HomotheticTubeMPC(pb3).is_feasible(np.zeros(2))
+
+
+def test_constraints_as_the_other_controllers_take_them():
+    """state_constraints / input_constraints (Polytope, (H, h), box) and mixed=(F, G)
+    build the rows of (3.2); the result equals the F, G written by hand."""
+    from types import SimpleNamespace
+
+    from ampc.control.tube.design import mixed_constraint_rows
+
+    X = Polytope.box([-5.0, -5.0], [5.0, 5.0])
+    U = SimpleNamespace(lower=[-1.0], upper=[1.0])
+    F2, G2 = mixed_constraint_rows(2, 1, state_constraints=X, input_constraints=U)
+    rows = {tuple(r) for r in np.hstack([F2, G2])}
+    assert rows == {tuple(r) for r in np.hstack([F, G])}
+    pb = TubeMPCProblem(double_integrator(), state_constraints=X, input_constraints=U,
+                        contraction=0.9, **{k: v for k, v in kwargs().items()
+                                            if k not in ("F", "G")})
+    ref = TubeMPCProblem(double_integrator(), contraction=0.9, **kwargs())
+    assert pb.V.shape == ref.V.shape
+    assert pb.design["disturbance_margin"] == pytest.approx(ref.design["disturbance_margin"])
+    # a one-sided state bound as (H, h) and a mixed row together
+    F3, G3 = mixed_constraint_rows(2, 1, state_constraints=(np.array([[0.0, 1.0]]), [2.0]),
+                                   mixed=([[1.0, 0.0]], [[0.5]]), input_constraints=U)
+    assert F3.shape == (4, 2) and np.allclose(F3[1], [0.0, 0.5]) and np.allclose(G3[0], 0.5)
+    with pytest.raises(ValueError, match=r"state_constraints: row 0 has h = -1 <= 0"):
+        mixed_constraint_rows(2, 1, state_constraints=(np.array([[1.0, 0.0]]), [-1.0]))
+    with pytest.raises(ValueError, match="mixed: give both"):
+        mixed_constraint_rows(2, 1, mixed=(F, None))
+    with pytest.raises(ValueError, match="no rows"):
+        mixed_constraint_rows(2, 1)
+    with pytest.raises(TypeError, match="needs theta_set"):
+        TubeMPCProblem(double_integrator(), F=F, G=G, Q=np.eye(2), R=np.eye(1))

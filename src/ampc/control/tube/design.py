@@ -55,6 +55,7 @@ __all__ = [
     "affine_multiplier",
     "check_tube_shape",
     "low_complexity_tube_shape",
+    "mixed_constraint_rows",
     "cost_matrix",
     "disturbance_margin",
     "homothetic_disturbance_margin",
@@ -65,6 +66,71 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
+
+
+def _scaled_rows(name: str, H: np.ndarray, h: np.ndarray) -> np.ndarray:
+    """Rows ``H z <= h`` as ``(H / h) z <= 1`` (3.2); needs ``h > 0`` (origin inside)."""
+    bad = np.flatnonzero(h <= 0)
+    if bad.size:
+        i = int(bad[0])
+        raise ValueError(
+            f"{name}: row {i} has h = {h[i]:.4g} <= 0; the constraints (3.2) F x + G u <= 1 "
+            "need the origin strictly inside every constraint (shift the coordinates so "
+            "that the equilibrium is the origin)")
+    return H / h[:, None]
+
+
+def mixed_constraint_rows(n: int, m: int, *, F: Any = None, G: Any = None,
+                          state_constraints: Any = None, input_constraints: Any = None,
+                          mixed: Any = None) -> tuple[np.ndarray, np.ndarray]:
+    """``F, G`` of (3.2) ``F x + G u <= 1`` from the constraint arguments of the MPCs.
+
+    ``state_constraints`` and ``input_constraints`` take every form of
+    :func:`ampc.control.ocp.constraints.halfspaces` (a :class:`~ampc.sets.Polytope`, a
+    pair ``(H, h)``, a box with ``.lower``/``.upper``); their rows ``H z <= h`` are scaled
+    to ``(H / h) z <= 1``. ``mixed=(F, G)`` and the arguments ``F, G`` are taken as
+    written (already in the form (3.2)). All given rows are stacked.
+
+    Raises
+    ------
+    ValueError
+        Wrong shapes, a row whose bound ``h <= 0`` (the origin not strictly inside), no
+        row at all.
+    """
+    from ampc.control.ocp.constraints import halfspaces
+
+    Fs: list[np.ndarray] = []
+    Gs: list[np.ndarray] = []
+    for label, (Fa, Ga) in (("F, G", (F, G)), ("mixed", tuple(mixed) if mixed is not None
+                                               else (None, None))):
+        if Fa is None and Ga is None:
+            continue
+        if Fa is None or Ga is None:
+            raise ValueError(f"{label}: give both matrices (F with n_x = {n} columns, G with "
+                             f"n_u = {m})")
+        Fm = as_matrix(f"{label}: F", Fa, (None, n))
+        G_arr = np.asarray(Ga, dtype=float)
+        if G_arr.ndim == 1 and G_arr.size == Fm.shape[0] * m:
+            G_arr = G_arr.reshape(Fm.shape[0], m)
+        Gm = as_matrix(f"{label}: G", G_arr, (Fm.shape[0], m))
+        Fs.append(Fm)
+        Gs.append(Gm)
+    hx = halfspaces("state_constraints", state_constraints, n)
+    if hx is not None:
+        Fx = _scaled_rows("state_constraints", *hx)
+        Fs.append(Fx)
+        Gs.append(np.zeros((Fx.shape[0], m)))
+    hu = halfspaces("input_constraints", input_constraints, m)
+    if hu is not None:
+        Gu = _scaled_rows("input_constraints", *hu)
+        Fs.append(np.zeros((Gu.shape[0], n)))
+        Gs.append(Gu)
+    if not Fs or sum(f.shape[0] for f in Fs) == 0:
+        # (3.2) always contains the origin (0 <= 1); an empty set can only be written
+        # as no constraint at all, which leaves nothing for the tube to guarantee.
+        raise ValueError("F, G: the constraint set (3.2) has no rows (give F, G, mixed, "
+                         "state_constraints or input_constraints)")
+    return np.vstack(Fs), np.vstack(Gs)
 
 
 def parameter_polytope(theta_set: Polytope | Ellipsoid, n_directions: int | None = None
@@ -702,7 +768,9 @@ class TubeMPCProblem:
         :class:`~ampc.models.LinearParametricSystem` (3.1).
     F, G
         Mixed constraints (3.2) ``F x + G u <= 1``, shapes ``(n_c, n_x)``, ``(n_c, n_u)``.
-        The set need not be bounded in ``x``.
+        The set need not be bounded in ``x``. Optional when the constraints are given
+        as ``state_constraints`` / ``input_constraints`` / ``mixed`` (all given rows are
+        stacked; ``design["FK"]`` and the attributes ``F``, ``G`` hold the result).
     theta_set
         ``Theta_0``: a :class:`~ampc.sets.Polytope` or an :class:`~ampc.sets.Ellipsoid`
         (its tangent polytope ``Pol(Theta_0)`` is used).
@@ -738,6 +806,12 @@ class TubeMPCProblem:
         low-complexity ``[T; -T]`` for high state dimensions, checked by
         :func:`check_tube_shape` (refused unless ``{e : V e <= 1}`` is bounded and
         ``contraction``-contractive for every ``phi(theta^j)``).
+    state_constraints, input_constraints
+        As the other controllers take them (:class:`~ampc.sets.Polytope`, a pair
+        ``(H, h)``, or a box with ``.lower``/``.upper``): the rows ``H z <= h`` become
+        rows of (3.2), scaled to ``(H / h) z <= 1`` (:func:`mixed_constraint_rows`).
+    mixed
+        Optional pair ``(F, G)`` of extra rows already in the form (3.2).
     terminal_set
         ``"rpi"`` (default): the last tube cross-section lies in a terminal tube
         ``{x : V x <= b}`` with sizes ``b`` free in the robust positively invariant set
@@ -761,11 +835,11 @@ class TubeMPCProblem:
     """
 
     system: Any
-    F: Any
-    G: Any
-    theta_set: Any
-    Q: Any
-    R: Any
+    F: Any = None
+    G: Any = None
+    theta_set: Any = None
+    Q: Any = None
+    R: Any = None
     N: int = 10
     K: Any = None
     disturbance_set: Any = None
@@ -774,6 +848,9 @@ class TubeMPCProblem:
     n_directions: int | None = None
     tube_shape: Any = None
     terminal_set: str = "rpi"
+    state_constraints: Any = None
+    input_constraints: Any = None
+    mixed: Any = None
     design: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -783,15 +860,13 @@ class TubeMPCProblem:
         n, m, p = s.n_x, s.n_u, s.n_theta
         if p == 0:
             raise ValueError("system has no uncertain parameters (n_theta = 0)")
-        F = as_matrix("F", self.F, (None, n))
-        if F.shape[0] == 0:
-            # (3.2) always contains the origin (0 <= 1); an empty set can only be written
-            # as no constraint at all, which leaves nothing for the tube to guarantee.
-            raise ValueError("F, G: the constraint set (3.2) has no rows")
-        G_arr = np.asarray(self.G, dtype=float)
-        if G_arr.ndim == 1 and G_arr.size == F.shape[0] * m:
-            G_arr = G_arr.reshape(F.shape[0], m)
-        G = as_matrix("G", G_arr, (F.shape[0], m))
+        for name in ("theta_set", "Q", "R"):
+            if getattr(self, name) is None:
+                raise TypeError(f"TubeMPCProblem needs {name}")
+        F, G = mixed_constraint_rows(n, m, F=self.F, G=self.G,
+                                     state_constraints=self.state_constraints,
+                                     input_constraints=self.input_constraints,
+                                     mixed=self.mixed)
         object.__setattr__(self, "F", F)
         object.__setattr__(self, "G", G)
         Q = as_spd("Q", self.Q, n)
