@@ -24,7 +24,10 @@ Only ``ampc.errors`` is imported from ampc (``lmi`` sits just above ``sets`` in 
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import contextlib
+import logging
+import warnings
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
 import cvxpy as cp
@@ -37,38 +40,94 @@ from ampc.errors import InfeasibleProblemError
 __all__ = [
     "CommonLyapunovResult",
     "RobustCostResult",
+    "LMI_SOLVERS",
     "RobustFeedbackResult",
     "augmented_dynamics",
     "augmented_stage_cost",
     "common_lyapunov_matrix",
+    "lmi_solver",
     "lqr",
     "lyapunov_cost",
     "robust_cost_matrix",
     "robust_state_feedback",
+    "set_lmi_solver",
     "shift_matrices",
     "solve_lmi",
     "spectral_radius",
     "terminal_cost_matrix",
+    "using_lmi_solver",
 ]
 
+#: SDP solvers the LMIs can use (through CVXPY); Clarabel is the default and always
+#: installed, SCS and MOSEK when present.
+LMI_SOLVERS = ("CLARABEL", "SCS", "MOSEK")
 _SOLVER = "CLARABEL"
+log = logging.getLogger(__name__)
+
+
+def lmi_solver() -> str:
+    """The SDP solver the LMIs of :mod:`ampc.lmi` use now."""
+    return _SOLVER
+
+
+def set_lmi_solver(name: str) -> str:
+    """Choose the SDP solver of every LMI of :mod:`ampc.lmi`; returns the previous one.
+
+    Raises
+    ------
+    ValueError
+        ``name`` not one of :data:`LMI_SOLVERS` or not installed (the installed ones are
+        named).
+    """
+    global _SOLVER
+    key = str(name).upper()
+    installed = [s for s in LMI_SOLVERS if s in cp.installed_solvers()]
+    if key not in installed:
+        raise ValueError(f"lmi_solver must be one of the installed SDP solvers {installed}, "
+                         f"got {name!r}")
+    previous, _SOLVER = _SOLVER, key
+    return previous
+
+
+@contextlib.contextmanager
+def using_lmi_solver(name: str | None) -> Iterator[None]:
+    """Context in which the LMIs use ``name`` (``None``: keep the current one)."""
+    if name is None:
+        yield
+        return
+    previous = set_lmi_solver(name)
+    try:
+        yield
+    finally:
+        set_lmi_solver(previous)
 
 
 def solve_lmi(problem: cp.Problem, variable: cp.Variable, what: str) -> np.ndarray:
-    """Solve an offline LMI/SDP with CLARABEL; return the symmetrised value of ``variable``.
+    """Solve an offline LMI/SDP with the chosen solver (:func:`set_lmi_solver`, Clarabel by
+    default); return the symmetrised value of ``variable``.
+
+    A solver warning (CVXPY's "Solution may be inaccurate") is not passed on as a
+    ``UserWarning``: it becomes one logged line (``ampc.lmi``, level INFO) naming the LMI
+    and the solver -- every caller checks the returned matrix against its inequality.
 
     Raises
     ------
     InfeasibleProblemError
-        Naming ``what`` and the solver status when the solver fails or the problem is
-        not solved (infeasible, unbounded, ...).
+        Naming ``what``, the solver and its status when the solver fails or the problem
+        is not solved (infeasible, unbounded, ...), and how to choose another solver.
     """
-    try:
-        problem.solve(solver=_SOLVER)
-    except cp.error.SolverError as exc:
-        raise InfeasibleProblemError(f"{what}: solver {_SOLVER} failed: {exc}") from exc
+    hint = (f"the SDP solver is {_SOLVER}; another one can be chosen with "
+            "ampc.lmi.set_lmi_solver (or TubeMPCProblem(lmi_solver=...))")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            problem.solve(solver=_SOLVER)
+        except cp.error.SolverError as exc:
+            raise InfeasibleProblemError(f"{what}: solver {_SOLVER} failed ({hint})") from exc
+    for w in caught:
+        log.info("%s: %s reported: %s", what, _SOLVER, str(w.message).split(".")[0])
     if problem.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or variable.value is None:
-        raise InfeasibleProblemError(f"{what} not solved: status {problem.status!r}")
+        raise InfeasibleProblemError(f"{what} not solved: status {problem.status!r} ({hint})")
     value = np.asarray(variable.value, dtype=float)
     return 0.5 * (value + value.T)
 

@@ -258,3 +258,28 @@ def test_constraints_as_the_other_controllers_take_them():
         mixed_constraint_rows(2, 1)
     with pytest.raises(TypeError, match="needs theta_set"):
         TubeMPCProblem(double_integrator(), F=F, G=G, Q=np.eye(2), R=np.eye(1))
+
+
+def test_lmi_solver_is_selectable_and_its_warnings_are_logged(caplog):
+    import logging
+    import warnings
+
+    import cvxpy as cp
+
+    from ampc.lmi import lmi_solver, set_lmi_solver
+
+    with pytest.raises(ValueError, match="lmi_solver must be one of the installed"):
+        set_lmi_solver("NOPE")
+    with pytest.raises(ValueError, match="lmi_solver must be one of the installed"):
+        TubeMPCProblem(double_integrator(), contraction=0.9, lmi_solver="NOPE", **kwargs())
+    assert lmi_solver() == "CLARABEL"
+    with warnings.catch_warnings(), caplog.at_level(logging.INFO, logger="ampc.lmi"):
+        warnings.simplefilter("error")  # no raw UserWarning escapes the LMIs
+        pb = TubeMPCProblem(double_integrator(), contraction=0.9, **kwargs())
+    assert all(r.name == "ampc.lmi" and "\n" not in r.getMessage() for r in caplog.records)
+    if "SCS" in cp.installed_solvers():
+        pb_scs = TubeMPCProblem(double_integrator(), contraction=0.9, lmi_solver="SCS",
+                                **kwargs())
+        assert lmi_solver() == "CLARABEL"  # restored after the design
+        assert pb_scs.design["W0"].shape == pb.design["W0"].shape
+        assert ElasticTubeMPC(pb_scs).is_feasible(np.zeros(2))

@@ -202,8 +202,10 @@ class TubeMPC(Controller):
         #: the last applied solution vector of problem P (for the Theorem 3.1 candidate)
         self._z_prev: np.ndarray | None = None
         self.set_history: list[Polytope] = [self.data["set"]]
-        #: LMI solves of Lemma 3.2 since the last reset, and the width of the set then
+        #: LMI solves of Lemma 3.2 since the last reset (and how many failed, W_k kept)
         self.n_terminal_solves = 0
+        self.n_terminal_failures = 0
+        self._terminal_failed = False
         self._terminal_size = _width(self.data["vertices"])
         self._set_size = self._terminal_size
 
@@ -259,7 +261,11 @@ class TubeMPC(Controller):
                 try:
                     self.data["W"] = cost_matrix(self.problem, V, self.data["W"])
                 except Exception as exc:  # keep W_k: (3.22) still holds on the smaller set
-                    log.warning("%s: W_{k+1} LMI failed (%s); keeping W_k", self.name, exc)
+                    self.n_terminal_failures += 1
+                    self._terminal_failed = True
+                    log.warning("%s: W_{k+1} LMI failed at k=%d (%s); keeping W_k, which "
+                                "satisfies (3.22) on the smaller set (the guarantees hold)",
+                                self.name, k, str(exc).splitlines()[0])
         self.data["theta_hat"] = project_onto(np.asarray(estimate.theta_hat, dtype=float),
                                               self.data["set"])
         return changed
@@ -271,6 +277,7 @@ class TubeMPC(Controller):
         """Solve problem P at ``x`` and apply ``u = K x + v_{0|k}``."""
         t0 = time.perf_counter()
         x = np.asarray(x, dtype=float).ravel()
+        self._terminal_failed = False
         changed = self._take_estimate(estimate, k)
         if changed:
             self.set_history.append(self.data["set"])
@@ -280,7 +287,8 @@ class TubeMPC(Controller):
         K = self.problem.K
         extra: dict[str, Any] = {"n_vertices": int(self.data["vertices"].shape[0]),
                                  "primal_residual": float(sol.primal_residual),
-                                 "theta_hat": self.data["theta_hat"].copy()}
+                                 "theta_hat": self.data["theta_hat"].copy(),
+                                 "terminal_lmi_failed": self._terminal_failed}
         if sol.status in _USABLE:
             parts = self.qp.split(sol.z)
             v = parts["v"]

@@ -42,6 +42,7 @@ from ampc.lmi import (
     common_lyapunov_matrix,
     robust_cost_matrix,
     robust_state_feedback,
+    using_lmi_solver,
 )
 from ampc.sets import Ellipsoid, Polytope
 from ampc.sets.ellipsoid import default_directions
@@ -529,12 +530,13 @@ def cost_matrix(problem: TubeMPCProblem, vertices: np.ndarray,
     """
     s = problem.system
     Psi = [augmented_dynamics(s.A(t), s.B(t), problem.K, problem.N) for t in vertices]
-    try:
-        return robust_cost_matrix(Psi, problem.Qbar, W_prev).W
-    except InfeasibleProblemError:
-        # an inaccurate SDP solution that misses (3.22) by ~1e-6: ask for a margin that
-        # absorbs the solver's tolerance (the returned W is checked again)
-        return robust_cost_matrix(Psi, problem.Qbar, W_prev, margin=1e-4).W
+    with using_lmi_solver(getattr(problem, "lmi_solver", None)):
+        try:
+            return robust_cost_matrix(Psi, problem.Qbar, W_prev).W
+        except InfeasibleProblemError:
+            # an inaccurate SDP solution that misses (3.22) by ~1e-6: ask for a margin that
+            # absorbs the solver's tolerance (the returned W is checked again)
+            return robust_cost_matrix(Psi, problem.Qbar, W_prev, margin=1e-4).W
 
 
 class _Design(dict):
@@ -782,6 +784,10 @@ class TubeMPCProblem:
         Prestabilising gain of (3.3); ``None``: designed by the LMI of
         :func:`ampc.lmi.robust_state_feedback` on the vertices of ``Pol(Theta_0)``. A given
         ``K`` must make ``phi(theta)`` quadratically stable on ``Pol(Theta_0)``.
+    lmi_solver
+        SDP solver of the LMIs (``K``, ``W_0`` and the online ``W_{k+1}`` of Lemma 3.2):
+        one of :data:`ampc.lmi.LMI_SOLVERS` that is installed; ``None``: the current
+        choice of :func:`ampc.lmi.set_lmi_solver` (Clarabel by default).
     disturbance_set
         Optional polytope ``W`` of ``x+ = A(theta) x + B(theta) u + w`` (an extension: its
         support ``h_W(V_i)`` is added to the tube recursion (3.15b)).
@@ -851,6 +857,7 @@ class TubeMPCProblem:
     state_constraints: Any = None
     input_constraints: Any = None
     mixed: Any = None
+    lmi_solver: str | None = None
     design: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -889,13 +896,15 @@ class TubeMPCProblem:
             raise ValueError("theta_set must be bounded")
         verts = np.asarray(T0.vertices)
         A_v, B_v = s.vertex_matrices(verts)
-        if self.K is None:
-            K = robust_state_feedback(list(zip(A_v, B_v, strict=True)), Q, R).K
-        else:
-            K = as_matrix("K", np.asarray(self.K, dtype=float).reshape(m, n)
-                          if np.size(self.K) == m * n else self.K, (m, n))
-        phis = [A + B @ K for A, B in zip(A_v, B_v, strict=True)]
-        if not _quadratically_stable(phis):
+        with using_lmi_solver(self.lmi_solver):  # (validates the name)
+            if self.K is None:
+                K = robust_state_feedback(list(zip(A_v, B_v, strict=True)), Q, R).K
+            else:
+                K = as_matrix("K", np.asarray(self.K, dtype=float).reshape(m, n)
+                              if np.size(self.K) == m * n else self.K, (m, n))
+            phis = [A + B @ K for A, B in zip(A_v, B_v, strict=True)]
+            stable = _quadratically_stable(phis)
+        if not stable:
             raise ValueError(
                 "K does not make A(theta) + B(theta) K quadratically stable on Pol(Theta_0) "
                 "(required below eq. (3.3))")
