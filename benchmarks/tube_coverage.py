@@ -65,7 +65,7 @@ QUICK_EPSILONS = (0.05, 0.2, 0.4)
 WBAR = 0.1
 X_MAX, U_MAX = 5.0, 1.0
 N = 10
-STEPS = 20
+STEPS = 15
 
 
 class _Count(logging.Handler):
@@ -194,7 +194,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     eps_list = QUICK_EPSILONS if args.quick else EPSILONS
     seeds = (0,) if args.quick else (0, 1)
-    per_axis = {2: 9, 3: 5} if args.quick else {2: 11, 3: 5}
+    per_axis = {2: 7, 3: 4} if args.quick else {2: 11, 3: 4}
     steps = 10 if args.quick else STEPS
     lmi_log = _Count("LMI failed")
     logging.getLogger("ampc").addHandler(lmi_log)

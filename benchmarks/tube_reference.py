@@ -37,7 +37,7 @@ import numpy as np
 from ampc.invariance import contractive_polytope, invariant_recursion, tube_shape_matrix
 from ampc.sets import Polytope
 
-REFERENCE_CONTRACTIONS = (0.95, 0.9, 0.8, 0.7, 0.6, 0.5)
+REFERENCE_CONTRACTIONS = (0.95, 0.9, 0.8, 0.7, 0.6)
 
 
 @dataclass

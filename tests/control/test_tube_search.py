@@ -143,6 +143,10 @@ def test_double_integrator_from_a_configuration(tmp_path):
     with pytest.raises(ConfigError, match=r"controllers\[0\]\.contraction: 0\.\d") as err:
         run_config(validate_config(bad), tmp_path / "bad", quick=True)
     assert "uncertainty.disturbance scaled by at most" in str(err.value)
+    bad = {**doc, "controllers": [{"type": "homothetic_tube", "label": "RMPC2",
+                                   "contraction": 0.9}]}
+    with pytest.raises(ConfigError, match=r"controllers\[0\]\.contraction: 0\.\d"):
+        run_config(validate_config(bad), tmp_path / "bad2", quick=True)
 
 
 def test_disturbance_margin_is_the_largest_admitted_scale():

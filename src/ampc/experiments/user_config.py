@@ -267,7 +267,10 @@ def _run_linear(doc: Mapping[str, Any], label_suffix: str, spec: RunSpec, steps:
             if kind == "elastic_tube":
                 ctrl = ElasticTubeMPC(pb, name=label, **solver)
             elif kind == "homothetic_tube":
-                ctrl = HomotheticTubeMPC(pb, name=label, **solver)
+                try:
+                    ctrl = HomotheticTubeMPC(pb, name=label, **solver)
+                except TubeDesignError as exc:
+                    raise ConfigError(_tube_design_message(exc, index)) from exc
             else:
                 ctrl = AdaptiveElasticTubeMPC(pb, simplified=bool(c.get("simplified", False)),
                                               name=label, **solver)
