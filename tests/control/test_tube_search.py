@@ -287,3 +287,46 @@ def test_lmi_solver_is_selectable_and_its_warnings_are_logged(caplog):
         assert lmi_solver() == "CLARABEL"  # restored after the design
         assert pb_scs.design["W0"].shape == pb.design["W0"].shape
         assert ElasticTubeMPC(pb_scs).is_feasible(np.zeros(2))
+
+
+def _coverage_system(n_x: int, eps: float, seed: int) -> LinearParametricSystem:
+    """The random family of benchmarks/tube_coverage.py (same draw)."""
+    rng = np.random.default_rng(1000 * n_x + seed)
+    A0 = rng.normal(size=(n_x, n_x))
+    A0 *= rng.uniform(0.7, 1.1) / np.max(np.abs(np.linalg.eigvals(A0)))
+    B0 = rng.normal(size=(n_x, 1))
+    As = tuple(eps * rng.normal(size=(n_x, n_x)) / np.sqrt(n_x) for _ in range(2))
+    Bs = tuple(eps * rng.normal(size=(n_x, 1)) for _ in range(2))
+    return LinearParametricSystem(A0, As, B0, Bs)
+
+
+def test_closed_loops_on_a_coverage_benchmark_system():
+    """A system of the coverage benchmark (eps = 0.1, searched design, |w| <= 0.1): with
+    PolytopicSetMembership, theta* drawn and w on the vertices of W, every controller
+    from the farthest axis point of its k = 0 region: zero violations, no failed solve,
+    theta* in every set, sets nested (reduced run; the benchmark runs the full set)."""
+    system = _coverage_system(2, 0.1, 1)
+    Theta0 = Polytope.box(-np.ones(2), np.ones(2))
+    W = Polytope.box(-0.1 * np.ones(2), 0.1 * np.ones(2))
+    pb = TubeMPCProblem(system, F=F, G=G, theta_set=Theta0, Q=np.eye(2), R=np.eye(1), N=10,
+                        disturbance_set=W)
+    rng = np.random.default_rng(7)
+    theta = rng.uniform(-1, 1, size=2)
+    for ctrl in (ElasticTubeMPC(pb), HomotheticTubeMPC(pb), AdaptiveElasticTubeMPC(pb)):
+        D = np.vstack([np.eye(2), -np.eye(2)])
+        t = ctrl.qp.ray_lengths(D, 10.0)
+        x0 = 0.95 * t[np.argmax(t)] * D[np.argmax(t)]
+        assert ctrl.is_feasible(x0), ctrl.name
+        est = (None if isinstance(ctrl, ElasticTubeMPC) else
+               PolytopicSetMembership(system, pb.Theta0, W, directions=pb.Theta0.A))
+        plant = LinearParametricPlant(system, theta_true=theta,
+                                      disturbance=0.1 * rng.choice([-1.0, 1.0], size=(10, 2)))
+        res = simulate(plant, ctrl, x0, 10, estimator=est,
+                       constraints=ConstraintSpec(mixed=(F, G)), seed=0)
+        audit = res.audit.as_dict()
+        assert audit["constraint_violations"] == 0, ctrl.name
+        assert audit["solver_failures"] == 0, ctrl.name
+        for S in ctrl.set_history:
+            assert S.contains(theta, tol=1e-9)
+        for a, b in zip(ctrl.set_history[:-1], ctrl.set_history[1:], strict=True):
+            assert b.is_subset(a, tol=1e-7)

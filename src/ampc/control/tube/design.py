@@ -12,7 +12,11 @@
   parameter set are convex combinations of those of a larger one;
 * the RPI set ``Z_k``, ``D_k`` with ``D_k V = V_k``, and ``M_k``, ``gamma_k`` of
   Proposition 3.2 / (3.17)-(3.18) (:func:`proposition_3_2`);
-* the cost matrix ``W_{k+1}`` of Lemma 3.2 with (3.23) (:func:`cost_matrix`).
+* the cost matrix ``W_{k+1}`` of Lemma 3.2 with (3.23) (:func:`cost_matrix`);
+* the terminal tube: the largest disturbance scale its RPI set of tube sizes admits
+  (:func:`disturbance_margin`, :func:`homothetic_disturbance_margin`);
+* the design search over the contraction rate (:data:`CONTRACTION_GRID`,
+  :data:`SEARCH_CRITERION`) and :class:`TubeDesignError`, which names a way out.
 
 See ``docs/reproduction.md`` (Chapter 3) for the choices and why the QP's terminal
 condition is written as it is.
