@@ -330,3 +330,26 @@ def test_closed_loops_on_a_coverage_benchmark_system():
             assert S.contains(theta, tol=1e-9)
         for a, b in zip(ctrl.set_history[:-1], ctrl.set_history[1:], strict=True):
             assert b.is_subset(a, tol=1e-7)
+
+
+def test_no_stabilising_gain_names_the_parameter_set_scale_that_has_one():
+    system = _coverage_system(2, 0.2, 0)  # not quadratically stabilisable on the unit box
+    Theta0 = Polytope.box(-np.ones(2), np.ones(2))
+    kw = dict(F=F, G=G, Q=np.eye(2), R=np.eye(1), N=5, contraction=0.9)
+    with pytest.raises(TubeDesignError, match="no quadratically stabilising gain") as err:
+        TubeMPCProblem(system, theta_set=Theta0, **kw)
+    s = err.value.suggestions["theta_set_scale"]
+    assert 0 < s < 1 and f"{s:.3g}"[:4] in str(err.value)
+    edge = Polytope.box(-s * np.ones(2), s * np.ones(2))
+    with pytest.raises(TubeDesignError, match="no 0.9-contractive tube shape") as err:
+        TubeMPCProblem(system, theta_set=edge, **kw)  # a K exists, lambda = 0.9 is too fast
+    if "contraction" in err.value.suggestions:
+        TubeMPCProblem(system, theta_set=edge,
+                       **{**kw, "contraction": err.value.suggestions["contraction"]})
+    else:
+        assert "gives a design either" in str(err.value)
+    half = Polytope.box(-0.5 * s * np.ones(2), 0.5 * s * np.ones(2))
+    pb = TubeMPCProblem(system, theta_set=half, **{**kw, "contraction": None})
+    with pytest.raises(TubeDesignError, match="give K=None") as err:
+        TubeMPCProblem(system, theta_set=Theta0, K=pb.K, **kw)
+    assert 0 < err.value.suggestions["theta_set_scale"] < 1

@@ -183,6 +183,9 @@ def _tube_design_message(exc: Any, index: int) -> str:
     if sugg.get("disturbance_scale"):
         fixes.append(f"uncertainty.disturbance scaled by at most "
                      f"{sugg['disturbance_scale']:.3g}")
+    if sugg.get("theta_set_scale"):
+        fixes.append(f"uncertainty.parameter_set scaled about its centre by at most "
+                     f"{sugg['theta_set_scale']:.3g}")
     way = "; ".join(fixes) if fixes else "another system, constraints or parameter_set"
     return f"controllers[{index}]: no tube design ({exc}). In this file: {way}"
 

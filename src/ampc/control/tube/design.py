@@ -560,6 +560,40 @@ class _Design(dict):
         raise KeyError(key)
 
 
+def _largest_stabilised_scale(system: Any, verts: np.ndarray, centre: np.ndarray,
+                              Q: np.ndarray, R: np.ndarray, K: np.ndarray | None,
+                              steps: int = 7) -> float:
+    """Largest ``s`` (bisection, ``steps`` LMIs) for which the parameter set scaled by
+    ``s`` about ``centre`` has a quadratically stabilising gain (``K is None``: the LMI of
+    :func:`ampc.lmi.robust_state_feedback`) or is quadratically stabilised by ``K``."""
+
+    def ok(scale: float) -> bool:
+        A_v, B_v = system.vertex_matrices(centre + scale * (verts - centre))
+        if K is None:
+            try:
+                robust_state_feedback(list(zip(A_v, B_v, strict=True)), Q, R)
+            except InfeasibleProblemError:
+                return False
+            return True
+        return _quadratically_stable([A + B @ K for A, B in zip(A_v, B_v, strict=True)])
+
+    lo, hi = 0.0, 1.0
+    if not ok(1e-6):
+        return 0.0
+    for _ in range(steps):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if ok(mid) else (lo, mid)
+    return lo
+
+
+def _scale_advice(scale: float) -> str:
+    if scale <= 0.0:
+        return ("not even a small parameter set around its centre is stabilised: the "
+                "nominal system needs a stabilising input (check A0, B0)")
+    return (f"a theta_set scaled about its centre by at most {_round_down(scale):.3g} "
+            "has one")
+
+
 def _quadratically_stable(mats: list[np.ndarray]) -> bool:
     try:
         common_lyapunov_matrix(mats)
@@ -705,6 +739,32 @@ class _DesignContext:
                     suggestions={"tube_shape": "a user V"})
             raise self.disturbance_error(fallback, None, searched=True)
         return best, tuple(tried)
+
+    def shape_error(self, lam: float, exc: Exception) -> TubeDesignError:
+        """The error of a rate without a lambda-contractive tube shape, naming a rate of
+        :data:`CONTRACTION_GRID` with a design that admits the disturbance, if any."""
+        works = []
+        for lam2 in CONTRACTION_GRID:
+            try:
+                c2 = self.design(lam2, None)
+            except (ValueError, InfeasibleProblemError, ConvergenceError):
+                continue
+            if c2["margin"] >= 1.0:
+                works.append(c2)
+        if works:
+            pick = max(works, key=lambda c: c["margin"])
+            fix = (f"contraction={pick['contraction']:g} works (or omit contraction to let "
+                   "the design choose)")
+            sugg: dict[str, Any] = {"contraction": pick["contraction"]}
+        else:
+            fix = (f"no rate of {CONTRACTION_GRID} gives a design either: a smaller "
+                   "theta_set or another K")
+            sugg = {}
+        return TubeDesignError(
+            f"no {lam:g}-contractive tube shape for phi(theta^j) = A(theta^j) + B(theta^j) K "
+            f"({str(exc).splitlines()[0]}); {fix}",
+            quantity="contraction rate reachable by phi(theta)", shortfall=lam,
+            suggestions=sugg)
 
     def disturbance_error(self, cand: dict[str, Any], V_user: Any,
                           searched: bool = False) -> TubeDesignError:
@@ -900,18 +960,31 @@ class TubeMPCProblem:
             raise ValueError("theta_set must be bounded")
         verts = np.asarray(T0.vertices)
         A_v, B_v = s.vertex_matrices(verts)
+        centre = T0.chebyshev_center()[0]
         with using_lmi_solver(self.lmi_solver):  # (validates the name)
             if self.K is None:
-                K = robust_state_feedback(list(zip(A_v, B_v, strict=True)), Q, R).K
+                try:
+                    K = robust_state_feedback(list(zip(A_v, B_v, strict=True)), Q, R).K
+                except InfeasibleProblemError as exc:
+                    scale = _largest_stabilised_scale(s, verts, centre, Q, R, None)
+                    raise TubeDesignError(
+                        "no quadratically stabilising gain K on Pol(Theta_0) (the robust "
+                        f"LMI of (3.3) failed: {str(exc).splitlines()[0]}); "
+                        + _scale_advice(scale), quantity="parameter set scale with a gain K",
+                        shortfall=scale, suggestions={"theta_set_scale": scale}) from exc
             else:
                 K = as_matrix("K", np.asarray(self.K, dtype=float).reshape(m, n)
                               if np.size(self.K) == m * n else self.K, (m, n))
             phis = [A + B @ K for A, B in zip(A_v, B_v, strict=True)]
             stable = _quadratically_stable(phis)
+            if not stable:
+                scale = _largest_stabilised_scale(s, verts, centre, Q, R, K)
         if not stable:
-            raise ValueError(
+            raise TubeDesignError(
                 "K does not make A(theta) + B(theta) K quadratically stable on Pol(Theta_0) "
-                "(required below eq. (3.3))")
+                "(required below eq. (3.3)); give K=None (designed by the LMI), or "
+                + _scale_advice(scale), quantity="parameter set scale with this K",
+                shortfall=scale, suggestions={"K": None, "theta_set_scale": scale})
         object.__setattr__(self, "K", K)
         W = self.disturbance_set
         if W is not None:
@@ -935,7 +1008,12 @@ class TubeMPCProblem:
                              M=int(self.terminal_steps or 0), theta_hat0=theta_hat0)
         V_user = self.tube_shape
         if lam is not None:
-            cand = ctx.design(lam, V_user)
+            try:
+                cand = ctx.design(lam, V_user)
+            except TubeDesignError:
+                raise
+            except (ValueError, ConvergenceError) as exc:
+                raise ctx.shape_error(lam, exc) from exc
             if cand["margin"] < 1.0:
                 raise ctx.disturbance_error(cand, V_user)
             search: tuple[dict[str, Any], ...] = ()
