@@ -59,7 +59,7 @@ def test_search_records_the_choice_and_the_criterion():
     assert chosen["disturbance_margin"] >= 1.0 and chosen["region"] > 0
     scored = [r for r in rows.values() if r["region"] is not None]
     assert all(r["disturbance_margin"] >= 1.0 for r in scored)
-    # the criterion: the largest region, ties within 1 % to fewer facets
+    # the criterion: no scored rate has a region more than 1 % larger than the chosen one
     assert chosen["region"] >= max(r["region"] for r in scored) / 1.01
     assert d["disturbance_margin"] == chosen["disturbance_margin"]
     # the recorded region is the one the controller has (same QP, same rays)

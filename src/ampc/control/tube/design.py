@@ -611,8 +611,9 @@ SEARCH_CRITERION = (
     "with elastic tubes (RMPC1's QP; 16 rays in 2-D, 2 n_x + 16 otherwise) among the "
     "contraction rates of CONTRACTION_GRID whose terminal tube admits the disturbance "
     "(disturbance_margin >= 1), preferring those where the homothetic tubes' terminal "
-    "tube admits it too (homothetic_margin >= 1); ties (within 1 %) go to fewer tube "
-    "facets")
+    "tube admits it too (homothetic_margin >= 1); the rates are tried from the largest, "
+    "and a later one replaces the best so far only with a region more than 1 % larger, or "
+    "within 1 % and with fewer tube facets")
 
 
 def _hull_volume(points: np.ndarray) -> float:
