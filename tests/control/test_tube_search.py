@@ -59,8 +59,16 @@ def test_search_records_the_choice_and_the_criterion():
     assert chosen["disturbance_margin"] >= 1.0 and chosen["region"] > 0
     scored = [r for r in rows.values() if r["region"] is not None]
     assert all(r["disturbance_margin"] >= 1.0 for r in scored)
-    # the criterion: no scored rate has a region more than 1 % larger than the chosen one
-    assert chosen["region"] >= max(r["region"] for r in scored) / 1.01
+    # the criterion, replayed on the recorded rows
+    best = None
+    for r in d["search"]:
+        if r["region"] is None:
+            continue
+        key = (int(r["homothetic_margin"] >= 1.0), r["region"], r["n_v"])
+        if best is None or key[0] > best[0] or (key[0] == best[0] and (
+                key[1] > 1.01 * best[1] or (key[1] >= best[1] / 1.01 and key[2] < best[2]))):
+            best, pick = key, r["contraction"]
+    assert pick == d["contraction"]
     assert d["disturbance_margin"] == chosen["disturbance_margin"]
     # the recorded region is the one the controller has (same QP, same rays)
     region = ElasticTubeMPC(pb).feasible_region(n_rays=16).volume()
