@@ -76,6 +76,7 @@ import numpy as np
 from ampc.experiments.config import (
     DEFAULT_HORIZON,
     NONLINEAR_KINDS,
+    ConfigError,
     UserConfig,
     build_set,
     expression_model,
@@ -202,6 +203,23 @@ def _weights(doc: Mapping[str, Any], n: int, m: int) -> tuple[np.ndarray, np.nda
             _mat(cost["R"]) if "R" in cost else np.eye(m))
 
 
+def _tube_design_message(exc: Any, index: int) -> str:
+    """A :class:`~ampc.control.tube.design.TubeDesignError` in the configuration's terms:
+    the keys to change and values that work."""
+    fixes = []
+    sugg = exc.suggestions
+    if "contraction" in sugg:
+        fixes.append(f"controllers[{index}].contraction: {sugg['contraction']:g}")
+    if sugg.get("disturbance_scale"):
+        fixes.append(f"uncertainty.disturbance scaled by at most "
+                     f"{sugg['disturbance_scale']:.3g}")
+    if sugg.get("theta_set_scale"):
+        fixes.append(f"uncertainty.parameter_set scaled about its centre by at most "
+                     f"{sugg['theta_set_scale']:.3g}")
+    way = "; ".join(fixes) if fixes else "another system, constraints or parameter_set"
+    return f"controllers[{index}]: no tube design ({exc}). In this file: {way}"
+
+
 def _run_linear(doc: Mapping[str, Any], label_suffix: str, spec: RunSpec, steps: int,
                 theta_true: np.ndarray, on_controller: OnController = None
                 ) -> ExperimentOutput:
@@ -213,8 +231,8 @@ def _run_linear(doc: Mapping[str, Any], label_suffix: str, spec: RunSpec, steps:
         TrackingTubeMPC,
         TubeMPCProblem,
     )
+    from ampc.control.tube import TubeDesignError
     from ampc.estimation import FilteredRLSEstimator, PolytopicSetMembership
-    from ampc.experiments.config import ConfigError
     from ampc.models import LinearParametricPlant, LinearParametricSystem
     from ampc.sets import Ellipsoid, Polytope
     from ampc.sim import ConstraintSpec, Premises, simulate
@@ -245,20 +263,23 @@ def _run_linear(doc: Mapping[str, Any], label_suffix: str, spec: RunSpec, steps:
     dt = float(s.get("dt", 1.0))
     problems: dict[str, Any] = {}
 
-    def problem(c: Mapping[str, Any]) -> Any:
+    def problem(c: Mapping[str, Any], index: int) -> Any:
         # only the settings given: the library's defaults are the schema's
-        given = {k: c[k] for k in ("contraction", "terminal_steps") if k in c}
+        given = {k: c[k] for k in ("contraction", "terminal_steps", "terminal_set") if k in c}
         key = json.dumps(given, sort_keys=True)
         if key not in problems:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", UserWarning)  # CVXPY "inaccurate": checked
-                problems[key] = TubeMPCProblem(
-                    system, F=F, G=G, theta_set=Theta0, Q=Q, R=R, N=N,
-                    disturbance_set=W_poly, **given)
+                try:
+                    problems[key] = TubeMPCProblem(
+                        system, F=F, G=G, theta_set=Theta0, Q=Q, R=R, N=N,
+                        disturbance_set=W_poly, **given)
+                except TubeDesignError as exc:
+                    raise ConfigError(_tube_design_message(exc, index)) from exc
         return problems[key]
 
     results, metrics, audit = {}, {}, {}
-    for c in doc["controllers"]:
+    for index, c in enumerate(doc["controllers"]):
         label, kind = c["label"] + label_suffix, c["type"]
         estimator: PolytopicSetMembership | FilteredRLSEstimator | None = None
         solver = {"solver": c["solver"]} if "solver" in c else {}
@@ -291,7 +312,7 @@ def _run_linear(doc: Mapping[str, Any], label_suffix: str, spec: RunSpec, steps:
                     raise
                 raise ConfigError(f"controller {c['label']!r}: {exc}") from None
         else:
-            pb = problem(c)
+            pb = problem(c, index)
             cls, extra = {"elastic_tube": (ElasticTubeMPC, {}),
                           "homothetic_tube": (HomotheticTubeMPC, {}),
                           "adaptive_elastic_tube": (
@@ -301,10 +322,15 @@ def _run_linear(doc: Mapping[str, Any], label_suffix: str, spec: RunSpec, steps:
                 try:
                     ctrl = TrackingTubeMPC(cls, pb, c["setpoint"], c.get("tracked"),
                                            name=label, **solver, **extra)
+                except TubeDesignError as exc:
+                    raise ConfigError(_tube_design_message(exc, index)) from exc
                 except ValueError as exc:
                     raise ConfigError(f"controller {c['label']!r}: {exc}") from None
             else:
-                ctrl = cls(pb, name=label, **solver, **extra)
+                try:
+                    ctrl = cls(pb, name=label, **solver, **extra)
+                except TubeDesignError as exc:
+                    raise ConfigError(_tube_design_message(exc, index)) from exc
             if kind != "elastic_tube":
                 est = c.get("estimator", {"type": "polytopic"})
                 W_est = W_poly if W_poly is not None else Polytope.box(

@@ -14,7 +14,7 @@ from ampc.control.tube.controllers import (
     HomotheticTubeMPC,
     TubeMPC,
 )
-from ampc.control.tube.design import TubeMPCProblem
+from ampc.control.tube.design import TubeDesignError, TubeMPCProblem
 from ampc.control.tube.tracking import TrackingTubeMPC, robust_steady_state, shifted_problem
 
 __all__ = [
@@ -22,6 +22,7 @@ __all__ = [
     "ElasticTubeMPC",
     "HomotheticTubeMPC",
     "TrackingTubeMPC",
+    "TubeDesignError",
     "TubeMPC",
     "TubeMPCProblem",
     "robust_steady_state",

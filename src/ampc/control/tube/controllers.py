@@ -35,8 +35,14 @@ import scipy.spatial
 from ampc._validation import as_scalar
 from ampc.control.base import ControlAction, Controller, SolveInfo, SolveStatus
 from ampc.control.ocp import DEFAULT_QP_SOLVER, QP_SOLVERS
-from ampc.control.tube.design import TubeMPCProblem, cost_matrix, parameter_polytope
-from ampc.control.tube.qp import TubeQP
+from ampc.control.tube.design import (
+    CONTRACTION_GRID,
+    TubeDesignError,
+    TubeMPCProblem,
+    cost_matrix,
+    parameter_polytope,
+)
+from ampc.control.tube.qp import TubeQP, ray_directions
 from ampc.errors import InfeasibleProblemError
 from ampc.estimation.base import ParameterEstimate
 from ampc.sets import Ellipsoid, Polytope
@@ -196,8 +202,10 @@ class TubeMPC(Controller):
         #: the last applied solution vector of problem P (for the Theorem 3.1 candidate)
         self._z_prev: np.ndarray | None = None
         self.set_history: list[Polytope] = [self.data["set"]]
-        #: LMI solves of Lemma 3.2 since the last reset, and the width of the set then
+        #: LMI solves of Lemma 3.2 since the last reset (and how many failed, W_k kept)
         self.n_terminal_solves = 0
+        self.n_terminal_failures = 0
+        self._terminal_failed = False
         self._terminal_size = _width(self.data["vertices"])
         self._set_size = self._terminal_size
 
@@ -253,7 +261,11 @@ class TubeMPC(Controller):
                 try:
                     self.data["W"] = cost_matrix(self.problem, V, self.data["W"])
                 except Exception as exc:  # keep W_k: (3.22) still holds on the smaller set
-                    log.warning("%s: W_{k+1} LMI failed (%s); keeping W_k", self.name, exc)
+                    self.n_terminal_failures += 1
+                    self._terminal_failed = True
+                    log.warning("%s: W_{k+1} LMI failed at k=%d (%s); keeping W_k, which "
+                                "satisfies (3.22) on the smaller set (the guarantees hold)",
+                                self.name, k, str(exc).splitlines()[0])
         self.data["theta_hat"] = project_onto(np.asarray(estimate.theta_hat, dtype=float),
                                               self.data["set"])
         return changed
@@ -265,6 +277,7 @@ class TubeMPC(Controller):
         """Solve problem P at ``x`` and apply ``u = K x + v_{0|k}``."""
         t0 = time.perf_counter()
         x = np.asarray(x, dtype=float).ravel()
+        self._terminal_failed = False
         changed = self._take_estimate(estimate, k)
         if changed:
             self.set_history.append(self.data["set"])
@@ -274,7 +287,8 @@ class TubeMPC(Controller):
         K = self.problem.K
         extra: dict[str, Any] = {"n_vertices": int(self.data["vertices"].shape[0]),
                                  "primal_residual": float(sol.primal_residual),
-                                 "theta_hat": self.data["theta_hat"].copy()}
+                                 "theta_hat": self.data["theta_hat"].copy(),
+                                 "terminal_lmi_failed": self._terminal_failed}
         if sol.status in _USABLE:
             parts = self.qp.split(sol.z)
             v = parts["v"]
@@ -333,37 +347,10 @@ class TubeMPC(Controller):
         """
         if data not in ("initial", "current"):
             raise ValueError(f"data must be 'initial' or 'current', got {data!r}")
-        qp = self._probe_qp(data).qp
-        n = self.n_x
-        if n == 2:
-            ang = 2 * np.pi * np.arange(n_rays) / n_rays
-            D = np.column_stack([np.cos(ang), np.sin(ang)])
-        else:
-            D = np.random.default_rng(0).standard_normal((n_rays, n))
-            D = np.vstack([np.eye(n), -np.eye(n), D])
-            D /= np.linalg.norm(D, axis=1, keepdims=True)
-        A = qp.A.tocsc()
-        l, u = qp.l.copy(), qp.u.copy()
-        x0_rows = qp._params["x0"].index
-        l[x0_rows], u[x0_rows] = 0.0, 0.0
-        pts = []
-        import scipy.sparse as sp
-
-        fin_u, fin_l = np.isfinite(u), np.isfinite(l)
-        for dvec in D:
-            col = np.zeros(A.shape[0])
-            col[x0_rows] = -dvec
-            Aa = sp.hstack([sp.csc_matrix(col[:, None]), A]).tocsr()
-            A_ub = sp.vstack([Aa[fin_u], -Aa[fin_l]])
-            b_ub = np.concatenate([u[fin_u], -l[fin_l]])
-            c = np.zeros(Aa.shape[1])
-            c[0] = -1.0
-            bounds = [(0.0, radius_cap)] + [(None, None)] * A.shape[1]
-            res = scipy.optimize.linprog(c, A_ub=A_ub, b_ub=b_ub, bounds=bounds,
-                                         method="highs")
-            t = float(res.x[0]) if res.status == 0 else 0.0
-            pts.append(t * dvec)
-        return Polytope.from_vertices(np.array(pts))
+        qp = self._probe_qp(data)
+        D = ray_directions(self.n_x, n_rays)
+        t = qp.ray_lengths(D, radius_cap)
+        return Polytope.from_vertices(t[:, None] * D)
 
 
 class ElasticTubeMPC(TubeMPC):
@@ -375,6 +362,40 @@ class ElasticTubeMPC(TubeMPC):
                          solver=solver, name=name)
 
 
+def _check_homothetic_terminal(problem: TubeMPCProblem, name: str) -> None:
+    """Refuse a design whose terminal tube of the homothetic form ``sigma 1 + V z`` does
+    not admit the disturbance (problem P would be infeasible everywhere), naming the
+    rates of the design search where it does and the disturbance scale that works."""
+    d = problem.design
+    margin = float(d.get("homothetic_margin", float("inf")))
+    if margin >= 1.0:
+        return
+    rows = d.get("search", ())
+    if not rows and problem.tube_shape is None and d.get("design_context") is not None:
+        rows = []
+        for lam in CONTRACTION_GRID:
+            try:
+                c = d["design_context"].design(lam, None)
+            except (ValueError, InfeasibleProblemError):
+                continue
+            rows.append({"contraction": lam, "disturbance_margin": c["margin"],
+                         "homothetic_margin": c["margin_homothetic"]})
+    ok = [r["contraction"] for r in rows
+          if (r.get("homothetic_margin") or 0.0) >= 1.0
+          and (r.get("disturbance_margin") or 0.0) >= 1.0]
+    sugg: dict[str, Any] = {"disturbance_scale": float(np.floor(margin * 1e3) / 1e3)}
+    ways = [f"a disturbance_set at most {sugg['disturbance_scale']:.3g} times as large"]
+    if ok:
+        sugg["contraction"] = ok[0]
+        ways.insert(0, f"contraction={ok[0]:g} in the TubeMPCProblem")
+    raise TubeDesignError(
+        f"{name}: no homothetic terminal tube sigma 1 + V z admits the disturbance at "
+        f"contraction={d['contraction']:g} (the largest admitted scale is {margin:.3g}); "
+        "ways out: " + "; or ".join(ways),
+        quantity="disturbance scale admitted by the homothetic terminal tube",
+        shortfall=margin, suggestions=sugg)
+
+
 class HomotheticTubeMPC(TubeMPC):
     """RMPC2: homothetic tubes with the estimator's point estimate and set (Lorenzen 2019)."""
 
@@ -383,6 +404,8 @@ class HomotheticTubeMPC(TubeMPC):
     def __init__(self, problem: TubeMPCProblem, *, solver: str = DEFAULT_QP_SOLVER,
                  extra_slots: int = 4, set_update: str = "every_step",
                  shrink_threshold: float = 0.1, name: str = "RMPC2") -> None:
+        if isinstance(problem, TubeMPCProblem):
+            _check_homothetic_terminal(problem, name)
         super().__init__(problem, uses_estimate=True, adaptive_cost=False, homothetic=True,
                          extra_slots=extra_slots, solver=solver, set_update=set_update,
                          shrink_threshold=shrink_threshold, name=name)
