@@ -393,8 +393,10 @@ def tube_example(disturbance: float):
     ex = ch3_linear_example()
     F, G = ex.mixed_constraints
     W = Polytope.box(-disturbance * np.ones(2), disturbance * np.ones(2))
+    # the homothetic-level terminal tube: the generated QP solver refuses the RPI one
     pb = TubeMPCProblem(ex.system, F=F, G=G, theta_set=Ellipsoid.ball(np.zeros(2), 1.0),
-                        Q=ex.Q, R=ex.R, N=ex.N, K=ex.K, disturbance_set=W, terminal_steps=2)
+                        Q=ex.Q, R=ex.R, N=ex.N, K=ex.K, disturbance_set=W, terminal_steps=2,
+                        contraction=0.9, terminal_set="level")
     return ex, pb
 
 
@@ -472,6 +474,19 @@ def test_tube_mpc_closed_loop_matches_python(tube_exports, name):
         est.update(x, a.inputs, x_next)
         x = x_next
     assert c.lib.ampc_test_alloc_count() == before, "ampc_step allocated on the heap"
+
+
+def test_tube_mpc_with_the_rpi_terminal_tube_is_refused(tmp_path):
+    from ampc.control import HomotheticTubeMPC, TubeMPCProblem
+    from ampc.sets import Ellipsoid
+
+    ex = ch3_linear_example()
+    F, G = ex.mixed_constraints
+    pb = TubeMPCProblem(ex.system, F=F, G=G, theta_set=Ellipsoid.ball(np.zeros(2), 1.0),
+                        Q=ex.Q, R=ex.R, N=ex.N, K=ex.K, contraction=0.9, terminal_set="rpi")
+    with pytest.raises(ExportError, match="terminal_set='level'"):
+        export_controller(HomotheticTubeMPC(pb), tmp_path / "out")
+    assert not (tmp_path / "out").exists()
 
 
 @needs_cc

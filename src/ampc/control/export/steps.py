@@ -96,6 +96,14 @@ def tube_mpc_step(mpc: Any) -> QPStep:
             f"cannot export {mpc.name}: the online cost update W_(k+1) of Lemma 3.2 is an "
             "LMI (SDP) solve; export simplified=True (Remark 3.4) or terminal_update='never'")
     pb = mpc.problem
+    if pb.terminal_set == "rpi":
+        # OSQP's embedded ADMM (no polishing) does not reach the residual check on the
+        # larger QP of the RPI terminal tube: on the Sec. 3.5 example the first solve was
+        # still unconverged after 20000 iterations, so every step would fall back.
+        raise ExportError(
+            f"cannot export {mpc.name}: the RPI terminal tube (terminal_set='rpi') is not "
+            "supported by the generated QP solver; build the TubeMPCProblem with "
+            "terminal_set='level' for export")
     uses, lp_mult, n_slots, n_theta, nv = _tube_layout(mpc)
     qp = TubeQP(pb, n_slots, solver=mpc.solver, homothetic=mpc.homothetic)
     qp.set_cost(np.asarray(mpc.data["W"], dtype=float))
