@@ -155,10 +155,12 @@ def _reference_value(ctrl, x, M, beta, v, d, seed) -> float:
     return min(values)
 
 
-def test_protocol_median_gap_to_the_multistart_reference_is_below_1pct() -> None:
+@pytest.mark.parametrize("n_drawn", [5, pytest.param(11, marks=pytest.mark.slow)])
+def test_protocol_median_gap_to_the_multistart_reference_is_below_1pct(n_drawn: int) -> None:
     """On problems drawn from a closed loop, solved with the warm starts they had there,
-    the median gap of the protocol's optimal value to the best of 10 starts is below 1 %;
-    every problem got its starts (2 with a chain start, 3 without).
+    the median gap of the protocol's optimal value to the best of 10 starts is below 1 %
+    (5 drawn problems in the fast tier, 11 in the slow one); every problem got its starts
+    (2 with a chain start, 3 without).
 
     Not asserted: a bound on every problem. The problems are strongly multimodal: in
     this 12-step loop 1 of 16 problems ends 2.7 % above the reference, and on 100
@@ -199,8 +201,8 @@ def test_protocol_median_gap_to_the_multistart_reference_is_below_1pct() -> None
         assert n >= min(need, available)
     ref_ctrl = _repaired(H_max=5, adaptive=False)[-1]
     assert len(drawn) >= 15
-    # 11 of the loop's problems, drawn seeded (the reference costs 10 solves each)
-    pick = np.sort(np.random.default_rng(0).choice(len(drawn), size=11, replace=False))
+    # the loop's problems, drawn seeded (the reference costs 10 solves each)
+    pick = np.sort(np.random.default_rng(0).choice(len(drawn), size=n_drawn, replace=False))
     gaps = []
     for i in pick:
         x, M, beta, v, d, value, *_ = drawn[i]
