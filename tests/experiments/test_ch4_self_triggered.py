@@ -16,9 +16,11 @@ pytestmark = pytest.mark.xdist_group("ch4-quick-run")
 
 @pytest.fixture(scope="module")
 def quick_output():
+    """Both variants, all four controllers, 4 closed-loop steps (one trigger of each
+    self-triggered controller, four of each periodic one)."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        return ch4.run(RunSpec(seed=3, quick=True))
+        return ch4.run(RunSpec(seed=3, quick=True, parameters={"steps": 4}))
 
 
 def test_registered_with_both_variants() -> None:
