@@ -16,8 +16,7 @@ pytestmark = pytest.mark.xdist_group("ch4-quick-run")
 
 @pytest.fixture(scope="module")
 def quick_output():
-    """Both variants, all four controllers, 4 closed-loop steps (one trigger of each
-    self-triggered controller, four of each periodic one)."""
+    """Both variants, all four controllers, 4 closed-loop steps."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         return ch4.run(RunSpec(seed=3, quick=True, parameters={"steps": 4}))
