@@ -206,3 +206,35 @@ def test_pickled_controller_loads_in_another_process(tmp_path: Path):
     subprocess.run([sys.executable, "-c", _CHILD, str(path), str(tmp_path / "u.npy")],
                    check=True, timeout=120, env={"PYTHONPATH": str(src), "PATH": ""})
     np.testing.assert_array_equal(np.load(tmp_path / "u.npy"), before)
+
+
+_CHILD_FAMILIES = """
+import pickle, sys
+import numpy as np
+sys.path.insert(0, sys.argv[1])
+import test_pickle as t
+from ampc.sim import simulate
+for family in sys.argv[3:]:
+    _, plant, x0, steps, estimator = t.FAMILIES[family]()
+    ctrl = pickle.load(open(f"{sys.argv[2]}/{family}.pkl", "rb"))
+    u = simulate(plant(), ctrl, x0, steps, estimator=estimator(), seed=1).input
+    np.save(f"{sys.argv[2]}/{family}.npy", u)
+"""
+
+
+@pytest.mark.slow
+def test_every_family_pickled_loads_in_another_process(tmp_path: Path):
+    """Each family's controller, pickled here and loaded in a fresh interpreter, gives
+    the inputs it gives here on the same loop."""
+    before = {}
+    for family, make in FAMILIES.items():
+        ctrl, plant, x0, steps, estimator = make()
+        before[family] = _inputs(ctrl, plant, x0, steps, estimator)
+        (tmp_path / f"{family}.pkl").write_bytes(pickle.dumps(ctrl))
+    here = Path(__file__).resolve()
+    subprocess.run([sys.executable, "-c", _CHILD_FAMILIES, str(here.parent), str(tmp_path),
+                    *FAMILIES], check=True, timeout=600,
+                   env={"PYTHONPATH": str(here.parents[2] / "src"), "PATH": "",
+                        "MPLBACKEND": "Agg"})
+    for family, u in before.items():
+        np.testing.assert_array_equal(np.load(tmp_path / f"{family}.npy"), u, err_msg=family)
