@@ -10,6 +10,7 @@ triggering instants.
 
 from __future__ import annotations
 
+import dataclasses
 import subprocess
 import sys
 from typing import Any
@@ -77,5 +78,27 @@ def test_a_reused_controller_repeats_the_loop_of_a_new_one() -> None:
     ctrl = _controller("ST-AMPC", data)
     u1, t1 = _closed_loop("ST-AMPC", controller=ctrl)
     u2, t2 = _closed_loop("ST-AMPC", controller=ctrl)
+    np.testing.assert_array_equal(t1, t2)
+    assert u1.tobytes() == u2.tobytes()
+
+
+def test_screened_protocol_is_bit_identical_also_under_load() -> None:
+    """The screened protocol (MinMaxConfig.screen_margin) decides by values and counts
+    only: the same loop twice, once beside a CPU-burning process, is bit-identical."""
+    data = variant_data("repaired")
+
+    def screened() -> Any:
+        ctrl = _controller("ST-AMPC", data)
+        ctrl.config = dataclasses.replace(ctrl.config, screen_margin=0.05)
+        return ctrl
+
+    u1, t1 = _closed_loop("ST-AMPC", controller=screened())
+    busy = _busy_process()
+    try:
+        u2, t2 = _closed_loop("ST-AMPC", controller=screened())
+    finally:
+        busy.kill()
+        busy.wait()
+    assert t1.size >= 2
     np.testing.assert_array_equal(t1, t2)
     assert u1.tobytes() == u2.tobytes()

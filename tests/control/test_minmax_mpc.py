@@ -321,3 +321,50 @@ def test_reset_checks_x0_in_XN_once_per_x0() -> None:
     assert len(calls) == after_act and not ctrl._prev and not ctrl.log
     ctrl.reset(np.array([3.9, 4.0]))
     assert len(calls) > after_act
+
+
+def _counted_act(ctrl, x):
+    """One trigger at ``x`` after ``reset``, with the number of NLP solves it made."""
+    solves = [0]
+    inner = ctrl.nlp.solve
+
+    def counted(*args):
+        solves[0] += 1
+        return inner(*args)
+
+    ctrl.nlp.solve = counted
+    ctrl.reset(x)
+    solves[0] = 0
+    act = ctrl.act(x, 0)
+    return act, solves[0]
+
+
+@pytest.mark.parametrize("x", [[0.1, -0.1], [0.4, -0.2]])
+def test_screened_protocol_keeps_one_start_only_where_the_rule_cannot_pick_it(x) -> None:
+    """screen_margin: an M left at its first start lies above V^1 (1 + margin) (or below
+    the H that (4.7) picked); (4.7) holds on the values it reports; it solves fewer NLPs
+    than the full protocol at the same state."""
+    x = np.array(x)
+    margin = 0.05
+    *_, full = _repaired(H_max=5, adaptive=False, name="ST-RMPC")
+    *_, scr = _repaired(H_max=5, adaptive=False, name="ST-RMPC", screen_margin=margin)
+    act_full, n_full = _counted_act(full, x)
+    act, n_scr = _counted_act(scr, x)
+    info = act.info
+    H, values, left = info.extra["H"], info.extra["values"], info.extra["screened_out"]
+    assert info.status == "optimal" and act.inputs.shape == (H, 1)
+    rtol = scr.config.value_rtol
+    for M in left:
+        assert M < H or values[M] > values[1] * (1 + margin)
+    for M in range(5, H, -1):
+        assert values[M] > values[1] * (1 + rtol)
+    if H > 1:
+        assert H not in left and values[H] <= values[1] * (1 + rtol) + 1e-12
+    # M = 1 has the full protocol in both (the same chain only if nothing was screened)
+    assert n_scr < n_full
+    assert act_full.info.extra["screened_out"] == ()
+
+
+def test_screen_margin_is_checked() -> None:
+    with pytest.raises(ValueError, match="screen_margin"):
+        _repaired(screen_margin=-0.1)

@@ -447,6 +447,16 @@ class MinMaxConfig:
         others; ``u = 0`` is left out where there is a chain because it improves it on
         3 of 320 (up to 19 %) and on none of 228 others (``docs/reproduction.md``,
         Ch.4, the solve protocol).
+    screen_margin
+        ``None`` (default): the full protocol on every ``M``.  A number ``μ >= 0``: the
+        screened protocol of :meth:`SelfTriggeredMinMaxMPC.act` -- every ``M >= 2``
+        first from its first available start only (the chain for ``M < H_max``),
+        ``M = 1`` with the full protocol, and the further starts only for the ``M >= 2``
+        whose first value is at most ``V_N^1 (1 + μ)`` (or failed), from ``H_max`` down
+        until one meets (4.7).  An ``M`` left out has ``V_N^M > V_N^1 (1 + μ)``, so
+        (4.7) could pick it only if its further starts lowered it by more than the
+        margin.  Decided by values and counts only (deterministic); fewer solves, not
+        the same ones as the full protocol.
     """
 
     H_max: int = 5
@@ -461,6 +471,7 @@ class MinMaxConfig:
     penalty: float = 1e4
     solver: str = "ipopt"
     name: str = "ST-AMPC"
+    screen_margin: float | None = None
 
 
 class SelfTriggeredMinMaxMPC(Controller):
@@ -508,6 +519,8 @@ class SelfTriggeredMinMaxMPC(Controller):
                              f"got {cfg.starts!r}")
         as_int("min_starts", cfg.min_starts, minimum=1)
         as_int("min_starts_without_chain", cfg.min_starts_without_chain, minimum=1)
+        if cfg.screen_margin is not None:
+            as_scalar("screen_margin", cfg.screen_margin, nonnegative=True)
         if H_max > 1 and not cfg.beta_bar > 1.0:
             raise ValueError(f"beta_bar must be > 1, got {cfg.beta_bar}")
         self.delta_bar = as_scalar("delta_bar", delta_bar, nonnegative=True)
@@ -606,7 +619,8 @@ class SelfTriggeredMinMaxMPC(Controller):
 
     def solve_p1(
         self, x: np.ndarray, M: int, beta: float, v: np.ndarray, d: np.ndarray,
-        chain: np.ndarray | None = None,
+        chain: np.ndarray | None = None, *, max_starts: int | None = None, skip: int = 0,
+        best: MinMaxSolution | None = None, record: bool = True,
     ) -> MinMaxSolution | None:
         """The solve protocol, the same for every controller and problem.
 
@@ -616,14 +630,25 @@ class SelfTriggeredMinMaxMPC(Controller):
         while no usable result without slack has been found.  The usable result with the
         lowest objective is kept (ties: the earlier start).  Every decision is by count
         and by value, none by time.
+
+        The keywords serve the screened protocol (``config.screen_margin``):
+        ``max_starts`` solves at most that many starts; ``skip`` continues a protocol
+        whose first ``skip`` available starts were solved already, ``best`` being their
+        result; ``record=False`` leaves the warm start of ``M`` for the next trigger
+        unset.
         """
         cfg = self.config
-        best = None
         tried = 0
         need = cfg.min_starts if chain is not None else cfg.min_starts_without_chain
         for name in cfg.starts:
             if tried >= need and best is not None and best.slack <= _SLACK_TOL:
                 break
+            if max_starts is not None and tried >= max_starts:
+                break
+            if tried < skip:
+                if name != "chain" or chain is not None:
+                    tried += int(name != "warm" or M in self._prev)
+                continue
             w0 = self._start(name, x, M, v, d, chain)
             if w0 is None:
                 continue
@@ -633,9 +658,48 @@ class SelfTriggeredMinMaxMPC(Controller):
                 best is None or sol.value < best.value
             ):
                 best = sol
-        if best is not None:
+        if best is not None and record:
             self._prev[M] = best.w
         return best
+
+    def _screened_solves(
+        self, x: np.ndarray, beta: float, v: np.ndarray, d: np.ndarray, margin: float
+    ) -> tuple[dict[int, MinMaxSolution | None], tuple[int, ...]]:
+        """The screened protocol (``MinMaxConfig.screen_margin``): the solution of every
+        ``M`` and the ``M`` that kept their first start's result.
+
+        (4.7) picks the largest ``M`` with ``V_N^M <= V_N^1 (1 + rtol)``.  A value from
+        one start is an upper bound of what the full protocol finds, so an ``M`` whose
+        first value exceeds ``V_N^1 (1 + margin)`` keeps it: further starts could change
+        the decision only by lowering it by more than the margin.
+        """
+        rtol = self.config.value_rtol
+        first: dict[int, MinMaxSolution | None] = {}
+        chains: dict[int, np.ndarray | None] = {}
+        link = None
+        for M in range(self.H_max, 1, -1):
+            chains[M] = link
+            first[M] = self.solve_p1(x, M, beta, v, d, chain=link, max_starts=1,
+                                     record=False)
+            if first[M] is not None:
+                link = first[M].w
+        sols: dict[int, MinMaxSolution | None] = dict(first)
+        sols[1] = base = self.solve_p1(x, 1, beta, v, d, chain=link)
+        full = set()
+        if base is not None:
+            for M in range(self.H_max, 1, -1):
+                f = first[M]
+                if f is not None and f.value > base.value * (1 + margin) + 1e-12:
+                    continue
+                full.add(M)
+                sols[M] = self.solve_p1(x, M, beta, v, d, chain=chains[M], skip=1, best=f)
+                got = sols[M]
+                if got is not None and got.value <= base.value * (1 + rtol) + 1e-12:
+                    break  # (4.7) stops here: the smaller M cannot change H
+        for M, f in first.items():
+            if M not in full and f is not None:
+                self._prev[M] = f.w
+        return sols, tuple(M for M in range(self.H_max, 1, -1) if M not in full)
 
     def act(
         self, x: np.ndarray, k: int, estimate: ParameterEstimate | None = None
@@ -663,11 +727,15 @@ class SelfTriggeredMinMaxMPC(Controller):
         # and V_N^M is found at least as low as that point gives.  H is the largest M
         # with V_N^M <= V_N^1, the M the thesis's search from H_max down stops at.
         sols: dict[int, MinMaxSolution | None] = {}
-        link = None
-        for M in range(self.H_max, 0, -1):
-            sols[M] = self.solve_p1(xv, M, beta, v, d, chain=link)
-            if sols[M] is not None:
-                link = sols[M].w
+        screened_out: tuple[int, ...] = ()
+        if cfg.screen_margin is None:
+            link = None
+            for M in range(self.H_max, 0, -1):
+                sols[M] = self.solve_p1(xv, M, beta, v, d, chain=link)
+                if sols[M] is not None:
+                    link = sols[M].w
+        else:
+            sols, screened_out = self._screened_solves(xv, beta, v, d, cfg.screen_margin)
         n_solves = len(sols)
         base = sols[1]
         values = {M: (s.value if s is not None else np.nan) for M, s in sols.items()}
@@ -715,6 +783,7 @@ class SelfTriggeredMinMaxMPC(Controller):
                 "xi": xi,
                 "n_solves": n_solves,
                 "values": values,
+                "screened_out": screened_out,
                 "slack": chosen.slack,
                 "predicted_states": chosen.states,
             },
