@@ -44,9 +44,11 @@ Measures
   stage 0): the first ``M`` inputs are tied by the equality rows
   ``u_l^s = u_l^1`` (``l < M``).  Timed in the same run, on the same recorded problems
   and from the same starts with the same IPOPT options (CasADi's ``nlpsol`` options are
-  do-mpc's own: it also computes the parameters' multipliers, ``calc_lam_p``): (a) one ``M = 1`` solve from the
-  ``κ_f`` rollout (``ratio_vs_do_mpc_solve``, ours / do-mpc, medians of CPU time, and the
-  share of problems where both values agree within 1e-4 relative), (b) a whole decision,
+  do-mpc's own: it also computes the parameters' multipliers, ``calc_lam_p``): (a) one
+  ``M = 1`` solve from the ``κ_f`` rollout (``ratio_vs_do_mpc_solve``, ours / do-mpc,
+  medians of CPU time, and the share of problems where both values agree within 1e-4
+  relative: the problems are multimodal, and the two NLPs, equal but ordered
+  differently, may end in different local minima from one start), (b) a whole decision,
   the same protocol (our controller with its NLP solves done by do-mpc) on the recorded
   decisions (``ratio_vs_do_mpc_decision``; ``_screened``: both with the screened
   protocol).

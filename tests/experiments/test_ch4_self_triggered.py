@@ -75,6 +75,7 @@ def test_unknown_parameter_is_refused() -> None:
         ({"repeats": 0}, "parameter repeats: expected an integer >= 1"),
         ({"steps": 2.5}, "parameter steps: expected an integer >= 1"),
         ({"variants": "foo"}, "parameter variants: expected one of both, repaired, as_printed"),
+        ({"screen_margin": -0.1}, "parameter screen_margin"),
     ],
 )
 def test_bad_values_are_refused_before_any_work(parameters, message) -> None:
@@ -109,6 +110,23 @@ def test_parallel_repeats_give_the_serial_results(capsys: pytest.CaptureFixture)
         assert {k: v for k, v in a["values"].items() if k not in timing} == {
             k: v for k, v in b["values"].items() if k not in timing}
         assert a["audit"] == b["audit"]
+    np.testing.assert_array_equal(serial[0]["result"].input, parallel[0]["result"].input)
+    np.testing.assert_array_equal(serial[0]["result"].sampled, parallel[0]["result"].sampled)
+
+
+def test_screened_repeats_give_the_same_results_with_one_worker_or_two() -> None:
+    """The screened protocol (screen_margin) in the study's repeats: the same inputs and
+    triggering instants serially and in two worker processes."""
+    jobs = [("repaired", "ST-AMPC", 0, 3, 5, False, 0.05),
+            ("repaired", "ST-RMPC", 1, 3, 5, False, 0.05)]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        serial = ch4._run_all(jobs, workers=1)
+        parallel = ch4._run_all(jobs, workers=2)
+    for a, b in zip(serial, parallel, strict=True):
+        timing = {"T_total", "T_delta", "wall_s"}
+        assert {k: v for k, v in a["values"].items() if k not in timing} == {
+            k: v for k, v in b["values"].items() if k not in timing}
     np.testing.assert_array_equal(serial[0]["result"].input, parallel[0]["result"].input)
     np.testing.assert_array_equal(serial[0]["result"].sampled, parallel[0]["result"].sampled)
 

@@ -41,7 +41,9 @@ Run parameters (declared and checked by :class:`Ch4Parameters`): ``repeats`` (de
 ``--set repeats=20``), ``steps`` (90), ``variants``
 (``"both"``/``"repaired"``/``"as_printed"``), ``workers`` (processes for the seeded
 repeats, default 2; every repeat is self-contained and seeded, so the results do not
-depend on it; ``T_delta`` does, through the load).  Both variants' closed loops share
+depend on it; ``T_delta`` does, through the load), ``screen_margin`` (default none: the
+full solve protocol; a number runs every controller with the screened protocol of
+:class:`~ampc.control.minmax.MinMaxConfig`).  Both variants' closed loops share
 one process pool, the dearest first, and each worker builds each controller once and
 reuses it for its repeats (``simulate`` resets it; tested bit-identical to a new one).
 """
@@ -132,6 +134,11 @@ class Ch4Parameters(ExperimentParameters):
         doc=f"processes running the seeded repeats in parallel (default "
             f"{DEFAULTS['workers']}; quick {QUICK['workers']}); results do not depend on it",
     )
+    screen_margin: float | None = parameter(
+        None, ge=0.0,
+        doc="MinMaxConfig.screen_margin of every controller (default: none, the full "
+            "solve protocol; a margin such as 0.05 runs the screened protocol)",
+    )
 
     def resolved(self, quick: bool) -> dict[str, Any]:
         """``{repeats, steps, variants, workers}`` with the quick/full defaults filled in."""
@@ -161,7 +168,7 @@ def variant_data(variant: str) -> dict[str, Any]:
             "soft": variant == "as_printed"}
 
 
-def _controller(name: str, data: Mapping[str, Any]) -> Any:
+def _controller(name: str, data: Mapping[str, Any], screen_margin: float | None = None) -> Any:
     from ampc.control.minmax import MinMaxConfig, SelfTriggeredMinMaxMPC
 
     ex = data["example"]
@@ -171,6 +178,7 @@ def _controller(name: str, data: Mapping[str, Any]) -> Any:
         adaptive=name.endswith("AMPC"),
         soft=data["soft"],
         name=name,
+        screen_margin=screen_margin,
     )
     return SelfTriggeredMinMaxMPC(ex.system, ex.Q, ex.R, data["N"], data["terminal"],
                                   data["V"], data["D"], ex.delta_bar, ex.x_max, ex.u_max,
@@ -181,15 +189,16 @@ def _controller(name: str, data: Mapping[str, Any]) -> Any:
 #: controller before every loop (warm starts and log cleared; the NLPs hold no state
 #: between solves), so a repeat gives the same result on a reused controller as on a new
 #: one (tested), without building its NLPs and checking ``x0 ∈ X_N`` again.
-_PROCESS_CONTROLLERS: dict[tuple[str, str], Any] = {}
+_PROCESS_CONTROLLERS: dict[tuple[str, str, float | None], Any] = {}
 
 
-def _process_controller(variant: str, name: str, data: Mapping[str, Any]) -> Any:
+def _process_controller(variant: str, name: str, data: Mapping[str, Any],
+                        screen_margin: float | None = None) -> Any:
     """This process's controller ``name`` of ``variant`` (built from ``data``, the
     variant's :func:`variant_data`, on first use)."""
-    key = (variant, name)
+    key = (variant, name, screen_margin)
     if key not in _PROCESS_CONTROLLERS:
-        _PROCESS_CONTROLLERS[key] = _controller(name, data)
+        _PROCESS_CONTROLLERS[key] = _controller(name, data, screen_margin)
     return _PROCESS_CONTROLLERS[key]
 
 
@@ -224,7 +233,7 @@ def _assumptions(data: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def _one_run(variant: str, c: str, r: int, steps: int, seed: int,
-             progress: bool) -> dict[str, Any]:
+             progress: bool, screen_margin: float | None = None) -> dict[str, Any]:
     """Controller ``c``, repeat ``r`` of ``variant``: metrics, audit and (``r = 0``) data.
 
     Self-contained (builds its controller, plant and estimator), so that repeats can run
@@ -243,7 +252,7 @@ def _one_run(variant: str, c: str, r: int, steps: int, seed: int,
     lb, ub = ex.parameter_box("positive")
     cons = ConstraintSpec(state=Polytope.box(-ex.x_max, ex.x_max),
                           input=Polytope.box(-ex.u_max, ex.u_max))
-    ctrl = _process_controller(variant, c, data)
+    ctrl = _process_controller(variant, c, data, screen_margin)
     plant = NonlinearPlant(ex.system, DriftingParameter(lb, ub, ex.delta_bar),
                            UniformBox([-data["d_max"]] * 2, [data["d_max"]] * 2), dt=ex.S)
     est = None
@@ -307,9 +316,10 @@ def _run_all(jobs: list[tuple], workers: int, progress: bool = False,
 
 
 def _jobs(variant: str, repeats: int, steps: int, seed: int,
-          progress: bool) -> list[tuple]:
+          progress: bool, screen_margin: float | None = None) -> list[tuple]:
     """The closed loops of ``variant``: every controller, every repeat."""
-    return [(variant, c, r, steps, seed, progress) for c in CONTROLLERS for r in range(repeats)]
+    return [(variant, c, r, steps, seed, progress, screen_margin)
+            for c in CONTROLLERS for r in range(repeats)]
 
 
 def _cost_rank(job: tuple) -> int:
@@ -321,10 +331,12 @@ def _cost_rank(job: tuple) -> int:
 
 
 def _run_variants(variants: tuple[str, ...], repeats: int, steps: int, seed: int,
-                  progress: bool, workers: int) -> dict[str, list[dict[str, Any]]]:
+                  progress: bool, workers: int,
+                  screen_margin: float | None = None) -> dict[str, list[dict[str, Any]]]:
     """Every variant's closed loops in one pool (no idle core between variants)."""
     jobs = [job for v in variants
-            for job in _jobs(v, repeats, steps, seed, progress and workers <= 1)]
+            for job in _jobs(v, repeats, steps, seed, progress and workers <= 1,
+                             screen_margin)]
     order = sorted(range(len(jobs)), key=lambda i: _cost_rank(jobs[i]))
     outs = _run_all([jobs[i] for i in order], workers, progress, label="ch4")
     by_job = dict(zip(order, outs, strict=True))
@@ -391,7 +403,8 @@ def run(spec: RunSpec) -> ExperimentOutput:
     variants = {"both": ("repaired", "as_printed")}.get(p["variants"], (p["variants"],))
     results, metrics, audit, details, extra = {}, {}, {}, {"assumptions": {}}, {}
     per_repeat: dict[str, dict[str, list[float]]] = {}
-    loops = _run_variants(variants, repeats, steps, spec.seed, spec.progress, p["workers"])
+    loops = _run_variants(variants, repeats, steps, spec.seed, spec.progress, p["workers"],
+                          declared.screen_margin)
     for variant in variants:
         suffix = "" if variant == "repaired" else "/as_printed"
         met, aud, first, ext = _one_variant(variant, repeats, steps, spec.seed,
@@ -406,6 +419,8 @@ def run(spec: RunSpec) -> ExperimentOutput:
     details["claim"] = _claim(metrics, per_repeat)
     details["repeats"] = repeats
     details["steps"] = steps
+    if declared.screen_margin is not None:
+        details["screen_margin"] = declared.screen_margin
     return ExperimentOutput(results=results, metrics=metrics, audit=audit, extra=extra,
                             details=details,
                             summary_extra={"assumptions": details["assumptions"]})
