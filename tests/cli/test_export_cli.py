@@ -11,11 +11,24 @@ EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 EXAMPLE = EXAMPLES / "mass_spring_damper.yaml"
 
 
+def _level_terminal_tube_config(tmp_path: Path) -> Path:
+    """The example with the homothetic level terminal tube (the RPI one is refused)."""
+    import yaml
+
+    doc = yaml.safe_load(EXAMPLE.read_text())
+    for c in doc["controllers"]:
+        if c["type"] == "homothetic_tube":
+            c["terminal_set"] = "level"
+    path = tmp_path / "level.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    return path
+
+
 def test_export_writes_the_sources_of_a_config_controller(tmp_path, capsys):
     out = tmp_path / "homothetic"
-    rc = cli.main(["export", "--config", str(EXAMPLE), "--controller",
-                   "homothetic (adaptive)", "--out", str(out)])
-    assert rc == 0
+    rc = cli.main(["export", "--config", str(_level_terminal_tube_config(tmp_path)),
+                   "--controller", "homothetic (adaptive)", "--out", str(out)])
+    assert rc == 0, capsys.readouterr().err
     manifest = json.loads((out / "ampc_export.json").read_text())
     assert manifest["controller"] == "HomotheticTubeMPC" and manifest["n_x"] == 2
     assert [p["name"] for p in manifest["parameters"]] == ["theta_hat", "vertices"]
@@ -25,6 +38,7 @@ def test_export_writes_the_sources_of_a_config_controller(tmp_path, capsys):
 
 def test_export_refusals_are_one_line_and_write_nothing(tmp_path, capsys):
     for label, message in (("adaptive (Alg. 3.1)", "LMI (SDP)"),
+                           ("homothetic (adaptive)", "terminal_set='level'"),
                            ("nope", "no controller labelled 'nope'")):
         out = tmp_path / "x"
         rc = cli.main(["export", "--config", str(EXAMPLE), "--controller", label,
