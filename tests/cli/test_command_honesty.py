@@ -197,6 +197,7 @@ def scheduler(flags: Path):
             cluster.close()
 
 
+@pytest.mark.xdist_group("honesty-cluster")  # one cluster for these
 def test_runs_n_means_the_first_n_runs_and_the_line_says_so(
     tmp_path: Path, scheduler: str
 ) -> None:
@@ -216,6 +217,7 @@ def test_runs_n_means_the_first_n_runs_and_the_line_says_so(
     assert len(rows(out_dir / "campaign.sqlite")) == 4  # nothing recorded is dropped
 
 
+@pytest.mark.xdist_group("honesty-cluster")  # one cluster for these
 def test_failed_runs_are_retried_only_when_asked_and_recorded_once(
     tmp_path: Path, scheduler: str, flags: Path
 ) -> None:
@@ -335,6 +337,7 @@ def test_a_corrupt_or_foreign_database_is_one_message_with_one_exit_code(
     assert sorted(p.name for p in tmp_path.iterdir()) == ["campaign.sqlite"]
 
 
+@pytest.mark.xdist_group("honesty-cluster")  # one cluster for these
 def test_a_campaign_whose_runs_broke_a_premise_exits_4(tmp_path: Path, scheduler: str) -> None:
     out = ampc("campaign", "toy-premise", "--runs", "2", "--quick", "--scheduler", scheduler,
                "--out", str(tmp_path / "camp"))
@@ -347,6 +350,7 @@ def test_a_campaign_whose_runs_broke_a_premise_exits_4(tmp_path: Path, scheduler
     assert stats["audit"]["P"]["parameter_outside_prior"] == 4 and stats["ok"] == 2
 
 
+@pytest.mark.xdist_group("honesty-cluster")  # one cluster for these
 def test_a_campaign_with_an_unclean_audit_exits_3(tmp_path: Path, scheduler: str) -> None:
     out = ampc("campaign", "toy-audit", "--runs", "2", "--quick", "--scheduler", scheduler,
                "--out", str(tmp_path / "camp"))

@@ -30,6 +30,9 @@ HAVE_CC = (shutil.which("make") is not None
            and (shutil.which("cc") is not None or shutil.which("gcc") is not None))
 needs_cc = pytest.mark.skipif(not HAVE_CC, reason="no C compiler (cc/gcc) and make on "
                               "the PATH: the exported C cannot be compiled here")
+# The module-scoped fixtures compile exports: every test of this file on one worker, so
+# that each export is compiled once.
+pytestmark = pytest.mark.xdist_group("export-compiles")
 
 EX = ch3_linear_example()
 A_STAR = EX.system.A(EX.theta_true)
