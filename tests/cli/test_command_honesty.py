@@ -54,12 +54,15 @@ def rows(db: Path) -> list[tuple]:
 
 @pytest.mark.parametrize(
     ("setting", "message"),
+    # one case per kind of check in the fast tier; the value checks themselves are tested
+    # in process (tests/experiments/test_registry.py, tests/cli/test_ch3_ch4_parameters.py)
     [
         ("M=2.5", "parameter M: expected an integer >= 1"),  # no silent truncation to 2
         ("r_star=abc", "parameter r_star: expected a finite number >= 0.45 and <= 0.95, "
                        "got 'abc'"),
-        ("M=0", "parameter M: expected an integer >= 1"),
-        ("r_star=5", "parameter r_star: expected a finite number >= 0.45 and <= 0.95, got '5'"),
+        pytest.param("M=0", "parameter M: expected an integer >= 1", marks=pytest.mark.slow),
+        pytest.param("r_star=5", "parameter r_star: expected a finite number >= 0.45 and "
+                     "<= 0.95, got '5'", marks=pytest.mark.slow),
         ("disturbance=foo", "parameter disturbance: expected one of uniform_disc, boundary, "
                             "none, got 'foo'"),
     ],
@@ -84,7 +87,8 @@ def test_run_refuses_a_negative_seed_naming_the_option(tmp_path: Path) -> None:
     [
         (["--seed", "-4"], "argument --seed: expected a non-negative integer, got '-4'"),
         (["--set", "r_star=abc"], "parameter r_star: expected a finite number"),
-        (["--set", "M=1.5"], "parameter M: expected an integer"),
+        pytest.param(["--set", "M=1.5"], "parameter M: expected an integer",
+                     marks=pytest.mark.slow),
     ],
 )
 def test_campaign_refuses_bad_arguments_before_the_cluster_starts(

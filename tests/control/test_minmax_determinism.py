@@ -16,6 +16,7 @@ import sys
 from typing import Any
 
 import numpy as np
+import pytest
 
 from ampc.estimation.zonotopic import ZonotopicSetMembership
 from ampc.experiments.ch4_self_triggered import _controller, variant_data
@@ -82,6 +83,7 @@ def test_a_reused_controller_repeats_the_loop_of_a_new_one() -> None:
     assert u1.tobytes() == u2.tobytes()
 
 
+@pytest.mark.slow  # fast twin: the screened repeats with one worker or two (test_ch4_...)
 def test_screened_protocol_is_bit_identical_also_under_load() -> None:
     """The screened protocol (MinMaxConfig.screen_margin) decides by values and counts
     only: the same loop twice, once beside a CPU-burning process, is bit-identical."""

@@ -76,7 +76,8 @@ def check_run(pb, ctrl, result, cost_decrease: bool):
         assert np.all(slack <= 1e-6 * np.maximum(1.0, J[:-1])), (ctrl.name, slack.max())
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("seed", [0, pytest.param(1, marks=pytest.mark.slow),
+                                  pytest.param(2, marks=pytest.mark.slow)])
 def test_thesis_system_monte_carlo(seed):
     ex, pb, ctrls = example()
     rng = np.random.default_rng(seed)

@@ -105,9 +105,12 @@ def test_campaign_of_30_seeded_runs_guarantees_hold(tmp_path, runs):
         assert m["sigma_final"] <= 0.25
 
 
-def test_sigma_monotone_and_truth_inside_in_30_sampled_runs():
-    """The per-step guarantees of the estimator in the 30 campaign runs (shorter length)."""
-    for seed in range(30):
+@pytest.mark.parametrize("seeds", [range(10), pytest.param(range(10, 30),
+                                                             marks=pytest.mark.slow)])
+def test_sigma_monotone_and_truth_inside_in_30_sampled_runs(seeds):
+    """The per-step guarantees of the estimator in the 30 campaign runs (shorter length;
+    the first 10 in the fast tier)."""
+    for seed in seeds:
         r_star = ch6_agv.sample_parameters(np.random.default_rng(seed))["r_star"]
         res, m = ch6_agv.run_controller("ALMPC", r_star, 80, seed)
         _check_guarantees(m, res, r_star, adaptive=True)
